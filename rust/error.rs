@@ -1,0 +1,44 @@
+//! The one error type of the core: every way an input can be rejected.
+
+use thiserror::Error;
+
+/// Why a fit or a shape model was rejected. Each message names the offending input.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum FitError {
+    /// An array has the wrong shape.
+    #[error("{name} must have shape {expected}, got {got}")]
+    Shape {
+        name: &'static str,
+        expected: String,
+        got: String,
+    },
+    /// NaN or infinity in an input array.
+    #[error("{name} contains a non-finite value (NaN or inf) at flat index {index}")]
+    NonFinite { name: &'static str, index: usize },
+    /// A negative keypoint weight.
+    #[error("weights must be non-negative, but weights[{index}] = {value}")]
+    NegativeWeight { index: usize, value: f64 },
+    /// Every weight is zero.
+    #[error("all weights are zero: there is nothing to fit")]
+    AllZeroWeights,
+    /// Fewer than four keypoints carry weight.
+    #[error("need at least 4 keypoints with positive weight, got {count}")]
+    TooFewKeypoints { count: usize },
+    /// The weighted 2D keypoints lie on a line (or on one point).
+    #[error("the keypoints with positive weight are collinear or coincide: the pose is not determined")]
+    DegenerateKeypoints,
+    /// The weighted 3D model points lie on a line (or on one point).
+    #[error("the shape model's keypoints with positive weight are collinear or coincide: the pose is not determined")]
+    DegenerateShape,
+    /// A camera matrix that is not a valid pinhole intrinsics matrix.
+    #[error("K is not a valid intrinsics matrix: {0}")]
+    InvalidIntrinsics(String),
+    /// A shape model that cannot be built or used.
+    #[error("invalid shape model: {0}")]
+    InvalidShapeModel(String),
+    /// A scalar option (lam, tol, max_iter, R0, ...) out of its domain.
+    #[error("invalid {name}: {reason}")]
+    InvalidParameter { name: &'static str, reason: String },
+}
+
+pub type Result<T> = std::result::Result<T, FitError>;

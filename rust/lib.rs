@@ -1,0 +1,29 @@
+//! semkp: 6-DoF object pose from semantic keypoints (Pavlakos et al., ICRA 2017).
+//!
+//! The core fits a deformable shape model `S(c) = B0 + Σ c_i B_i` to weighted 2D keypoints, under
+//! weak perspective (intrinsics unknown) or full perspective (intrinsics known). It knows nothing
+//! of Python; the `python` feature adds the pyo3 bindings in [`python`].
+//!
+//! Conventions (as OpenCV): points as rows, pixel coordinates, `X_cam = R X + t`, camera x right,
+//! y down, z forward.
+
+pub mod batch;
+pub mod camera;
+pub mod error;
+pub mod full_perspective;
+mod lm;
+pub mod observations;
+mod relaxation;
+pub mod rotation;
+pub mod shape;
+mod spd;
+pub mod weak_perspective;
+
+#[cfg(feature = "python")]
+mod python;
+
+pub use error::{FitError, Result};
+pub use observations::FitOptions;
+pub use rotation::{project_to_so3, rotation_error_deg};
+pub use shape::{Components, ShapeModel};
+pub use weak_perspective::{fit_weak_perspective, WeakPerspectiveFit};

@@ -1,0 +1,135 @@
+//! Levenberg–Marquardt on SO(3) × Rⁿ: the common finish of both fits.
+//!
+//! Each fit describes its weighted least-squares objective through [`LeastSquares`]; this driver
+//! owns the damping, step acceptance and the stopping test. It stops on the gradient, scaled to be
+//! unit-free: `max_i |g_i| / sqrt(H_ii) ≤ tol · sqrt(Σ d)`, i.e. no parameter direction can explain
+//! more than `tol` (relative to the keypoint spread) of the residual.
+
+use crate::spd::solve_spd_in_place;
+
+/// A weighted least-squares objective in normalised units.
+pub(crate) trait LeastSquares {
+    type State: Clone;
+    fn num_params(&self) -> usize;
+    /// `sqrt(Σ d)`: the gradient test's unit.
+    fn gradient_unit(&self) -> f64;
+    /// The objective, or `None` where it is undefined (a point behind the camera).
+    fn cost(&self, state: &Self::State) -> Option<f64>;
+    /// Gauss–Newton normal equations at `state`: `h = JᵀDJ (+ prior)`, `g = ∇f`; returns the cost.
+    /// `jac` (2 × num_params) is room for one keypoint's Jacobian.
+    fn normal_equations(&self, state: &Self::State, h: &mut [f64], g: &mut [f64], jac: &mut [f64]) -> f64;
+    /// `out = state ⊞ step` (rotation by the exponential map, the rest additively).
+    fn retract(&self, state: &Self::State, step: &[f64], out: &mut Self::State);
+}
+
+/// Buffers of the driver, reused across iterations and fits.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct LmScratch {
+    h: Vec<f64>,
+    g: Vec<f64>,
+    a: Vec<f64>,
+    step: Vec<f64>,
+    jac: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct LmOutcome {
+    pub cost: f64,
+    pub iterations: usize,
+    pub converged: bool,
+}
+
+/// Minimise from `state` (updated in place) for at most `max_iter` iterations.
+pub(crate) fn minimize<P: LeastSquares>(
+    problem: &P,
+    state: &mut P::State,
+    trial: &mut P::State,
+    scratch: &mut LmScratch,
+    max_iter: usize,
+    tol: f64,
+) -> LmOutcome {
+    let n = problem.num_params();
+    scratch.h.resize(n * n, 0.0);
+    scratch.g.resize(n, 0.0);
+    scratch.a.resize(n * n, 0.0);
+    scratch.step.resize(n, 0.0);
+    scratch.jac.resize(2 * n, 0.0);
+    let unit = problem.gradient_unit();
+    let mut damping = 1e-6;
+    let mut cost = problem.normal_equations(state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
+    let mut iterations = 0;
+    while iterations < max_iter {
+        if gradient_converged(&scratch.h, &scratch.g, n, tol * unit) {
+            return LmOutcome { cost, iterations, converged: true };
+        }
+        iterations += 1;
+        let max_diag = (0..n).map(|i| scratch.h[i * n + i]).fold(0.0_f64, f64::max);
+        let floor = 1e-12 * max_diag.max(f64::MIN_POSITIVE);
+        let mut accepted = false;
+        // Raise the damping until a step lowers the cost; give up past any useful damping.
+        while damping < 1e16 {
+            scratch.a.copy_from_slice(&scratch.h);
+            for i in 0..n {
+                scratch.a[i * n + i] += damping * scratch.h[i * n + i].max(floor);
+                scratch.step[i] = -scratch.g[i];
+            }
+            if solve_spd_in_place(&mut scratch.a, &mut scratch.step, n) {
+                problem.retract(state, &scratch.step, trial);
+                if let Some(c) = problem.cost(trial) {
+                    if c <= cost {
+                        accepted = true;
+                        break;
+                    }
+                }
+            }
+            damping *= 8.0;
+        }
+        if !accepted {
+            break;
+        }
+        std::mem::swap(state, trial);
+        damping = (damping / 8.0).max(1e-12);
+        let previous = cost;
+        cost = problem.normal_equations(state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
+        // No representable decrease left: we are at the optimum to double precision.
+        if previous - cost <= 1e-15 * previous.abs() && cost == previous {
+            break;
+        }
+    }
+    let converged = gradient_converged(&scratch.h, &scratch.g, n, tol * unit);
+    LmOutcome { cost, iterations, converged }
+}
+
+fn gradient_converged(h: &[f64], g: &[f64], n: usize, threshold: f64) -> bool {
+    (0..n).all(|i| {
+        let hii = h[i * n + i];
+        if hii > 0.0 {
+            g[i].abs() <= threshold * hii.sqrt()
+        } else {
+            g[i] == 0.0
+        }
+    })
+}
+
+/// Add one keypoint's terms `d JᵀJ` (upper triangle) and `d Jᵀe` for its 2 × n Jacobian `jac`.
+#[inline]
+pub(crate) fn accumulate_point(h: &mut [f64], g: &mut [f64], jac: &[f64], e: [f64; 2], d: f64, n: usize) {
+    let (j0, j1) = jac.split_at(n);
+    for a in 0..n {
+        let (u, v) = (d * j0[a], d * j1[a]);
+        g[a] += u * e[0] + v * e[1];
+        let row = &mut h[a * n..(a + 1) * n];
+        for b in a..n {
+            row[b] += u * j0[b] + v * j1[b];
+        }
+    }
+}
+
+/// Copy the upper triangle of `h` into the lower one.
+pub(crate) fn symmetrize(h: &mut [f64], n: usize) {
+    for a in 0..n {
+        for b in 0..a {
+            h[a * n + b] = h[b * n + a];
+        }
+    }
+}
