@@ -16,7 +16,7 @@ use crate::observations::FitOptions;
 use crate::rotation::{exp_so3, is_rotation, project_to_so3, skew};
 use crate::shape::ShapeModel;
 use crate::spd::solve_spd_in_place;
-use crate::weak_perspective::{solve_normalised, WeakPerspectiveScratch};
+use crate::weak_perspective::{good_fit, solve_normalised, WeakPerspectiveScratch};
 
 /// Result of a full-perspective fit, in the model's units (translation) and pixels (residual).
 #[derive(Debug, Clone, PartialEq)]
@@ -36,8 +36,12 @@ pub struct FullPerspectiveFit {
     pub points_behind_camera: usize,
 }
 
+/// Budget of the weak-perspective starts.
+const START_MAX_ITER: usize = 15;
+const START_TOL: f64 = 1e-6;
+
 /// Cap on the object-space alternation, which only has to bring the finish into its basin.
-const ALTERNATION_MAX: usize = 30;
+const ALTERNATION_MAX: usize = 3;
 
 /// Buffers of a fit, reused across fits.
 #[derive(Debug, Default, Clone)]
@@ -111,9 +115,12 @@ pub fn fit_full_perspective_with(
             starts[0] = Some((st.r, st.s, st.t));
         }
         None => {
-            let (iterations, _) = solve_normalised(&mut scratch.wp, model, opts);
+            // The start only has to be near: weak perspective cannot fit perspective data exactly,
+            // and Gauss–Newton crawls on such large residuals.
+            let start_opts = FitOptions { max_iter: opts.max_iter.min(START_MAX_ITER), tol: START_TOL, ..*opts };
+            let (iterations, _) = solve_normalised(&mut scratch.wp, model, &start_opts);
             wp_iterations = iterations;
-            for (i, st) in crate::weak_perspective::candidates(&scratch.wp).iter().enumerate() {
+            for (i, st) in crate::weak_perspective::candidates(&scratch.wp).enumerate() {
                 starts[i] = Some((st.r, st.s, st.t));
                 start_coeffs[i].copy_from_slice(&st.c);
             }
@@ -138,6 +145,9 @@ pub fn fit_full_perspective_with(
     let mut iterations = wp_iterations;
     for (i, start) in starts.iter().enumerate() {
         let Some((r, s, t)) = start else { continue };
+        if best.is_some_and(|(c, _)| good_fit(c, obs.weight_sum)) {
+            break;
+        }
         let [winner, current, trial] = &mut *states;
         for st in [&mut *winner, &mut *current, &mut *trial] {
             st.c.clear();
@@ -226,7 +236,7 @@ fn alternate_object_space(
             xc += shape[j] * d[j];
         }
         cost = 0.5 * cost + 0.5 * lam_obj(&st.t) * st.c.iter().map(|c| c * c).sum::<f64>();
-        if previous - cost <= 1e-6 * previous {
+        if previous.is_finite() && previous - cost <= 1e-4 * previous {
             return sweep;
         }
         previous = cost;

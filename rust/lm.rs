@@ -58,6 +58,7 @@ pub(crate) fn minimize<P: LeastSquares>(
     let mut damping = 1e-6;
     let mut cost = problem.normal_equations(state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
     let mut iterations = 0;
+    let mut stalled = 0;
     while iterations < max_iter {
         if gradient_converged(&scratch.h, &scratch.g, n, tol * unit) {
             return LmOutcome { cost, iterations, converged: true };
@@ -91,8 +92,11 @@ pub(crate) fn minimize<P: LeastSquares>(
         damping = (damping / 8.0).max(1e-12);
         let previous = cost;
         cost = problem.normal_equations(state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
-        // No representable decrease left: we are at the optimum to double precision.
-        if previous - cost <= 1e-15 * previous.abs() && cost == previous {
+        // Steps that no longer change the cost can still shrink the gradient, but three in a row
+        // mean rounding (or a large-residual minimum, where Gauss–Newton crawls): stop there and
+        // let the gradient test judge.
+        stalled = if previous - cost <= 1e-14 * previous { stalled + 1 } else { 0 };
+        if stalled >= 3 {
             break;
         }
     }

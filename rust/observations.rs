@@ -23,7 +23,7 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     fn default() -> Self {
-        Self { lam: 1.0, max_iter: 200, tol: 1e-10 }
+        Self { lam: 1.0, max_iter: 200, tol: 1e-8 }
     }
 }
 

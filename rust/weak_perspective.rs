@@ -9,7 +9,7 @@
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 use crate::error::Result;
-use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmScratch};
+use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmOutcome, LmScratch};
 use crate::observations::{FitOptions, Observations};
 use crate::relaxation::{relax, RelaxationScratch};
 use crate::rotation::{exp_so3, skew};
@@ -32,7 +32,16 @@ pub struct WeakPerspectiveFit {
 }
 
 /// Alternation sweeps before the joint finish: enough to settle the coupled scale and shape.
-const SWEEPS: usize = 5;
+const SWEEPS: usize = 3;
+
+/// A second start is refined when its cost is within this factor of the first's.
+pub(crate) const RIVAL_RATIO: f64 = 4.0;
+
+/// A fit whose RMS residual is below 1% of the keypoint spread explains the keypoints: further
+/// starts are for escaping wrong local minima, whose residuals are far larger.
+pub(crate) fn good_fit(normalised_cost: f64, weight_sum: f64) -> bool {
+    (2.0 * normalised_cost / weight_sum).sqrt() < 0.01
+}
 
 /// Buffers of a fit, reused across fits (see [`crate::batch`]).
 #[derive(Debug, Default, Clone)]
@@ -43,6 +52,8 @@ pub struct WeakPerspectiveScratch {
     states: [WpState; 3],
     ridge: Vec<f64>,
     rhs: Vec<f64>,
+    /// Final normalised costs of `states[0]` (the winner) and `states[1]` (∞ if not refined).
+    costs: [f64; 2],
 }
 
 #[derive(Debug, Default, Clone)]
@@ -92,7 +103,7 @@ pub fn fit_weak_perspective_with(
 /// Returns the iterations spent and whether the winner converged.
 pub(crate) fn solve_normalised(scratch: &mut WeakPerspectiveScratch, model: &ShapeModel, opts: &FitOptions) -> (usize, bool) {
     let k = model.num_components();
-    let WeakPerspectiveScratch { obs, relaxation, lm, states, ridge, rhs } = scratch;
+    let WeakPerspectiveScratch { obs, relaxation, lm, states, ridge, rhs, costs } = scratch;
     let problem = WpProblem::new(model, obs, opts.lam / (obs.spread * obs.spread));
     for st in states.iter_mut() {
         st.c.clear();
@@ -107,27 +118,35 @@ pub(crate) fn solve_normalised(scratch: &mut WeakPerspectiveScratch, model: &Sha
     candidate.r = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0)) * init.rotation * thin_axis_reflection(model, &obs.d);
     candidate.c.copy_from_slice(&best.c);
 
-    let mut refine = |st: &mut WpState| {
+    let mut refine = |st: &mut WpState, ridge: &mut Vec<f64>, rhs: &mut Vec<f64>| {
         let sweeps = problem.alternate(st, SWEEPS.min(opts.max_iter), ridge, rhs);
         let budget = opts.max_iter.saturating_sub(sweeps).max(1);
         let out = minimize(&problem, st, trial, lm, budget, opts.tol);
         problem.normalise_sign(st);
         (out, sweeps + out.iterations)
     };
-    let (out_a, iter_a) = refine(best);
-    let (out_b, iter_b) = refine(candidate);
+    let (out_a, iter_a) = refine(best, ridge, rhs);
+    // The reversal is refined only where one sweep already brings it near the first solution's
+    // cost (flat shapes, noisy views); elsewhere it is a clearly worse local minimum.
+    let sweep = problem.alternate(candidate, 1, ridge, rhs);
+    let near_tie = !good_fit(out_a.cost, problem.weight_sum) && problem.cost_of(candidate) < RIVAL_RATIO * out_a.cost + 1e-14 * problem.weight_sum;
+    let (out_b, iter_b) = if near_tie { refine(candidate, ridge, rhs) } else { (LmOutcome { cost: f64::INFINITY, ..out_a }, 0) };
     let converged = if out_b.cost < out_a.cost {
         std::mem::swap(best, candidate);
         out_b.converged
     } else {
         out_a.converged
     };
-    (iter_a + iter_b, converged)
+    *costs = [out_a.cost.min(out_b.cost), out_a.cost.max(out_b.cost)];
+    (iter_a + sweep + iter_b, converged)
 }
 
-/// Both refined starts of the last [`solve_normalised`], the winner first.
-pub(crate) fn candidates(scratch: &WeakPerspectiveScratch) -> [&WpState; 2] {
-    [&scratch.states[0], &scratch.states[1]]
+/// The refined starts of the last [`solve_normalised`] worth a full-perspective refinement: the
+/// winner, and the runner-up when its cost is close.
+pub(crate) fn candidates(scratch: &WeakPerspectiveScratch) -> impl Iterator<Item = &WpState> {
+    let [best, other] = scratch.costs;
+    let close = other < RIVAL_RATIO * best + 1e-14 * scratch.obs.weight_sum;
+    scratch.states[..if close { 2 } else { 1 }].iter()
 }
 
 /// Closed-form (s, t̄) for a fixed rotation and the mean shape, on the loaded observations.
@@ -197,7 +216,7 @@ impl<'a> WpProblem<'a> {
             }
             self.update_rotation(st);
             let new_cost = self.cost_of(st);
-            if cost - new_cost <= 1e-3 * cost {
+            if cost.is_finite() && cost - new_cost <= 1e-3 * cost {
                 return sweep + 1;
             }
             cost = new_cost;

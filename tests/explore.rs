@@ -8,7 +8,7 @@ use semkp::{fit_weak_perspective, rotation_error_deg, FitOptions};
 fn explore() {
     let mut rng = Rng::new(1);
     let opts = FitOptions { lam: 0.0, ..Default::default() };
-    for &(p, k, amp, z0) in &[(10, 0, 1.0, 4.0), (10, 2, 1.0, 2.5), (12, 3, 2.0, 2.0), (5, 0, 1.0, 3.0), (4, 0, 1.0, 4.0), (10, 3, 3.0, 1.8)] {
+    for &(p, k, amp, z0) in &[(10, 0, 1.0, 4.0), (10, 2, 1.0, 4.0), (12, 3, 1.0, 4.0), (6, 0, 1.0, 4.0), (6, 1, 1.0, 4.0), (10, 3, 2.0, 6.0), (10, 2, 1.0, 2.5)] {
         let mut errs = vec![];
         let mut fp_errs = vec![];
         let mut iters = vec![];

@@ -1,0 +1,53 @@
+"""semkp: 6-DoF object pose from semantic keypoints (Pavlakos et al., ICRA 2017).
+
+The fitting core is Rust (``semkp_rs._core``); this package re-exports it.
+
+Conventions follow OpenCV: float64 arrays, points as rows, ``keypoints`` in pixels,
+``X_cam = R @ X + t``, camera x right / y down / z forward.
+
+The Tikhonov weight ``lam`` (default 1.0) is in px² per unit coefficient²: both fits minimise
+``½ Σ_j d_j ‖r_j‖² + lam/2 ‖c‖²`` with pixel residuals ``r_j``. For a PCA model (unit-variance
+coefficients) and unit weights, ``lam = σ²`` is the MAP estimate for keypoint noise of σ px.
+"""
+
+from semkp_rs._core import (
+    BatchResult,
+    DegenerateInputError,
+    FitError,
+    FullPerspectiveResult,
+    InvalidInputError,
+    InvalidIntrinsicsError,
+    InvalidParameterError,
+    InvalidWeightsError,
+    SemkpError,
+    ShapeModel,
+    ShapeModelError,
+    WeakPerspectiveResult,
+    fit_full_perspective,
+    fit_full_perspective_batch,
+    fit_weak_perspective,
+    fit_weak_perspective_batch,
+    project_to_so3,
+    rotation_error_deg,
+)
+
+__all__ = [
+    "BatchResult",
+    "DegenerateInputError",
+    "FitError",
+    "FullPerspectiveResult",
+    "InvalidInputError",
+    "InvalidIntrinsicsError",
+    "InvalidParameterError",
+    "InvalidWeightsError",
+    "SemkpError",
+    "ShapeModel",
+    "ShapeModelError",
+    "WeakPerspectiveResult",
+    "fit_full_perspective",
+    "fit_full_perspective_batch",
+    "fit_weak_perspective",
+    "fit_weak_perspective_batch",
+    "project_to_so3",
+    "rotation_error_deg",
+]

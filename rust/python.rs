@@ -1,0 +1,605 @@
+//! pyo3 bindings: numpy in, numpy out, core errors mapped to a typed exception hierarchy.
+//! Nothing else lives here; every computation is in the core.
+
+use nalgebra::{Matrix3, Vector2, Vector3};
+use numpy::ndarray::{Array, Array1, Array2, Array3, IxDyn};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
+use pyo3::create_exception;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+use crate::batch::{fit_full_perspective_batch, fit_weak_perspective_batch};
+use crate::full_perspective::{fit_full_perspective, FullPerspectiveFit};
+use crate::weak_perspective::{fit_weak_perspective, WeakPerspectiveFit};
+use crate::{rotation, Components, FitError as CoreError, FitOptions, ShapeModel};
+
+create_exception!(semkp_rs, SemkpError, PyValueError, "Base of every semkp error (a ValueError).");
+create_exception!(semkp_rs, ShapeModelError, SemkpError, "A shape model that cannot be built or used.");
+create_exception!(semkp_rs, FitError, SemkpError, "A fit rejected its input.");
+create_exception!(semkp_rs, InvalidInputError, FitError, "An array of the wrong shape or dtype, or with NaN/inf.");
+create_exception!(semkp_rs, InvalidWeightsError, FitError, "Negative weights, all-zero weights or fewer than 4 positive.");
+create_exception!(semkp_rs, DegenerateInputError, FitError, "Collinear or coincident keypoints (2D) or model points (3D).");
+create_exception!(semkp_rs, InvalidIntrinsicsError, FitError, "K is not a valid pinhole camera matrix.");
+create_exception!(semkp_rs, InvalidParameterError, FitError, "A scalar option (lam, tol, max_iter, R0, ...) out of its domain.");
+
+fn to_py(err: CoreError) -> PyErr {
+    let msg = err.to_string();
+    match err {
+        CoreError::Shape { .. } | CoreError::NonFinite { .. } => InvalidInputError::new_err(msg),
+        CoreError::NegativeWeight { .. } | CoreError::AllZeroWeights | CoreError::TooFewKeypoints { .. } => {
+            InvalidWeightsError::new_err(msg)
+        }
+        CoreError::DegenerateKeypoints | CoreError::DegenerateShape => DegenerateInputError::new_err(msg),
+        CoreError::InvalidIntrinsics(_) => InvalidIntrinsicsError::new_err(msg),
+        CoreError::InvalidShapeModel(_) => ShapeModelError::new_err(msg),
+        CoreError::InvalidParameter { .. } => InvalidParameterError::new_err(msg),
+    }
+}
+
+/// A real numeric array (or nested sequence) as float64 values in C order, with its shape.
+fn real_array(py: Python<'_>, obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    let np = py.import("numpy")?;
+    let arr = np
+        .call_method1("asarray", (obj,))
+        .map_err(|e| InvalidInputError::new_err(format!("{name} is not convertible to an array: {e}")))?;
+    let arr = arr
+        .cast_into::<numpy::PyUntypedArray>()
+        .map_err(|_| InvalidInputError::new_err(format!("{name} is not convertible to an array")))?;
+    let dtype = arr.dtype();
+    if !matches!(dtype.kind(), b'f' | b'i' | b'u') {
+        return Err(InvalidInputError::new_err(format!(
+            "{name} must be a real numeric array (float64 preferred), got dtype {}",
+            dtype.str()?
+        )));
+    }
+    let f64_arr = arr.call_method1("astype", ("float64",))?;
+    let f64_arr = f64_arr
+        .cast_into::<PyArrayDyn<f64>>()
+        .map_err(|_| InvalidInputError::new_err(format!("{name} could not be read as float64")))?;
+    let ro = f64_arr.readonly();
+    let view = ro.as_array();
+    Ok((view.iter().copied().collect(), view.shape().to_vec()))
+}
+
+fn shape_str(shape: &[usize]) -> String {
+    let parts: Vec<String> = shape.iter().map(|s| s.to_string()).collect();
+    if parts.len() == 1 { format!("({},)", parts[0]) } else { format!("({})", parts.join(", ")) }
+}
+
+/// `obj` as an array whose shape matches `expected` (`None` = any size in that axis).
+fn checked_array(
+    py: Python<'_>,
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    expected: &[Option<usize>],
+    describe: &str,
+) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    let (data, shape) = real_array(py, obj, name)?;
+    let ok = shape.len() == expected.len() && shape.iter().zip(expected).all(|(s, e)| e.is_none_or(|e| e == *s));
+    if !ok {
+        return Err(InvalidInputError::new_err(format!(
+            "{name} must have shape {describe}, got {}",
+            shape_str(&shape)
+        )));
+    }
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(InvalidInputError::new_err(format!("{name} contains a non-finite value (NaN or inf) at flat index {i}")));
+    }
+    Ok((data, shape))
+}
+
+fn points2(data: &[f64]) -> Vec<Vector2<f64>> {
+    data.chunks_exact(2).map(|c| Vector2::new(c[0], c[1])).collect()
+}
+
+fn points3(data: &[f64]) -> Vec<Vector3<f64>> {
+    data.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect()
+}
+
+fn matrix3(py: Python<'_>, obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Matrix3<f64>> {
+    let (d, _) = checked_array(py, obj, name, &[Some(3), Some(3)], "(3, 3)")?;
+    Ok(Matrix3::from_row_slice(&d))
+}
+
+fn matrix_to_py<'py>(py: Python<'py>, m: &Matrix3<f64>) -> Bound<'py, PyArray2<f64>> {
+    Array2::from_shape_fn((3, 3), |(i, j)| m[(i, j)]).into_pyarray(py)
+}
+
+fn options(lam: f64, max_iter: i64, tol: f64) -> PyResult<FitOptions> {
+    if max_iter < 1 {
+        return Err(InvalidParameterError::new_err(format!("invalid max_iter: must be >= 1, got {max_iter}")));
+    }
+    let opts = FitOptions { lam, max_iter: max_iter as usize, tol };
+    opts.validate().map_err(to_py)?;
+    Ok(opts)
+}
+
+fn optional_weights(py: Python<'_>, weights: Option<&Bound<'_, PyAny>>, expected: &[Option<usize>], describe: &str) -> PyResult<Option<Vec<f64>>> {
+    match weights {
+        None => Ok(None),
+        Some(w) if w.is_none() => Ok(None),
+        Some(w) => Ok(Some(checked_array(py, w, "weights", expected, describe)?.0)),
+    }
+}
+
+/// A deformable shape model `S(c) = mean + Σ c_i basis[i]`.
+#[pyclass(name = "ShapeModel", module = "semkp_rs._core", frozen)]
+pub struct PyShapeModel {
+    inner: ShapeModel,
+}
+
+#[pymethods]
+impl PyShapeModel {
+    #[new]
+    #[pyo3(signature = (mean, basis=None, keypoint_names=None))]
+    fn new(py: Python<'_>, mean: &Bound<'_, PyAny>, basis: Option<&Bound<'_, PyAny>>, keypoint_names: Option<Vec<String>>) -> PyResult<Self> {
+        let (m, shape) = checked_array(py, mean, "mean", &[None, Some(3)], "(p, 3)")
+            .map_err(|e| ShapeModelError::new_err(e.value(py).to_string()))?;
+        let p = shape[0];
+        let modes = match basis {
+            Some(b) if !b.is_none() => {
+                let (bd, bs) = checked_array(py, b, "basis", &[None, Some(p), Some(3)], &format!("(k, {p}, 3) to match mean (p={p})"))
+                    .map_err(|e| ShapeModelError::new_err(e.value(py).to_string()))?;
+                (0..bs[0]).map(|i| points3(&bd[i * p * 3..(i + 1) * p * 3])).collect()
+            }
+            _ => Vec::new(),
+        };
+        let mut model = ShapeModel::new(points3(&m), modes).map_err(|e| ShapeModelError::new_err(e.to_string()))?;
+        if let Some(names) = keypoint_names {
+            model = model.with_keypoint_names(names).map_err(|e| ShapeModelError::new_err(e.to_string()))?;
+        }
+        Ok(Self { inner: model })
+    }
+
+    /// PCA over CAD instances `(n, p, 3)`, NaN marking missing keypoints.
+    #[staticmethod]
+    #[pyo3(signature = (instances, n_components=None, variance=0.95, keypoint_names=None))]
+    fn from_instances(
+        py: Python<'_>,
+        instances: &Bound<'_, PyAny>,
+        n_components: Option<i64>,
+        variance: f64,
+        keypoint_names: Option<Vec<String>>,
+    ) -> PyResult<Self> {
+        let (data, shape) = real_array(py, instances, "instances")?;
+        if shape.len() != 3 || shape[2] != 3 {
+            return Err(ShapeModelError::new_err(format!("instances must have shape (n, p, 3), got {}", shape_str(&shape))));
+        }
+        let components = match n_components {
+            Some(k) if k < 0 => return Err(ShapeModelError::new_err(format!("n_components must be >= 0, got {k}"))),
+            Some(k) => Components::Count(k as usize),
+            None => Components::Variance(variance),
+        };
+        if let Some(names) = &keypoint_names {
+            if names.len() != shape[1] {
+                return Err(ShapeModelError::new_err(format!("{} keypoint names given for {} keypoints", names.len(), shape[1])));
+            }
+        }
+        let (n, p) = (shape[0], shape[1]);
+        let mut model = py
+            .detach(|| ShapeModel::from_instances(&data, n, p, components))
+            .map_err(|e| ShapeModelError::new_err(e.to_string()))?;
+        if let Some(names) = keypoint_names {
+            let kept: Vec<String> = model.kept_keypoints().iter().map(|&j| names[j].clone()).collect();
+            model = model.with_keypoint_names(kept).map_err(|e| ShapeModelError::new_err(e.to_string()))?;
+        }
+        Ok(Self { inner: model })
+    }
+
+    /// Mean shape, (p, 3).
+    #[getter]
+    fn mean<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let m = self.inner.mean();
+        Array2::from_shape_fn((m.len(), 3), |(j, a)| m[j][a]).into_pyarray(py)
+    }
+
+    /// Deformation modes, (k, p, 3).
+    #[getter]
+    fn basis<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray3<f64>> {
+        let (k, p) = (self.inner.num_components(), self.inner.num_keypoints());
+        Array3::from_shape_fn((k, p, 3), |(i, j, a)| self.inner.mode(i)[j][a]).into_pyarray(py)
+    }
+
+    /// Fraction of the instances' variance each mode explains, (k,); empty if given directly.
+    #[getter]
+    fn explained_variance<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.inner.explained_variance().to_vec().into_pyarray(py)
+    }
+
+    #[getter]
+    fn keypoint_names(&self) -> Option<Vec<String>> {
+        self.inner.keypoint_names().map(|n| n.to_vec())
+    }
+
+    /// Model units × scale = the instances' units (1.0 for a model given directly).
+    #[getter]
+    fn scale(&self) -> f64 {
+        self.inner.scale()
+    }
+
+    /// Indices of the instance keypoints the model kept.
+    #[getter]
+    fn kept_keypoints(&self) -> Vec<usize> {
+        self.inner.kept_keypoints().to_vec()
+    }
+
+    #[getter]
+    fn num_keypoints(&self) -> usize {
+        self.inner.num_keypoints()
+    }
+
+    #[getter]
+    fn num_components(&self) -> usize {
+        self.inner.num_components()
+    }
+
+    /// The shape `S(c)`, (p, 3).
+    fn shape<'py>(&self, py: Python<'py>, coeffs: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let k = self.inner.num_components();
+        let (c, _) = checked_array(py, coeffs, "coeffs", &[Some(k)], &format!("({k},)"))?;
+        let p = self.inner.num_keypoints();
+        Ok(Array2::from_shape_fn((p, 3), |(j, a)| self.inner.point(j, &c)[a]).into_pyarray(py))
+    }
+
+    fn __repr__(&self) -> String {
+        format!("ShapeModel(num_keypoints={}, num_components={})", self.inner.num_keypoints(), self.inner.num_components())
+    }
+}
+
+/// Weak-perspective pose: `keypoints ≈ scale * R[:2] @ S(coeffs) + t`.
+#[pyclass(name = "WeakPerspectiveResult", module = "semkp_rs._core", frozen)]
+pub struct PyWeakPerspectiveResult {
+    fit: WeakPerspectiveFit,
+}
+
+#[pymethods]
+impl PyWeakPerspectiveResult {
+    #[getter(R)]
+    fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        matrix_to_py(py, &self.fit.rotation)
+    }
+    #[getter]
+    fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        vec![self.fit.translation.x, self.fit.translation.y].into_pyarray(py)
+    }
+    #[getter]
+    fn scale(&self) -> f64 {
+        self.fit.scale
+    }
+    #[getter]
+    fn coeffs<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.fit.coeffs.clone().into_pyarray(py)
+    }
+    #[getter]
+    fn residual(&self) -> f64 {
+        self.fit.residual
+    }
+    #[getter]
+    fn iterations(&self) -> usize {
+        self.fit.iterations
+    }
+    #[getter]
+    fn converged(&self) -> bool {
+        self.fit.converged
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "WeakPerspectiveResult(scale={:.6}, residual={:.6}, iterations={}, converged={})",
+            self.fit.scale, self.fit.residual, self.fit.iterations, self.fit.converged
+        )
+    }
+}
+
+/// Full-perspective pose: `X_cam = R @ S(coeffs) + t`.
+#[pyclass(name = "FullPerspectiveResult", module = "semkp_rs._core", frozen)]
+pub struct PyFullPerspectiveResult {
+    fit: FullPerspectiveFit,
+}
+
+#[pymethods]
+impl PyFullPerspectiveResult {
+    #[getter(R)]
+    fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        matrix_to_py(py, &self.fit.rotation)
+    }
+    #[getter]
+    fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.fit.translation.as_slice().to_vec().into_pyarray(py)
+    }
+    #[getter]
+    fn coeffs<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.fit.coeffs.clone().into_pyarray(py)
+    }
+    #[getter]
+    fn depths<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.fit.depths.clone().into_pyarray(py)
+    }
+    #[getter]
+    fn residual(&self) -> f64 {
+        self.fit.residual
+    }
+    #[getter]
+    fn iterations(&self) -> usize {
+        self.fit.iterations
+    }
+    #[getter]
+    fn converged(&self) -> bool {
+        self.fit.converged
+    }
+    #[getter]
+    fn points_behind_camera(&self) -> usize {
+        self.fit.points_behind_camera
+    }
+    fn __repr__(&self) -> String {
+        let t = self.fit.translation;
+        format!(
+            "FullPerspectiveResult(t=[{:.6}, {:.6}, {:.6}], residual={:.6}, iterations={}, converged={})",
+            t.x, t.y, t.z, self.fit.residual, self.fit.iterations, self.fit.converged
+        )
+    }
+}
+
+/// Results of a batch, as stacked arrays; `result[i]` gives one instance's result.
+#[pyclass(name = "BatchResult", module = "semkp_rs._core", frozen)]
+pub struct PyBatchResult {
+    weak: Vec<WeakPerspectiveFit>,
+    full: Vec<FullPerspectiveFit>,
+}
+
+impl PyBatchResult {
+    fn len(&self) -> usize {
+        self.weak.len().max(self.full.len())
+    }
+    fn rows<const N: usize>(&self, weak: impl Fn(&WeakPerspectiveFit) -> [f64; N], full: impl Fn(&FullPerspectiveFit) -> [f64; N]) -> Vec<f64> {
+        if self.full.is_empty() { self.weak.iter().flat_map(weak).collect() } else { self.full.iter().flat_map(full).collect() }
+    }
+}
+
+#[pymethods]
+impl PyBatchResult {
+    fn __len__(&self) -> usize {
+        self.len()
+    }
+    fn __getitem__(&self, py: Python<'_>, index: isize) -> PyResult<Py<PyAny>> {
+        let n = self.len() as isize;
+        let i = if index < 0 { index + n } else { index };
+        if i < 0 || i >= n {
+            return Err(pyo3::exceptions::PyIndexError::new_err(format!("index {index} out of range for a batch of {n}")));
+        }
+        let i = i as usize;
+        if self.full.is_empty() {
+            Ok(Py::new(py, PyWeakPerspectiveResult { fit: self.weak[i].clone() })?.into_any())
+        } else {
+            Ok(Py::new(py, PyFullPerspectiveResult { fit: self.full[i].clone() })?.into_any())
+        }
+    }
+    /// Rotations, (n, 3, 3).
+    #[getter(R)]
+    fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<f64>> {
+        let to9 = |r: &Matrix3<f64>| -> [f64; 9] { std::array::from_fn(|i| r[(i / 3, i % 3)]) };
+        let data = self.rows(|f| to9(&f.rotation), |f| to9(&f.rotation));
+        Array::from_shape_vec(IxDyn(&[self.len(), 3, 3]), data).expect("n*9 values").into_pyarray(py)
+    }
+    /// Translations, (n, 2) for weak perspective, (n, 3) for full perspective.
+    #[getter]
+    fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<f64>> {
+        let (data, dim) = if self.full.is_empty() {
+            (self.weak.iter().flat_map(|f| [f.translation.x, f.translation.y]).collect::<Vec<_>>(), 2)
+        } else {
+            (self.full.iter().flat_map(|f| [f.translation.x, f.translation.y, f.translation.z]).collect(), 3)
+        };
+        Array::from_shape_vec(IxDyn(&[self.len(), dim]), data).expect("n*dim values").into_pyarray(py)
+    }
+    /// Weak-perspective scales, (n,) (NaN-free; full-perspective batches have none and raise).
+    #[getter]
+    fn scale<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        if !self.full.is_empty() {
+            return Err(pyo3::exceptions::PyAttributeError::new_err("a full-perspective batch has no scale"));
+        }
+        Ok(Array1::from_iter(self.weak.iter().map(|f| f.scale)).into_pyarray(py))
+    }
+    /// Shape coefficients, (n, k).
+    #[getter]
+    fn coeffs<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<f64>> {
+        let k = self.weak.first().map(|f| f.coeffs.len()).or(self.full.first().map(|f| f.coeffs.len())).unwrap_or(0);
+        let data: Vec<f64> = if self.full.is_empty() {
+            self.weak.iter().flat_map(|f| f.coeffs.iter().copied()).collect()
+        } else {
+            self.full.iter().flat_map(|f| f.coeffs.iter().copied()).collect()
+        };
+        Array::from_shape_vec(IxDyn(&[self.len(), k]), data).expect("n*k values").into_pyarray(py)
+    }
+    #[getter]
+    fn residual<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.rows(|f| [f.residual], |f| [f.residual]).into_pyarray(py)
+    }
+    #[getter]
+    fn iterations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u64>> {
+        let it: Vec<u64> = if self.full.is_empty() {
+            self.weak.iter().map(|f| f.iterations as u64).collect()
+        } else {
+            self.full.iter().map(|f| f.iterations as u64).collect()
+        };
+        it.into_pyarray(py)
+    }
+    #[getter]
+    fn converged<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        let c: Vec<bool> = if self.full.is_empty() {
+            self.weak.iter().map(|f| f.converged).collect()
+        } else {
+            self.full.iter().map(|f| f.converged).collect()
+        };
+        c.into_pyarray(py)
+    }
+    fn __repr__(&self) -> String {
+        let kind = if self.full.is_empty() { "weak" } else { "full" };
+        format!("BatchResult({kind} perspective, n={})", self.len())
+    }
+}
+
+fn model_shape(model: &ShapeModel) -> (usize, String) {
+    let p = model.num_keypoints();
+    (p, format!("({p}, 2) to match the shape model"))
+}
+
+#[pyfunction]
+#[pyo3(name = "fit_weak_perspective")]
+#[pyo3(signature = (keypoints, model, weights=None, lam=1.0, max_iter=200, tol=1e-8))]
+fn fit_weak_perspective_py(
+    py: Python<'_>,
+    keypoints: &Bound<'_, PyAny>,
+    model: &PyShapeModel,
+    weights: Option<&Bound<'_, PyAny>>,
+    lam: f64,
+    max_iter: i64,
+    tol: f64,
+) -> PyResult<PyWeakPerspectiveResult> {
+    let (p, describe) = model_shape(&model.inner);
+    let (kp, _) = checked_array(py, keypoints, "keypoints", &[Some(p), Some(2)], &describe)?;
+    let w = optional_weights(py, weights, &[Some(p)], &format!("({p},)"))?;
+    let opts = options(lam, max_iter, tol)?;
+    let pts = points2(&kp);
+    let m = &model.inner;
+    let fit = py.detach(|| fit_weak_perspective(m, &pts, w.as_deref(), &opts)).map_err(to_py)?;
+    Ok(PyWeakPerspectiveResult { fit })
+}
+
+#[pyfunction]
+#[pyo3(name = "fit_full_perspective")]
+#[pyo3(signature = (keypoints, K, model, weights=None, lam=1.0, R0=None, max_iter=200, tol=1e-8))]
+#[allow(non_snake_case, clippy::too_many_arguments)]
+fn fit_full_perspective_py(
+    py: Python<'_>,
+    keypoints: &Bound<'_, PyAny>,
+    K: &Bound<'_, PyAny>,
+    model: &PyShapeModel,
+    weights: Option<&Bound<'_, PyAny>>,
+    lam: f64,
+    R0: Option<&Bound<'_, PyAny>>,
+    max_iter: i64,
+    tol: f64,
+) -> PyResult<PyFullPerspectiveResult> {
+    let (p, describe) = model_shape(&model.inner);
+    let (kp, _) = checked_array(py, keypoints, "keypoints", &[Some(p), Some(2)], &describe)?;
+    let k = matrix3(py, K, "K")?;
+    let w = optional_weights(py, weights, &[Some(p)], &format!("({p},)"))?;
+    let r0 = match R0 {
+        Some(r) if !r.is_none() => Some(matrix3(py, r, "R0")?),
+        _ => None,
+    };
+    let opts = options(lam, max_iter, tol)?;
+    let pts = points2(&kp);
+    let m = &model.inner;
+    let fit = py.detach(|| fit_full_perspective(m, &pts, &k, w.as_deref(), r0.as_ref(), &opts)).map_err(to_py)?;
+    Ok(PyFullPerspectiveResult { fit })
+}
+
+fn batch_inputs(
+    py: Python<'_>,
+    keypoints: &Bound<'_, PyAny>,
+    model: &ShapeModel,
+    weights: Option<&Bound<'_, PyAny>>,
+) -> PyResult<(Vec<Vector2<f64>>, Option<Vec<f64>>)> {
+    let p = model.num_keypoints();
+    let (kp, shape) = checked_array(py, keypoints, "keypoints", &[None, Some(p), Some(2)], &format!("(n, {p}, 2) to match the shape model"))?;
+    let w = optional_weights(py, weights, &[Some(shape[0]), Some(p)], &format!("({}, {p}) to match keypoints", shape[0]))?;
+    Ok((points2(&kp), w))
+}
+
+#[pyfunction]
+#[pyo3(name = "fit_weak_perspective_batch")]
+#[pyo3(signature = (keypoints, model, weights=None, lam=1.0, max_iter=200, tol=1e-8))]
+fn fit_weak_perspective_batch_py(
+    py: Python<'_>,
+    keypoints: &Bound<'_, PyAny>,
+    model: &PyShapeModel,
+    weights: Option<&Bound<'_, PyAny>>,
+    lam: f64,
+    max_iter: i64,
+    tol: f64,
+) -> PyResult<PyBatchResult> {
+    let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
+    let opts = options(lam, max_iter, tol)?;
+    let m = &model.inner;
+    let fits = py
+        .detach(|| fit_weak_perspective_batch(m, &pts, w.as_deref(), &opts))
+        .map_err(|e| to_py_batch(e.index, e.error))?;
+    Ok(PyBatchResult { weak: fits, full: Vec::new() })
+}
+
+#[pyfunction]
+#[pyo3(name = "fit_full_perspective_batch")]
+#[pyo3(signature = (keypoints, K, model, weights=None, lam=1.0, max_iter=200, tol=1e-8))]
+#[allow(non_snake_case, clippy::too_many_arguments)]
+fn fit_full_perspective_batch_py(
+    py: Python<'_>,
+    keypoints: &Bound<'_, PyAny>,
+    K: &Bound<'_, PyAny>,
+    model: &PyShapeModel,
+    weights: Option<&Bound<'_, PyAny>>,
+    lam: f64,
+    max_iter: i64,
+    tol: f64,
+) -> PyResult<PyBatchResult> {
+    let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
+    let k = matrix3(py, K, "K")?;
+    let opts = options(lam, max_iter, tol)?;
+    let m = &model.inner;
+    let fits = py
+        .detach(|| fit_full_perspective_batch(m, &pts, &k, w.as_deref(), &opts))
+        .map_err(|e| to_py_batch(e.index, e.error))?;
+    Ok(PyBatchResult { weak: Vec::new(), full: fits })
+}
+
+fn to_py_batch(index: usize, error: CoreError) -> PyErr {
+    let err = to_py(error);
+    Python::attach(|py| {
+        let msg = format!("instance {index}: {}", err.value(py));
+        let ty = err.get_type(py);
+        PyErr::from_type(ty, msg)
+    })
+}
+
+/// Geodesic rotation error `‖log(R1ᵀR2)‖_F / √2` in degrees.
+#[pyfunction]
+#[allow(non_snake_case)]
+fn rotation_error_deg(py: Python<'_>, R1: &Bound<'_, PyAny>, R2: &Bound<'_, PyAny>) -> PyResult<f64> {
+    let (a, b) = (matrix3(py, R1, "R1")?, matrix3(py, R2, "R2")?);
+    for (name, r) in [("R1", &a), ("R2", &b)] {
+        if !rotation::is_rotation(r, 1e-6) {
+            return Err(InvalidInputError::new_err(format!("{name} is not a rotation matrix (orthonormal, det +1)")));
+        }
+    }
+    Ok(rotation::rotation_error_deg(&a, &b))
+}
+
+/// Nearest proper rotation to a 3×3 matrix (SVD with determinant correction).
+#[pyfunction]
+fn project_to_so3<'py>(py: Python<'py>, m: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let m = matrix3(py, m, "m")?;
+    Ok(matrix_to_py(py, &rotation::project_to_so3(&m)))
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add_class::<PyShapeModel>()?;
+    m.add_class::<PyWeakPerspectiveResult>()?;
+    m.add_class::<PyFullPerspectiveResult>()?;
+    m.add_class::<PyBatchResult>()?;
+    m.add_function(wrap_pyfunction!(fit_weak_perspective_py, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_full_perspective_py, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_weak_perspective_batch_py, m)?)?;
+    m.add_function(wrap_pyfunction!(fit_full_perspective_batch_py, m)?)?;
+    m.add_function(wrap_pyfunction!(rotation_error_deg, m)?)?;
+    m.add_function(wrap_pyfunction!(project_to_so3, m)?)?;
+    m.add("SemkpError", py.get_type::<SemkpError>())?;
+    m.add("ShapeModelError", py.get_type::<ShapeModelError>())?;
+    m.add("FitError", py.get_type::<FitError>())?;
+    m.add("InvalidInputError", py.get_type::<InvalidInputError>())?;
+    m.add("InvalidWeightsError", py.get_type::<InvalidWeightsError>())?;
+    m.add("DegenerateInputError", py.get_type::<DegenerateInputError>())?;
+    m.add("InvalidIntrinsicsError", py.get_type::<InvalidIntrinsicsError>())?;
+    m.add("InvalidParameterError", py.get_type::<InvalidParameterError>())?;
+    Ok(())
+}
