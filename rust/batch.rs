@@ -4,10 +4,14 @@ use nalgebra::{Matrix3, Vector2};
 use rayon::prelude::*;
 
 use crate::error::{FitError, Result};
-use crate::full_perspective::{fit_full_perspective_with, FullPerspectiveFit, FullPerspectiveScratch};
+use crate::full_perspective::{
+    fit_full_perspective_with, FullPerspectiveFit, FullPerspectiveScratch,
+};
 use crate::observations::FitOptions;
 use crate::shape::ShapeModel;
-use crate::weak_perspective::{fit_weak_perspective_with, WeakPerspectiveFit, WeakPerspectiveScratch};
+use crate::weak_perspective::{
+    fit_weak_perspective_with, WeakPerspectiveFit, WeakPerspectiveScratch,
+};
 
 /// A failed instance of a batch, with its index.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -17,7 +21,11 @@ pub struct BatchError {
     pub error: FitError,
 }
 
-fn check_lengths(model: &ShapeModel, keypoints: &[Vector2<f64>], weights: Option<&[f64]>) -> Result<usize> {
+fn check_lengths(
+    model: &ShapeModel,
+    keypoints: &[Vector2<f64>],
+    weights: Option<&[f64]>,
+) -> Result<usize> {
     let p = model.num_keypoints();
     if keypoints.len() % p != 0 {
         return Err(FitError::Shape {
@@ -48,7 +56,8 @@ pub fn fit_weak_perspective_batch(
     opts: &FitOptions,
 ) -> std::result::Result<Vec<WeakPerspectiveFit>, BatchError> {
     let p = model.num_keypoints();
-    let n = check_lengths(model, keypoints, weights).map_err(|error| BatchError { index: 0, error })?;
+    let n =
+        check_lengths(model, keypoints, weights).map_err(|error| BatchError { index: 0, error })?;
     (0..n)
         .into_par_iter()
         .map_init(WeakPerspectiveScratch::default, |scratch, i| {
@@ -68,13 +77,22 @@ pub fn fit_full_perspective_batch(
     opts: &FitOptions,
 ) -> std::result::Result<Vec<FullPerspectiveFit>, BatchError> {
     let p = model.num_keypoints();
-    let n = check_lengths(model, keypoints, weights).map_err(|error| BatchError { index: 0, error })?;
+    let n =
+        check_lengths(model, keypoints, weights).map_err(|error| BatchError { index: 0, error })?;
     (0..n)
         .into_par_iter()
         .map_init(FullPerspectiveScratch::default, |scratch, i| {
             let w = weights.map(|w| &w[i * p..(i + 1) * p]);
-            fit_full_perspective_with(scratch, model, &keypoints[i * p..(i + 1) * p], k, w, None, opts)
-                .map_err(|error| BatchError { index: i, error })
+            fit_full_perspective_with(
+                scratch,
+                model,
+                &keypoints[i * p..(i + 1) * p],
+                k,
+                w,
+                None,
+                opts,
+            )
+            .map_err(|error| BatchError { index: i, error })
         })
         .collect()
 }

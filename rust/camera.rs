@@ -30,15 +30,29 @@ impl Intrinsics {
         }
         let w = k[(2, 2)];
         if !(w > 0.0) {
-            return Err(FitError::InvalidIntrinsics(format!("K[2,2] must be positive (normally 1), got {w}")));
+            return Err(FitError::InvalidIntrinsics(format!(
+                "K[2,2] must be positive (normally 1), got {w}"
+            )));
         }
         let (fx, fy) = (k[(0, 0)] / w, k[(1, 1)] / w);
-        if !(fx > 0.0 && fy > 0.0) || !(fx * fy).is_normal() {
+        if !(fx > 0.0 && fy > 0.0 && (fx * fy).is_normal()) {
             return Err(FitError::InvalidIntrinsics(format!(
                 "the focal lengths must be positive (K is singular otherwise), got fx={fx}, fy={fy}"
             )));
         }
-        Ok(Self { fx, fy, skew: k[(0, 1)] / w, cx: k[(0, 2)] / w, cy: k[(1, 2)] / w })
+        if !(1e-3..=1e3).contains(&(fx / fy)) {
+            return Err(FitError::InvalidIntrinsics(format!(
+                "the aspect ratio fx/fy = {} is outside [1e-3, 1e3]",
+                fx / fy
+            )));
+        }
+        Ok(Self {
+            fx,
+            fy,
+            skew: k[(0, 1)] / w,
+            cx: k[(0, 2)] / w,
+            cy: k[(1, 2)] / w,
+        })
     }
 
     /// Mean focal length: pixels per unit of `x/z`.
@@ -61,6 +75,8 @@ impl Intrinsics {
     }
 
     pub fn matrix(&self) -> Matrix3<f64> {
-        Matrix3::new(self.fx, self.skew, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
+        Matrix3::new(
+            self.fx, self.skew, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0,
+        )
     }
 }

@@ -25,11 +25,16 @@ pub enum FitError {
     #[error("need at least 4 keypoints with positive weight, got {count}")]
     TooFewKeypoints { count: usize },
     /// The weighted 2D keypoints lie on a line (or on one point).
-    #[error("the keypoints with positive weight are collinear or coincide: the pose is not determined")]
+    #[error(
+        "the keypoints with positive weight are collinear or coincide: the pose is not determined"
+    )]
     DegenerateKeypoints,
     /// The weighted 3D model points lie on a line (or on one point).
     #[error("the shape model's keypoints with positive weight are collinear or coincide: the pose is not determined")]
     DegenerateShape,
+    /// The input is so ill-conditioned that the fit overflowed; reported instead of NaN output.
+    #[error("the fit overflowed on ill-conditioned input ({0}); check the scale of keypoints, K and the model")]
+    IllConditioned(&'static str),
     /// A camera matrix that is not a valid pinhole intrinsics matrix.
     #[error("K is not a valid intrinsics matrix: {0}")]
     InvalidIntrinsics(String),

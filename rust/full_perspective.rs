@@ -36,6 +36,9 @@ pub struct FullPerspectiveFit {
     pub points_behind_camera: usize,
 }
 
+/// A weak-perspective start in normalised units: rotation, scale, image translation.
+type WeakStart = (Matrix3<f64>, f64, Vector2<f64>);
+
 /// Budget of the weak-perspective starts.
 const START_MAX_ITER: usize = 15;
 const START_TOL: f64 = 1e-6;
@@ -71,7 +74,15 @@ pub fn fit_full_perspective(
     r0: Option<&Matrix3<f64>>,
     opts: &FitOptions,
 ) -> Result<FullPerspectiveFit> {
-    fit_full_perspective_with(&mut FullPerspectiveScratch::default(), model, keypoints, k, weights, r0, opts)
+    fit_full_perspective_with(
+        &mut FullPerspectiveScratch::default(),
+        model,
+        keypoints,
+        k,
+        weights,
+        r0,
+        opts,
+    )
 }
 
 /// [`fit_full_perspective`] with caller-owned buffers.
@@ -106,7 +117,7 @@ pub fn fit_full_perspective_with(
     let p = model.num_keypoints();
 
     // Starting points in the normalised weak-perspective frame: (R, s, t̄, c).
-    let mut starts: [Option<(Matrix3<f64>, f64, Vector2<f64>)>; 2] = [None, None];
+    let mut starts: [Option<WeakStart>; 2] = [None, None];
     let mut wp_iterations = 0;
     let mut start_coeffs = [vec![0.0; kk], vec![0.0; kk]];
     match r0 {
@@ -117,7 +128,11 @@ pub fn fit_full_perspective_with(
         None => {
             // The start only has to be near: weak perspective cannot fit perspective data exactly,
             // and Gauss–Newton crawls on such large residuals.
-            let start_opts = FitOptions { max_iter: opts.max_iter.min(START_MAX_ITER), tol: START_TOL, ..*opts };
+            let start_opts = FitOptions {
+                max_iter: opts.max_iter.min(START_MAX_ITER),
+                tol: START_TOL,
+                ..*opts
+            };
             let (iterations, _) = solve_normalised(&mut scratch.wp, model, &start_opts);
             wp_iterations = iterations;
             for (i, st) in crate::weak_perspective::candidates(&scratch.wp).enumerate() {
@@ -127,7 +142,15 @@ pub fn fit_full_perspective_with(
         }
     }
 
-    let FullPerspectiveScratch { wp, rays, shape, gram, rhs, lm, states } = scratch;
+    let FullPerspectiveScratch {
+        wp,
+        rays,
+        shape,
+        gram,
+        rhs,
+        lm,
+        states,
+    } = scratch;
     let obs = &wp.obs;
     rays.clear();
     rays.extend(keypoints.iter().map(|u| camera.ray(u)));
@@ -160,7 +183,8 @@ pub fn fit_full_perspective_with(
         current.r = *r;
         current.t = camera.ray(&t_px) * depth;
         current.c.copy_from_slice(&start_coeffs[i]);
-        let sweeps = alternate_object_space(&problem, current, rays, shape, gram, rhs, opts.max_iter);
+        let sweeps =
+            alternate_object_space(&problem, current, rays, shape, gram, rhs, opts.max_iter);
         ensure_in_front(&problem, current);
         let budget = opts.max_iter.saturating_sub(sweeps).max(1);
         let out = minimize(&problem, current, trial, lm, budget, opts.tol);
@@ -172,10 +196,16 @@ pub fn fit_full_perspective_with(
     }
     let (cost, converged) = best.unwrap_or((f64::INFINITY, false));
     let winner = &states[0];
-    let depths: Vec<f64> = (0..p).map(|j| (winner.r * model.point(j, &winner.c) + winner.t).z).collect();
-    let behind = depths.iter().zip(&obs.d).filter(|(z, &d)| d > 0.0 && **z <= 0.0).count();
-    Ok(FullPerspectiveFit {
-        rotation: winner.r,
+    let depths: Vec<f64> = (0..p)
+        .map(|j| (winner.r * model.point(j, &winner.c) + winner.t).z)
+        .collect();
+    let behind = depths
+        .iter()
+        .zip(&obs.d)
+        .filter(|(z, &d)| d > 0.0 && **z <= 0.0)
+        .count();
+    let fit = FullPerspectiveFit {
+        rotation: project_to_so3(&winner.r),
         translation: winner.t,
         coeffs: winner.c.clone(),
         depths,
@@ -183,7 +213,18 @@ pub fn fit_full_perspective_with(
         iterations,
         converged: converged && behind == 0,
         points_behind_camera: behind,
-    })
+    };
+    let finite = fit
+        .rotation
+        .iter()
+        .chain(fit.translation.iter())
+        .chain(&fit.coeffs)
+        .chain(&fit.depths)
+        .all(|v| v.is_finite());
+    if !finite || !fit.residual.is_finite() {
+        return Err(FitError::IllConditioned("full perspective"));
+    }
+    Ok(fit)
 }
 
 /// Push the object along the optical axis until every weighted keypoint is in front of the camera.
@@ -347,7 +388,11 @@ impl LeastSquares for FpProblem<'_> {
                 -cam.skew * iz * self.inv_spread,
                 (cam.fx * x.x + cam.skew * x.y) * iz * iz * self.inv_spread,
             ];
-            let b = [0.0, -cam.fy * iz * self.inv_spread, cam.fy * x.y * iz * iz * self.inv_spread];
+            let b = [
+                0.0,
+                -cam.fy * iz * self.inv_spread,
+                cam.fy * x.y * iz * iz * self.inv_spread,
+            ];
             // x_cam = exp([δ]×) Y + T: ∂/∂δ = −[Y]×, ∂/∂T = I, ∂/∂c_i = R b_i.
             let ys = -skew(&y);
             let (j0, j1) = jac.split_at_mut(n);

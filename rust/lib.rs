@@ -7,6 +7,9 @@
 //! Conventions (as OpenCV): points as rows, pixel coordinates, `X_cam = R X + t`, camera x right,
 //! y down, z forward.
 
+// `!(x > 0.0)` is how the core rejects NaN along with non-positive values, on purpose.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod batch;
 pub mod camera;
 pub mod error;

@@ -17,7 +17,13 @@ pub(crate) trait LeastSquares {
     fn cost(&self, state: &Self::State) -> Option<f64>;
     /// Gauss–Newton normal equations at `state`: `h = JᵀDJ (+ prior)`, `g = ∇f`; returns the cost.
     /// `jac` (2 × num_params) is room for one keypoint's Jacobian.
-    fn normal_equations(&self, state: &Self::State, h: &mut [f64], g: &mut [f64], jac: &mut [f64]) -> f64;
+    fn normal_equations(
+        &self,
+        state: &Self::State,
+        h: &mut [f64],
+        g: &mut [f64],
+        jac: &mut [f64],
+    ) -> f64;
     /// `out = state ⊞ step` (rotation by the exponential map, the rest additively).
     fn retract(&self, state: &Self::State, step: &[f64], out: &mut Self::State);
 }
@@ -56,12 +62,17 @@ pub(crate) fn minimize<P: LeastSquares>(
     scratch.jac.resize(2 * n, 0.0);
     let unit = problem.gradient_unit();
     let mut damping = 1e-6;
-    let mut cost = problem.normal_equations(state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
+    let mut cost =
+        problem.normal_equations(state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
     let mut iterations = 0;
     let mut stalled = 0;
     while iterations < max_iter {
         if gradient_converged(&scratch.h, &scratch.g, n, tol * unit) {
-            return LmOutcome { cost, iterations, converged: true };
+            return LmOutcome {
+                cost,
+                iterations,
+                converged: true,
+            };
         }
         iterations += 1;
         let max_diag = (0..n).map(|i| scratch.h[i * n + i]).fold(0.0_f64, f64::max);
@@ -95,13 +106,21 @@ pub(crate) fn minimize<P: LeastSquares>(
         // Steps that no longer change the cost can still shrink the gradient, but three in a row
         // mean rounding (or a large-residual minimum, where Gauss–Newton crawls): stop there and
         // let the gradient test judge.
-        stalled = if previous - cost <= 1e-14 * previous { stalled + 1 } else { 0 };
+        stalled = if previous - cost <= 1e-14 * previous {
+            stalled + 1
+        } else {
+            0
+        };
         if stalled >= 3 {
             break;
         }
     }
     let converged = gradient_converged(&scratch.h, &scratch.g, n, tol * unit);
-    LmOutcome { cost, iterations, converged }
+    LmOutcome {
+        cost,
+        iterations,
+        converged,
+    }
 }
 
 fn gradient_converged(h: &[f64], g: &[f64], n: usize, threshold: f64) -> bool {
@@ -117,7 +136,14 @@ fn gradient_converged(h: &[f64], g: &[f64], n: usize, threshold: f64) -> bool {
 
 /// Add one keypoint's terms `d JᵀJ` (upper triangle) and `d Jᵀe` for its 2 × n Jacobian `jac`.
 #[inline]
-pub(crate) fn accumulate_point(h: &mut [f64], g: &mut [f64], jac: &[f64], e: [f64; 2], d: f64, n: usize) {
+pub(crate) fn accumulate_point(
+    h: &mut [f64],
+    g: &mut [f64],
+    jac: &[f64],
+    e: [f64; 2],
+    d: f64,
+    n: usize,
+) {
     let (j0, j1) = jac.split_at(n);
     for a in 0..n {
         let (u, v) = (d * j0[a], d * j1[a]);

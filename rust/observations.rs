@@ -23,7 +23,11 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     fn default() -> Self {
-        Self { lam: 1.0, max_iter: 200, tol: 1e-8 }
+        Self {
+            lam: 1.0,
+            max_iter: 200,
+            tol: 1e-8,
+        }
     }
 }
 
@@ -36,7 +40,10 @@ impl FitOptions {
             });
         }
         if self.max_iter == 0 {
-            return Err(FitError::InvalidParameter { name: "max_iter", reason: "must be >= 1".into() });
+            return Err(FitError::InvalidParameter {
+                name: "max_iter",
+                reason: "must be >= 1".into(),
+            });
         }
         if !(self.tol >= 0.0) || !self.tol.is_finite() {
             return Err(FitError::InvalidParameter {
@@ -76,7 +83,10 @@ impl Observations {
         }
         for (j, x) in keypoints.iter().enumerate() {
             if let Some(axis) = x.iter().position(|v| !v.is_finite()) {
-                return Err(FitError::NonFinite { name: "keypoints", index: 2 * j + axis });
+                return Err(FitError::NonFinite {
+                    name: "keypoints",
+                    index: 2 * j + axis,
+                });
             }
         }
         self.d.clear();
@@ -91,7 +101,10 @@ impl Observations {
                 }
                 for (index, &value) in wt.iter().enumerate() {
                     if !value.is_finite() {
-                        return Err(FitError::NonFinite { name: "weights", index });
+                        return Err(FitError::NonFinite {
+                            name: "weights",
+                            index,
+                        });
                     }
                     if value < 0.0 {
                         return Err(FitError::NegativeWeight { index, value });
@@ -124,7 +137,7 @@ impl Observations {
         // Smallest eigenvalue over largest, from trace and determinant of the 2×2 scatter.
         let disc = (0.25 * trace * trace - det).max(0.0).sqrt();
         let (big, small) = (0.5 * trace + disc, 0.5 * trace - disc);
-        if !(big > 0.0) || !(small > 1e-18 * big) || !trace.is_finite() {
+        if !(big > 0.0) || !(small > 1e-12 * big) || !trace.is_finite() {
             return Err(FitError::DegenerateKeypoints);
         }
         let dref = &self.d;
@@ -134,7 +147,8 @@ impl Observations {
         self.centroid = centroid;
         self.spread = trace.sqrt();
         self.w.clear();
-        self.w.extend(keypoints.iter().map(|x| (x - centroid) / trace.sqrt()));
+        self.w
+            .extend(keypoints.iter().map(|x| (x - centroid) / trace.sqrt()));
         Ok(())
     }
 }
@@ -147,6 +161,11 @@ pub(crate) fn centroid_and_spread(pts: &[Vector3<f64>], d: &[f64]) -> (Vector3<f
         c += x * dj;
     }
     c /= sum;
-    let var: f64 = pts.iter().zip(d).map(|(x, &dj)| dj * (x - c).norm_squared()).sum::<f64>() / sum;
+    let var: f64 = pts
+        .iter()
+        .zip(d)
+        .map(|(x, &dj)| dj * (x - c).norm_squared())
+        .sum::<f64>()
+        / sum;
     (c, var.sqrt())
 }

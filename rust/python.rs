@@ -3,7 +3,10 @@
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 use numpy::ndarray::{Array, Array1, Array2, Array3, IxDyn};
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods,
+    PyUntypedArrayMethods,
+};
 use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -13,23 +16,60 @@ use crate::full_perspective::{fit_full_perspective, FullPerspectiveFit};
 use crate::weak_perspective::{fit_weak_perspective, WeakPerspectiveFit};
 use crate::{rotation, Components, FitError as CoreError, FitOptions, ShapeModel};
 
-create_exception!(semkp_rs, SemkpError, PyValueError, "Base of every semkp error (a ValueError).");
-create_exception!(semkp_rs, ShapeModelError, SemkpError, "A shape model that cannot be built or used.");
+create_exception!(
+    semkp_rs,
+    SemkpError,
+    PyValueError,
+    "Base of every semkp error (a ValueError)."
+);
+create_exception!(
+    semkp_rs,
+    ShapeModelError,
+    SemkpError,
+    "A shape model that cannot be built or used."
+);
 create_exception!(semkp_rs, FitError, SemkpError, "A fit rejected its input.");
-create_exception!(semkp_rs, InvalidInputError, FitError, "An array of the wrong shape or dtype, or with NaN/inf.");
-create_exception!(semkp_rs, InvalidWeightsError, FitError, "Negative weights, all-zero weights or fewer than 4 positive.");
-create_exception!(semkp_rs, DegenerateInputError, FitError, "Collinear or coincident keypoints (2D) or model points (3D).");
-create_exception!(semkp_rs, InvalidIntrinsicsError, FitError, "K is not a valid pinhole camera matrix.");
-create_exception!(semkp_rs, InvalidParameterError, FitError, "A scalar option (lam, tol, max_iter, R0, ...) out of its domain.");
+create_exception!(
+    semkp_rs,
+    InvalidInputError,
+    FitError,
+    "An array of the wrong shape or dtype, or with NaN/inf."
+);
+create_exception!(
+    semkp_rs,
+    InvalidWeightsError,
+    FitError,
+    "Negative weights, all-zero weights or fewer than 4 positive."
+);
+create_exception!(
+    semkp_rs,
+    DegenerateInputError,
+    FitError,
+    "Collinear or coincident keypoints (2D) or model points (3D)."
+);
+create_exception!(
+    semkp_rs,
+    InvalidIntrinsicsError,
+    FitError,
+    "K is not a valid pinhole camera matrix."
+);
+create_exception!(
+    semkp_rs,
+    InvalidParameterError,
+    FitError,
+    "A scalar option (lam, tol, max_iter, R0, ...) out of its domain."
+);
 
 fn to_py(err: CoreError) -> PyErr {
     let msg = err.to_string();
     match err {
         CoreError::Shape { .. } | CoreError::NonFinite { .. } => InvalidInputError::new_err(msg),
-        CoreError::NegativeWeight { .. } | CoreError::AllZeroWeights | CoreError::TooFewKeypoints { .. } => {
-            InvalidWeightsError::new_err(msg)
-        }
-        CoreError::DegenerateKeypoints | CoreError::DegenerateShape => DegenerateInputError::new_err(msg),
+        CoreError::NegativeWeight { .. }
+        | CoreError::AllZeroWeights
+        | CoreError::TooFewKeypoints { .. } => InvalidWeightsError::new_err(msg),
+        CoreError::DegenerateKeypoints
+        | CoreError::DegenerateShape
+        | CoreError::IllConditioned(_) => DegenerateInputError::new_err(msg),
         CoreError::InvalidIntrinsics(_) => InvalidIntrinsicsError::new_err(msg),
         CoreError::InvalidShapeModel(_) => ShapeModelError::new_err(msg),
         CoreError::InvalidParameter { .. } => InvalidParameterError::new_err(msg),
@@ -37,14 +77,18 @@ fn to_py(err: CoreError) -> PyErr {
 }
 
 /// A real numeric array (or nested sequence) as float64 values in C order, with its shape.
-fn real_array(py: Python<'_>, obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(Vec<f64>, Vec<usize>)> {
+fn real_array(
+    py: Python<'_>,
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+) -> PyResult<(Vec<f64>, Vec<usize>)> {
     let np = py.import("numpy")?;
-    let arr = np
-        .call_method1("asarray", (obj,))
-        .map_err(|e| InvalidInputError::new_err(format!("{name} is not convertible to an array: {e}")))?;
-    let arr = arr
-        .cast_into::<numpy::PyUntypedArray>()
-        .map_err(|_| InvalidInputError::new_err(format!("{name} is not convertible to an array")))?;
+    let arr = np.call_method1("asarray", (obj,)).map_err(|e| {
+        InvalidInputError::new_err(format!("{name} is not convertible to an array: {e}"))
+    })?;
+    let arr = arr.cast_into::<numpy::PyUntypedArray>().map_err(|_| {
+        InvalidInputError::new_err(format!("{name} is not convertible to an array"))
+    })?;
     let dtype = arr.dtype();
     if !matches!(dtype.kind(), b'f' | b'i' | b'u') {
         return Err(InvalidInputError::new_err(format!(
@@ -63,7 +107,11 @@ fn real_array(py: Python<'_>, obj: &Bound<'_, PyAny>, name: &str) -> PyResult<(V
 
 fn shape_str(shape: &[usize]) -> String {
     let parts: Vec<String> = shape.iter().map(|s| s.to_string()).collect();
-    if parts.len() == 1 { format!("({},)", parts[0]) } else { format!("({})", parts.join(", ")) }
+    if parts.len() == 1 {
+        format!("({},)", parts[0])
+    } else {
+        format!("({})", parts.join(", "))
+    }
 }
 
 /// `obj` as an array whose shape matches `expected` (`None` = any size in that axis).
@@ -75,7 +123,11 @@ fn checked_array(
     describe: &str,
 ) -> PyResult<(Vec<f64>, Vec<usize>)> {
     let (data, shape) = real_array(py, obj, name)?;
-    let ok = shape.len() == expected.len() && shape.iter().zip(expected).all(|(s, e)| e.is_none_or(|e| e == *s));
+    let ok = shape.len() == expected.len()
+        && shape
+            .iter()
+            .zip(expected)
+            .all(|(s, e)| e.is_none_or(|e| e == *s));
     if !ok {
         return Err(InvalidInputError::new_err(format!(
             "{name} must have shape {describe}, got {}",
@@ -83,17 +135,23 @@ fn checked_array(
         )));
     }
     if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-        return Err(InvalidInputError::new_err(format!("{name} contains a non-finite value (NaN or inf) at flat index {i}")));
+        return Err(InvalidInputError::new_err(format!(
+            "{name} contains a non-finite value (NaN or inf) at flat index {i}"
+        )));
     }
     Ok((data, shape))
 }
 
 fn points2(data: &[f64]) -> Vec<Vector2<f64>> {
-    data.chunks_exact(2).map(|c| Vector2::new(c[0], c[1])).collect()
+    data.chunks_exact(2)
+        .map(|c| Vector2::new(c[0], c[1]))
+        .collect()
 }
 
 fn points3(data: &[f64]) -> Vec<Vector3<f64>> {
-    data.chunks_exact(3).map(|c| Vector3::new(c[0], c[1], c[2])).collect()
+    data.chunks_exact(3)
+        .map(|c| Vector3::new(c[0], c[1], c[2]))
+        .collect()
 }
 
 fn matrix3(py: Python<'_>, obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Matrix3<f64>> {
@@ -107,14 +165,25 @@ fn matrix_to_py<'py>(py: Python<'py>, m: &Matrix3<f64>) -> Bound<'py, PyArray2<f
 
 fn options(lam: f64, max_iter: i64, tol: f64) -> PyResult<FitOptions> {
     if max_iter < 1 {
-        return Err(InvalidParameterError::new_err(format!("invalid max_iter: must be >= 1, got {max_iter}")));
+        return Err(InvalidParameterError::new_err(format!(
+            "invalid max_iter: must be >= 1, got {max_iter}"
+        )));
     }
-    let opts = FitOptions { lam, max_iter: max_iter as usize, tol };
+    let opts = FitOptions {
+        lam,
+        max_iter: max_iter as usize,
+        tol,
+    };
     opts.validate().map_err(to_py)?;
     Ok(opts)
 }
 
-fn optional_weights(py: Python<'_>, weights: Option<&Bound<'_, PyAny>>, expected: &[Option<usize>], describe: &str) -> PyResult<Option<Vec<f64>>> {
+fn optional_weights(
+    py: Python<'_>,
+    weights: Option<&Bound<'_, PyAny>>,
+    expected: &[Option<usize>],
+    describe: &str,
+) -> PyResult<Option<Vec<f64>>> {
     match weights {
         None => Ok(None),
         Some(w) if w.is_none() => Ok(None),
@@ -132,21 +201,37 @@ pub struct PyShapeModel {
 impl PyShapeModel {
     #[new]
     #[pyo3(signature = (mean, basis=None, keypoint_names=None))]
-    fn new(py: Python<'_>, mean: &Bound<'_, PyAny>, basis: Option<&Bound<'_, PyAny>>, keypoint_names: Option<Vec<String>>) -> PyResult<Self> {
+    fn new(
+        py: Python<'_>,
+        mean: &Bound<'_, PyAny>,
+        basis: Option<&Bound<'_, PyAny>>,
+        keypoint_names: Option<Vec<String>>,
+    ) -> PyResult<Self> {
         let (m, shape) = checked_array(py, mean, "mean", &[None, Some(3)], "(p, 3)")
             .map_err(|e| ShapeModelError::new_err(e.value(py).to_string()))?;
         let p = shape[0];
         let modes = match basis {
             Some(b) if !b.is_none() => {
-                let (bd, bs) = checked_array(py, b, "basis", &[None, Some(p), Some(3)], &format!("(k, {p}, 3) to match mean (p={p})"))
-                    .map_err(|e| ShapeModelError::new_err(e.value(py).to_string()))?;
-                (0..bs[0]).map(|i| points3(&bd[i * p * 3..(i + 1) * p * 3])).collect()
+                let (bd, bs) = checked_array(
+                    py,
+                    b,
+                    "basis",
+                    &[None, Some(p), Some(3)],
+                    &format!("(k, {p}, 3) to match mean (p={p})"),
+                )
+                .map_err(|e| ShapeModelError::new_err(e.value(py).to_string()))?;
+                (0..bs[0])
+                    .map(|i| points3(&bd[i * p * 3..(i + 1) * p * 3]))
+                    .collect()
             }
             _ => Vec::new(),
         };
-        let mut model = ShapeModel::new(points3(&m), modes).map_err(|e| ShapeModelError::new_err(e.to_string()))?;
+        let mut model = ShapeModel::new(points3(&m), modes)
+            .map_err(|e| ShapeModelError::new_err(e.to_string()))?;
         if let Some(names) = keypoint_names {
-            model = model.with_keypoint_names(names).map_err(|e| ShapeModelError::new_err(e.to_string()))?;
+            model = model
+                .with_keypoint_names(names)
+                .map_err(|e| ShapeModelError::new_err(e.to_string()))?;
         }
         Ok(Self { inner: model })
     }
@@ -163,16 +248,27 @@ impl PyShapeModel {
     ) -> PyResult<Self> {
         let (data, shape) = real_array(py, instances, "instances")?;
         if shape.len() != 3 || shape[2] != 3 {
-            return Err(ShapeModelError::new_err(format!("instances must have shape (n, p, 3), got {}", shape_str(&shape))));
+            return Err(ShapeModelError::new_err(format!(
+                "instances must have shape (n, p, 3), got {}",
+                shape_str(&shape)
+            )));
         }
         let components = match n_components {
-            Some(k) if k < 0 => return Err(ShapeModelError::new_err(format!("n_components must be >= 0, got {k}"))),
+            Some(k) if k < 0 => {
+                return Err(ShapeModelError::new_err(format!(
+                    "n_components must be >= 0, got {k}"
+                )))
+            }
             Some(k) => Components::Count(k as usize),
             None => Components::Variance(variance),
         };
         if let Some(names) = &keypoint_names {
             if names.len() != shape[1] {
-                return Err(ShapeModelError::new_err(format!("{} keypoint names given for {} keypoints", names.len(), shape[1])));
+                return Err(ShapeModelError::new_err(format!(
+                    "{} keypoint names given for {} keypoints",
+                    names.len(),
+                    shape[1]
+                )));
             }
         }
         let (n, p) = (shape[0], shape[1]);
@@ -180,8 +276,14 @@ impl PyShapeModel {
             .detach(|| ShapeModel::from_instances(&data, n, p, components))
             .map_err(|e| ShapeModelError::new_err(e.to_string()))?;
         if let Some(names) = keypoint_names {
-            let kept: Vec<String> = model.kept_keypoints().iter().map(|&j| names[j].clone()).collect();
-            model = model.with_keypoint_names(kept).map_err(|e| ShapeModelError::new_err(e.to_string()))?;
+            let kept: Vec<String> = model
+                .kept_keypoints()
+                .iter()
+                .map(|&j| names[j].clone())
+                .collect();
+            model = model
+                .with_keypoint_names(kept)
+                .map_err(|e| ShapeModelError::new_err(e.to_string()))?;
         }
         Ok(Self { inner: model })
     }
@@ -234,7 +336,11 @@ impl PyShapeModel {
     }
 
     /// The shape `S(c)`, (p, 3).
-    fn shape<'py>(&self, py: Python<'py>, coeffs: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn shape<'py>(
+        &self,
+        py: Python<'py>,
+        coeffs: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let k = self.inner.num_components();
         let (c, _) = checked_array(py, coeffs, "coeffs", &[Some(k)], &format!("({k},)"))?;
         let p = self.inner.num_keypoints();
@@ -242,7 +348,11 @@ impl PyShapeModel {
     }
 
     fn __repr__(&self) -> String {
-        format!("ShapeModel(num_keypoints={}, num_components={})", self.inner.num_keypoints(), self.inner.num_components())
+        format!(
+            "ShapeModel(num_keypoints={}, num_components={})",
+            self.inner.num_keypoints(),
+            self.inner.num_components()
+        )
     }
 }
 
@@ -350,8 +460,16 @@ impl PyBatchResult {
     fn len(&self) -> usize {
         self.weak.len().max(self.full.len())
     }
-    fn rows<const N: usize>(&self, weak: impl Fn(&WeakPerspectiveFit) -> [f64; N], full: impl Fn(&FullPerspectiveFit) -> [f64; N]) -> Vec<f64> {
-        if self.full.is_empty() { self.weak.iter().flat_map(weak).collect() } else { self.full.iter().flat_map(full).collect() }
+    fn rows<const N: usize>(
+        &self,
+        weak: impl Fn(&WeakPerspectiveFit) -> [f64; N],
+        full: impl Fn(&FullPerspectiveFit) -> [f64; N],
+    ) -> Vec<f64> {
+        if self.full.is_empty() {
+            self.weak.iter().flat_map(weak).collect()
+        } else {
+            self.full.iter().flat_map(full).collect()
+        }
     }
 }
 
@@ -364,13 +482,27 @@ impl PyBatchResult {
         let n = self.len() as isize;
         let i = if index < 0 { index + n } else { index };
         if i < 0 || i >= n {
-            return Err(pyo3::exceptions::PyIndexError::new_err(format!("index {index} out of range for a batch of {n}")));
+            return Err(pyo3::exceptions::PyIndexError::new_err(format!(
+                "index {index} out of range for a batch of {n}"
+            )));
         }
         let i = i as usize;
         if self.full.is_empty() {
-            Ok(Py::new(py, PyWeakPerspectiveResult { fit: self.weak[i].clone() })?.into_any())
+            Ok(Py::new(
+                py,
+                PyWeakPerspectiveResult {
+                    fit: self.weak[i].clone(),
+                },
+            )?
+            .into_any())
         } else {
-            Ok(Py::new(py, PyFullPerspectiveResult { fit: self.full[i].clone() })?.into_any())
+            Ok(Py::new(
+                py,
+                PyFullPerspectiveResult {
+                    fit: self.full[i].clone(),
+                },
+            )?
+            .into_any())
         }
     }
     /// Rotations, (n, 3, 3).
@@ -378,40 +510,72 @@ impl PyBatchResult {
     fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<f64>> {
         let to9 = |r: &Matrix3<f64>| -> [f64; 9] { std::array::from_fn(|i| r[(i / 3, i % 3)]) };
         let data = self.rows(|f| to9(&f.rotation), |f| to9(&f.rotation));
-        Array::from_shape_vec(IxDyn(&[self.len(), 3, 3]), data).expect("n*9 values").into_pyarray(py)
+        Array::from_shape_vec(IxDyn(&[self.len(), 3, 3]), data)
+            .expect("n*9 values")
+            .into_pyarray(py)
     }
     /// Translations, (n, 2) for weak perspective, (n, 3) for full perspective.
     #[getter]
     fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<f64>> {
         let (data, dim) = if self.full.is_empty() {
-            (self.weak.iter().flat_map(|f| [f.translation.x, f.translation.y]).collect::<Vec<_>>(), 2)
+            (
+                self.weak
+                    .iter()
+                    .flat_map(|f| [f.translation.x, f.translation.y])
+                    .collect::<Vec<_>>(),
+                2,
+            )
         } else {
-            (self.full.iter().flat_map(|f| [f.translation.x, f.translation.y, f.translation.z]).collect(), 3)
+            (
+                self.full
+                    .iter()
+                    .flat_map(|f| [f.translation.x, f.translation.y, f.translation.z])
+                    .collect(),
+                3,
+            )
         };
-        Array::from_shape_vec(IxDyn(&[self.len(), dim]), data).expect("n*dim values").into_pyarray(py)
+        Array::from_shape_vec(IxDyn(&[self.len(), dim]), data)
+            .expect("n*dim values")
+            .into_pyarray(py)
     }
     /// Weak-perspective scales, (n,) (NaN-free; full-perspective batches have none and raise).
     #[getter]
     fn scale<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         if !self.full.is_empty() {
-            return Err(pyo3::exceptions::PyAttributeError::new_err("a full-perspective batch has no scale"));
+            return Err(pyo3::exceptions::PyAttributeError::new_err(
+                "a full-perspective batch has no scale",
+            ));
         }
         Ok(Array1::from_iter(self.weak.iter().map(|f| f.scale)).into_pyarray(py))
     }
     /// Shape coefficients, (n, k).
     #[getter]
     fn coeffs<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<f64>> {
-        let k = self.weak.first().map(|f| f.coeffs.len()).or(self.full.first().map(|f| f.coeffs.len())).unwrap_or(0);
+        let k = self
+            .weak
+            .first()
+            .map(|f| f.coeffs.len())
+            .or(self.full.first().map(|f| f.coeffs.len()))
+            .unwrap_or(0);
         let data: Vec<f64> = if self.full.is_empty() {
-            self.weak.iter().flat_map(|f| f.coeffs.iter().copied()).collect()
+            self.weak
+                .iter()
+                .flat_map(|f| f.coeffs.iter().copied())
+                .collect()
         } else {
-            self.full.iter().flat_map(|f| f.coeffs.iter().copied()).collect()
+            self.full
+                .iter()
+                .flat_map(|f| f.coeffs.iter().copied())
+                .collect()
         };
-        Array::from_shape_vec(IxDyn(&[self.len(), k]), data).expect("n*k values").into_pyarray(py)
+        Array::from_shape_vec(IxDyn(&[self.len(), k]), data)
+            .expect("n*k values")
+            .into_pyarray(py)
     }
     #[getter]
     fn residual<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.rows(|f| [f.residual], |f| [f.residual]).into_pyarray(py)
+        self.rows(|f| [f.residual], |f| [f.residual])
+            .into_pyarray(py)
     }
     #[getter]
     fn iterations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u64>> {
@@ -460,7 +624,9 @@ fn fit_weak_perspective_py(
     let opts = options(lam, max_iter, tol)?;
     let pts = points2(&kp);
     let m = &model.inner;
-    let fit = py.detach(|| fit_weak_perspective(m, &pts, w.as_deref(), &opts)).map_err(to_py)?;
+    let fit = py
+        .detach(|| fit_weak_perspective(m, &pts, w.as_deref(), &opts))
+        .map_err(to_py)?;
     Ok(PyWeakPerspectiveResult { fit })
 }
 
@@ -490,19 +656,35 @@ fn fit_full_perspective_py(
     let opts = options(lam, max_iter, tol)?;
     let pts = points2(&kp);
     let m = &model.inner;
-    let fit = py.detach(|| fit_full_perspective(m, &pts, &k, w.as_deref(), r0.as_ref(), &opts)).map_err(to_py)?;
+    let fit = py
+        .detach(|| fit_full_perspective(m, &pts, &k, w.as_deref(), r0.as_ref(), &opts))
+        .map_err(to_py)?;
     Ok(PyFullPerspectiveResult { fit })
 }
+
+/// Keypoints of all instances, flattened, and their optional weights.
+type BatchInputs = (Vec<Vector2<f64>>, Option<Vec<f64>>);
 
 fn batch_inputs(
     py: Python<'_>,
     keypoints: &Bound<'_, PyAny>,
     model: &ShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
-) -> PyResult<(Vec<Vector2<f64>>, Option<Vec<f64>>)> {
+) -> PyResult<BatchInputs> {
     let p = model.num_keypoints();
-    let (kp, shape) = checked_array(py, keypoints, "keypoints", &[None, Some(p), Some(2)], &format!("(n, {p}, 2) to match the shape model"))?;
-    let w = optional_weights(py, weights, &[Some(shape[0]), Some(p)], &format!("({}, {p}) to match keypoints", shape[0]))?;
+    let (kp, shape) = checked_array(
+        py,
+        keypoints,
+        "keypoints",
+        &[None, Some(p), Some(2)],
+        &format!("(n, {p}, 2) to match the shape model"),
+    )?;
+    let w = optional_weights(
+        py,
+        weights,
+        &[Some(shape[0]), Some(p)],
+        &format!("({}, {p}) to match keypoints", shape[0]),
+    )?;
     Ok((points2(&kp), w))
 }
 
@@ -524,7 +706,10 @@ fn fit_weak_perspective_batch_py(
     let fits = py
         .detach(|| fit_weak_perspective_batch(m, &pts, w.as_deref(), &opts))
         .map_err(|e| to_py_batch(e.index, e.error))?;
-    Ok(PyBatchResult { weak: fits, full: Vec::new() })
+    Ok(PyBatchResult {
+        weak: fits,
+        full: Vec::new(),
+    })
 }
 
 #[pyfunction]
@@ -548,7 +733,10 @@ fn fit_full_perspective_batch_py(
     let fits = py
         .detach(|| fit_full_perspective_batch(m, &pts, &k, w.as_deref(), &opts))
         .map_err(|e| to_py_batch(e.index, e.error))?;
-    Ok(PyBatchResult { weak: Vec::new(), full: fits })
+    Ok(PyBatchResult {
+        weak: Vec::new(),
+        full: fits,
+    })
 }
 
 fn to_py_batch(index: usize, error: CoreError) -> PyErr {
@@ -563,11 +751,17 @@ fn to_py_batch(index: usize, error: CoreError) -> PyErr {
 /// Geodesic rotation error `‖log(R1ᵀR2)‖_F / √2` in degrees.
 #[pyfunction]
 #[allow(non_snake_case)]
-fn rotation_error_deg(py: Python<'_>, R1: &Bound<'_, PyAny>, R2: &Bound<'_, PyAny>) -> PyResult<f64> {
+fn rotation_error_deg(
+    py: Python<'_>,
+    R1: &Bound<'_, PyAny>,
+    R2: &Bound<'_, PyAny>,
+) -> PyResult<f64> {
     let (a, b) = (matrix3(py, R1, "R1")?, matrix3(py, R2, "R2")?);
     for (name, r) in [("R1", &a), ("R2", &b)] {
         if !rotation::is_rotation(r, 1e-6) {
-            return Err(InvalidInputError::new_err(format!("{name} is not a rotation matrix (orthonormal, det +1)")));
+            return Err(InvalidInputError::new_err(format!(
+                "{name} is not a rotation matrix (orthonormal, det +1)"
+            )));
         }
     }
     Ok(rotation::rotation_error_deg(&a, &b))
@@ -575,7 +769,10 @@ fn rotation_error_deg(py: Python<'_>, R1: &Bound<'_, PyAny>, R2: &Bound<'_, PyAn
 
 /// Nearest proper rotation to a 3×3 matrix (SVD with determinant correction).
 #[pyfunction]
-fn project_to_so3<'py>(py: Python<'py>, m: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+fn project_to_so3<'py>(
+    py: Python<'py>,
+    m: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let m = matrix3(py, m, "m")?;
     Ok(matrix_to_py(py, &rotation::project_to_so3(&m)))
 }
@@ -598,8 +795,17 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("FitError", py.get_type::<FitError>())?;
     m.add("InvalidInputError", py.get_type::<InvalidInputError>())?;
     m.add("InvalidWeightsError", py.get_type::<InvalidWeightsError>())?;
-    m.add("DegenerateInputError", py.get_type::<DegenerateInputError>())?;
-    m.add("InvalidIntrinsicsError", py.get_type::<InvalidIntrinsicsError>())?;
-    m.add("InvalidParameterError", py.get_type::<InvalidParameterError>())?;
+    m.add(
+        "DegenerateInputError",
+        py.get_type::<DegenerateInputError>(),
+    )?;
+    m.add(
+        "InvalidIntrinsicsError",
+        py.get_type::<InvalidIntrinsicsError>(),
+    )?;
+    m.add(
+        "InvalidParameterError",
+        py.get_type::<InvalidParameterError>(),
+    )?;
     Ok(())
 }

@@ -6,7 +6,10 @@
 //! a convex problem, solved by ADMM with an adaptive penalty. One rotation is then recovered from
 //! the blocks ("rotation synchronisation") with its sign fixed so that the scale is positive.
 
-use nalgebra::{DMatrix, Matrix2, Matrix2x3, Matrix3, Matrix4, Matrix6, SymmetricEigen, Vector2, Vector3, Vector4, Vector6};
+use nalgebra::{
+    DMatrix, Matrix2, Matrix2x3, Matrix3, Matrix4, Matrix6, SymmetricEigen, Vector2, Vector3,
+    Vector4, Vector6,
+};
 
 use crate::observations::centroid_and_spread;
 use crate::shape::ShapeModel;
@@ -59,7 +62,11 @@ pub(crate) fn relax(
     let (rbar, amplitudes) = synchronise(&blocks.motion[..blocks.count]);
     let s_hat = amplitudes[0].max(1e-12);
     for (i, c) in coeffs.iter_mut().enumerate() {
-        *c = if i + 1 < blocks.count { amplitudes[i + 1] / s_hat } else { 0.0 };
+        *c = if i + 1 < blocks.count {
+            amplitudes[i + 1] / s_hat
+        } else {
+            0.0
+        };
     }
     let r1 = Vector3::new(rbar[(0, 0)], rbar[(0, 1)], rbar[(0, 2)]);
     let r2 = Vector3::new(rbar[(1, 0)], rbar[(1, 1)], rbar[(1, 2)]);
@@ -83,12 +90,7 @@ struct Blocks {
 }
 
 /// Rigid model: the relaxation is the plain affine camera fit `W ≈ A X + t`, in closed form.
-fn affine_least_squares(
-    model: &ShapeModel,
-    w: &[Vector2<f64>],
-    d: &[f64],
-    unit: f64,
-) -> Blocks {
+fn affine_least_squares(model: &ShapeModel, w: &[Vector2<f64>], d: &[f64], unit: f64) -> Blocks {
     let mut g = Matrix4::zeros();
     let mut rhs = nalgebra::Matrix2x4::zeros();
     for ((x, wj), &dj) in model.mean().iter().zip(w).zip(d) {
@@ -102,10 +104,17 @@ fn affine_least_squares(
     for i in 0..3 {
         g[(i, i)] += ridge;
     }
-    let sol = g.try_inverse().map(|gi| rhs * gi).unwrap_or_else(nalgebra::Matrix2x4::zeros);
+    let sol = g
+        .try_inverse()
+        .map(|gi| rhs * gi)
+        .unwrap_or_else(nalgebra::Matrix2x4::zeros);
     let mut motion = [Matrix2x3::zeros(); MAX_BLOCKS];
     motion[0] = sol.fixed_view::<2, 3>(0, 0).into_owned();
-    Blocks { motion, count: 1, translation: sol.column(3).into_owned() }
+    Blocks {
+        motion,
+        count: 1,
+        translation: sol.column(3).into_owned(),
+    }
 }
 
 /// Deformable model: ADMM on `½‖(W − M B − t1ᵀ) D^½‖² + α Σ_{i≥1} ‖M_i‖₂`.
@@ -122,7 +131,11 @@ fn admm(
     let p = w.len();
     let dict = |j: usize, row: usize| -> f64 {
         let (block, axis) = (row / 3, row % 3);
-        let x = if block == 0 { model.mean()[j] } else { model.mode(block - 1)[j] };
+        let x = if block == 0 {
+            model.mean()[j]
+        } else {
+            model.mode(block - 1)[j]
+        };
         x[axis] * unit
     };
     // B D Bᵀ = Q Λ Qᵀ once, so each ADMM step solves (B D Bᵀ + μ I) by a diagonal scaling.
@@ -153,6 +166,14 @@ fn admm(
             bdb[(c, r)] = bdb[(r, c)];
         }
     }
+    if !bdb.iter().all(|v| v.is_finite()) {
+        // Overflowed sums: NaN blocks, which the fit reports as ill-conditioned.
+        return Blocks {
+            motion: [Matrix2x3::repeat(f64::NAN); MAX_BLOCKS],
+            count: nb,
+            translation: Vector2::repeat(f64::NAN),
+        };
+    }
     let eig = SymmetricEigen::new(bdb);
     sc.eigvec.clear();
     sc.eigvec.extend(eig.eigenvectors.transpose().iter()); // row-major Q
@@ -164,7 +185,12 @@ fn admm(
         buf.resize(2 * n, 0.0);
     }
     let alpha = PENALTY * dsum;
-    let mean_abs = w.iter().zip(d).map(|(x, &dj)| dj * (x.x.abs() + x.y.abs())).sum::<f64>() / (2.0 * dsum);
+    let mean_abs = w
+        .iter()
+        .zip(d)
+        .map(|(x, &dj)| dj * (x.x.abs() + x.y.abs()))
+        .sum::<f64>()
+        / (2.0 * dsum);
     let mut mu = 1.0 / (mean_abs + 1e-12);
     let mut t = Vector2::zeros();
     for _ in 0..ADMM_MAX_ITER {
@@ -177,7 +203,8 @@ fn admm(
         sc.z_prev.copy_from_slice(&sc.z);
         for r in 0..2 {
             for c in 0..n {
-                let rhs = sc.wdb[r * n + c] - t[r] * sc.db[c] + mu * sc.m[r * n + c] + sc.y[r * n + c];
+                let rhs =
+                    sc.wdb[r * n + c] - t[r] * sc.db[c] + mu * sc.m[r * n + c] + sc.y[r * n + c];
                 sc.z[r * n + c] = rhs;
             }
             for e in 0..n {
@@ -185,7 +212,9 @@ fn admm(
                 sc.tmp[r * n + e] = v / (sc.eigval[e] + mu);
             }
             for c in 0..n {
-                sc.z[r * n + c] = (0..n).map(|e| sc.tmp[r * n + e] * sc.eigvec[c * n + e]).sum();
+                sc.z[r * n + c] = (0..n)
+                    .map(|e| sc.tmp[r * n + e] * sc.eigvec[c * n + e])
+                    .sum();
             }
         }
         // M = prox(Z − Y/μ): the mean block is free, deformation blocks are shrunk.
@@ -197,7 +226,11 @@ fn admm(
                     q[(r, a)] = sc.z[i] - sc.y[i] / mu;
                 }
             }
-            let mb = if b == 0 { q } else { prox_spectral(&q, alpha / mu) };
+            let mb = if b == 0 {
+                q
+            } else {
+                prox_spectral(&q, alpha / mu)
+            };
             for r in 0..2 {
                 for a in 0..3 {
                     sc.m[r * n + 3 * b + a] = mb[(r, a)];
@@ -230,7 +263,11 @@ fn admm(
             }
         }
     }
-    Blocks { motion, count: nb, translation: t }
+    Blocks {
+        motion,
+        count: nb,
+        translation: t,
+    }
 }
 
 /// Eigen-decomposition of the 2×2 Gram matrix `A Aᵀ`: singular values `σ1 ≥ σ2` of `A` and the
@@ -261,12 +298,18 @@ fn prox_spectral(q: &Matrix2x3<f64>, tau: f64) -> Matrix2x3<f64> {
     if s2 > 1e-12 * s1 {
         // U diag(σ'/σ) Uᵀ Q keeps the right singular vectors without computing them.
         u * Matrix2::new(n1 / s1, 0.0, 0.0, n2 / s2) * u.transpose() * q
+    } else if !q.iter().all(|v| v.is_finite()) {
+        Matrix2x3::repeat(f64::NAN)
     } else {
         // Rank one: the second right singular vector is free; take it from a full SVD.
         let svd = q.svd(true, true);
         match (svd.u, svd.v_t) {
             (Some(uu), Some(vt)) => {
-                let (i1, i2) = if svd.singular_values[0] >= svd.singular_values[1] { (0, 1) } else { (1, 0) };
+                let (i1, i2) = if svd.singular_values[0] >= svd.singular_values[1] {
+                    (0, 1)
+                } else {
+                    (1, 0)
+                };
                 uu.column(i1) * vt.row(i1) * n1 + uu.column(i2) * vt.row(i2) * n2
             }
             _ => *q,
@@ -279,6 +322,8 @@ pub(crate) fn project_to_stiefel(a: &Matrix2x3<f64>) -> Matrix2x3<f64> {
     let (s1, s2, u) = left_singular(a);
     if s2 > 1e-12 * s1 {
         u * Matrix2::new(1.0 / s1, 0.0, 0.0, 1.0 / s2) * u.transpose() * a
+    } else if !a.iter().all(|v| v.is_finite()) {
+        Matrix2x3::repeat(f64::NAN)
     } else {
         let svd = a.svd(true, true);
         match (svd.u, svd.v_t) {
@@ -294,6 +339,9 @@ fn synchronise(blocks: &[Matrix2x3<f64>]) -> (Matrix2x3<f64>, [f64; MAX_BLOCKS])
     for m in blocks {
         let v = Vector6::from_iterator(m.iter().copied());
         scatter += v * v.transpose();
+    }
+    if !scatter.iter().all(|v| v.is_finite()) {
+        return (Matrix2x3::repeat(f64::NAN), [f64::NAN; MAX_BLOCKS]);
     }
     let eig = SymmetricEigen::new(scatter);
     let top = eig.eigenvalues.imax();

@@ -22,7 +22,12 @@ pub fn exp_so3(w: &Vector3<f64>) -> Matrix3<f64> {
 }
 
 /// The nearest proper rotation (Frobenius norm) to `m`: `U diag(1, 1, det(U Vᵀ)) Vᵀ`.
+/// A non-finite input gives an all-NaN output (nalgebra's SVD would panic), which the fits turn
+/// into an error.
 pub fn project_to_so3(m: &Matrix3<f64>) -> Matrix3<f64> {
+    if !m.iter().all(|v| v.is_finite()) {
+        return Matrix3::repeat(f64::NAN);
+    }
     let svd = m.svd(true, true);
     // nalgebra always returns both factors when asked; the fallbacks are unreachable but panic-free.
     let u = svd.u.unwrap_or_else(Matrix3::identity);
@@ -75,7 +80,10 @@ mod tests {
             let r = exp_so3(&w);
             assert!(is_rotation(&r, 1e-12));
             let err = geodesic_angle(&Matrix3::identity(), &r);
-            assert!((err - angle).abs() < 1e-9 * angle.max(1.0), "{angle} vs {err}");
+            assert!(
+                (err - angle).abs() < 1e-9 * angle.max(1.0),
+                "{angle} vs {err}"
+            );
         }
     }
 

@@ -69,7 +69,12 @@ impl ShapeModel {
     /// reference code does, so the model lives in normalised units; [`Self::scale`] (the mean of
     /// those divisors) converts back to the instances' units. Modes are scaled by their standard
     /// deviation over the instances, so coefficients of typical instances are of order 1.
-    pub fn from_instances(instances: &[f64], n: usize, p: usize, components: Components) -> Result<Self> {
+    pub fn from_instances(
+        instances: &[f64],
+        n: usize,
+        p: usize,
+        components: Components,
+    ) -> Result<Self> {
         if n == 0 || p == 0 || instances.len() != n * p * 3 {
             return Err(FitError::Shape {
                 name: "instances",
@@ -78,7 +83,10 @@ impl ShapeModel {
             });
         }
         if let Some(index) = instances.iter().position(|x| x.is_infinite()) {
-            return Err(FitError::NonFinite { name: "instances", index });
+            return Err(FitError::NonFinite {
+                name: "instances",
+                index,
+            });
         }
         match components {
             Components::Variance(v) if !(v > 0.0 && v <= 1.0) => {
@@ -276,9 +284,9 @@ fn principal_modes(
             .copied()
             .fold(0.0_f64, |m, x| if x.abs() > m.abs() { x } else { m });
         let sign = if largest < 0.0 { -1.0 } else { 1.0 };
-        modes.extend((0..q).map(|j| {
-            Vector3::new(col[3 * j], col[3 * j + 1], col[3 * j + 2]) * (sign * std)
-        }));
+        modes.extend(
+            (0..q).map(|j| Vector3::new(col[3 * j], col[3 * j + 1], col[3 * j + 2]) * (sign * std)),
+        );
     }
     Ok((modes, fractions[..k].to_vec()))
 }
@@ -286,13 +294,16 @@ fn principal_modes(
 fn check_finite<'a>(name: &'static str, pts: impl Iterator<Item = &'a Vector3<f64>>) -> Result<()> {
     for (j, x) in pts.enumerate() {
         if let Some(axis) = x.iter().position(|v| !v.is_finite()) {
-            return Err(FitError::NonFinite { name, index: 3 * j + axis });
+            return Err(FitError::NonFinite {
+                name,
+                index: 3 * j + axis,
+            });
         }
     }
     Ok(())
 }
 
-/// Whether the weighted points lie (to relative precision 1e-9) on a line or at one point.
+/// Whether the weighted points lie (to relative spread 1e-6) on a line or at one point.
 pub(crate) fn is_collinear(pts: &[Vector3<f64>], weight: impl Fn(usize) -> f64) -> bool {
     let mut total = 0.0;
     let mut centroid = Vector3::zeros();
@@ -309,8 +320,12 @@ pub(crate) fn is_collinear(pts: &[Vector3<f64>], weight: impl Fn(usize) -> f64) 
         let d = x - centroid;
         scatter += d * d.transpose() * weight(j);
     }
+    if !scatter.iter().all(|v| v.is_finite()) {
+        // Overflow is not collinearity; the fit reports it as ill-conditioned.
+        return false;
+    }
     let eig = SymmetricEigen::new(scatter).eigenvalues;
     let mut ev = [eig[0], eig[1], eig[2]];
     ev.sort_by(|a, b| b.total_cmp(a));
-    !(ev[0] > 0.0) || ev[1] <= 1e-18 * ev[0]
+    !(ev[0] > 0.0) || ev[1] <= 1e-12 * ev[0]
 }

@@ -52,7 +52,9 @@ mod tests {
         // A = Lᵀ L with a known x.
         let a0 = [4.0, 2.0, 0.6, 2.0, 5.0, 1.0, 0.6, 1.0, 3.0];
         let x = [1.0, -2.0, 0.5];
-        let mut b: Vec<f64> = (0..3).map(|i| (0..3).map(|j| a0[i * 3 + j] * x[j]).sum()).collect();
+        let mut b: Vec<f64> = (0..3)
+            .map(|i| (0..3).map(|j| a0[i * 3 + j] * x[j]).sum())
+            .collect();
         let mut a = a0;
         assert!(solve_spd_in_place(&mut a, &mut b, 3));
         for i in 0..3 {

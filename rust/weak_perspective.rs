@@ -8,11 +8,11 @@
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 
-use crate::error::Result;
+use crate::error::{FitError, Result};
 use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmOutcome, LmScratch};
 use crate::observations::{FitOptions, Observations};
 use crate::relaxation::{relax, RelaxationScratch};
-use crate::rotation::{exp_so3, skew};
+use crate::rotation::{exp_so3, project_to_so3, skew};
 use crate::shape::ShapeModel;
 
 /// Result of a weak-perspective fit, in the caller's pixel units.
@@ -71,7 +71,13 @@ pub fn fit_weak_perspective(
     weights: Option<&[f64]>,
     opts: &FitOptions,
 ) -> Result<WeakPerspectiveFit> {
-    fit_weak_perspective_with(&mut WeakPerspectiveScratch::default(), model, keypoints, weights, opts)
+    fit_weak_perspective_with(
+        &mut WeakPerspectiveScratch::default(),
+        model,
+        keypoints,
+        weights,
+        opts,
+    )
 }
 
 /// [`fit_weak_perspective`] with caller-owned buffers.
@@ -88,22 +94,46 @@ pub fn fit_weak_perspective_with(
     let obs = &scratch.obs;
     let best = &scratch.states[0];
     let spread = obs.spread;
-    Ok(WeakPerspectiveFit {
-        rotation: best.r,
+    let fit = WeakPerspectiveFit {
+        rotation: project_to_so3(&best.r),
         translation: obs.centroid + best.t * spread,
         scale: best.s * spread,
         coeffs: best.c.clone(),
-        residual: WpProblem::new(model, obs, opts.lam).cost_of(&best) * spread * spread,
+        residual: WpProblem::new(model, obs, opts.lam / (spread * spread)).cost_of(best)
+            * spread
+            * spread,
         iterations,
         converged,
-    })
+    };
+    let finite = fit
+        .rotation
+        .iter()
+        .chain(fit.translation.iter())
+        .chain(&fit.coeffs)
+        .all(|v| v.is_finite());
+    if !finite || !fit.scale.is_finite() || !fit.residual.is_finite() {
+        return Err(FitError::IllConditioned("weak perspective"));
+    }
+    Ok(fit)
 }
 
 /// The fit on the unit-spread observations in `scratch.obs`; the winner is left in `states[0]`.
 /// Returns the iterations spent and whether the winner converged.
-pub(crate) fn solve_normalised(scratch: &mut WeakPerspectiveScratch, model: &ShapeModel, opts: &FitOptions) -> (usize, bool) {
+pub(crate) fn solve_normalised(
+    scratch: &mut WeakPerspectiveScratch,
+    model: &ShapeModel,
+    opts: &FitOptions,
+) -> (usize, bool) {
     let k = model.num_components();
-    let WeakPerspectiveScratch { obs, relaxation, lm, states, ridge, rhs, costs } = scratch;
+    let WeakPerspectiveScratch {
+        obs,
+        relaxation,
+        lm,
+        states,
+        ridge,
+        rhs,
+        costs,
+    } = scratch;
     let problem = WpProblem::new(model, obs, opts.lam / (obs.spread * obs.spread));
     for st in states.iter_mut() {
         st.c.clear();
@@ -111,11 +141,13 @@ pub(crate) fn solve_normalised(scratch: &mut WeakPerspectiveScratch, model: &Sha
     }
     let [best, candidate, trial] = states;
     let init = relax(model, &obs.w, &obs.d, &mut best.c, relaxation);
-    best.r = init.rotation;
+    best.r = project_to_so3(&init.rotation);
     best.s = init.scale;
     best.t = init.translation;
     // Depth reversal: reflect the scene in the image plane and the model in its thinnest plane.
-    candidate.r = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0)) * init.rotation * thin_axis_reflection(model, &obs.d);
+    candidate.r = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0))
+        * init.rotation
+        * thin_axis_reflection(model, &obs.d);
     candidate.c.copy_from_slice(&best.c);
 
     let mut refine = |st: &mut WpState, ridge: &mut Vec<f64>, rhs: &mut Vec<f64>| {
@@ -129,8 +161,19 @@ pub(crate) fn solve_normalised(scratch: &mut WeakPerspectiveScratch, model: &Sha
     // The reversal is refined only where one sweep already brings it near the first solution's
     // cost (flat shapes, noisy views); elsewhere it is a clearly worse local minimum.
     let sweep = problem.alternate(candidate, 1, ridge, rhs);
-    let near_tie = !good_fit(out_a.cost, problem.weight_sum) && problem.cost_of(candidate) < RIVAL_RATIO * out_a.cost + 1e-14 * problem.weight_sum;
-    let (out_b, iter_b) = if near_tie { refine(candidate, ridge, rhs) } else { (LmOutcome { cost: f64::INFINITY, ..out_a }, 0) };
+    let near_tie = !good_fit(out_a.cost, problem.weight_sum)
+        && problem.cost_of(candidate) < RIVAL_RATIO * out_a.cost + 1e-14 * problem.weight_sum;
+    let (out_b, iter_b) = if near_tie {
+        refine(candidate, ridge, rhs)
+    } else {
+        (
+            LmOutcome {
+                cost: f64::INFINITY,
+                ..out_a
+            },
+            0,
+        )
+    };
     let converged = if out_b.cost < out_a.cost {
         std::mem::swap(best, candidate);
         out_b.converged
@@ -150,9 +193,18 @@ pub(crate) fn candidates(scratch: &WeakPerspectiveScratch) -> impl Iterator<Item
 }
 
 /// Closed-form (s, t̄) for a fixed rotation and the mean shape, on the loaded observations.
-pub(crate) fn scale_translation_for(scratch: &WeakPerspectiveScratch, model: &ShapeModel, r: Matrix3<f64>) -> WpState {
+pub(crate) fn scale_translation_for(
+    scratch: &WeakPerspectiveScratch,
+    model: &ShapeModel,
+    r: Matrix3<f64>,
+) -> WpState {
     let problem = WpProblem::new(model, &scratch.obs, 0.0);
-    let mut st = WpState { r, t: Vector2::zeros(), s: 1.0, c: vec![0.0; model.num_components()] };
+    let mut st = WpState {
+        r,
+        t: Vector2::zeros(),
+        s: 1.0,
+        c: vec![0.0; model.num_components()],
+    };
     problem.update_scale_translation(&mut st);
     problem.normalise_sign(&mut st);
     st
@@ -165,6 +217,9 @@ fn thin_axis_reflection(model: &ShapeModel, d: &[f64]) -> Matrix3<f64> {
     for (x, &dj) in model.mean().iter().zip(d) {
         let e = x - centroid;
         scatter += e * e.transpose() * dj;
+    }
+    if !scatter.iter().all(|v| v.is_finite()) {
+        return Matrix3::repeat(f64::NAN);
     }
     let eig = nalgebra::SymmetricEigen::new(scatter);
     let n = eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned();
@@ -182,7 +237,13 @@ pub(crate) struct WpProblem<'a> {
 
 impl<'a> WpProblem<'a> {
     fn new(model: &'a ShapeModel, obs: &'a Observations, lam: f64) -> Self {
-        Self { model, w: &obs.w, d: &obs.d, lam, weight_sum: obs.weight_sum }
+        Self {
+            model,
+            w: &obs.w,
+            d: &obs.d,
+            lam,
+            weight_sum: obs.weight_sum,
+        }
     }
 
     fn cost_of(&self, st: &WpState) -> f64 {
@@ -206,7 +267,13 @@ impl<'a> WpProblem<'a> {
 
     /// Up to `sweeps` rounds of closed-form (s, t), ridge c and a Gauss–Newton rotation step;
     /// stops early once a sweep gains less than 0.1%. Returns the sweeps done.
-    fn alternate(&self, st: &mut WpState, sweeps: usize, ridge: &mut Vec<f64>, rhs: &mut Vec<f64>) -> usize {
+    fn alternate(
+        &self,
+        st: &mut WpState,
+        sweeps: usize,
+        ridge: &mut Vec<f64>,
+        rhs: &mut Vec<f64>,
+    ) -> usize {
         let k = st.c.len();
         let mut cost = f64::INFINITY;
         for sweep in 0..sweeps {

@@ -44,8 +44,10 @@ def demo(args: argparse.Namespace) -> int:
     if args.outliers:
         keypoints[:2] += rng.normal(scale=40.0, size=(2, 2))
         weights[:2] = 0.05
-    print(f"model: {model.num_keypoints} keypoints, {model.num_components} modes, "
-          f"explained variance {np.round(model.explained_variance, 3).tolist()}")
+    print(
+        f"model: {model.num_keypoints} keypoints, {model.num_components} modes, "
+        f"explained variance {np.round(model.explained_variance, 3).tolist()}"
+    )
     print(f"keypoint noise σ = {args.noise} px, outliers: {'2 (weight 0.05)' if args.outliers else 'none'}")
     wp = sk.fit_weak_perspective(keypoints, model, weights=weights, lam=max(args.noise, 1e-3) ** 2)
     fp = sk.fit_full_perspective(keypoints, K, model, weights=weights, lam=max(args.noise, 1e-3) ** 2)
@@ -53,17 +55,23 @@ def demo(args: argparse.Namespace) -> int:
     print("\nground truth      R =\n", R, "\n                  t =", t * model.scale, "mm")
     print("\nfull perspective  R =\n", fp.R, "\n                  t =", fp.t * model.scale, "mm")
     print(f"\n{'method':<18}{'rot. error (deg)':>18}{'trans. error':>15}{'iterations':>12}{'converged':>11}")
-    print(f"{'weak perspective':<18}{sk.rotation_error_deg(wp.R, R):>18.4f}{'—':>15}"
-          f"{wp.iterations:>12}{wp.converged!s:>11}")
-    print(f"{'full perspective':<18}{sk.rotation_error_deg(fp.R, R):>18.4f}"
-          f"{np.linalg.norm(fp.t - t) * model.scale:>12.2f} mm{fp.iterations:>12}{fp.converged!s:>11}")
+    print(
+        f"{'weak perspective':<18}{sk.rotation_error_deg(wp.R, R):>18.4f}{'—':>15}"
+        f"{wp.iterations:>12}{wp.converged!s:>11}"
+    )
+    print(
+        f"{'full perspective':<18}{sk.rotation_error_deg(fp.R, R):>18.4f}"
+        f"{np.linalg.norm(fp.t - t) * model.scale:>12.2f} mm{fp.iterations:>12}{fp.converged!s:>11}"
+    )
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="semkp", description="6-DoF object pose from semantic keypoints.")
     sub = parser.add_subparsers(dest="command", required=True)
-    d = sub.add_parser("demo", help="fit a shape model to built-in synthetic keypoints and print the pose error")
+    d = sub.add_parser(
+        "demo", help="fit a shape model to built-in synthetic keypoints and print the pose error"
+    )
     d.add_argument("--noise", type=float, default=1.0, help="keypoint noise σ in pixels (default 1)")
     d.add_argument("--outliers", action="store_true", help="corrupt two keypoints and give them low weight")
     d.add_argument("--seed", type=int, default=7, help="random seed of the synthetic scene")

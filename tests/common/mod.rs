@@ -36,8 +36,11 @@ impl Rng {
     }
     /// Uniform over SO(3) (from a uniform unit quaternion).
     pub fn rotation(&mut self) -> Matrix3<f64> {
-        let q = nalgebra::Quaternion::new(self.normal(), self.normal(), self.normal(), self.normal());
-        nalgebra::UnitQuaternion::from_quaternion(q).to_rotation_matrix().into_inner()
+        let q =
+            nalgebra::Quaternion::new(self.normal(), self.normal(), self.normal(), self.normal());
+        nalgebra::UnitQuaternion::from_quaternion(q)
+            .to_rotation_matrix()
+            .into_inner()
     }
     pub fn small_rotation(&mut self, angle: f64) -> Matrix3<f64> {
         exp_so3(&(self.vec3().normalize() * angle))
@@ -47,7 +50,9 @@ impl Rng {
 /// A random deformable model: mean of `p` points with spread ~`size`, `k` modes of ~0.2·size.
 pub fn random_model(rng: &mut Rng, p: usize, k: usize, size: f64) -> ShapeModel {
     let mean: Vec<Vector3<f64>> = (0..p).map(|_| rng.vec3() * size).collect();
-    let basis: Vec<Vec<Vector3<f64>>> = (0..k).map(|_| (0..p).map(|_| rng.vec3() * (0.2 * size)).collect()).collect();
+    let basis: Vec<Vec<Vector3<f64>>> = (0..k)
+        .map(|_| (0..p).map(|_| rng.vec3() * (0.2 * size)).collect())
+        .collect();
     ShapeModel::new(mean, basis).expect("random model is valid")
 }
 
@@ -56,7 +61,13 @@ pub fn coeffs(rng: &mut Rng, k: usize, amplitude: f64) -> Vec<f64> {
 }
 
 /// Scaled-orthographic image: `u = s R̄ S(c) + t`.
-pub fn project_weak(model: &ShapeModel, c: &[f64], r: &Matrix3<f64>, s: f64, t: Vector2<f64>) -> Vec<Vector2<f64>> {
+pub fn project_weak(
+    model: &ShapeModel,
+    c: &[f64],
+    r: &Matrix3<f64>,
+    s: f64,
+    t: Vector2<f64>,
+) -> Vec<Vector2<f64>> {
     (0..model.num_keypoints())
         .map(|j| {
             let y = r * model.point(j, c);
@@ -70,7 +81,13 @@ pub fn camera() -> Matrix3<f64> {
 }
 
 /// Perspective image of `S(c)` posed by `(r, t)` through `k`.
-pub fn project_full(model: &ShapeModel, c: &[f64], r: &Matrix3<f64>, t: &Vector3<f64>, k: &Matrix3<f64>) -> Vec<Vector2<f64>> {
+pub fn project_full(
+    model: &ShapeModel,
+    c: &[f64],
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    k: &Matrix3<f64>,
+) -> Vec<Vector2<f64>> {
     (0..model.num_keypoints())
         .map(|j| {
             let x = k * (r * model.point(j, c) + t);
@@ -88,5 +105,9 @@ pub fn add_noise(rng: &mut Rng, pts: &mut [Vector2<f64>], sigma: f64) {
 pub fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     let n = v.len();
-    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
 }
