@@ -21,7 +21,7 @@ fn lcg(state: &mut u64) -> f64 {
 
 fn scene(p: usize, k: usize, n: usize) -> Scene {
     let mut s = 42u64;
-    let mut v3 = |s: &mut u64| Vector3::new(lcg(s), lcg(s), lcg(s));
+    let v3 = |s: &mut u64| Vector3::new(lcg(s), lcg(s), lcg(s));
     let mean: Vec<Vector3<f64>> = (0..p).map(|_| v3(&mut s) * 50.0).collect();
     let basis: Vec<Vec<Vector3<f64>>> = (0..k)
         .map(|_| (0..p).map(|_| v3(&mut s) * 10.0).collect())
