@@ -40,7 +40,7 @@ pub struct FullPerspectiveFit {
 type WeakStart = (Matrix3<f64>, f64, Vector2<f64>);
 
 /// Budget of the weak-perspective starts.
-const START_MAX_ITER: usize = 15;
+const START_MAX_ITER: usize = 6;
 const START_TOL: f64 = 1e-6;
 
 /// Cap on the object-space alternation, which only has to bring the finish into its basin.
