@@ -17,20 +17,9 @@ import cv2
 import numpy as np
 
 import semkp_rs as sk
+from semkp_rs.synthetic import project, random_rotation
 
 K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
-
-
-def random_rotation(rng):
-    q = rng.normal(size=4)
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def scenes(rng, n, p, sigma, outliers):
@@ -40,8 +29,7 @@ def scenes(rng, n, p, sigma, outliers):
         X = rng.normal(scale=50.0, size=(p, 3))
         R = random_rotation(rng)
         t = np.array([rng.uniform(-60, 60), rng.uniform(-60, 60), rng.uniform(500, 800)])
-        x = (K @ (X @ R.T + t).T).T
-        uv = x[:, :2] / x[:, 2:] + rng.normal(scale=sigma, size=(p, 2)) if sigma else x[:, :2] / x[:, 2:]
+        uv = project(X, R, t, K) + rng.normal(scale=sigma, size=(p, 2))
         w = np.ones(p)
         if outliers:
             bad = rng.choice(p, size=outliers, replace=False)
@@ -104,8 +92,7 @@ def main():
     kps = np.empty((n, 10, 2))
     for i in range(n):
         R = random_rotation(rng)
-        x = (K @ (X @ R.T + np.array([0.0, 0.0, 650.0])).T).T
-        kps[i] = x[:, :2] / x[:, 2:] + rng.normal(size=(10, 2))
+        kps[i] = project(X, R, np.array([0.0, 0.0, 650.0]), K) + rng.normal(size=(10, 2))
     for name, fn in [
         ("WP batch", lambda: sk.fit_weak_perspective_batch(kps, model)),
         ("FP batch", lambda: sk.fit_full_perspective_batch(kps, K, model)),

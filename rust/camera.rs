@@ -73,10 +73,4 @@ impl Intrinsics {
         let b = (u.y - self.cy) / self.fy;
         Vector3::new((u.x - self.cx - self.skew * b) / self.fx, b, 1.0)
     }
-
-    pub fn matrix(&self) -> Matrix3<f64> {
-        Matrix3::new(
-            self.fx, self.skew, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0,
-        )
-    }
 }

@@ -16,7 +16,9 @@ use crate::observations::FitOptions;
 use crate::rotation::{exp_so3, is_rotation, project_to_so3, skew};
 use crate::shape::ShapeModel;
 use crate::spd::solve_spd_in_place;
-use crate::weak_perspective::{good_fit, solve_normalised, WeakPerspectiveScratch};
+use crate::weak_perspective::{
+    good_fit, set_rotation_start, solve_normalised, starts as weak_starts, WeakPerspectiveScratch,
+};
 
 /// Result of a full-perspective fit, in the model's units (translation) and pixels (residual).
 #[derive(Debug, Clone, PartialEq)]
@@ -36,9 +38,6 @@ pub struct FullPerspectiveFit {
     pub points_behind_camera: usize,
 }
 
-/// A weak-perspective start in normalised units: rotation, scale, image translation.
-type WeakStart = (Matrix3<f64>, f64, Vector2<f64>);
-
 /// Budget of the weak-perspective starts.
 const START_MAX_ITER: usize = 6;
 const START_TOL: f64 = 1e-6;
@@ -52,6 +51,8 @@ pub struct FullPerspectiveScratch {
     wp: WeakPerspectiveScratch,
     rays: Vec<Vector3<f64>>,
     shape: Vec<Vector3<f64>>,
+    on_rays: Vec<Vector3<f64>>,
+    mode_gram: Vec<f64>,
     gram: Vec<f64>,
     rhs: Vec<f64>,
     lm: LmScratch,
@@ -116,15 +117,9 @@ pub fn fit_full_perspective_with(
     let kk = model.num_components();
     let p = model.num_keypoints();
 
-    // Starting points in the normalised weak-perspective frame: (R, s, t̄, c).
-    let mut starts: [Option<WeakStart>; 2] = [None, None];
-    let mut wp_iterations = 0;
-    let mut start_coeffs = [vec![0.0; kk], vec![0.0; kk]];
+    let mut iterations = 0;
     match r0 {
-        Some(r) => {
-            let st = crate::weak_perspective::scale_translation_for(&scratch.wp, model, r);
-            starts[0] = Some((st.r, st.s, st.t));
-        }
+        Some(r) => set_rotation_start(&mut scratch.wp, model, r),
         None => {
             // The start only has to be near: weak perspective cannot fit perspective data exactly,
             // and Gauss–Newton crawls on such large residuals.
@@ -133,12 +128,7 @@ pub fn fit_full_perspective_with(
                 tol: START_TOL,
                 ..*opts
             };
-            let (iterations, _) = solve_normalised(&mut scratch.wp, model, &start_opts);
-            wp_iterations = iterations;
-            for (i, st) in crate::weak_perspective::candidates(&scratch.wp).enumerate() {
-                starts[i] = Some((st.r, st.s, st.t));
-                start_coeffs[i].copy_from_slice(&st.c);
-            }
+            iterations += solve_normalised(&mut scratch.wp, model, &start_opts).0;
         }
     }
 
@@ -146,6 +136,8 @@ pub fn fit_full_perspective_with(
         wp,
         rays,
         shape,
+        on_rays,
+        mode_gram,
         gram,
         rhs,
         lm,
@@ -155,6 +147,8 @@ pub fn fit_full_perspective_with(
     rays.clear();
     rays.extend(keypoints.iter().map(|u| camera.ray(u)));
     shape.resize(p, Vector3::zeros());
+    on_rays.resize(p, Vector3::zeros());
+    weighted_mode_gram(model, &obs.d, mode_gram);
     let problem = FpProblem {
         model,
         u: keypoints,
@@ -164,10 +158,16 @@ pub fn fit_full_perspective_with(
         lam: opts.lam / (obs.spread * obs.spread),
         weight_sum: obs.weight_sum,
     };
+    let mut buffers = AlternationBuffers {
+        rays,
+        shape,
+        on_rays,
+        mode_gram,
+        gram,
+        rhs,
+    };
     let mut best: Option<(f64, bool)> = None;
-    let mut iterations = wp_iterations;
-    for (i, start) in starts.iter().enumerate() {
-        let Some((r, s, t)) = start else { continue };
+    for start in weak_starts(wp) {
         if best.is_some_and(|(c, _)| good_fit(c, obs.weight_sum)) {
             break;
         }
@@ -177,14 +177,13 @@ pub fn fit_full_perspective_with(
             st.c.resize(kk, 0.0);
         }
         // Weak perspective's t̄ is the image of the model origin and s = f / depth.
-        let s_px = s * obs.spread;
-        let t_px = obs.centroid + t * obs.spread;
+        let s_px = start.s * obs.spread;
+        let t_px = obs.centroid + start.t * obs.spread;
         let depth = camera.focal() / s_px.max(1e-300);
-        current.r = *r;
+        current.r = start.r;
         current.t = camera.ray(&t_px) * depth;
-        current.c.copy_from_slice(&start_coeffs[i]);
-        let sweeps =
-            alternate_object_space(&problem, current, rays, shape, gram, rhs, opts.max_iter);
+        current.c.copy_from_slice(&start.c);
+        let sweeps = alternate_object_space(&problem, current, &mut buffers, opts.max_iter);
         ensure_in_front(&problem, current);
         let budget = opts.max_iter.saturating_sub(sweeps).max(1);
         let out = minimize(&problem, current, trial, lm, budget, opts.tol);
@@ -205,7 +204,7 @@ pub fn fit_full_perspective_with(
         .filter(|(z, &d)| d > 0.0 && **z <= 0.0)
         .count();
     let fit = FullPerspectiveFit {
-        rotation: project_to_so3(&winner.r),
+        rotation: winner.r,
         translation: winner.t,
         coeffs: winner.c.clone(),
         depths,
@@ -243,15 +242,39 @@ fn ensure_in_front(problem: &FpProblem, st: &mut FpState) {
     }
 }
 
+/// `Σ_j d_j B_jᵀ B_j` over the modes (k × k): the ridge system's matrix, which no rotation changes.
+fn weighted_mode_gram(model: &ShapeModel, d: &[f64], out: &mut Vec<f64>) {
+    let k = model.num_components();
+    out.clear();
+    out.resize(k * k, 0.0);
+    for (j, &dj) in d.iter().enumerate() {
+        for a in 0..k {
+            let ba = model.mode(a)[j];
+            for b in a..k {
+                out[a * k + b] += dj * ba.dot(&model.mode(b)[j]);
+            }
+        }
+    }
+    symmetrize(out, k);
+}
+
+/// Buffers of the object-space alternation.
+struct AlternationBuffers<'a> {
+    rays: &'a [Vector3<f64>],
+    shape: &'a mut Vec<Vector3<f64>>,
+    /// The current shape's points moved onto their rays: `z_j w̃_j`.
+    on_rays: &'a mut Vec<Vector3<f64>>,
+    mode_gram: &'a [f64],
+    gram: &'a mut Vec<f64>,
+    rhs: &'a mut Vec<f64>,
+}
+
 /// The paper's alternation on `½ Σ d ‖z_j w̃_j − R S_j − T‖² + λ_obj/2 ‖c‖²`, with the weights in
 /// every update; λ is carried to object units by (depth / focal)². Returns the sweeps done.
 fn alternate_object_space(
     problem: &FpProblem,
     st: &mut FpState,
-    rays: &[Vector3<f64>],
-    shape: &mut [Vector3<f64>],
-    gram: &mut Vec<f64>,
-    rhs: &mut Vec<f64>,
+    buf: &mut AlternationBuffers,
     max_iter: usize,
 ) -> usize {
     let model = problem.model;
@@ -264,17 +287,17 @@ fn alternate_object_space(
     let mut previous = f64::INFINITY;
     let sweeps = ALTERNATION_MAX.min(max_iter);
     for sweep in 0..sweeps {
-        model.shape_into(&st.c, shape);
-        // Depths, then the camera-frame points they put on the rays.
+        model.shape_into(&st.c, buf.shape);
+        // Closed-form depths: each point of the current pose moved onto its ray.
         let mut cost = 0.0;
         let (mut yc, mut xc) = (Vector3::zeros(), Vector3::zeros());
-        for j in 0..rays.len() {
-            let x = st.r * shape[j] + st.t;
-            let z = rays[j].dot(&x) / rays[j].norm_squared();
-            let y = rays[j] * z;
+        for (j, ray) in buf.rays.iter().enumerate() {
+            let x = st.r * buf.shape[j] + st.t;
+            let y = ray * (ray.dot(&x) / ray.norm_squared());
+            buf.on_rays[j] = y;
             cost += d[j] * (y - x).norm_squared();
             yc += y * d[j];
-            xc += shape[j] * d[j];
+            xc += buf.shape[j] * d[j];
         }
         cost = 0.5 * cost + 0.5 * lam_obj(&st.t) * st.c.iter().map(|c| c * c).sum::<f64>();
         if previous.is_finite() && previous - cost <= 1e-4 * previous {
@@ -285,46 +308,30 @@ fn alternate_object_space(
         xc /= problem.weight_sum;
         // Weighted Procrustes: R = argmax Σ d ⟨Y − ȳ, R (X − x̄)⟩, det-corrected.
         let mut cov = Matrix3::zeros();
-        for j in 0..rays.len() {
-            let x = st.r * shape[j] + st.t;
-            let y = rays[j] * (rays[j].dot(&x) / rays[j].norm_squared());
-            cov += (y - yc) * (shape[j] - xc).transpose() * d[j];
+        for (j, y) in buf.on_rays.iter().enumerate() {
+            cov += (y - yc) * (buf.shape[j] - xc).transpose() * d[j];
         }
-        let r_new = project_to_so3(&cov);
-        // Keep each point's depth from this sweep: recompute Y with the old pose before moving.
-        let old_r = st.r;
-        let old_t = st.t;
-        st.r = r_new;
-        st.t = yc - r_new * xc;
+        st.r = project_to_so3(&cov);
+        st.t = yc - st.r * xc;
         if k > 0 {
-            gram.clear();
-            gram.resize(k * k, 0.0);
-            rhs.clear();
-            rhs.resize(k, 0.0);
-            for j in 0..rays.len() {
-                if d[j] == 0.0 {
-                    continue;
-                }
-                let x_old = old_r * shape[j] + old_t;
-                let y = rays[j] * (rays[j].dot(&x_old) / rays[j].norm_squared());
-                // Residual target in the model frame: Rᵀ(Y − T) − B0.
+            // Weighted ridge for c against the same points: Rᵀ(Y − T) − B0 in the model frame.
+            buf.rhs.clear();
+            buf.rhs.resize(k, 0.0);
+            for (j, y) in buf.on_rays.iter().enumerate() {
                 let target = st.r.transpose() * (y - st.t) - model.mean()[j];
-                for a in 0..k {
-                    let ba = model.mode(a)[j];
-                    rhs[a] += d[j] * ba.dot(&target);
-                    for b in a..k {
-                        gram[a * k + b] += d[j] * ba.dot(&model.mode(b)[j]);
-                    }
+                for (a, r) in buf.rhs.iter_mut().enumerate() {
+                    *r += d[j] * model.mode(a)[j].dot(&target);
                 }
             }
-            symmetrize(gram, k);
-            let trace: f64 = (0..k).map(|a| gram[a * k + a]).sum();
+            buf.gram.clear();
+            buf.gram.extend_from_slice(buf.mode_gram);
+            let trace: f64 = (0..k).map(|a| buf.gram[a * k + a]).sum();
             let lam = lam_obj(&st.t);
             for a in 0..k {
-                gram[a * k + a] += lam + 1e-12 * trace;
+                buf.gram[a * k + a] += lam + 1e-12 * trace;
             }
-            if solve_spd_in_place(gram, rhs, k) {
-                st.c.copy_from_slice(rhs);
+            if solve_spd_in_place(buf.gram, buf.rhs, k) {
+                st.c.copy_from_slice(buf.rhs);
             }
         }
     }

@@ -3,7 +3,7 @@
 //! Every fit works on keypoints centred on their weighted centroid and divided by their weighted
 //! RMS spread, so its thresholds are independent of image size and units.
 
-use nalgebra::{Matrix2, Vector2, Vector3};
+use nalgebra::{Matrix2, Vector2};
 
 use crate::error::{FitError, Result};
 use crate::shape::{is_collinear, ShapeModel};
@@ -151,21 +151,4 @@ impl Observations {
             .extend(keypoints.iter().map(|x| (x - centroid) / trace.sqrt()));
         Ok(())
     }
-}
-
-/// Weighted centroid and RMS spread of 3D points.
-pub(crate) fn centroid_and_spread(pts: &[Vector3<f64>], d: &[f64]) -> (Vector3<f64>, f64) {
-    let sum: f64 = d.iter().sum();
-    let mut c = Vector3::zeros();
-    for (x, &dj) in pts.iter().zip(d) {
-        c += x * dj;
-    }
-    c /= sum;
-    let var: f64 = pts
-        .iter()
-        .zip(d)
-        .map(|(x, &dj)| dj * (x - c).norm_squared())
-        .sum::<f64>()
-        / sum;
-    (c, var.sqrt())
 }

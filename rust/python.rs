@@ -82,6 +82,10 @@ fn real_array(
     obj: &Bound<'_, PyAny>,
     name: &str,
 ) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    // A float64 ndarray, the common case, is copied out directly; anything else goes through numpy.
+    if let Ok(arr) = obj.cast::<PyArrayDyn<f64>>() {
+        return Ok(copy_out(arr));
+    }
     let np = py.import("numpy")?;
     let arr = np.call_method1("asarray", (obj,)).map_err(|e| {
         InvalidInputError::new_err(format!("{name} is not convertible to an array: {e}"))
@@ -100,9 +104,14 @@ fn real_array(
     let f64_arr = f64_arr
         .cast_into::<PyArrayDyn<f64>>()
         .map_err(|_| InvalidInputError::new_err(format!("{name} could not be read as float64")))?;
-    let ro = f64_arr.readonly();
+    Ok(copy_out(&f64_arr))
+}
+
+/// The values of a float64 array in C order (whatever its strides), and its shape.
+fn copy_out(arr: &Bound<'_, PyArrayDyn<f64>>) -> (Vec<f64>, Vec<usize>) {
+    let ro = arr.readonly();
     let view = ro.as_array();
-    Ok((view.iter().copied().collect(), view.shape().to_vec()))
+    (view.iter().copied().collect(), view.shape().to_vec())
 }
 
 fn shape_str(shape: &[usize]) -> String {
@@ -449,37 +458,86 @@ impl PyFullPerspectiveResult {
     }
 }
 
+/// The fields both kinds of fit share, so a batch's stacked arrays are built one way.
+trait PoseFit {
+    fn rotation(&self) -> &Matrix3<f64>;
+    fn translation(&self) -> &[f64];
+    fn coeffs(&self) -> &[f64];
+    fn residual(&self) -> f64;
+    fn iterations(&self) -> usize;
+    fn converged(&self) -> bool;
+}
+
+macro_rules! impl_pose_fit {
+    ($fit:ty) => {
+        impl PoseFit for $fit {
+            fn rotation(&self) -> &Matrix3<f64> {
+                &self.rotation
+            }
+            fn translation(&self) -> &[f64] {
+                self.translation.as_slice()
+            }
+            fn coeffs(&self) -> &[f64] {
+                &self.coeffs
+            }
+            fn residual(&self) -> f64 {
+                self.residual
+            }
+            fn iterations(&self) -> usize {
+                self.iterations
+            }
+            fn converged(&self) -> bool {
+                self.converged
+            }
+        }
+    };
+}
+impl_pose_fit!(WeakPerspectiveFit);
+impl_pose_fit!(FullPerspectiveFit);
+
+enum BatchFits {
+    Weak(Vec<WeakPerspectiveFit>),
+    Full(Vec<FullPerspectiveFit>),
+}
+
 /// Results of a batch, as stacked arrays; `result[i]` gives one instance's result.
 #[pyclass(name = "BatchResult", module = "semkp_rs._core", frozen)]
 pub struct PyBatchResult {
-    weak: Vec<WeakPerspectiveFit>,
-    full: Vec<FullPerspectiveFit>,
+    fits: BatchFits,
 }
 
 impl PyBatchResult {
-    fn len(&self) -> usize {
-        self.weak.len().max(self.full.len())
-    }
-    fn rows<const N: usize>(
-        &self,
-        weak: impl Fn(&WeakPerspectiveFit) -> [f64; N],
-        full: impl Fn(&FullPerspectiveFit) -> [f64; N],
-    ) -> Vec<f64> {
-        if self.full.is_empty() {
-            self.weak.iter().flat_map(weak).collect()
-        } else {
-            self.full.iter().flat_map(full).collect()
+    fn each(&self) -> Vec<&dyn PoseFit> {
+        match &self.fits {
+            BatchFits::Weak(f) => f.iter().map(|x| x as &dyn PoseFit).collect(),
+            BatchFits::Full(f) => f.iter().map(|x| x as &dyn PoseFit).collect(),
         }
+    }
+
+    /// Row `i` of every fit, `width` values each, as an `(n, width)` (or `(n, 3, 3)`) array.
+    fn stack<'py>(
+        &self,
+        py: Python<'py>,
+        shape: &[usize],
+        row: impl Fn(&dyn PoseFit) -> Vec<f64>,
+    ) -> Bound<'py, PyArrayDyn<f64>> {
+        let fits = self.each();
+        let mut dims = vec![fits.len()];
+        dims.extend_from_slice(shape);
+        let data: Vec<f64> = fits.iter().flat_map(|f| row(*f)).collect();
+        Array::from_shape_vec(IxDyn(&dims), data)
+            .expect("every row has the same width")
+            .into_pyarray(py)
     }
 }
 
 #[pymethods]
 impl PyBatchResult {
     fn __len__(&self) -> usize {
-        self.len()
+        self.each().len()
     }
     fn __getitem__(&self, py: Python<'_>, index: isize) -> PyResult<Py<PyAny>> {
-        let n = self.len() as isize;
+        let n = self.__len__() as isize;
         let i = if index < 0 { index + n } else { index };
         if i < 0 || i >= n {
             return Err(pyo3::exceptions::PyIndexError::new_err(format!(
@@ -487,117 +545,68 @@ impl PyBatchResult {
             )));
         }
         let i = i as usize;
-        if self.full.is_empty() {
-            Ok(Py::new(
-                py,
-                PyWeakPerspectiveResult {
-                    fit: self.weak[i].clone(),
-                },
-            )?
-            .into_any())
-        } else {
-            Ok(Py::new(
-                py,
-                PyFullPerspectiveResult {
-                    fit: self.full[i].clone(),
-                },
-            )?
-            .into_any())
-        }
+        Ok(match &self.fits {
+            BatchFits::Weak(f) => {
+                Py::new(py, PyWeakPerspectiveResult { fit: f[i].clone() })?.into_any()
+            }
+            BatchFits::Full(f) => {
+                Py::new(py, PyFullPerspectiveResult { fit: f[i].clone() })?.into_any()
+            }
+        })
     }
     /// Rotations, (n, 3, 3).
     #[getter(R)]
     fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<f64>> {
-        let to9 = |r: &Matrix3<f64>| -> [f64; 9] { std::array::from_fn(|i| r[(i / 3, i % 3)]) };
-        let data = self.rows(|f| to9(&f.rotation), |f| to9(&f.rotation));
-        Array::from_shape_vec(IxDyn(&[self.len(), 3, 3]), data)
-            .expect("n*9 values")
-            .into_pyarray(py)
+        self.stack(py, &[3, 3], |f| {
+            f.rotation().transpose().as_slice().to_vec()
+        })
     }
     /// Translations, (n, 2) for weak perspective, (n, 3) for full perspective.
     #[getter]
     fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<f64>> {
-        let (data, dim) = if self.full.is_empty() {
-            (
-                self.weak
-                    .iter()
-                    .flat_map(|f| [f.translation.x, f.translation.y])
-                    .collect::<Vec<_>>(),
-                2,
-            )
-        } else {
-            (
-                self.full
-                    .iter()
-                    .flat_map(|f| [f.translation.x, f.translation.y, f.translation.z])
-                    .collect(),
-                3,
-            )
+        let dim = match self.fits {
+            BatchFits::Weak(_) => 2,
+            BatchFits::Full(_) => 3,
         };
-        Array::from_shape_vec(IxDyn(&[self.len(), dim]), data)
-            .expect("n*dim values")
-            .into_pyarray(py)
+        self.stack(py, &[dim], |f| f.translation().to_vec())
     }
-    /// Weak-perspective scales, (n,) (NaN-free; full-perspective batches have none and raise).
+    /// Weak-perspective scales, (n,); a full-perspective batch has none and raises.
     #[getter]
     fn scale<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        if !self.full.is_empty() {
-            return Err(pyo3::exceptions::PyAttributeError::new_err(
+        match &self.fits {
+            BatchFits::Weak(f) => Ok(Array1::from_iter(f.iter().map(|x| x.scale)).into_pyarray(py)),
+            BatchFits::Full(_) => Err(pyo3::exceptions::PyAttributeError::new_err(
                 "a full-perspective batch has no scale",
-            ));
+            )),
         }
-        Ok(Array1::from_iter(self.weak.iter().map(|f| f.scale)).into_pyarray(py))
     }
     /// Shape coefficients, (n, k).
     #[getter]
     fn coeffs<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<f64>> {
-        let k = self
-            .weak
-            .first()
-            .map(|f| f.coeffs.len())
-            .or(self.full.first().map(|f| f.coeffs.len()))
-            .unwrap_or(0);
-        let data: Vec<f64> = if self.full.is_empty() {
-            self.weak
-                .iter()
-                .flat_map(|f| f.coeffs.iter().copied())
-                .collect()
-        } else {
-            self.full
-                .iter()
-                .flat_map(|f| f.coeffs.iter().copied())
-                .collect()
-        };
-        Array::from_shape_vec(IxDyn(&[self.len(), k]), data)
-            .expect("n*k values")
-            .into_pyarray(py)
+        let k = self.each().first().map_or(0, |f| f.coeffs().len());
+        self.stack(py, &[k], |f| f.coeffs().to_vec())
     }
     #[getter]
     fn residual<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.rows(|f| [f.residual], |f| [f.residual])
-            .into_pyarray(py)
+        let r: Vec<f64> = self.each().iter().map(|f| f.residual()).collect();
+        r.into_pyarray(py)
     }
     #[getter]
     fn iterations<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u64>> {
-        let it: Vec<u64> = if self.full.is_empty() {
-            self.weak.iter().map(|f| f.iterations as u64).collect()
-        } else {
-            self.full.iter().map(|f| f.iterations as u64).collect()
-        };
+        let it: Vec<u64> = self.each().iter().map(|f| f.iterations() as u64).collect();
         it.into_pyarray(py)
     }
     #[getter]
     fn converged<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
-        let c: Vec<bool> = if self.full.is_empty() {
-            self.weak.iter().map(|f| f.converged).collect()
-        } else {
-            self.full.iter().map(|f| f.converged).collect()
-        };
+        let c: Vec<bool> = self.each().iter().map(|f| f.converged()).collect();
         c.into_pyarray(py)
     }
     fn __repr__(&self) -> String {
-        let kind = if self.full.is_empty() { "weak" } else { "full" };
-        format!("BatchResult({kind} perspective, n={})", self.len())
+        let kind = match self.fits {
+            BatchFits::Weak(_) => "weak",
+            BatchFits::Full(_) => "full",
+        };
+        format!("BatchResult({kind} perspective, n={})", self.__len__())
     }
 }
 
@@ -707,8 +716,7 @@ fn fit_weak_perspective_batch_py(
         .detach(|| fit_weak_perspective_batch(m, &pts, w.as_deref(), &opts))
         .map_err(|e| to_py_batch(e.index, e.error))?;
     Ok(PyBatchResult {
-        weak: fits,
-        full: Vec::new(),
+        fits: BatchFits::Weak(fits),
     })
 }
 
@@ -734,8 +742,7 @@ fn fit_full_perspective_batch_py(
         .detach(|| fit_full_perspective_batch(m, &pts, &k, w.as_deref(), &opts))
         .map_err(|e| to_py_batch(e.index, e.error))?;
     Ok(PyBatchResult {
-        weak: Vec::new(),
-        full: fits,
+        fits: BatchFits::Full(fits),
     })
 }
 

@@ -11,8 +11,8 @@ use nalgebra::{
     Vector4, Vector6,
 };
 
-use crate::observations::centroid_and_spread;
-use crate::shape::ShapeModel;
+use crate::rotation::project_to_so3;
+use crate::shape::{Scatter, ShapeModel};
 
 /// Spectral-norm penalty on the deformation blocks, relative to the total weight (the data term of
 /// the unit-spread problem is of order `Σ d`).
@@ -21,7 +21,7 @@ const ADMM_MAX_ITER: usize = 300;
 /// Loose: the relaxation only has to land in the refinement's basin.
 const ADMM_TOL: f64 = 1e-4;
 
-/// The initial pose: rotation (3×3, proper), scale and shape coefficients.
+/// The initial pose: rotation (3×3, proper), scale and image translation.
 #[derive(Debug, Clone)]
 pub(crate) struct RelaxedPose {
     pub rotation: Matrix3<f64>,
@@ -51,8 +51,7 @@ pub(crate) fn relax(
     coeffs: &mut [f64],
     scratch: &mut RelaxationScratch,
 ) -> RelaxedPose {
-    let (_, model_spread) = centroid_and_spread(model.mean(), d);
-    let unit = 1.0 / model_spread;
+    let unit = 1.0 / Scatter::of(model.mean(), |j| d[j]).spread();
     let k = model.num_components();
     let blocks = if k == 0 {
         affine_least_squares(model, w, d, unit)
@@ -72,7 +71,13 @@ pub(crate) fn relax(
     let r2 = Vector3::new(rbar[(1, 0)], rbar[(1, 1)], rbar[(1, 2)]);
     let r3 = r1.cross(&r2);
     RelaxedPose {
-        rotation: Matrix3::from_rows(&[r1.transpose(), r2.transpose(), r3.transpose()]),
+        // Re-orthonormalised here, once: the closed-form Stiefel projection is only accurate to
+        // ~1e-9 for nearly rank-deficient motions, and every later rotation is exp(δ)·R of this one.
+        rotation: project_to_so3(&Matrix3::from_rows(&[
+            r1.transpose(),
+            r2.transpose(),
+            r3.transpose(),
+        ])),
         scale: s_hat * unit,
         translation: blocks.translation,
     }

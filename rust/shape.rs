@@ -303,29 +303,55 @@ fn check_finite<'a>(name: &'static str, pts: impl Iterator<Item = &'a Vector3<f6
     Ok(())
 }
 
+/// Total weight and scatter `Σ w_j (x_j − x̄)(x_j − x̄)ᵀ` of 3D points.
+pub(crate) struct Scatter {
+    pub total: f64,
+    pub matrix: Matrix3<f64>,
+}
+
+impl Scatter {
+    pub fn of(pts: &[Vector3<f64>], weight: impl Fn(usize) -> f64) -> Self {
+        let mut total = 0.0;
+        let mut centroid = Vector3::zeros();
+        for (j, x) in pts.iter().enumerate() {
+            total += weight(j);
+            centroid += x * weight(j);
+        }
+        centroid /= total;
+        let mut matrix = Matrix3::zeros();
+        for (j, x) in pts.iter().enumerate() {
+            let e = x - centroid;
+            matrix += e * e.transpose() * weight(j);
+        }
+        Self { total, matrix }
+    }
+
+    /// Weighted RMS distance to the centroid.
+    pub fn spread(&self) -> f64 {
+        (self.matrix.trace() / self.total).sqrt()
+    }
+
+    /// Eigen-decomposition, or `None` for a non-finite (overflowed) scatter, on which nalgebra's
+    /// iteration would not terminate cleanly.
+    pub fn eigen(&self) -> Option<SymmetricEigen<f64, nalgebra::U3>> {
+        self.matrix
+            .iter()
+            .all(|v| v.is_finite())
+            .then(|| SymmetricEigen::new(self.matrix))
+    }
+}
+
 /// Whether the weighted points lie (to relative spread 1e-6) on a line or at one point.
 pub(crate) fn is_collinear(pts: &[Vector3<f64>], weight: impl Fn(usize) -> f64) -> bool {
-    let mut total = 0.0;
-    let mut centroid = Vector3::zeros();
-    for (j, x) in pts.iter().enumerate() {
-        total += weight(j);
-        centroid += x * weight(j);
-    }
-    if !(total > 0.0) {
+    let scatter = Scatter::of(pts, weight);
+    if !(scatter.total > 0.0) {
         return true;
     }
-    centroid /= total;
-    let mut scatter = Matrix3::zeros();
-    for (j, x) in pts.iter().enumerate() {
-        let d = x - centroid;
-        scatter += d * d.transpose() * weight(j);
-    }
-    if !scatter.iter().all(|v| v.is_finite()) {
-        // Overflow is not collinearity; the fit reports it as ill-conditioned.
+    // Overflow is not collinearity; the fit reports it as ill-conditioned.
+    let Some(eig) = scatter.eigen() else {
         return false;
-    }
-    let eig = SymmetricEigen::new(scatter).eigenvalues;
-    let mut ev = [eig[0], eig[1], eig[2]];
+    };
+    let mut ev = [eig.eigenvalues[0], eig.eigenvalues[1], eig.eigenvalues[2]];
     ev.sort_by(|a, b| b.total_cmp(a));
     !(ev[0] > 0.0) || ev[1] <= 1e-12 * ev[0]
 }

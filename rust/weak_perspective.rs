@@ -9,11 +9,11 @@
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 use crate::error::{FitError, Result};
-use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmOutcome, LmScratch};
+use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmScratch};
 use crate::observations::{FitOptions, Observations};
 use crate::relaxation::{relax, RelaxationScratch};
-use crate::rotation::{exp_so3, project_to_so3, skew};
-use crate::shape::ShapeModel;
+use crate::rotation::{exp_so3, skew};
+use crate::shape::{Scatter, ShapeModel};
 
 /// Result of a weak-perspective fit, in the caller's pixel units.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,8 +52,8 @@ pub struct WeakPerspectiveScratch {
     states: [WpState; 3],
     ridge: Vec<f64>,
     rhs: Vec<f64>,
-    /// Final normalised costs of `states[0]` (the winner) and `states[1]` (∞ if not refined).
-    costs: [f64; 2],
+    /// How many of `states` are starts worth a full-perspective refinement (winner first).
+    starts: usize,
 }
 
 #[derive(Debug, Default, Clone)]
@@ -95,7 +95,7 @@ pub fn fit_weak_perspective_with(
     let best = &scratch.states[0];
     let spread = obs.spread;
     let fit = WeakPerspectiveFit {
-        rotation: project_to_so3(&best.r),
+        rotation: best.r,
         translation: obs.centroid + best.t * spread,
         scale: best.s * spread,
         coeffs: best.c.clone(),
@@ -132,7 +132,7 @@ pub(crate) fn solve_normalised(
         states,
         ridge,
         rhs,
-        costs,
+        starts,
     } = scratch;
     let problem = WpProblem::new(model, obs, opts.lam / (obs.spread * obs.spread));
     for st in states.iter_mut() {
@@ -141,7 +141,7 @@ pub(crate) fn solve_normalised(
     }
     let [best, candidate, trial] = states;
     let init = relax(model, &obs.w, &obs.d, &mut best.c, relaxation);
-    best.r = project_to_so3(&init.rotation);
+    best.r = init.rotation;
     best.s = init.scale;
     best.t = init.translation;
     // Depth reversal: reflect the scene in the image plane and the model in its thinnest plane.
@@ -163,65 +163,53 @@ pub(crate) fn solve_normalised(
     let sweep = problem.alternate(candidate, 1, ridge, rhs);
     let near_tie = !good_fit(out_a.cost, problem.weight_sum)
         && problem.cost_of(candidate) < RIVAL_RATIO * out_a.cost + 1e-14 * problem.weight_sum;
-    let (out_b, iter_b) = if near_tie {
-        refine(candidate, ridge, rhs)
-    } else {
-        (
-            LmOutcome {
-                cost: f64::INFINITY,
-                ..out_a
-            },
-            0,
-        )
-    };
+    if !near_tie {
+        *starts = 1;
+        return (iter_a + sweep, out_a.converged);
+    }
+    let (out_b, iter_b) = refine(candidate, ridge, rhs);
     let converged = if out_b.cost < out_a.cost {
         std::mem::swap(best, candidate);
         out_b.converged
     } else {
         out_a.converged
     };
-    *costs = [out_a.cost.min(out_b.cost), out_a.cost.max(out_b.cost)];
+    let (low, high) = (out_a.cost.min(out_b.cost), out_a.cost.max(out_b.cost));
+    *starts = if high < RIVAL_RATIO * low + 1e-14 * problem.weight_sum {
+        2
+    } else {
+        1
+    };
     (iter_a + sweep + iter_b, converged)
 }
 
-/// The refined starts of the last [`solve_normalised`] worth a full-perspective refinement: the
-/// winner, and the runner-up when its cost is close.
-pub(crate) fn candidates(scratch: &WeakPerspectiveScratch) -> impl Iterator<Item = &WpState> {
-    let [best, other] = scratch.costs;
-    let close = other < RIVAL_RATIO * best + 1e-14 * scratch.obs.weight_sum;
-    scratch.states[..if close { 2 } else { 1 }].iter()
+/// The starts left by the last [`solve_normalised`] or [`set_rotation_start`], the best first.
+pub(crate) fn starts(scratch: &WeakPerspectiveScratch) -> &[WpState] {
+    &scratch.states[..scratch.starts]
 }
 
-/// Closed-form (s, t̄) for a fixed rotation and the mean shape, on the loaded observations.
-pub(crate) fn scale_translation_for(
-    scratch: &WeakPerspectiveScratch,
+/// The single start of rotation `r`, the mean shape and closed-form (s, t̄), on the loaded
+/// observations.
+pub(crate) fn set_rotation_start(
+    scratch: &mut WeakPerspectiveScratch,
     model: &ShapeModel,
     r: Matrix3<f64>,
-) -> WpState {
+) {
     let problem = WpProblem::new(model, &scratch.obs, 0.0);
-    let mut st = WpState {
-        r,
-        t: Vector2::zeros(),
-        s: 1.0,
-        c: vec![0.0; model.num_components()],
-    };
-    problem.update_scale_translation(&mut st);
-    problem.normalise_sign(&mut st);
-    st
+    let st = &mut scratch.states[0];
+    st.r = r;
+    st.c.clear();
+    st.c.resize(model.num_components(), 0.0);
+    problem.update_scale_translation(st);
+    problem.normalise_sign(st);
+    scratch.starts = 1;
 }
 
 /// `I − 2 n nᵀ` for the weighted mean shape's axis of least spread `n`.
 fn thin_axis_reflection(model: &ShapeModel, d: &[f64]) -> Matrix3<f64> {
-    let (centroid, _) = crate::observations::centroid_and_spread(model.mean(), d);
-    let mut scatter = Matrix3::zeros();
-    for (x, &dj) in model.mean().iter().zip(d) {
-        let e = x - centroid;
-        scatter += e * e.transpose() * dj;
-    }
-    if !scatter.iter().all(|v| v.is_finite()) {
+    let Some(eig) = Scatter::of(model.mean(), |j| d[j]).eigen() else {
         return Matrix3::repeat(f64::NAN);
-    }
-    let eig = nalgebra::SymmetricEigen::new(scatter);
+    };
     let n = eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned();
     Matrix3::identity() - n * n.transpose() * 2.0
 }
@@ -291,6 +279,8 @@ impl<'a> WpProblem<'a> {
         sweeps
     }
 
+    /// Weighted least squares of `w ≈ s q + t` for the projected shape `q`; two passes, since
+    /// centring after summing would cancel digits for models whose origin is far from their points.
     fn update_scale_translation(&self, st: &mut WpState) {
         let (mut qm, mut wm) = (Vector2::zeros(), Vector2::zeros());
         for (j, (w, &d)) in self.w.iter().zip(self.d).enumerate() {

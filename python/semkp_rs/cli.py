@@ -8,18 +8,7 @@ import sys
 import numpy as np
 
 import semkp_rs as sk
-
-
-def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+from semkp_rs.synthetic import project, random_rotation
 
 
 def demo(args: argparse.Namespace) -> int:
@@ -33,12 +22,11 @@ def demo(args: argparse.Namespace) -> int:
     model = sk.ShapeModel.from_instances(instances, n_components=k)
     K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
     coeffs = rng.normal(size=k)
-    R = _random_rotation(rng)
+    R = random_rotation(rng)
     # Model units are normalised (per-axis spread 1); model.scale converts them back to mm.
     t = np.array([0.3, -0.2, 8.0])
     X = model.shape(coeffs)
-    x = (K @ (X @ R.T + t).T).T
-    keypoints = x[:, :2] / x[:, 2:]
+    keypoints = project(X, R, t, K)
     keypoints += rng.normal(scale=args.noise, size=keypoints.shape)
     weights = np.ones(p)
     if args.outliers:
