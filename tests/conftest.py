@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -20,3 +22,11 @@ def project(X: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray = K) -> n
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def bop_fixture(tmp_path_factory) -> Path:
+    """A generated BOP-format dataset (24 frames, objects 1 and 2) with exact poses."""
+    from bop_fixture import write_bop_fixture
+
+    return write_bop_fixture(tmp_path_factory.mktemp("bop"))

@@ -1,6 +1,8 @@
 """semkp: 6-DoF object pose from semantic keypoints (Pavlakos et al., ICRA 2017).
 
-The fitting core is Rust (``semkp_rs._core``); this package re-exports it.
+The fitting core is Rust (``semkp_rs._core``); this package re-exports it, and adds the image side:
+:class:`KeypointDetector` (ONNX Runtime heatmaps → keypoints and confidences), crops and datasets.
+Training and export (``semkp_rs.training``) need the ``train`` extra (PyTorch).
 
 Conventions follow OpenCV: float64 arrays, points as rows, ``keypoints`` in pixels,
 ``X_cam = R @ X + t``, camera x right / y down / z forward.
@@ -30,20 +32,49 @@ from semkp_rs._core import (
     project_to_so3,
     rotation_error_deg,
 )
+from semkp_rs.crop import CropTransform
+from semkp_rs.datasets import BopDataset, BopInstance
+from semkp_rs.detector import KeypointDetector, Keypoints2D, default_model_path
+from semkp_rs.errors import (
+    DatasetError,
+    InvalidBoxError,
+    InvalidImageError,
+    ModelFileError,
+    UnknownObjectError,
+)
+from semkp_rs.heatmaps import decode_heatmaps
+from semkp_rs.model_info import KeypointModelInfo, ObjectChannels
+from semkp_rs.pipeline import ObjectPose, PoseEstimator
 
 __all__ = [
     "BatchResult",
+    "BopDataset",
+    "BopInstance",
+    "CropTransform",
+    "DatasetError",
     "DegenerateInputError",
     "FitError",
     "FullPerspectiveResult",
+    "InvalidBoxError",
+    "InvalidImageError",
     "InvalidInputError",
     "InvalidIntrinsicsError",
     "InvalidParameterError",
     "InvalidWeightsError",
+    "KeypointDetector",
+    "KeypointModelInfo",
+    "Keypoints2D",
+    "ModelFileError",
+    "ObjectChannels",
+    "ObjectPose",
+    "PoseEstimator",
     "SemkpError",
     "ShapeModel",
     "ShapeModelError",
+    "UnknownObjectError",
     "WeakPerspectiveResult",
+    "decode_heatmaps",
+    "default_model_path",
     "fit_full_perspective",
     "fit_full_perspective_batch",
     "fit_weak_perspective",

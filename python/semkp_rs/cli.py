@@ -1,73 +1,290 @@
-"""The ``semkp`` command line."""
+"""The ``semkp`` command line: demo, predict, evaluate, train, export.
+
+Errors a user can cause (missing files, bad boxes, unknown objects, malformed K) end the command
+with a one-line message on stderr and exit status 2, never a traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from importlib import resources
+from pathlib import Path
 
 import numpy as np
 
 import semkp_rs as sk
-from semkp_rs.synthetic import project, random_rotation
+
+
+class UsageError(sk.SemkpError):
+    """A command-line value that cannot be parsed."""
+
+
+def _floats(text: str, n: tuple[int, ...], what: str) -> np.ndarray:
+    try:
+        values = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise UsageError(f"{what} must be comma-separated numbers, got '{text}'") from None
+    if len(values) not in n or not np.all(np.isfinite(values)):
+        raise UsageError(f"{what} needs {' or '.join(map(str, n))} finite numbers, got '{text}'")
+    return values
+
+
+def _intrinsics(text: str | None) -> np.ndarray | None:
+    if text is None:
+        return None
+    fx, fy, cx, cy = _floats(text, (4,), "--K (fx,fy,cx,cy)")
+    if fx <= 0 or fy <= 0:
+        raise UsageError(f"--K needs positive focal lengths, got '{text}'")
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def sample_dataset() -> Path:
+    """The three bundled LM-O frames (held out from the shipped network's training)."""
+    return Path(str(resources.files("semkp_rs") / "assets" / "lmo_sample"))
+
+
+def _print_table(summary: dict, variants=("fp", "epnp", "wp")) -> None:
+    print(f"{'method':<12}{'object':<13}{'n':>3}{'rot. med °':>11}{'trans. med mm':>15}{'ADD(-S)@0.1d':>14}")
+    for label in (v for v in variants if v in summary["variants"]):
+        for obj, row in summary["variants"][label].items():
+            tm = "—" if row["trans_median"] is None else f"{row['trans_median']:.1f}"
+            add = "—" if row["add_01d"] is None else f"{100 * row['add_01d']:.0f} %"
+            print(f"{label:<12}{obj:<13}{row['n']:>3}{row['rot_median']:>11.1f}{tm:>15}{add:>14}")
+    print("time per object (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in summary["stage_ms"].items()))
 
 
 def demo(args: argparse.Namespace) -> int:
-    """Fit a deformable model to synthetic keypoints with known pose and print the errors."""
-    rng = np.random.default_rng(args.seed)
-    p, k = 10, 2
-    # A PCA class model learned from 50 random "CAD instances" of a 10-keypoint object (mm).
-    base = rng.normal(scale=60.0, size=(p, 3))
-    modes = rng.normal(scale=12.0, size=(k, p, 3))
-    instances = base + np.einsum("nk,kpd->npd", rng.normal(size=(50, k)), modes)
-    model = sk.ShapeModel.from_instances(instances, n_components=k)
-    K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
-    coeffs = rng.normal(size=k)
-    R = random_rotation(rng)
-    # Model units are normalised (per-axis spread 1); model.scale converts them back to mm.
-    t = np.array([0.3, -0.2, 8.0])
-    X = model.shape(coeffs)
-    keypoints = project(X, R, t, K)
-    keypoints += rng.normal(scale=args.noise, size=keypoints.shape)
-    weights = np.ones(p)
-    if args.outliers:
-        keypoints[:2] += rng.normal(scale=40.0, size=(2, 2))
-        weights[:2] = 0.05
-    print(
-        f"model: {model.num_keypoints} keypoints, {model.num_components} modes, "
-        f"explained variance {np.round(model.explained_variance, 3).tolist()}"
-    )
-    print(f"keypoint noise σ = {args.noise} px, outliers: {'2 (weight 0.05)' if args.outliers else 'none'}")
-    wp = sk.fit_weak_perspective(keypoints, model, weights=weights, lam=max(args.noise, 1e-3) ** 2)
-    fp = sk.fit_full_perspective(keypoints, K, model, weights=weights, lam=max(args.noise, 1e-3) ** 2)
-    np.set_printoptions(precision=4, suppress=True)
-    print("\nground truth      R =\n", R, "\n                  t =", t * model.scale, "mm")
-    print("\nfull perspective  R =\n", fp.R, "\n                  t =", fp.t * model.scale, "mm")
-    print(f"\n{'method':<18}{'rot. error (deg)':>18}{'trans. error':>15}{'iterations':>12}{'converged':>11}")
-    print(
-        f"{'weak perspective':<18}{sk.rotation_error_deg(wp.R, R):>18.4f}{'—':>15}"
-        f"{wp.iterations:>12}{wp.converged!s:>11}"
-    )
-    print(
-        f"{'full perspective':<18}{sk.rotation_error_deg(fp.R, R):>18.4f}"
-        f"{np.linalg.norm(fp.t - t) * model.scale:>12.2f} mm{fp.iterations:>12}{fp.converged!s:>11}"
-    )
+    """The shipped network and fits on the bundled LM-O frames: overlays, poses, errors against GT."""
+    from semkp_rs.evaluation import evaluate
+
+    estimator = sk.PoseEstimator.from_files(args.model, threads=args.threads)
+    summary = evaluate(sample_dataset(), args.out, estimator, overlays=args.overlays)
+    _print_table(summary)
+    print(f"overlays, results.csv, summary.md and error CDFs written to {args.out}/")
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def predict(args: argparse.Namespace) -> int:
+    """Pose of the objects in the given boxes of one image: JSON on stdout and in --out, overlay PNGs."""
+    import cv2
+
+    from semkp_rs.viz import overlay, save_png
+
+    path = Path(args.image)
+    if not path.is_file():
+        raise UsageError(f"image not found: {path}")
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise UsageError(f"cannot read image {path} (not an image file?)")
+    if len(args.box) != len(args.object):
+        raise UsageError(
+            f"give one --object per --box (got {len(args.box)} boxes, {len(args.object)} objects)"
+        )
+    boxes = [_floats(b, (4,), "--box (x,y,w,h)") for b in args.box]
+    K = _intrinsics(args.K)
+    dist = _floats(args.dist, (4, 5, 8), "--dist") if args.dist else None
+    if dist is not None and K is None:
+        raise UsageError("--dist needs --K")
+    estimator = sk.PoseEstimator.from_files(args.model, args.keypoints, threads=args.threads)
+    poses = estimator.estimate(
+        bgr, boxes, args.object, color="bgr", K=K, dist=dist, method=args.method, weighting=args.weighting,
+        return_heatmaps=True,
+    )  # fmt: skip
+    out = Path(args.out)
+    records = []
+    rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    for k, (box, pose) in enumerate(zip(boxes, poses)):
+        records.append(
+            {
+                "object": pose.obj_id,
+                "name": estimator.detector.objects[pose.obj_id].name,
+                "box": box.tolist(),
+                "method": pose.method,
+                "R": None if pose.R is None else pose.R.tolist(),
+                "t": None if pose.t is None else pose.t.tolist(),
+                "scale": pose.scale,
+                "translation_2d": None if pose.translation_2d is None else pose.translation_2d.tolist(),
+                "keypoints": pose.keypoints.tolist(),
+                "confidences": pose.confidences.tolist(),
+                "residual_px2": pose.residual,
+                "converged": pose.converged,
+                "failure": pose.failure,
+                "timing_ms": pose.timing_ms,
+            }
+        )
+        meshes = []
+        if args.mesh and pose.R is not None and pose.t is not None:
+            from semkp_rs.mesh import read_ply
+            from semkp_rs.viz import draw_mesh
+
+            verts, faces = read_ply(args.mesh)
+            meshes.append((f"{pose.method} pose", draw_mesh(rgb, verts, faces, pose.R, pose.t, K)))
+        panel = overlay(
+            rgb, box, pose.keypoints, pose.confidences, pose.heatmaps, meshes=meshes,
+            title=records[-1]["name"], margin=estimator.detector.info.crop_margin,
+        )  # fmt: skip
+        save_png(out / f"{path.stem}_{k}_{pose.obj_id}.png", panel)
+    text = json.dumps(
+        {"image": str(path), "K": None if K is None else K.tolist(), "objects": records}, indent=2
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{path.stem}.json").write_text(text)
+    print(text)
+    return 0
+
+
+def evaluate_cmd(args: argparse.Namespace) -> int:
+    """Every BOP'19 target of a dataset: results.csv, summary.md, CDF plots, overlays."""
+    from semkp_rs.evaluation import evaluate
+
+    ids = None
+    if args.image_ids:
+        lo, hi = _floats(args.image_ids.replace(":", ","), (2,), "--image-ids (lo:hi)")
+        ids = (int(lo), int(hi))
+    estimator = sk.PoseEstimator.from_files(args.model, args.keypoints, threads=args.threads)
+    summary = evaluate(
+        args.dataset, args.out, estimator, boxes=args.boxes, jitter=args.jitter, split=args.split,
+        image_ids=ids, overlays=args.overlays, methods=tuple(args.method) if args.method else None,
+    )  # fmt: skip
+    _print_table(summary, ("fp", "epnp", "fp-uniform", "wp"))
+    print(f"results.csv, summary.md, rotation_cdf.png, translation_cdf.png written to {args.out}/")
+    return 0
+
+
+def train(args: argparse.Namespace) -> int:
+    """Train the keypoint network on a BOP-format dataset (needs the ``train`` extra)."""
+    try:
+        from semkp_rs.training.loop import TrainConfig
+        from semkp_rs.training.loop import train as run_training
+    except ImportError as exc:
+        raise sk.SemkpError(f"training needs PyTorch: pip install 'semkp[train]' ({exc})") from None
+    cfg = TrainConfig(
+        dataset=args.dataset,
+        out=args.out,
+        split=args.split,
+        val_fraction=args.val_fraction,
+        input_size=args.input_size,
+        width=args.width,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        foreground_weight=args.foreground_weight,
+        val_every=args.val_every,
+        seed=args.seed,
+        threads=args.threads,
+        device=args.device,
+    )
+    result = run_training(cfg, resume=args.resume)
+    if result["val"]:
+        print(f"validation PCK@0.1 {result['val']['pck']:.3f}, mean error {result['val']['px_error']:.2f} px")
+    return 0
+
+
+def export(args: argparse.Namespace) -> int:
+    """Export a checkpoint to a self-describing ONNX file (needs the ``train`` extra)."""
+    try:
+        from semkp_rs.training.export import export_onnx
+    except ImportError as exc:
+        raise sk.SemkpError(f"export needs PyTorch and onnx: pip install 'semkp[train]' ({exc})") from None
+    if not Path(args.checkpoint).is_file():
+        raise UsageError(f"checkpoint not found: {args.checkpoint}")
+    diff = export_onnx(args.checkpoint, args.out)
+    print(f"wrote {args.out} (max |ONNX Runtime − PyTorch| on heatmaps: {diff:.2e})")
+    return 0
+
+
+def _model_args(p: argparse.ArgumentParser, keypoints: bool = True) -> None:
+    p.add_argument("--model", default=None, help="keypoint network .onnx (default: the shipped LM-O model)")
+    if keypoints:
+        p.add_argument("--keypoints", default=None, help="kpts3d.json of the objects (default: LM-O's)")
+    p.add_argument("--threads", type=int, default=None, help="ONNX Runtime threads (default: its choice)")
+
+
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="semkp", description="6-DoF object pose from semantic keypoints.")
     sub = parser.add_subparsers(dest="command", required=True)
-    d = sub.add_parser(
-        "demo", help="fit a shape model to built-in synthetic keypoints and print the pose error"
-    )
-    d.add_argument("--noise", type=float, default=1.0, help="keypoint noise σ in pixels (default 1)")
-    d.add_argument("--outliers", action="store_true", help="corrupt two keypoints and give them low weight")
-    d.add_argument("--seed", type=int, default=7, help="random seed of the synthetic scene")
+
+    d = sub.add_parser("demo", help="run the shipped model on bundled LM-O frames; overlays and errors vs GT")
+    d.add_argument("--out", default="semkp-demo", help="output folder (default: semkp-demo)")
+    d.add_argument("--overlays", type=int, default=22, help="overlay PNGs to write (default: all 22)")
+    _model_args(d, keypoints=False)
     d.set_defaults(func=demo)
-    args = parser.parse_args(argv)
+
+    p = sub.add_parser("predict", help="pose of boxed objects in one image: JSON and overlay PNGs")
+    p.add_argument("image", help="image file (any format OpenCV reads)")
+    p.add_argument("--box", action="append", required=True, help="x,y,w,h in pixels (repeat for more boxes)")
+    p.add_argument("--object", action="append", type=int, required=True, help="object id of each box")
+    p.add_argument("--K", default=None, help="intrinsics fx,fy,cx,cy (full perspective and metric t)")
+    p.add_argument("--dist", default=None, help="OpenCV distortion k1,k2,p1,p2[,k3[,k4,k5,k6]] (needs --K)")
+    p.add_argument("--method", choices=["fp", "wp", "epnp"], default=None, help="default: fp with K, else wp")
+    p.add_argument("--weighting", choices=["confidence", "uniform"], default="confidence")
+    p.add_argument("--mesh", default=None, help="PLY mesh of the object to draw with the pose")
+    p.add_argument("--out", default="semkp-predict", help="output folder (default: semkp-predict)")
+    _model_args(p)
+    p.set_defaults(func=predict)
+
+    e = sub.add_parser("evaluate", help="evaluate on a BOP-format dataset: results.csv, summary.md, plots")
+    e.add_argument("--dataset", required=True, help="BOP dataset folder with kpts3d.json at its root")
+    e.add_argument("--out", required=True, help="output folder")
+    e.add_argument(
+        "--boxes",
+        default="visib",
+        help="visib (GT visible-part boxes, default), obj (GT full boxes) or a JSON file",
+    )
+    e.add_argument("--jitter", type=float, default=0.0, help="box noise σ as a fraction of the box size")
+    e.add_argument("--split", default="test")
+    e.add_argument("--image-ids", default=None, help="only image ids lo:hi (inclusive)")
+    e.add_argument("--overlays", type=int, default=8, help="overlay PNGs to write (default 8)")
+    e.add_argument(
+        "--method",
+        action="append",
+        choices=["fp", "wp", "epnp", "fp-uniform"],
+        help="evaluate only this fit variant (repeatable; default: all four, one network pass)",
+    )
+    _model_args(e)
+    e.set_defaults(func=evaluate_cmd)
+
+    t = sub.add_parser(
+        "train", help="train the keypoint network on a BOP-format dataset (needs semkp[train])"
+    )
+    t.add_argument("--dataset", required=True, help="BOP dataset folder with kpts3d.json at its root")
+    t.add_argument("--out", required=True, help="folder for checkpoints (last.pt) and history.json")
+    t.add_argument("--split", default="test", help="split folder to read (default: test)")
+    t.add_argument(
+        "--val-fraction", type=float, default=0.2, help="last fraction of each scene's image ids held out"
+    )
+    t.add_argument("--input-size", type=int, default=128, help="network input side, 16·2ⁿ (default 128)")
+    t.add_argument("--width", type=int, default=128, help="channels of the hourglass (default 128)")
+    t.add_argument("--steps", type=int, default=4000, help="optimiser steps (default 4000)")
+    t.add_argument("--batch-size", type=int, default=16)
+    t.add_argument("--lr", type=float, default=1e-3, help="peak Adam learning rate (cosine decay)")
+    t.add_argument(
+        "--foreground-weight",
+        type=float,
+        default=20.0,
+        help="α of the per-pixel L2 weight 1 + α·target (0: plain mean squared error; default 20)",
+    )
+    t.add_argument("--val-every", type=int, default=500, help="validate and checkpoint every N steps")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    t.add_argument("--device", default=None, help="cpu, cuda, … (default: CUDA when present)")
+    t.add_argument("--resume", default=None, help="checkpoint to resume from (its step and optimiser)")
+    t.set_defaults(func=train)
+
+    x = sub.add_parser("export", help="export a checkpoint to ONNX with its metadata (needs semkp[train])")
+    x.add_argument("checkpoint", help="a last.pt written by semkp train")
+    x.add_argument("out", help="the .onnx file to write")
+    x.set_defaults(func=export)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except sk.SemkpError as exc:
+    except (sk.SemkpError, OSError) as exc:
         print(f"semkp: error: {exc}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,122 @@
+"""Keypoint network speed: ONNX Runtime CPU time per crop, and training throughput.
+
+For the shipped model (``semkp_rs/assets``) and, when torch is installed, for freshly initialised
+networks of other configurations (the paper's input 256 / width 256 among them), measures:
+- ONNX Runtime time per crop at batch 1 and 8 (network only), and the whole
+  ``KeypointDetector.detect`` call per box (crop, network, decoding) at batch 1;
+- training images per second (forward, backward, Adam; channels_last; same process as the data).
+
+    python benches/bench_keypoints.py [--threads 2] [--repeats 30] [--train-steps 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from semkp_rs.detector import KeypointDetector, default_model_path
+
+
+def median_ms(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+def onnx_times(path: Path, threads: int, repeats: int) -> dict:
+    det = KeypointDetector(path, threads=threads)
+    size = det.info.input_size
+    rng = np.random.default_rng(0)
+    out = {}
+    for batch in (1, 8):
+        x = rng.normal(size=(batch, 3, size, size)).astype(np.float32)
+        out[f"b{batch}"] = median_ms(lambda x=x: det.heatmaps(x), repeats) / batch
+    img = rng.integers(0, 255, size=(480, 640, 3), dtype=np.uint8)
+    obj = det.info.objects[0].id
+    out["detect"] = median_ms(lambda: det.detect(img, [250, 180, 90, 110], obj, color="rgb"), repeats)
+    return out
+
+
+def training_rate(input_size: int, width: int, heatmaps: int, threads: int, steps: int) -> float:
+    import torch
+
+    from semkp_rs.training.loop import heatmap_loss
+    from semkp_rs.training.model import HourglassConfig, StackedHourglass
+
+    torch.set_num_threads(threads)
+    model = StackedHourglass(HourglassConfig(heatmaps, input_size, width)).to(
+        memory_format=torch.channels_last
+    )
+    opt = torch.optim.Adam(model.parameters(), 1e-3)
+    x = torch.randn(8, 3, input_size, input_size).contiguous(memory_format=torch.channels_last)
+    y = torch.rand(8, heatmaps, input_size // 4, input_size // 4)
+
+    def step():
+        loss = heatmap_loss(model.forward_all(x), y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return 8 * steps / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--train-steps", type=int, default=6)
+    args = ap.parse_args()
+
+    shipped = KeypointDetector(default_model_path())
+    heatmaps = shipped.info.num_heatmaps
+    rows = [
+        (
+            f"shipped {shipped.info.input_size}/{shipped.info.width}",
+            shipped.info.input_size,
+            shipped.info.width,
+            default_model_path(),
+        )
+    ]
+    try:
+        import torch
+
+        from semkp_rs.model_info import KeypointModelInfo
+        from semkp_rs.training.export import export_model
+        from semkp_rs.training.model import HourglassConfig, StackedHourglass
+
+        tmp = Path(tempfile.mkdtemp())
+        for size, width in ((128, 64), (256, 128), (256, 256)):
+            torch.manual_seed(0)
+            model = StackedHourglass(HourglassConfig(heatmaps, size, width))
+            info = KeypointModelInfo(
+                size, size // 4, shipped.info.crop_margin, shipped.info.objects, width, 2
+            )
+            export_model(model, info, tmp / f"hg{size}_{width}.onnx")
+            rows.append((f"in {size}/w {width}", size, width, tmp / f"hg{size}_{width}.onnx"))
+    except ImportError:
+        torch = None
+        print("(torch not installed: only the shipped model, no training throughput)")
+
+    print(f"ONNX Runtime on {args.threads} threads, {heatmaps} heatmaps, median of {args.repeats}")
+    print(f"{'model':<14}{'MB':>6}{'ms/crop b1':>12}{'ms/crop b8':>12}{'detect ms':>11}{'train img/s':>13}")
+    for name, size, width, path in rows:
+        t = onnx_times(path, args.threads, args.repeats)
+        rate = training_rate(size, width, heatmaps, args.threads, args.train_steps) if torch else float("nan")
+        mb = path.stat().st_size / 1e6
+        print(f"{name:<14}{mb:>6.1f}{t['b1']:>12.1f}{t['b8']:>12.1f}{t['detect']:>11.1f}{rate:>13.1f}")
+
+
+if __name__ == "__main__":
+    main()

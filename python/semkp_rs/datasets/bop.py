@@ -1,0 +1,195 @@
+"""BOP-format datasets with semantic 3D keypoints (``kpts3d.json`` at the dataset root).
+
+Layout (the BOP toolkit's): ``camera.json``, ``models/``, ``<split>/<scene:06d>/{rgb/, scene_camera.json,
+scene_gt.json, scene_gt_info.json}``, optionally ``test_targets_bop19.json``. ``kpts3d.json`` maps object
+ids to 3D keypoints in the model frame (``{"<dataset>": {"<obj_id>": [[x, y, z], ...]}}`` or the inner
+mapping directly); an object's keypoints may also be a mapping of names to points.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from semkp_rs._core import project_to_so3
+from semkp_rs.errors import DatasetError
+
+#: Names of the LINEMOD objects (BOP ids), used by LM and LM-O; other datasets get ``obj_NNNNNN``.
+LINEMOD_NAMES = {
+    1: "ape", 2: "benchvise", 3: "bowl", 4: "camera", 5: "can", 6: "cat", 7: "cup", 8: "driller",
+    9: "duck", 10: "eggbox", 11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone",
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class BopInstance:
+    """One annotated object instance in one frame."""
+
+    scene_id: int
+    im_id: int
+    gt_index: int
+    obj_id: int
+    image_path: Path
+    K: np.ndarray  # (3,3)
+    R: np.ndarray  # (3,3) model → camera, exactly orthonormal
+    t: np.ndarray  # (3,) mm
+    bbox_obj: np.ndarray  # [x, y, w, h] of the whole projected object
+    bbox_visib: np.ndarray  # [x, y, w, h] of its visible part
+    visib_fract: float
+
+
+def _read_json(path: Path):
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except FileNotFoundError:
+        raise DatasetError(f"missing dataset file {path}") from None
+    except json.JSONDecodeError as e:
+        raise DatasetError(f"{path} is not valid JSON: {e}") from None
+
+
+def load_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[str]]]:
+    """3D keypoints (p,3) and their names per object id from a ``kpts3d.json`` file."""
+    raw = _read_json(path)
+    if isinstance(raw, dict) and len(raw) == 1:
+        (inner,) = raw.values()
+        if isinstance(inner, dict):
+            raw = inner
+    points, names = {}, {}
+    try:
+        for key, value in raw.items():
+            obj_id = int(key)
+            if isinstance(value, dict):
+                names[obj_id] = [str(n) for n in value]
+                pts = np.array(list(value.values()), dtype=np.float64)
+            else:
+                pts = np.array(value, dtype=np.float64)
+                names[obj_id] = [f"kp{i}" for i in range(len(pts))]
+            if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 4 or not np.all(np.isfinite(pts)):
+                raise ValueError(f"object {obj_id}: expected ≥4 finite 3D points, got shape {pts.shape}")
+            points[obj_id] = pts
+    except (ValueError, TypeError, AttributeError) as e:
+        raise DatasetError(f"{path}: malformed keypoints ({e})") from None
+    return points, names
+
+
+class BopDataset:
+    """The annotated instances of one split of a BOP dataset, with their projected keypoints.
+
+    ``targets_only`` keeps the BOP'19 target instances (``test_targets_bop19.json``) when that file
+    exists; ``min_visib`` drops instances less visible than that fraction.
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        split: str = "test",
+        keypoints_file: str | Path | None = None,
+        targets_only: bool = False,
+        min_visib: float = 0.0,
+    ):
+        self.root = Path(root)
+        if not (self.root / split).is_dir():
+            raise DatasetError(f"{self.root} has no split folder '{split}'")
+        self.keypoints_3d, self.keypoint_names = load_keypoints(
+            Path(keypoints_file) if keypoints_file else self.root / "kpts3d.json"
+        )
+        targets = None
+        if targets_only and (self.root / "test_targets_bop19.json").exists():
+            targets = {
+                (t["scene_id"], t["im_id"], t["obj_id"])
+                for t in _read_json(self.root / "test_targets_bop19.json")
+            }
+        self.instances: list[BopInstance] = []
+        for scene_dir in sorted(p for p in (self.root / split).iterdir() if p.is_dir()):
+            self.instances += self._read_scene(scene_dir, targets, min_visib)
+        if not self.instances:
+            raise DatasetError(f"no annotated instances with keypoints in {self.root / split}")
+        self.object_ids = sorted({i.obj_id for i in self.instances})
+
+    def _read_scene(self, scene_dir: Path, targets, min_visib: float) -> list[BopInstance]:
+        scene_id = int(scene_dir.name)
+        cams = _read_json(scene_dir / "scene_camera.json")
+        gts = _read_json(scene_dir / "scene_gt.json")
+        infos = _read_json(scene_dir / "scene_gt_info.json")
+        out = []
+        for im_key in sorted(gts, key=int):
+            im_id = int(im_key)
+            image_path = self._image_path(scene_dir, im_id)
+            try:
+                K = np.array(cams[im_key]["cam_K"], dtype=np.float64).reshape(3, 3)
+                for gt_index, (gt, info) in enumerate(zip(gts[im_key], infos[im_key])):
+                    obj_id = int(gt["obj_id"])
+                    if obj_id not in self.keypoints_3d:
+                        continue
+                    if targets is not None and (scene_id, im_id, obj_id) not in targets:
+                        continue
+                    if info["visib_fract"] < min_visib or min(info["bbox_visib"][2:]) <= 0:
+                        continue
+                    out.append(
+                        BopInstance(
+                            scene_id=scene_id,
+                            im_id=im_id,
+                            gt_index=gt_index,
+                            obj_id=obj_id,
+                            image_path=image_path,
+                            K=K,
+                            # Stored to 8 digits: re-orthonormalise so rotation checks hold.
+                            R=project_to_so3(np.array(gt["cam_R_m2c"], dtype=np.float64).reshape(3, 3)),
+                            t=np.array(gt["cam_t_m2c"], dtype=np.float64).reshape(3),
+                            bbox_obj=np.array(info["bbox_obj"], dtype=np.float64),
+                            bbox_visib=np.array(info["bbox_visib"], dtype=np.float64),
+                            visib_fract=float(info["visib_fract"]),
+                        )
+                    )
+            except (KeyError, ValueError, TypeError) as e:
+                raise DatasetError(f"{scene_dir}: malformed annotation of image {im_id} ({e})") from None
+        return out
+
+    @staticmethod
+    def _image_path(scene_dir: Path, im_id: int) -> Path:
+        for folder in ("rgb", "gray"):
+            for ext in (".png", ".jpg", ".tif"):
+                p = scene_dir / folder / f"{im_id:06d}{ext}"
+                if p.exists():
+                    return p
+        raise DatasetError(f"no image for id {im_id} in {scene_dir}/rgb")
+
+    def object_name(self, obj_id: int) -> str:
+        if self.root.name.lower() in ("lm", "lmo", "linemod", "lm-o") and obj_id in LINEMOD_NAMES:
+            return LINEMOD_NAMES[obj_id]
+        return f"obj_{obj_id:06d}"
+
+    def keypoints_2d(self, inst: BopInstance) -> np.ndarray:
+        """The object's 3D keypoints projected with the ground-truth pose and K (p,2), pixels."""
+        cam = self.keypoints_3d[inst.obj_id] @ inst.R.T + inst.t
+        uv = cam @ inst.K.T
+        return uv[:, :2] / uv[:, 2:3]
+
+    @staticmethod
+    def load_rgb(path: Path) -> np.ndarray:
+        """An image file as H×W×3 uint8 RGB."""
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise DatasetError(f"cannot read image {path}")
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def split_by_image_id(self, val_fraction: float) -> tuple[list[BopInstance], list[BopInstance]]:
+        """Train/validation split holding out the last ``val_fraction`` of each scene's image ids.
+
+        A contiguous range, since neighbouring frames of a video are near duplicates.
+        """
+        if not 0.0 <= val_fraction < 1.0:
+            raise ValueError(f"val_fraction must lie in [0, 1), got {val_fraction}")
+        train, val = [], []
+        for scene_id in sorted({i.scene_id for i in self.instances}):
+            ids = sorted({i.im_id for i in self.instances if i.scene_id == scene_id})
+            n_val = int(round(val_fraction * len(ids)))
+            first_val = ids[len(ids) - n_val] if n_val else None
+            for inst in (i for i in self.instances if i.scene_id == scene_id):
+                (val if first_val is not None and inst.im_id >= first_val else train).append(inst)
+        return train, val

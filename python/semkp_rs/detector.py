@@ -1,0 +1,148 @@
+"""KeypointDetector: image + boxes + object ids → 2D keypoints and confidences (ONNX Runtime, no torch)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+
+from semkp_rs.crop import CropTransform, check_box, check_image
+from semkp_rs.errors import InvalidImageError, ModelFileError, UnknownObjectError
+from semkp_rs.heatmaps import decode_heatmaps
+from semkp_rs.model_info import METADATA_KEY, KeypointModelInfo, ObjectChannels
+
+#: The shipped model's file name inside ``semkp_rs/assets``.
+DEFAULT_MODEL = "lmo_hourglass.onnx"
+
+
+def default_model_path() -> Path:
+    """The keypoint network shipped with the package (all 8 LM-O objects)."""
+    return Path(str(resources.files("semkp_rs") / "assets" / DEFAULT_MODEL))
+
+
+@dataclass(frozen=True)
+class Keypoints2D:
+    """Detected keypoints of one box."""
+
+    obj_id: int
+    keypoints: np.ndarray  # (p,2) image pixels, pixel i covering [i, i+1)
+    confidences: np.ndarray  # (p,) heatmap peak values
+    crop: CropTransform
+    heatmaps: np.ndarray | None = None  # (p,h,w) float32, when asked for
+
+
+class KeypointDetector:
+    """Stacked-hourglass keypoints from a self-describing ``.onnx`` file (``semkp export``).
+
+    ``path=None`` loads the shipped LM-O model. ``providers`` are ONNX Runtime execution providers
+    (default: CPU); ``threads`` caps ONNX Runtime's intra-op threads (default: its own choice).
+    """
+
+    def __init__(
+        self,
+        path: str | Path | None = None,
+        providers: Sequence[str] | None = None,
+        threads: int | None = None,
+    ):
+        self.path = Path(path) if path is not None else default_model_path()
+        if not self.path.is_file():
+            raise ModelFileError(f"keypoint model not found: {self.path}")
+        options = ort.SessionOptions()
+        if threads is not None:
+            if threads < 1:
+                raise ValueError(f"threads must be ≥ 1, got {threads}")
+            options.intra_op_num_threads = threads
+            options.inter_op_num_threads = 1
+        try:
+            self._session = ort.InferenceSession(
+                str(self.path), options, providers=list(providers or ["CPUExecutionProvider"])
+            )
+        except Exception as e:  # onnxruntime raises its own untyped errors for bad files
+            raise ModelFileError(f"cannot load {self.path} as an ONNX model: {e}") from None
+        meta = self._session.get_modelmeta().custom_metadata_map
+        if METADATA_KEY not in meta:
+            raise ModelFileError(
+                f"{self.path} has no '{METADATA_KEY}' metadata; export it with `semkp export`"
+            )
+        self.info = KeypointModelInfo.from_json(meta[METADATA_KEY])
+        self._input = self._session.get_inputs()[0].name
+        self._mean = np.asarray(self.info.mean, np.float32) * 255.0
+        self._inv_std = 1.0 / (np.asarray(self.info.std, np.float32) * 255.0)
+
+    @property
+    def objects(self) -> dict[int, ObjectChannels]:
+        """The objects this model knows, by id."""
+        return {o.id: o for o in self.info.objects}
+
+    def crops(
+        self, image: np.ndarray, boxes, obj_ids, *, color: str
+    ) -> tuple[np.ndarray, list[CropTransform]]:
+        """The network's input batch (N,3,S,S) float32 for these boxes, and each crop's transform."""
+        image = check_image(image)
+        if color not in ("rgb", "bgr"):
+            raise InvalidImageError(f"color must be 'rgb' or 'bgr', got {color!r}")
+        boxes = np.asarray(boxes, dtype=np.float64)
+        if boxes.ndim == 1:
+            boxes = boxes[None]
+        ids = np.atleast_1d(np.asarray(obj_ids))
+        if len(ids) != len(boxes):
+            raise ValueError(f"got {len(boxes)} boxes but {len(ids)} object ids")
+        for i in ids:
+            if int(i) not in self.objects:
+                known = sorted(self.objects)
+                raise UnknownObjectError(f"object id {int(i)} is not in this model (it knows {known})")
+        flip = color != self.info.color
+        transforms, batch = (
+            [],
+            np.empty((len(boxes), 3, self.info.input_size, self.info.input_size), np.float32),
+        )
+        for k, box in enumerate(boxes):
+            tf = CropTransform.from_box(
+                check_box(box, image.shape), self.info.input_size, self.info.crop_margin
+            )
+            crop = tf.warp(image).astype(np.float32)
+            if flip:
+                crop = crop[..., ::-1]
+            batch[k] = ((crop - self._mean) * self._inv_std).transpose(2, 0, 1)
+            transforms.append(tf)
+        return batch, transforms
+
+    def heatmaps(self, batch: np.ndarray) -> np.ndarray:
+        """Raw network output (N, all channels, h, w) for an input batch from :meth:`crops`."""
+        return self._session.run(None, {self._input: batch})[0]
+
+    def decode(
+        self, heatmaps: np.ndarray, transforms: list[CropTransform], obj_ids, *, return_heatmaps: bool = False
+    ) -> list[Keypoints2D]:
+        """Keypoints in image pixels from a :meth:`heatmaps` output and the crops' transforms."""
+        out = []
+        for obj_id, tf, h in zip(np.atleast_1d(obj_ids), transforms, heatmaps):
+            ch = self.objects[int(obj_id)]
+            maps = h[ch.start : ch.stop]
+            pos, conf = decode_heatmaps(maps)
+            out.append(
+                Keypoints2D(
+                    obj_id=int(obj_id),
+                    keypoints=tf.to_image(pos * self.info.stride),
+                    confidences=np.clip(conf, 0.0, None),
+                    crop=tf,
+                    heatmaps=maps.copy() if return_heatmaps else None,
+                )
+            )
+        return out
+
+    def detect(
+        self, image: np.ndarray, boxes, obj_ids, *, color: str, return_heatmaps: bool = False
+    ) -> list[Keypoints2D]:
+        """Keypoints of each ``[x, y, w, h]`` box (one batch through the network).
+
+        ``image`` is H×W×3 uint8 in the colour order ``color`` ('rgb' or 'bgr', OpenCV's imread).
+        """
+        batch, transforms = self.crops(image, boxes, obj_ids, color=color)
+        if len(batch) == 0:
+            return []
+        return self.decode(self.heatmaps(batch), transforms, obj_ids, return_heatmaps=return_heatmaps)

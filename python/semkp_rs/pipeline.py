@@ -1,0 +1,253 @@
+"""PoseEstimator: image + boxes + object ids (+ K) → 6-DoF poses, through keypoints and the shape fit."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from semkp_rs._core import (
+    FitError,
+    InvalidIntrinsicsError,
+    InvalidParameterError,
+    ShapeModel,
+    fit_full_perspective,
+    fit_weak_perspective,
+)
+from semkp_rs.datasets.bop import load_keypoints
+from semkp_rs.detector import KeypointDetector
+from semkp_rs.errors import ModelFileError
+
+METHODS = ("fp", "wp", "epnp")
+WEIGHTINGS = ("confidence", "uniform")
+
+#: Smallest weight, relative to the largest confidence of the object: keeps every keypoint in the
+#: fit (the fit needs ≥ 4 positive weights) while letting confident ones dominate.
+WEIGHT_FLOOR = 1e-3
+
+
+def default_keypoints_path() -> Path:
+    """The LM-O objects' semantic 3D keypoints (mm) shipped beside the default network."""
+    return Path(str(resources.files("semkp_rs") / "assets" / "lmo_sample" / "kpts3d.json"))
+
+
+@dataclass(frozen=True)
+class ObjectPose:
+    """The pose of one box.
+
+    ``R`` maps model to camera. With K (``fp``, ``epnp``): ``t`` is metric, in the 3D keypoints'
+    units. ``wp``: ``scale`` and ``translation_2d`` (px) describe the weak-perspective projection;
+    ``t`` is None. A failed fit leaves ``R`` None and says why in ``failure``.
+    """
+
+    obj_id: int
+    method: str
+    R: np.ndarray | None
+    t: np.ndarray | None
+    scale: float | None
+    translation_2d: np.ndarray | None
+    keypoints: np.ndarray
+    confidences: np.ndarray
+    weights: np.ndarray
+    residual: float
+    converged: bool
+    timing_ms: dict[str, float] = field(default_factory=dict)
+    failure: str | None = None
+    heatmaps: np.ndarray | None = None  # (p,h,w), when asked for
+
+
+def _check_K(K) -> np.ndarray:
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise InvalidIntrinsicsError(f"K must be a finite 3×3 matrix with fx, fy > 0, got {K.tolist()}")
+    return K
+
+
+def _check_options(method: str, weighting: str, K) -> None:
+    if method not in METHODS:
+        raise InvalidParameterError(f"method must be one of {METHODS}, got {method!r}")
+    if weighting not in WEIGHTINGS:
+        raise InvalidParameterError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
+    if K is None and method != "wp":
+        raise InvalidIntrinsicsError(f"method '{method}' needs the intrinsics K")
+
+
+def ray_rotation(u: float, v: float, K: np.ndarray) -> np.ndarray:
+    """The rotation taking the optical axis to the viewing ray through pixel (u, v).
+
+    Weak perspective sees an off-centre object along its ray, not along the optical axis; this
+    turns its rotation into the camera frame when K is known.
+    """
+    d = np.linalg.solve(K, np.array([u, v, 1.0]))
+    d /= np.linalg.norm(d)
+    axis = np.cross([0.0, 0.0, 1.0], d)
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return np.eye(3)
+    rvec = axis / s * np.arctan2(s, d[2])
+    return cv2.Rodrigues(rvec)[0]
+
+
+class PoseEstimator:
+    """The paper's pipeline: stacked-hourglass keypoints weighted by their confidences, then the
+    shape fit (``fp``: full perspective from weak-perspective starts; ``wp``; or the ``epnp``
+    baseline: unweighted keypoints into OpenCV's EPnP).
+
+    ``shape_models`` maps object ids to shape models whose keypoints are the network's channels
+    of that object, in order.
+    """
+
+    def __init__(self, detector: KeypointDetector, shape_models: dict[int, ShapeModel], lam: float = 1.0):
+        for obj_id, model in shape_models.items():
+            if obj_id not in detector.objects:
+                raise ModelFileError(
+                    f"shape model for object {obj_id}, which the keypoint model does not know"
+                )
+            if model.num_keypoints != detector.objects[obj_id].num_keypoints:
+                raise ModelFileError(
+                    f"object {obj_id}: shape model has {model.num_keypoints} keypoints, "
+                    f"the network {detector.objects[obj_id].num_keypoints}"
+                )
+        self.detector = detector
+        self.shape_models = dict(shape_models)
+        self.lam = lam
+
+    @classmethod
+    def from_files(
+        cls, model: str | Path | None = None, keypoints: str | Path | None = None, threads: int | None = None
+    ) -> PoseEstimator:
+        """A keypoint network (``.onnx``) and rigid shape models from a ``kpts3d.json`` file.
+
+        Defaults: the shipped LM-O network and LM-O's keypoints.
+        """
+        detector = KeypointDetector(model, threads=threads)
+        points, _ = load_keypoints(Path(keypoints) if keypoints else default_keypoints_path())
+        return cls(detector, {o: ShapeModel(p) for o, p in points.items() if o in detector.objects})
+
+    def estimate(
+        self,
+        image: np.ndarray,
+        boxes,
+        obj_ids,
+        *,
+        color: str,
+        K=None,
+        dist=None,
+        method: str | None = None,
+        weighting: str = "confidence",
+        return_heatmaps: bool = False,
+    ) -> list[ObjectPose]:
+        """Poses of the objects in ``boxes`` ([x, y, w, h] each) of one image.
+
+        ``method`` defaults to ``fp`` when ``K`` is given, else ``wp``. ``dist``: OpenCV distortion
+        coefficients; the keypoints are undistorted before the fit. ``weighting='uniform'`` gives
+        every keypoint weight 1 (the paper's ablation).
+        """
+        method = method or ("fp" if K is not None else "wp")
+        _check_options(method, weighting, K)
+        K = _check_K(K) if K is not None else None
+        ids = [int(i) for i in np.atleast_1d(obj_ids)]
+        for i in ids:
+            if i in self.detector.objects and i not in self.shape_models:
+                raise ModelFileError(f"no shape model for object {i}")
+
+        t0 = time.perf_counter()
+        batch, transforms = self.detector.crops(image, boxes, ids, color=color)
+        t1 = time.perf_counter()
+        heat = self.detector.heatmaps(batch) if len(batch) else np.empty((0,))
+        t2 = time.perf_counter()
+        detections = self.detector.decode(heat, transforms, ids, return_heatmaps=return_heatmaps)
+        t3 = time.perf_counter()
+        n = max(1, len(ids))
+        shared = {"crop": (t1 - t0) * 1e3 / n, "network": (t2 - t1) * 1e3 / n, "decode": (t3 - t2) * 1e3 / n}
+
+        poses = []
+        for det in detections:
+            f0 = time.perf_counter()
+            pose = self.fit(
+                det.obj_id, det.keypoints, det.confidences, K=K, dist=dist, method=method, weighting=weighting
+            )
+            timing = {**shared, "fit": (time.perf_counter() - f0) * 1e3}
+            timing["total"] = sum(timing.values())
+            poses.append(replace(pose, timing_ms=timing, heatmaps=det.heatmaps))
+        return poses
+
+    def fit(
+        self,
+        obj_id: int,
+        keypoints: np.ndarray,
+        confidences: np.ndarray,
+        *,
+        K=None,
+        dist=None,
+        method: str = "fp",
+        weighting: str = "confidence",
+    ) -> ObjectPose:
+        """The pose from detected keypoints (image pixels) and their confidences, without timing.
+
+        A failed fit is reported in ``failure``, not raised.
+        """
+        _check_options(method, weighting, K)
+        K = _check_K(K) if K is not None else None
+        model = self.shape_models[obj_id]
+        if weighting == "uniform" or method == "epnp":
+            weights = np.ones(len(confidences))
+        else:
+            weights = np.maximum(confidences, WEIGHT_FLOOR * max(float(confidences.max()), 1e-12))
+        pts = keypoints
+        if dist is not None:
+            d = np.asarray(dist, dtype=np.float64).ravel()
+            if d.size not in (4, 5, 8, 12, 14) or not np.all(np.isfinite(d)):
+                raise InvalidIntrinsicsError(
+                    f"distortion must have 4, 5, 8, 12 or 14 finite values, got {d.size}"
+                )
+            pts = cv2.undistortPoints(keypoints.reshape(-1, 1, 2), K, d, P=K).reshape(-1, 2)
+        common = dict(
+            obj_id=obj_id, method=method, keypoints=keypoints, confidences=confidences, weights=weights
+        )
+        try:
+            if method == "fp":
+                r = fit_full_perspective(pts, K, model, weights=weights, lam=self.lam)
+                return ObjectPose(
+                    R=r.R,
+                    t=r.t,
+                    scale=None,
+                    translation_2d=None,
+                    residual=r.residual,
+                    converged=r.converged,
+                    **common,
+                )
+            if method == "wp":
+                r = fit_weak_perspective(pts, model, weights=weights, lam=self.lam)
+                R = ray_rotation(r.t[0], r.t[1], K) @ r.R if K is not None else r.R
+                return ObjectPose(
+                    R=R,
+                    t=None,
+                    scale=r.scale,
+                    translation_2d=r.t,
+                    residual=r.residual,
+                    converged=r.converged,
+                    **common,
+                )
+            ok, rvec, tvec = cv2.solvePnP(model.mean, pts, K, None, flags=cv2.SOLVEPNP_EPNP)
+            R = cv2.Rodrigues(rvec)[0]
+            proj = (model.mean @ R.T + tvec.ravel()) @ K.T
+            res = 0.5 * float((np.linalg.norm(proj[:, :2] / proj[:, 2:] - pts, axis=1) ** 2).sum())
+            return ObjectPose(
+                R=R,
+                t=tvec.ravel(),
+                scale=None,
+                translation_2d=None,
+                residual=res,
+                converged=bool(ok),
+                **common,
+            )
+        except (FitError, cv2.error) as e:
+            return ObjectPose(
+                R=None, t=None, scale=None, translation_2d=None, residual=float("inf"), converged=False,
+                failure=f"{type(e).__name__}: {e}", **common,
+            )  # fmt: skip

@@ -1,0 +1,115 @@
+"""Training crops from BOP instances: augmentation and heatmap targets (numpy/OpenCV, in process).
+
+Data work stays in the training process: on 2 cores a DataLoader worker beside 2 torch threads
+slows training several-fold (see the project's notes on CPU training).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from semkp_rs.crop import CropTransform
+from semkp_rs.datasets.bop import BopDataset, BopInstance
+from semkp_rs.heatmaps import gaussian_heatmaps
+from semkp_rs.model_info import KeypointModelInfo
+
+
+@dataclass(frozen=True)
+class Augmentation:
+    """Ranges of the random perturbations; ``Augmentation.none()`` for validation crops."""
+
+    obj_box_prob: float = 0.3  # use the whole-object box instead of the visible-part box
+    shift: float = 0.08  # centre jitter, fraction of the box size (σ)
+    log_scale: float = 0.15  # σ of log(scale)
+    rotation_deg: float = 25.0  # uniform in ±, applied with probability rotation_prob
+    rotation_prob: float = 0.5
+    colour: float = 0.3  # brightness/contrast/saturation jitter
+    hue_deg: float = 8.0
+    blur_prob: float = 0.2
+    noise_prob: float = 0.3
+    noise_sigma: float = 8.0
+    occluder_prob: float = 0.4
+
+    @classmethod
+    def none(cls) -> Augmentation:
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def normalise(crops: np.ndarray, info: KeypointModelInfo) -> np.ndarray:
+    """uint8 crops (N,S,S,3) in the model's colour order → float32 (N,3,S,S) network input."""
+    x = crops.astype(np.float32) / 255.0
+    x = (x - np.asarray(info.mean, np.float32)) / np.asarray(info.std, np.float32)
+    return np.ascontiguousarray(x.transpose(0, 3, 1, 2))
+
+
+class CropSampler:
+    """Makes (crop, target heatmaps, keypoints in heatmap coordinates) for instances of a dataset.
+
+    Images are decoded once and kept in memory (LM-O: 150 frames, ~140 MB).
+    """
+
+    def __init__(self, dataset: BopDataset, instances: list[BopInstance], info: KeypointModelInfo):
+        self.dataset = dataset
+        self.instances = instances
+        self.info = info
+        self._images = {p: BopDataset.load_rgb(p) for p in sorted({i.image_path for i in instances})}
+        self._keypoints = [dataset.keypoints_2d(i) for i in instances]
+
+    def __len__(self) -> int:
+        return len(self.instances)
+
+    def sample(self, index: int, aug: Augmentation, rng: np.random.Generator):
+        """One training example: crop (S,S,3) uint8 RGB, targets (K,h,w) float32, keypoints (p,2)."""
+        inst = self.instances[index]
+        info = self.info
+        box = inst.bbox_obj if rng.random() < aug.obj_box_prob else inst.bbox_visib
+        crop_tf = CropTransform.from_box(
+            box,
+            info.input_size,
+            margin=info.crop_margin,
+            rotation_deg=rng.uniform(-aug.rotation_deg, aug.rotation_deg)
+            if rng.random() < aug.rotation_prob
+            else 0.0,
+            scale=float(np.exp(rng.normal(0.0, aug.log_scale))) if aug.log_scale else 1.0,
+            shift=tuple(rng.normal(0.0, aug.shift, size=2)) if aug.shift else (0.0, 0.0),
+        )
+        crop = crop_tf.warp(self._images[inst.image_path])
+        crop = self._photometric(crop, aug, rng)
+        kp_heat = crop_tf.to_crop(self._keypoints[index]) / info.stride
+        chans = info.object(inst.obj_id)
+        targets = np.zeros((info.num_heatmaps, info.heatmap_size, info.heatmap_size), np.float32)
+        targets[chans.start : chans.stop] = gaussian_heatmaps(kp_heat, (info.heatmap_size, info.heatmap_size))
+        return crop, targets, kp_heat
+
+    def _photometric(self, crop: np.ndarray, aug: Augmentation, rng: np.random.Generator) -> np.ndarray:
+        if aug.occluder_prob and rng.random() < aug.occluder_prob:
+            crop = self._occlude(crop, rng)
+        if aug.colour or aug.hue_deg:
+            hsv = cv2.cvtColor(crop, cv2.COLOR_RGB2HSV).astype(np.float32)
+            hsv[..., 0] = (hsv[..., 0] + rng.uniform(-aug.hue_deg, aug.hue_deg) / 2.0) % 180.0
+            hsv[..., 1] *= rng.uniform(1 - aug.colour, 1 + aug.colour)
+            img = cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB).astype(np.float32)
+            img = (img - img.mean()) * rng.uniform(1 - aug.colour, 1 + aug.colour) + img.mean()
+            img *= rng.uniform(1 - aug.colour, 1 + aug.colour)
+            crop = np.clip(img, 0, 255).astype(np.uint8)
+        if aug.blur_prob and rng.random() < aug.blur_prob:
+            crop = cv2.GaussianBlur(crop, (5, 5), rng.uniform(0.3, 1.5))
+        if aug.noise_prob and rng.random() < aug.noise_prob:
+            noise = rng.normal(0.0, rng.uniform(0, aug.noise_sigma), size=crop.shape)
+            crop = np.clip(crop + noise, 0, 255).astype(np.uint8)
+        return crop
+
+    def _occlude(self, crop: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Paste a patch cut from another training image (real clutter), 15–45 % of the crop side."""
+        s = crop.shape[0]
+        ph, pw = (rng.uniform(0.15, 0.45, size=2) * s).astype(int) + 1
+        src = self._images[self.instances[rng.integers(len(self.instances))].image_path]
+        y0 = rng.integers(0, src.shape[0] - ph)
+        x0 = rng.integers(0, src.shape[1] - pw)
+        y1, x1 = rng.integers(0, s - ph), rng.integers(0, s - pw)
+        out = crop.copy()
+        out[y1 : y1 + ph, x1 : x1 + pw] = src[y0 : y0 + ph, x0 : x0 + pw]
+        return out

@@ -1,0 +1,55 @@
+"""Checkpoint → self-describing ONNX file (opset 18, dynamic batch, semkp metadata)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+
+from semkp_rs.model_info import METADATA_KEY, KeypointModelInfo
+from semkp_rs.training.loop import load_checkpoint, model_from_checkpoint
+from semkp_rs.training.model import StackedHourglass
+
+OPSET = 18
+
+
+def export_model(model: StackedHourglass, info: KeypointModelInfo, out: str | Path) -> float:
+    """Write ``model`` as ONNX with ``info`` in its metadata; returns max |ORT − PyTorch| on heatmaps."""
+    out = Path(out)
+    model = model.eval().float()
+    size = info.input_size
+    example = torch.randn(2, 3, size, size, generator=torch.Generator().manual_seed(0))
+    program = torch.onnx.export(
+        model,
+        (example,),
+        dynamo=True,
+        opset_version=OPSET,
+        input_names=["image"],
+        output_names=["heatmaps"],
+        dynamic_shapes={"x": {0: torch.export.Dim("batch")}},
+        external_data=False,
+        verbose=False,
+    )
+    proto = program.model_proto
+    entry = proto.metadata_props.add()
+    entry.key, entry.value = METADATA_KEY, info.to_json()
+    proto.doc_string = "semkp stacked-hourglass keypoint network"
+    onnx.checker.check_model(proto)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save_model(proto, str(out))
+
+    probe = torch.randn(3, 3, size, size, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        expected = model(probe).numpy()
+    session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    got = session.run(None, {"image": probe.numpy()})[0]
+    return float(np.abs(got - expected).max())
+
+
+def export_onnx(checkpoint: str | Path, out: str | Path) -> float:
+    """Export a training checkpoint; returns the parity figure of :func:`export_model`."""
+    state = load_checkpoint(checkpoint)
+    return export_model(model_from_checkpoint(state), state["model_info"], out)

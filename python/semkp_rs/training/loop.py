@@ -1,0 +1,232 @@
+"""Training loop: Adam on the L2 heatmap loss of every stack, periodic validation, checkpoints, resume."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from semkp_rs.crop import CropTransform
+from semkp_rs.datasets.bop import BopDataset, BopInstance
+from semkp_rs.heatmaps import decode_heatmaps
+from semkp_rs.model_info import KeypointModelInfo
+from semkp_rs.training.data import Augmentation, CropSampler, normalise
+from semkp_rs.training.model import HourglassConfig, StackedHourglass
+
+#: PCK threshold, as a fraction of the box's longer side.
+PCK_ALPHA = 0.1
+
+
+@dataclass
+class TrainConfig:
+    dataset: str
+    out: str
+    split: str = "test"
+    val_fraction: float = 0.2
+    min_visib: float = 0.1
+    input_size: int = 128
+    width: int = 128
+    stacks: int = 2
+    crop_margin: float = 1.3
+    steps: int = 4000
+    batch_size: int = 16
+    lr: float = 1e-3
+    warmup_steps: int = 100
+    foreground_weight: float = 20.0  # plain MSE sits at the all-zero output for hundreds of steps
+    val_every: int = 500
+    seed: int = 0
+    threads: int | None = None
+    device: str | None = None  # None: CUDA when present, else CPU
+    augmentation: dict = field(default_factory=lambda: asdict(Augmentation()))
+
+
+def _lr_at(step: int, cfg: TrainConfig) -> float:
+    """Linear warm-up, then cosine decay to 1 % of the peak."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    frac = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
+
+
+def model_info_for(dataset: BopDataset, cfg: TrainConfig) -> KeypointModelInfo:
+    objects = [(o, dataset.object_name(o), dataset.keypoint_names[o]) for o in dataset.object_ids]
+    return KeypointModelInfo.for_objects(cfg.input_size, cfg.crop_margin, objects, cfg.width, cfg.stacks)
+
+
+def heatmap_loss(
+    outputs: list[torch.Tensor], targets: torch.Tensor, foreground_weight: float = 0.0
+) -> torch.Tensor:
+    """Sum over stacks of the mean squared heatmap error (intermediate supervision).
+
+    ``foreground_weight`` α weighs each pixel by ``1 + α·target``.
+    """
+    if not foreground_weight:
+        return sum(torch.nn.functional.mse_loss(o, targets) for o in outputs)
+    w = 1.0 + foreground_weight * targets
+    return sum((w * (o - targets) ** 2).mean() for o in outputs)
+
+
+@torch.no_grad()
+def validate(
+    model: StackedHourglass,
+    sampler: CropSampler,
+    device: torch.device,
+    batch_size: int = 32,
+) -> dict:
+    """PCK@0.1 (of the box's longer side) and mean pixel error per object, on un-augmented crops.
+
+    Only keypoints that fall inside the crop count: the network cannot place the others.
+    """
+    info = sampler.info
+    model.eval()
+    per_obj: dict[int, dict[str, list]] = {}
+    none = Augmentation.none()
+    rng = np.random.default_rng(0)
+    for b0 in range(0, len(sampler), batch_size):
+        idx = range(b0, min(len(sampler), b0 + batch_size))
+        samples = [sampler.sample(i, none, rng) for i in idx]
+        x = torch.from_numpy(normalise(np.stack([s[0] for s in samples]), info)).to(device)
+        heat = model(x.contiguous(memory_format=torch.channels_last)).float().cpu().numpy()
+        for i, (_, _, kp_heat), h in zip(idx, samples, heat):
+            inst: BopInstance = sampler.instances[i]
+            ch = info.object(inst.obj_id)
+            pos, _ = decode_heatmaps(h[ch.start : ch.stop])
+            crop_tf = CropTransform.from_box(inst.bbox_visib, info.input_size, margin=info.crop_margin)
+            pred = crop_tf.to_image(pos * info.stride)
+            gt = crop_tf.to_image(kp_heat * info.stride)
+            inside = np.all((kp_heat >= 0) & (kp_heat < info.heatmap_size), axis=1)
+            err = np.linalg.norm(pred - gt, axis=1)[inside]
+            thr = PCK_ALPHA * inst.bbox_visib[2:].max()
+            d = per_obj.setdefault(inst.obj_id, {"err": [], "hit": []})
+            d["err"] += err.tolist()
+            d["hit"] += (err < thr).tolist()
+    model.train()
+    table = {
+        info.object(o).name: {
+            "pck": float(np.mean(v["hit"])) if v["hit"] else float("nan"),
+            "px_error": float(np.mean(v["err"])) if v["err"] else float("nan"),
+            "keypoints": len(v["err"]),
+        }
+        for o, v in sorted(per_obj.items())
+    }
+    hits = sum((v["hit"] for v in per_obj.values()), [])
+    errs = sum((v["err"] for v in per_obj.values()), [])
+    return {"pck": float(np.mean(hits)), "px_error": float(np.mean(errs)), "objects": table}
+
+
+def pick_device(name: str | None) -> torch.device:
+    if name:
+        return torch.device(name)
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def save_checkpoint(path: Path, model, optimizer, step: int, cfg: TrainConfig, info, rng, history) -> None:
+    state = {
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "step": step,
+        "train_config": json.dumps(asdict(cfg)),
+        "model_config": json.dumps(model.config.to_dict()),
+        "model_info": info.to_json(),
+        "rng": json.dumps(rng.bit_generator.state),
+        "torch_rng": torch.get_rng_state(),
+        "history": json.dumps(history),
+    }
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """A checkpoint as plain data (tensors, ints, JSON strings): ``weights_only=True``, no pickle."""
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    for key in ("train_config", "model_config", "model_info", "rng", "history"):
+        state[key] = (
+            json.loads(state[key]) if key != "model_info" else KeypointModelInfo.from_json(state[key])
+        )
+    return state
+
+
+def model_from_checkpoint(state: dict) -> StackedHourglass:
+    model = StackedHourglass(HourglassConfig(**state["model_config"]))
+    model.load_state_dict(state["model"])
+    return model.eval()
+
+
+def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
+    """Train (or resume) and return the last validation result; writes ``last.pt`` and ``history.json``."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = pick_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+
+    dataset = BopDataset(cfg.dataset, split=cfg.split, min_visib=cfg.min_visib)
+    train_set, val_set = dataset.split_by_image_id(cfg.val_fraction)
+    info = model_info_for(dataset, cfg)
+    aug = Augmentation(**cfg.augmentation)
+    train_sampler = CropSampler(dataset, train_set, info)
+    val_sampler = CropSampler(dataset, val_set, info) if val_set else None
+
+    model = StackedHourglass(HourglassConfig(info.num_heatmaps, cfg.input_size, cfg.width, cfg.stacks))
+    model = model.to(device).to(memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    step, history = 0, []
+    if resume:
+        state = load_checkpoint(resume)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        step, history = state["step"], state["history"]
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+
+    with open(out / "train_config.json", "w") as f:
+        json.dump(asdict(cfg), f, indent=2)
+    model.train()
+    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc="train", unit="step")
+    t0, seen, last_val = time.perf_counter(), 0, None
+    while step < cfg.steps:
+        order = rng.integers(len(train_sampler), size=cfg.batch_size)
+        samples = [train_sampler.sample(int(i), aug, rng) for i in order]
+        x = torch.from_numpy(normalise(np.stack([s[0] for s in samples]), info)).to(device)
+        y = torch.from_numpy(np.stack([s[1] for s in samples])).to(device)
+        for g in optimizer.param_groups:
+            g["lr"] = _lr_at(step, cfg)
+        loss = heatmap_loss(
+            model.forward_all(x.contiguous(memory_format=torch.channels_last)), y, cfg.foreground_weight
+        )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        step += 1
+        seen += cfg.batch_size
+        rate = seen / (time.perf_counter() - t0)
+        bar.set_postfix(loss=f"{loss.item():.2e}", img_s=f"{rate:.1f}")
+        bar.update(1)
+        if step % cfg.val_every == 0 or step == cfg.steps:
+            entry = {
+                "step": step,
+                "loss": loss.item(),
+                "images_per_s": rate,
+                "time_s": time.perf_counter() - t0,
+            }
+            if val_sampler is not None:
+                last_val = validate(model, val_sampler, device)
+                entry["val"] = last_val
+                bar.write(
+                    f"step {step}: val PCK@0.1 {last_val['pck']:.3f}, error {last_val['px_error']:.2f} px"
+                )
+            history.append(entry)
+            save_checkpoint(out / "last.pt", model, optimizer, step, cfg, info, rng, history)
+            with open(out / "history.json", "w") as f:
+                json.dump(history, f, indent=2)
+    bar.close()
+    return {"history": history, "val": last_val, "info": info}

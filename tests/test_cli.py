@@ -1,0 +1,83 @@
+"""The semkp command line: demo and predict outputs, one-line errors for bad input."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from semkp_rs.cli import main, sample_dataset
+
+FRAME = sample_dataset() / "test" / "000002" / "rgb" / "000750.png"
+K_ARG = "572.4114,573.57043,325.2611,242.04899"
+
+
+def test_demo_writes_overlays_results_and_a_table(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--overlays", "3", "--threads", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "driller" in printed and "ADD(-S)@0.1d" in printed
+    assert len(list((out / "overlays").glob("*.png"))) == 3
+    for name in ("results.csv", "summary.md", "summary.json", "rotation_cdf.png", "translation_cdf.png"):
+        assert (out / name).stat().st_size > 0
+    rows = (out / "results.csv").read_text().splitlines()
+    assert rows[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(rows) == 23  # 22 BOP'19 targets
+    fp = json.loads((out / "summary.json").read_text())["variants"]["fp"]["all"]
+    assert fp["n"] == 22 and fp["failed"] == 0
+    # Held-out frames, ground-truth boxes: the shipped model measured 16.0° median rotation error,
+    # 68 % within 30° (a 30-step smoke-test network: 114°, 5 %).
+    assert fp["rot_median"] < 25.0 and fp["acc_pi_6"] > 0.5
+
+
+def test_evaluate_one_method_on_an_image_range(tmp_path, capsys):
+    out = tmp_path / "eval"
+    argv = ["evaluate", "--dataset", str(sample_dataset()), "--out", str(out), "--method", "epnp"]
+    assert main([*argv, "--image-ids", "801:850", "--overlays", "0", "--threads", "1"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert list(summary["variants"]) == ["epnp"]
+    n = summary["variants"]["epnp"]["all"]["n"]
+    assert n == len((out / "results_epnp.csv").read_text().splitlines()) - 1 == 14  # frames 801, 850
+    assert not (out / "results.csv").exists() and "epnp" in capsys.readouterr().out
+
+
+def test_predict_writes_json_and_overlay(tmp_path, capsys):
+    out = tmp_path / "pred"
+    mesh = sample_dataset() / "models_eval" / "obj_000008.ply"
+    argv = ["predict", str(FRAME), "--box", "239,151,98,121", "--object", "8", "--K", K_ARG]
+    assert main([*argv, "--mesh", str(mesh), "--out", str(out), "--threads", "1"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    obj = result["objects"][0]
+    assert obj["name"] == "driller" and np.array(obj["R"]).shape == (3, 3) and len(obj["keypoints"]) == 11
+    png = cv2.imread(str(out / "000750_0_8.png"))
+    assert png.shape == (256, 3 * 256, 3)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["predict", "missing.png", "--box", "1,1,10,10", "--object", "8"], "image not found"),
+        (["predict", "{bad}", "--box", "1,1,10,10", "--object", "8"], "cannot read image"),
+        (["predict", "{frame}", "--box", "900,1,10,10", "--object", "8"], "outside"),
+        (["predict", "{frame}", "--box", "1,1,10", "--object", "8"], "x,y,w,h"),
+        (["predict", "{frame}", "--box", "1,1,10,10", "--object", "3"], "object id 3"),
+        (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--K", "1,2,3"], "--K"),
+        (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--K=-5,5,1,1"], "positive focal"),
+        (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--model", "nope.onnx"], "not found"),
+        (["evaluate", "--dataset", "nowhere", "--out", "{tmp}"], "no split folder"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"not a png")
+    argv = [a.format(frame=FRAME, bad=bad, tmp=tmp_path) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("semkp: error:") and message in err and len(err.strip().splitlines()) == 1
+
+
+def test_console_errors_carry_no_traceback():
+    cmd = [sys.executable, "-m", "semkp_rs.cli", "predict", "missing.png", "--box", "1,1,5,5", "--object", "8"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr and "image not found" in proc.stderr

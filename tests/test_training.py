@@ -1,0 +1,131 @@
+"""Hourglass, training loop, checkpoints and ONNX export (the ``train`` extra)."""
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+onnx = pytest.importorskip("onnx")
+
+from semkp_rs.datasets import BopDataset  # noqa: E402
+from semkp_rs.detector import KeypointDetector  # noqa: E402
+from semkp_rs.errors import ModelFileError  # noqa: E402
+from semkp_rs.model_info import METADATA_KEY  # noqa: E402
+from semkp_rs.training.data import Augmentation, CropSampler, normalise  # noqa: E402
+from semkp_rs.training.export import export_onnx  # noqa: E402
+from semkp_rs.training.loop import (  # noqa: E402
+    TrainConfig,
+    heatmap_loss,
+    load_checkpoint,
+    model_from_checkpoint,
+    model_info_for,
+    train,
+)
+from semkp_rs.training.model import HourglassConfig, StackedHourglass  # noqa: E402
+
+
+@pytest.mark.parametrize("size, depth", [(32, 1), (64, 2), (128, 3)])
+def test_forward_shapes_and_intermediate_outputs(size, depth):
+    cfg = HourglassConfig(num_heatmaps=7, input_size=size, width=16)
+    assert cfg.depth == depth and cfg.heatmap_size == size // 4  # lowest resolution 4×4
+    model = StackedHourglass(cfg).eval()
+    outs = model.forward_all(torch.zeros(3, 3, size, size))
+    assert len(outs) == 2 and all(o.shape == (3, 7, size // 4, size // 4) for o in outs)
+    assert torch.equal(model(torch.zeros(3, 3, size, size)), outs[-1])
+
+
+@pytest.mark.parametrize(
+    "kwargs", [{"input_size": 100}, {"input_size": 16}, {"width": 7}, {"num_heatmaps": 0}]
+)
+def test_bad_architectures_are_refused(kwargs):
+    with pytest.raises(ValueError):
+        HourglassConfig(**{"num_heatmaps": 5, **kwargs})
+
+
+def test_crops_supervise_only_their_objects_channels(bop_fixture):
+    ds = BopDataset(bop_fixture)
+    cfg = TrainConfig(dataset=str(bop_fixture), out="unused", input_size=64)
+    info = model_info_for(ds, cfg)
+    assert [(o.id, o.start, o.stop) for o in info.objects] == [(1, 0, 5), (2, 5, 11)]
+    sampler = CropSampler(ds, ds.instances[:2], info)
+    rng = np.random.default_rng(0)
+    crop, targets, kp = sampler.sample(1, Augmentation(), rng)  # object 2
+    assert crop.shape == (64, 64, 3) and targets.shape == (11, 16, 16)
+    assert targets[:5].max() == 0.0 and np.all(targets[5:].max(axis=(1, 2)) > 0.5)
+    # Each target's peak is where the keypoint maps to in heatmap coordinates.
+    peaks = np.array([np.unravel_index(t.argmax(), t.shape)[::-1] for t in targets[5:]])
+    assert np.all(np.abs(peaks + 0.5 - kp) <= 0.5 + 1e-9)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(bop_fixture, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    cfg = TrainConfig(
+        dataset=str(bop_fixture), out=str(out), input_size=32, width=16, steps=40, batch_size=8,
+        lr=3e-3, warmup_steps=5, val_every=20, val_fraction=0.25, seed=3, threads=1,
+    )  # fmt: skip
+    result = train(cfg, progress=False)
+    return cfg, out, result
+
+
+def test_a_few_steps_lower_the_loss(tiny_run, bop_fixture):
+    cfg, out, result = tiny_run
+    ds = BopDataset(bop_fixture)
+    info = model_info_for(ds, cfg)
+    sampler = CropSampler(ds, ds.instances[:16], info)
+    batch = [sampler.sample(i, Augmentation.none(), np.random.default_rng(0)) for i in range(16)]
+    x = torch.from_numpy(normalise(np.stack([b[0] for b in batch]), info))
+    y = torch.from_numpy(np.stack([b[1] for b in batch]))
+    torch.manual_seed(cfg.seed)
+    initial = StackedHourglass(HourglassConfig(info.num_heatmaps, 32, 16))
+    trained = model_from_checkpoint(load_checkpoint(out / "last.pt"))
+    with torch.no_grad():
+        before = heatmap_loss(initial.train().forward_all(x), y).item()
+        after = heatmap_loss(trained.train().forward_all(x), y).item()
+    assert after < 0.5 * before
+    history = json.loads((out / "history.json").read_text())
+    assert [h["step"] for h in history] == [20, 40]
+    val = result["val"]
+    assert set(val["objects"]) == {"obj_000001", "obj_000002"}
+    assert 0.0 <= val["pck"] <= 1.0 and np.isfinite(val["px_error"])
+
+
+def test_checkpoints_load_without_pickle_and_resume(tiny_run):
+    cfg, out, _ = tiny_run
+    state = load_checkpoint(out / "last.pt")  # weights_only=True inside
+    assert state["step"] == 40 and state["model_info"].num_heatmaps == 11
+    cfg.steps = 42
+    result = train(cfg, resume=out / "last.pt", progress=False)
+    assert [h["step"] for h in result["history"]] == [20, 40, 42]
+
+
+def test_export_matches_pytorch_and_describes_itself(tiny_run, tmp_path):
+    _, out, _ = tiny_run
+    path = tmp_path / "tiny.onnx"
+    diff = export_onnx(out / "last.pt", path)
+    assert diff < 1e-4
+    model = onnx.load(str(path))
+    assert model.opset_import[0].version >= 17
+    meta = json.loads({p.key: p.value for p in model.metadata_props}[METADATA_KEY])
+    assert meta["input_size"] == 32 and meta["heatmap_size"] == 8
+    assert [o["keypoint_names"] for o in meta["objects"]] == [[f"kp{i}" for i in range(n)] for n in (5, 6)]
+    det = KeypointDetector(path, threads=1)
+    img = np.zeros((120, 160, 3), np.uint8)
+    res = det.detect(img, [[10, 10, 40, 30], [90, 40, 30, 30], [5, 5, 20, 20]], [1, 2, 2], color="rgb")
+    assert [r.keypoints.shape for r in res] == [(5, 2), (6, 2), (6, 2)]
+    # Dynamic batch: one box at a time gives the same answer as the batch of three.
+    single = det.detect(img, [90, 40, 30, 30], 2, color="rgb")[0]
+    assert np.allclose(single.keypoints, res[1].keypoints, atol=1e-4)
+
+
+def test_onnx_without_metadata_is_refused(tiny_run, tmp_path):
+    _, out, _ = tiny_run
+    path = tmp_path / "tiny.onnx"
+    export_onnx(out / "last.pt", path)
+    model = onnx.load(str(path))
+    del model.metadata_props[:]
+    bare = tmp_path / "bare.onnx"
+    onnx.save(model, str(bare))
+    with pytest.raises(ModelFileError, match="no 'semkp' metadata"):
+        KeypointDetector(bare)
