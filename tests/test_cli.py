@@ -78,6 +78,16 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
 
 
 def test_console_errors_carry_no_traceback():
-    cmd = [sys.executable, "-m", "semkp_rs.cli", "predict", "missing.png", "--box", "1,1,5,5", "--object", "8"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "semkp_rs.cli",
+        "predict",
+        "missing.png",
+        "--box",
+        "1,1,5,5",
+        "--object",
+        "8",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "image not found" in proc.stderr

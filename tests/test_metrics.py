@@ -18,7 +18,8 @@ def test_add_adds_and_projection_on_known_offsets(rng):
     # ADD-S never exceeds ADD, and is ~0 for a pose that only permutes the points among themselves.
     R2 = random_rotation(rng) @ R
     assert metrics.adds_error(pts, R2, t, R, t) <= metrics.add_error(pts, R2, t, R, t)
-    ring = np.stack([np.cos(np.linspace(0, 2 * np.pi, 360, endpoint=False)), np.sin(np.linspace(0, 2 * np.pi, 360, endpoint=False)), np.zeros(360)], 1) * 40  # fmt: skip
+    angles = np.linspace(0, 2 * np.pi, 360, endpoint=False)
+    ring = np.stack([np.cos(angles), np.sin(angles), np.zeros(360)], 1) * 40
     about_z = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     assert metrics.adds_error(ring, R @ about_z, t, R, t) < 1e-2  # float32 distances: µm-level
     assert metrics.add_error(ring, R @ about_z, t, R, t) > 50.0

@@ -26,7 +26,10 @@ def _scene(estimator, rng, obj_id=8):
 
 def test_shipped_estimator_has_every_lmo_object(estimator):
     assert sorted(estimator.shape_models) == [1, 5, 6, 8, 9, 10, 11, 12]
-    assert all(m.num_keypoints == estimator.detector.objects[o].num_keypoints for o, m in estimator.shape_models.items())
+    assert all(
+        m.num_keypoints == estimator.detector.objects[o].num_keypoints
+        for o, m in estimator.shape_models.items()
+    )
 
 
 def test_fits_recover_the_pose_from_exact_keypoints(estimator, rng):
@@ -67,7 +70,9 @@ def test_estimate_reports_keypoints_timing_and_weights(estimator, rng):
     poses = estimator.estimate(img, [[200, 150, 120, 100], [400, 200, 60, 80]], [8, 1], color="rgb", K=K)
     assert [p.method for p in poses] == ["fp", "fp"] and [len(p.keypoints) for p in poses] == [11, 9]
     assert set(poses[0].timing_ms) == {"crop", "network", "decode", "fit", "total"}
-    assert np.all(poses[0].weights > 0) and poses[0].weights.max() == pytest.approx(poses[0].confidences.max())
+    assert np.all(poses[0].weights > 0) and poses[0].weights.max() == pytest.approx(
+        poses[0].confidences.max()
+    )
     wp = estimator.estimate(img, [200, 150, 120, 100], 8, color="rgb")[0]
     assert wp.method == "wp" and wp.t is None
     uni = estimator.estimate(img, [200, 150, 120, 100], 8, color="rgb", K=K, weighting="uniform")[0]
