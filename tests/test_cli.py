@@ -91,3 +91,14 @@ def test_console_errors_carry_no_traceback():
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "image not found" in proc.stderr
+
+
+def test_training_commands_without_torch_say_what_to_install(monkeypatch, capsys):
+    for name in [m for m in sys.modules if m.startswith("semkp_rs.training")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "torch", None)  # makes `import torch` fail
+    assert main(["train", "--dataset", "d", "--out", "o"]) == 2
+    assert main(["export", "last.pt", "m.onnx"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert [line.split(" needs")[0] for line in err] == ["semkp: error: training", "semkp: error: export"]
+    assert all("pip install 'semkp[train]'" in line for line in err)

@@ -7,6 +7,7 @@ with a one-line message on stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from importlib import resources
@@ -153,14 +154,18 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def _training_module(name: str, what: str):
+    """``semkp_rs.training.<name>``, or a one-line error when the ``train`` extra is missing."""
+    try:
+        return importlib.import_module(f"semkp_rs.training.{name}")
+    except ImportError as exc:
+        raise sk.SemkpError(f"{what} needs PyTorch and onnx: pip install 'semkp[train]' ({exc})") from None
+
+
 def train(args: argparse.Namespace) -> int:
     """Train the keypoint network on a BOP-format dataset (needs the ``train`` extra)."""
-    try:
-        from semkp_rs.training.loop import TrainConfig
-        from semkp_rs.training.loop import train as run_training
-    except ImportError as exc:
-        raise sk.SemkpError(f"training needs PyTorch: pip install 'semkp[train]' ({exc})") from None
-    cfg = TrainConfig(
+    loop = _training_module("loop", "training")
+    cfg = loop.TrainConfig(
         dataset=args.dataset,
         out=args.out,
         split=args.split,
@@ -176,7 +181,7 @@ def train(args: argparse.Namespace) -> int:
         threads=args.threads,
         device=args.device,
     )
-    result = run_training(cfg, resume=args.resume)
+    result = loop.train(cfg, resume=args.resume)
     if result["val"]:
         print(f"validation PCK@0.1 {result['val']['pck']:.3f}, mean error {result['val']['px_error']:.2f} px")
     return 0
@@ -184,13 +189,10 @@ def train(args: argparse.Namespace) -> int:
 
 def export(args: argparse.Namespace) -> int:
     """Export a checkpoint to a self-describing ONNX file (needs the ``train`` extra)."""
-    try:
-        from semkp_rs.training.export import export_onnx
-    except ImportError as exc:
-        raise sk.SemkpError(f"export needs PyTorch and onnx: pip install 'semkp[train]' ({exc})") from None
+    exporter = _training_module("export", "export")
     if not Path(args.checkpoint).is_file():
         raise UsageError(f"checkpoint not found: {args.checkpoint}")
-    diff = export_onnx(args.checkpoint, args.out)
+    diff = exporter.export_onnx(args.checkpoint, args.out)
     print(f"wrote {args.out} (max |ONNX Runtime − PyTorch| on heatmaps: {diff:.2e})")
     return 0
 

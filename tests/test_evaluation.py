@@ -1,0 +1,77 @@
+"""semkp_rs.evaluation on the bundled held-out LM-O frames: box sources, jitter, method subsets."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from semkp_rs.cli import sample_dataset
+from semkp_rs.datasets import BopDataset
+from semkp_rs.errors import DatasetError
+from semkp_rs.evaluation import evaluate
+from semkp_rs.pipeline import PoseEstimator
+
+
+@pytest.fixture(scope="module")
+def estimator():
+    return PoseEstimator.from_files(threads=1)
+
+
+def _rows(path):
+    with open(path) as f:
+        return {(int(r["im_id"]), int(r["obj_id"])): r for r in csv.DictReader(f)}
+
+
+def test_detector_box_file_gives_the_same_poses_as_the_same_boxes(estimator, tmp_path):
+    ds = BopDataset(sample_dataset(), targets_only=True)
+    frame = [i for i in ds.instances if i.im_id == 801]
+    # BOP-style detections: the visible-part box at score 0.9, and a worse-scored decoy per object.
+    dets = [
+        {"scene_id": i.scene_id, "image_id": i.im_id, "category_id": i.obj_id, "bbox": b, "score": s}
+        for i in frame
+        for b, s in ((i.bbox_visib.tolist(), 0.9), ([0, 0, 30, 30], 0.2))
+    ]
+    (tmp_path / "dets.json").write_text(json.dumps(dets))
+    opts = dict(image_ids=(801, 801), overlays=0, progress=False, methods=("fp",))
+    from_file = evaluate(
+        sample_dataset(), tmp_path / "file", estimator, boxes=str(tmp_path / "dets.json"), **opts
+    )
+    evaluate(sample_dataset(), tmp_path / "visib", estimator, **opts)
+    assert from_file["variants"]["fp"]["all"]["n"] == len(frame) == 8
+    a, b = _rows(tmp_path / "file" / "results.csv"), _rows(tmp_path / "visib" / "results.csv")
+    assert a.keys() == b.keys() and all(a[k]["R"] == b[k]["R"] and a[k]["t"] == b[k]["t"] for k in a)
+    # Only frames with a detection are scored.
+    only_one = [d for d in dets if d["category_id"] == 8]
+    (tmp_path / "one.json").write_text(json.dumps(only_one))
+    one = evaluate(sample_dataset(), tmp_path / "one", estimator, boxes=str(tmp_path / "one.json"), **opts)
+    assert one["variants"]["fp"]["all"]["n"] == 1
+
+
+def test_box_jitter_is_seeded_and_moves_the_poses(estimator, tmp_path):
+    opts = dict(image_ids=(750, 750), overlays=0, progress=False, methods=("fp",))
+    base = evaluate(sample_dataset(), tmp_path / "a", estimator, **opts)
+    j1 = evaluate(sample_dataset(), tmp_path / "b", estimator, jitter=0.1, seed=3, **opts)
+    j2 = evaluate(sample_dataset(), tmp_path / "c", estimator, jitter=0.1, seed=3, **opts)
+    rot = lambda s: s["variants"]["fp"]["all"]["rot_mean"]  # noqa: E731
+    assert rot(j1) == rot(j2) and rot(j1) != rot(base)
+    assert "jittered (σ = 0.1" in (tmp_path / "b" / "summary.md").read_text()
+
+
+def test_bad_box_file_and_unknown_method(estimator, tmp_path):
+    (tmp_path / "bad.json").write_text("[{not json")
+    with pytest.raises(DatasetError, match="cannot read boxes file"):
+        evaluate(
+            sample_dataset(), tmp_path / "x", estimator, boxes=str(tmp_path / "bad.json"), progress=False
+        )
+    with pytest.raises(ValueError, match="method must be among"):
+        evaluate(sample_dataset(), tmp_path / "x", estimator, methods=("pnp",), progress=False)
+
+
+def test_scores_are_the_mean_confidences_and_times_positive(estimator, tmp_path):
+    evaluate(sample_dataset(), tmp_path, estimator, image_ids=(850, 850), overlays=0, progress=False)
+    rows = _rows(tmp_path / "results.csv")
+    assert len(rows) == 6
+    for r in rows.values():
+        R = np.array(r["R"].split(), float).reshape(3, 3)
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-6) and 0 < float(r["score"]) and float(r["time"]) > 0
