@@ -17,7 +17,8 @@ import cv2
 import numpy as np
 
 import semkp_rs as sk
-from semkp_rs.synthetic import project, random_rotation
+from semkp_rs.camera import project
+from semkp_rs.synthetic import random_rotation
 
 K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from semkp_rs.camera import project
 from semkp_rs.synthetic import random_rotation
 
 WIDTH, HEIGHT = 160, 120
@@ -33,8 +34,7 @@ def write_bop_fixture(root: Path, frames: int = 24, seed: int = 0) -> Path:
             R = random_rotation(rng)
             centre = np.array([-40.0 + 80.0 * k, 0.0]) + rng.uniform(-10, 10, size=2)
             t = np.array([*centre, 300.0 + rng.uniform(-20, 20)])
-            uv = (pts @ R.T + t) @ K.T
-            uv = uv[:, :2] / uv[:, 2:]
+            uv = project(pts, R, t, K)
             offset = sum(list(OBJECTS.values())[:k])
             for j, (u, v) in enumerate(uv):
                 # Pixel i covers [i, i+1): OpenCV draws in pixel-centre coordinates, hence the -½.

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from semkp_rs import synthetic
+from semkp_rs import camera
 from semkp_rs.synthetic import project_weak, random_rotation
 
 __all__ = ["K", "project", "project_weak", "random_rotation"]
@@ -16,7 +16,7 @@ K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
 
 
 def project(X: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray = K) -> np.ndarray:
-    return synthetic.project(X, R, t, K)
+    return camera.project(X, R, t, K)
 
 
 @pytest.fixture

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import semkp_rs as sk
+from semkp_rs.camera import project
 from semkp_rs.pipeline import PoseEstimator, ray_rotation
 from semkp_rs.synthetic import random_rotation
 
@@ -20,8 +21,7 @@ def _scene(estimator, rng, obj_id=8):
     X = estimator.shape_models[obj_id].mean
     R = random_rotation(rng)
     t = np.array([rng.uniform(-150, 150), rng.uniform(-100, 100), rng.uniform(700, 1100)])
-    uv = (X @ R.T + t) @ K.T
-    return X, R, t, uv[:, :2] / uv[:, 2:]
+    return X, R, t, project(X, R, t, K)
 
 
 def test_shipped_estimator_has_every_lmo_object(estimator):

@@ -12,7 +12,7 @@ from semkp_rs.datasets import BopDataset  # noqa: E402
 from semkp_rs.detector import KeypointDetector  # noqa: E402
 from semkp_rs.errors import ModelFileError  # noqa: E402
 from semkp_rs.model_info import METADATA_KEY  # noqa: E402
-from semkp_rs.training.data import Augmentation, CropSampler, normalise  # noqa: E402
+from semkp_rs.training.data import Augmentation, CropSampler  # noqa: E402
 from semkp_rs.training.export import export_onnx  # noqa: E402
 from semkp_rs.training.loop import (  # noqa: E402
     TrainConfig,
@@ -75,7 +75,7 @@ def test_a_few_steps_lower_the_loss(tiny_run, bop_fixture):
     info = model_info_for(ds, cfg)
     sampler = CropSampler(ds, ds.instances[:16], info)
     batch = [sampler.sample(i, Augmentation.none(), np.random.default_rng(0)) for i in range(16)]
-    x = torch.from_numpy(normalise(np.stack([b[0] for b in batch]), info))
+    x = torch.from_numpy(info.normalise(np.stack([b[0] for b in batch])))
     y = torch.from_numpy(np.stack([b[1] for b in batch]))
     torch.manual_seed(cfg.seed)
     initial = StackedHourglass(HourglassConfig(info.num_heatmaps, 32, 16))

@@ -71,7 +71,7 @@ def predict(args: argparse.Namespace) -> int:
     """Pose of the objects in the given boxes of one image: JSON on stdout and in --out, overlay PNGs."""
     import cv2
 
-    from semkp_rs.viz import overlay, save_png
+    from semkp_rs.viz import draw_mesh, overlay, save_png
 
     path = Path(args.image)
     if not path.is_file():
@@ -96,6 +96,11 @@ def predict(args: argparse.Namespace) -> int:
     out = Path(args.out)
     records = []
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    mesh = None
+    if args.mesh:
+        from semkp_rs.mesh import read_ply
+
+        mesh = read_ply(args.mesh)
     for k, (box, pose) in enumerate(zip(boxes, poses)):
         records.append(
             {
@@ -116,12 +121,8 @@ def predict(args: argparse.Namespace) -> int:
             }
         )
         meshes = []
-        if args.mesh and pose.R is not None and pose.t is not None:
-            from semkp_rs.mesh import read_ply
-            from semkp_rs.viz import draw_mesh
-
-            verts, faces = read_ply(args.mesh)
-            meshes.append((f"{pose.method} pose", draw_mesh(rgb, verts, faces, pose.R, pose.t, K)))
+        if mesh is not None and pose.R is not None and pose.t is not None:
+            meshes.append((f"{pose.method} pose", draw_mesh(rgb, *mesh, pose.R, pose.t, K)))
         panel = overlay(
             rgb, box, pose.keypoints, pose.confidences, pose.heatmaps, meshes=meshes,
             title=records[-1]["name"], margin=estimator.detector.info.crop_margin,

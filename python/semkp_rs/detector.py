@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
@@ -33,6 +34,7 @@ class Keypoints2D:
     confidences: np.ndarray  # (p,) heatmap peak values
     crop: CropTransform
     heatmaps: np.ndarray | None = None  # (p,h,w) float32, when asked for
+    timing_ms: dict[str, float] = field(default_factory=dict)  # per box: crop, network, decode
 
 
 class KeypointDetector:
@@ -69,14 +71,9 @@ class KeypointDetector:
                 f"{self.path} has no '{METADATA_KEY}' metadata; export it with `semkp export`"
             )
         self.info = KeypointModelInfo.from_json(meta[METADATA_KEY])
+        #: The objects this model knows, by id.
+        self.objects: dict[int, ObjectChannels] = {o.id: o for o in self.info.objects}
         self._input = self._session.get_inputs()[0].name
-        self._mean = np.asarray(self.info.mean, np.float32) * 255.0
-        self._inv_std = 1.0 / (np.asarray(self.info.std, np.float32) * 255.0)
-
-    @property
-    def objects(self) -> dict[int, ObjectChannels]:
-        """The objects this model knows, by id."""
-        return {o.id: o for o in self.info.objects}
 
     def crops(
         self, image: np.ndarray, boxes, obj_ids, *, color: str
@@ -95,21 +92,16 @@ class KeypointDetector:
             if int(i) not in self.objects:
                 known = sorted(self.objects)
                 raise UnknownObjectError(f"object id {int(i)} is not in this model (it knows {known})")
-        flip = color != self.info.color
-        transforms, batch = (
-            [],
-            np.empty((len(boxes), 3, self.info.input_size, self.info.input_size), np.float32),
-        )
-        for k, box in enumerate(boxes):
-            tf = CropTransform.from_box(
-                check_box(box, image.shape), self.info.input_size, self.info.crop_margin
-            )
-            crop = tf.warp(image).astype(np.float32)
-            if flip:
-                crop = crop[..., ::-1]
-            batch[k] = ((crop - self._mean) * self._inv_std).transpose(2, 0, 1)
-            transforms.append(tf)
-        return batch, transforms
+        size = self.info.input_size
+        transforms = [
+            CropTransform.from_box(check_box(box, image.shape), size, self.info.crop_margin) for box in boxes
+        ]
+        crops = np.empty((len(boxes), size, size, 3), np.uint8)
+        for k, tf in enumerate(transforms):
+            crops[k] = tf.warp(image)
+        if color != self.info.color:
+            crops = crops[..., ::-1]
+        return self.info.normalise(crops), transforms
 
     def heatmaps(self, batch: np.ndarray) -> np.ndarray:
         """Raw network output (N, all channels, h, w) for an input batch from :meth:`crops`."""
@@ -138,11 +130,20 @@ class KeypointDetector:
     def detect(
         self, image: np.ndarray, boxes, obj_ids, *, color: str, return_heatmaps: bool = False
     ) -> list[Keypoints2D]:
-        """Keypoints of each ``[x, y, w, h]`` box (one batch through the network).
+        """Keypoints of each ``[x, y, w, h]`` box (one batch through the network), with the time of
+        each stage per box in ``timing_ms``.
 
         ``image`` is H×W×3 uint8 in the colour order ``color`` ('rgb' or 'bgr', OpenCV's imread).
         """
+        t0 = time.perf_counter()
         batch, transforms = self.crops(image, boxes, obj_ids, color=color)
         if len(batch) == 0:
             return []
-        return self.decode(self.heatmaps(batch), transforms, obj_ids, return_heatmaps=return_heatmaps)
+        t1 = time.perf_counter()
+        heat = self.heatmaps(batch)
+        t2 = time.perf_counter()
+        dets = self.decode(heat, transforms, obj_ids, return_heatmaps=return_heatmaps)
+        t3 = time.perf_counter()
+        per_box = 1e3 / len(dets)
+        timing = {"crop": (t1 - t0) * per_box, "network": (t2 - t1) * per_box, "decode": (t3 - t2) * per_box}
+        return [replace(d, timing_ms=dict(timing)) for d in dets]

@@ -132,16 +132,11 @@ def evaluate(
         K = insts[0].K
         bxs = [box_of[(i.scene_id, i.im_id, i.gt_index)] for i in insts]
         ids = [i.obj_id for i in insts]
-        t0 = time.perf_counter()
-        batch, transforms = estimator.detector.crops(image, bxs, ids, color="rgb")
-        t1 = time.perf_counter()
-        heat = estimator.detector.heatmaps(batch)
-        t2 = time.perf_counter()
-        dets = estimator.detector.decode(heat, transforms, ids, return_heatmaps=n_overlays < overlays)
-        t3 = time.perf_counter()
-        for key, dt in (("crop", t1 - t0), ("network", t2 - t1), ("decode", t3 - t2)):
-            stage_ms.setdefault(key, []).append(dt * 1e3 / len(insts))
+        dets = estimator.detector.detect(image, bxs, ids, color="rgb", return_heatmaps=n_overlays < overlays)
+        for key, ms in dets[0].timing_ms.items():
+            stage_ms.setdefault(key, []).append(ms)
         for inst, det in zip(insts, dets):
+            detect_s = sum(det.timing_ms.values()) / 1e3
             if inst.obj_id not in meshes and mesh_dir is not None:
                 meshes[inst.obj_id] = read_ply(mesh_dir / f"obj_{inst.obj_id:06d}.ply")
             verts = meshes.get(inst.obj_id, (points_3d[inst.obj_id], None))[0]
@@ -160,9 +155,7 @@ def evaluate(
                 if label == variants[0][0]:
                     stage_ms.setdefault("fit", []).append(fit_s * 1e3)
                 per_variant[label] = pose
-                results.append(
-                    _score(inst, label, pose, verts, K, diameter, symmetric, fit_s + (t3 - t0) / len(insts))
-                )
+                results.append(_score(inst, label, pose, verts, K, diameter, symmetric, fit_s + detect_s))
             if n_overlays < overlays and mesh_dir is not None:
                 box = box_of[(inst.scene_id, inst.im_id, inst.gt_index)]
                 margin = estimator.detector.info.crop_margin

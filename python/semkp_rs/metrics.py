@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from semkp_rs._core import rotation_error_deg
+from semkp_rs.camera import project
 
 __all__ = [
     "acc_pi_over_6",
@@ -48,12 +49,8 @@ def adds_error(points: np.ndarray, R_est, t_est, R_gt, t_gt, chunk: int = 1024) 
 
 def projection_error(points: np.ndarray, K: np.ndarray, R_est, t_est, R_gt, t_gt) -> float:
     """Mean 2D distance (px) between the model points projected with both poses."""
-
-    def proj(R, t):
-        uv = _transform(points, R, t) @ np.asarray(K, float).T
-        return uv[:, :2] / uv[:, 2:3]
-
-    return float(np.linalg.norm(proj(R_est, t_est) - proj(R_gt, t_gt), axis=1).mean())
+    d = project(points, R_est, t_est, K) - project(points, R_gt, t_gt, K)
+    return float(np.linalg.norm(d, axis=1).mean())
 
 
 def acc_pi_over_6(rotation_errors_deg) -> float:

@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 
+import numpy as np
+
 from semkp_rs.errors import ModelFileError
 
 METADATA_KEY = "semkp"
@@ -71,6 +73,12 @@ class KeypointModelInfo:
     @property
     def stride(self) -> float:
         return self.input_size / self.heatmap_size
+
+    def normalise(self, crops: np.ndarray) -> np.ndarray:
+        """uint8 crops (N,S,S,3) in the model's colour order → float32 network input (N,3,S,S)."""
+        x = crops.astype(np.float32) / 255.0
+        x = (x - np.asarray(self.mean, np.float32)) / np.asarray(self.std, np.float32)
+        return np.ascontiguousarray(x.transpose(0, 3, 1, 2))
 
     def object(self, obj_id: int) -> ObjectChannels:
         for o in self.objects:

@@ -18,6 +18,7 @@ from semkp_rs._core import (
     fit_full_perspective,
     fit_weak_perspective,
 )
+from semkp_rs.camera import project
 from semkp_rs.datasets.bop import load_keypoints
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import ModelFileError
@@ -65,6 +66,15 @@ def _check_K(K) -> np.ndarray:
     if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise InvalidIntrinsicsError(f"K must be a finite 3×3 matrix with fx, fy > 0, got {K.tolist()}")
     return K
+
+
+def _check_dist(dist) -> np.ndarray | None:
+    if dist is None:
+        return None
+    d = np.asarray(dist, dtype=np.float64).ravel()
+    if d.size not in (4, 5, 8, 12, 14) or not np.all(np.isfinite(d)):
+        raise InvalidIntrinsicsError(f"distortion must have 4, 5, 8, 12 or 14 finite values, got {d.size}")
+    return d
 
 
 def _check_options(method: str, weighting: str, K) -> None:
@@ -150,28 +160,17 @@ class PoseEstimator:
         method = method or ("fp" if K is not None else "wp")
         _check_options(method, weighting, K)
         K = _check_K(K) if K is not None else None
+        dist = _check_dist(dist)
         ids = [int(i) for i in np.atleast_1d(obj_ids)]
         for i in ids:
             if i in self.detector.objects and i not in self.shape_models:
                 raise ModelFileError(f"no shape model for object {i}")
 
-        t0 = time.perf_counter()
-        batch, transforms = self.detector.crops(image, boxes, ids, color=color)
-        t1 = time.perf_counter()
-        heat = self.detector.heatmaps(batch) if len(batch) else np.empty((0,))
-        t2 = time.perf_counter()
-        detections = self.detector.decode(heat, transforms, ids, return_heatmaps=return_heatmaps)
-        t3 = time.perf_counter()
-        n = max(1, len(ids))
-        shared = {"crop": (t1 - t0) * 1e3 / n, "network": (t2 - t1) * 1e3 / n, "decode": (t3 - t2) * 1e3 / n}
-
         poses = []
-        for det in detections:
+        for det in self.detector.detect(image, boxes, ids, color=color, return_heatmaps=return_heatmaps):
             f0 = time.perf_counter()
-            pose = self.fit(
-                det.obj_id, det.keypoints, det.confidences, K=K, dist=dist, method=method, weighting=weighting
-            )
-            timing = {**shared, "fit": (time.perf_counter() - f0) * 1e3}
+            pose = self._fit(det.obj_id, det.keypoints, det.confidences, K, dist, method, weighting)
+            timing = {**det.timing_ms, "fit": (time.perf_counter() - f0) * 1e3}
             timing["total"] = sum(timing.values())
             poses.append(replace(pose, timing_ms=timing, heatmaps=det.heatmaps))
         return poses
@@ -193,6 +192,10 @@ class PoseEstimator:
         """
         _check_options(method, weighting, K)
         K = _check_K(K) if K is not None else None
+        return self._fit(obj_id, keypoints, confidences, K, _check_dist(dist), method, weighting)
+
+    def _fit(self, obj_id, keypoints, confidences, K, dist, method, weighting) -> ObjectPose:
+        """:meth:`fit` on validated options (``K``, ``dist``: arrays or None)."""
         model = self.shape_models[obj_id]
         if weighting == "uniform" or method == "epnp":
             weights = np.ones(len(confidences))
@@ -200,12 +203,7 @@ class PoseEstimator:
             weights = np.maximum(confidences, WEIGHT_FLOOR * max(float(confidences.max()), 1e-12))
         pts = keypoints
         if dist is not None:
-            d = np.asarray(dist, dtype=np.float64).ravel()
-            if d.size not in (4, 5, 8, 12, 14) or not np.all(np.isfinite(d)):
-                raise InvalidIntrinsicsError(
-                    f"distortion must have 4, 5, 8, 12 or 14 finite values, got {d.size}"
-                )
-            pts = cv2.undistortPoints(keypoints.reshape(-1, 1, 2), K, d, P=K).reshape(-1, 2)
+            pts = cv2.undistortPoints(keypoints.reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
         common = dict(
             obj_id=obj_id, method=method, keypoints=keypoints, confidences=confidences, weights=weights
         )
@@ -235,8 +233,7 @@ class PoseEstimator:
                 )
             ok, rvec, tvec = cv2.solvePnP(model.mean, pts, K, None, flags=cv2.SOLVEPNP_EPNP)
             R = cv2.Rodrigues(rvec)[0]
-            proj = (model.mean @ R.T + tvec.ravel()) @ K.T
-            res = 0.5 * float((np.linalg.norm(proj[:, :2] / proj[:, 2:] - pts, axis=1) ** 2).sum())
+            res = 0.5 * float(((project(model.mean, R, tvec.ravel(), K) - pts) ** 2).sum())
             return ObjectPose(
                 R=R,
                 t=tvec.ravel(),

@@ -1,4 +1,4 @@
-"""Synthetic scenes with known pose: uniform random rotations and exact projections.
+"""Synthetic scenes with known pose: uniform random rotations and weak-perspective projections.
 
 Used by the demo, the tests and the benchmarks so that all three build scenes the same way.
 """
@@ -19,12 +19,6 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ]
     )
-
-
-def project(points: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Pixels (p, 2) of model points (p, 3) posed by ``X_cam = R X + t`` and seen through ``K``."""
-    x = (K @ (points @ R.T + t).T).T
-    return x[:, :2] / x[:, 2:]
 
 
 def project_weak(points: np.ndarray, R: np.ndarray, scale: float, t: np.ndarray) -> np.ndarray:

@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from semkp_rs.camera import project
 from semkp_rs.crop import DEFAULT_MARGIN, CropTransform
 
 PANEL = 256
@@ -15,12 +16,10 @@ _GREEN, _RED, _BLUE = (60, 220, 60), (230, 60, 60), (70, 130, 255)
 
 def draw_mesh(image: np.ndarray, verts, faces, R, t, K, colour=_GREEN) -> np.ndarray:
     """The mesh's silhouette (tinted) and outline under pose (R, t), drawn on a copy of ``image``."""
-    cam = verts @ np.asarray(R).T + np.asarray(t)
     out = image.copy()
-    if np.any(cam[:, 2] <= 1e-6):
+    if np.any(verts @ np.asarray(R)[2] + np.asarray(t)[2] <= 1e-6):
         return out
-    uv = cam @ np.asarray(K).T
-    uv = uv[:, :2] / uv[:, 2:3] - 0.5  # OpenCV draws in pixel-centre coordinates
+    uv = project(verts, R, t, K) - 0.5  # OpenCV draws in pixel-centre coordinates
     mask = np.zeros(image.shape[:2], np.uint8)
     tris = np.round(uv[faces] * 8).astype(np.int32)
     cv2.fillPoly(mask, list(tris), 255, cv2.LINE_8, 3)

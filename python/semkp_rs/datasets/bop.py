@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from semkp_rs._core import project_to_so3
+from semkp_rs.camera import project
 from semkp_rs.errors import DatasetError
 
 #: Names of the LINEMOD objects (BOP ids), used by LM and LM-O; other datasets get ``obj_NNNNNN``.
@@ -166,9 +167,7 @@ class BopDataset:
 
     def keypoints_2d(self, inst: BopInstance) -> np.ndarray:
         """The object's 3D keypoints projected with the ground-truth pose and K (p,2), pixels."""
-        cam = self.keypoints_3d[inst.obj_id] @ inst.R.T + inst.t
-        uv = cam @ inst.K.T
-        return uv[:, :2] / uv[:, 2:3]
+        return project(self.keypoints_3d[inst.obj_id], inst.R, inst.t, inst.K)
 
     @staticmethod
     def load_rgb(path: Path) -> np.ndarray:

@@ -38,13 +38,6 @@ class Augmentation:
         return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-def normalise(crops: np.ndarray, info: KeypointModelInfo) -> np.ndarray:
-    """uint8 crops (N,S,S,3) in the model's colour order → float32 (N,3,S,S) network input."""
-    x = crops.astype(np.float32) / 255.0
-    x = (x - np.asarray(info.mean, np.float32)) / np.asarray(info.std, np.float32)
-    return np.ascontiguousarray(x.transpose(0, 3, 1, 2))
-
-
 class CropSampler:
     """Makes (crop, target heatmaps, keypoints in heatmap coordinates) for instances of a dataset.
 

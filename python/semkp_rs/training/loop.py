@@ -16,7 +16,7 @@ from semkp_rs.crop import CropTransform
 from semkp_rs.datasets.bop import BopDataset, BopInstance
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo
-from semkp_rs.training.data import Augmentation, CropSampler, normalise
+from semkp_rs.training.data import Augmentation, CropSampler
 from semkp_rs.training.model import HourglassConfig, StackedHourglass
 
 #: PCK threshold, as a fraction of the box's longer side.
@@ -91,7 +91,7 @@ def validate(
     for b0 in range(0, len(sampler), batch_size):
         idx = range(b0, min(len(sampler), b0 + batch_size))
         samples = [sampler.sample(i, none, rng) for i in idx]
-        x = torch.from_numpy(normalise(np.stack([s[0] for s in samples]), info)).to(device)
+        x = torch.from_numpy(info.normalise(np.stack([s[0] for s in samples]))).to(device)
         heat = model(x.contiguous(memory_format=torch.channels_last)).float().cpu().numpy()
         for i, (_, _, kp_heat), h in zip(idx, samples, heat):
             inst: BopInstance = sampler.instances[i]
@@ -196,7 +196,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     while step < cfg.steps:
         order = rng.integers(len(train_sampler), size=cfg.batch_size)
         samples = [train_sampler.sample(int(i), aug, rng) for i in order]
-        x = torch.from_numpy(normalise(np.stack([s[0] for s in samples]), info)).to(device)
+        x = torch.from_numpy(info.normalise(np.stack([s[0] for s in samples]))).to(device)
         y = torch.from_numpy(np.stack([s[1] for s in samples])).to(device)
         for g in optimizer.param_groups:
             g["lr"] = _lr_at(step, cfg)
