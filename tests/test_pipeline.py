@@ -88,6 +88,7 @@ def test_estimate_reports_keypoints_timing_and_weights(estimator, rng):
         ({"K": -K}, sk.InvalidIntrinsicsError, "fx, fy > 0"),
         ({"weighting": "softmax"}, sk.InvalidParameterError, "weighting"),
         ({"K": K, "dist": [0.1, 0.2]}, sk.InvalidIntrinsicsError, "distortion"),
+        ({"dist": [0.1, 0.0, 0.0, 0.0]}, sk.InvalidIntrinsicsError, "need the intrinsics K"),
     ],
 )
 def test_bad_options(estimator, kwargs, error, message):

@@ -68,9 +68,11 @@ def _check_K(K) -> np.ndarray:
     return K
 
 
-def _check_dist(dist) -> np.ndarray | None:
+def _check_dist(dist, K) -> np.ndarray | None:
     if dist is None:
         return None
+    if K is None:
+        raise InvalidIntrinsicsError("distortion coefficients need the intrinsics K")
     d = np.asarray(dist, dtype=np.float64).ravel()
     if d.size not in (4, 5, 8, 12, 14) or not np.all(np.isfinite(d)):
         raise InvalidIntrinsicsError(f"distortion must have 4, 5, 8, 12 or 14 finite values, got {d.size}")
@@ -160,7 +162,7 @@ class PoseEstimator:
         method = method or ("fp" if K is not None else "wp")
         _check_options(method, weighting, K)
         K = _check_K(K) if K is not None else None
-        dist = _check_dist(dist)
+        dist = _check_dist(dist, K)
         ids = [int(i) for i in np.atleast_1d(obj_ids)]
         for i in ids:
             if i in self.detector.objects and i not in self.shape_models:
@@ -192,7 +194,7 @@ class PoseEstimator:
         """
         _check_options(method, weighting, K)
         K = _check_K(K) if K is not None else None
-        return self._fit(obj_id, keypoints, confidences, K, _check_dist(dist), method, weighting)
+        return self._fit(obj_id, keypoints, confidences, K, _check_dist(dist, K), method, weighting)
 
     def _fit(self, obj_id, keypoints, confidences, K, dist, method, weighting) -> ObjectPose:
         """:meth:`fit` on validated options (``K``, ``dist``: arrays or None)."""
