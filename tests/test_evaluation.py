@@ -75,3 +75,23 @@ def test_scores_are_the_mean_confidences_and_times_positive(estimator, tmp_path)
     for r in rows.values():
         R = np.array(r["R"].split(), float).reshape(3, 3)
         assert np.allclose(R @ R.T, np.eye(3), atol=1e-6) and 0 < float(r["score"]) and float(r["time"]) > 0
+
+
+def test_a_failed_fit_counts_as_a_miss_not_as_a_missing_column():
+    from semkp_rs.evaluation import InstanceResult, _row
+    from semkp_rs.pipeline import ObjectPose
+
+    def result(R, rot, trans, add):
+        pose = ObjectPose(
+            8, "fp", R, None if R is None else np.zeros(3), None, None, *([np.zeros(3)] * 3), 1.0, True
+        )
+        return InstanceResult(None, "fp", pose, rot, trans, add, add, 100.0, False, 0.01)
+
+    nan = float("nan")
+    row = _row(
+        [result(np.eye(3), 2.0, 10.0, 1.0), result(np.eye(3), 4.0, 30.0, 50.0), result(None, 180.0, nan, nan)]
+    )
+    assert row["failed"] == 1 and row["n"] == 3
+    assert row["trans_median"] == 20.0 and row["trans_mean"] == 20.0  # over the two fits that gave t
+    assert row["add_01d"] == pytest.approx(1 / 3) and row["proj_5px"] == pytest.approx(1 / 3)
+    assert row["rot_median"] == 4.0 and row["acc_pi_6"] == pytest.approx(2 / 3)

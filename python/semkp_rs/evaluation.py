@@ -188,20 +188,24 @@ def _score(inst, label, pose: ObjectPose, verts, K, diameter, symmetric, time_s)
 
 
 def _row(rs: list[InstanceResult]) -> dict:
+    """One table row. A failed fit counts as 180° and as a miss for ADD(-S), 2D projection and
+    Acc@π/6; translation statistics are over the fits that gave one (``failed`` says how many did not)."""
     rot = np.array([r.rot_err for r in rs])
     tr = np.array([r.trans_err for r in rs])
-    has_t = np.isfinite(tr)
-    add_ok = np.array([r.add < 0.1 * r.diameter for r in rs]) if has_t.all() else None
-    proj_ok = np.array([r.proj_err < 5.0 for r in rs]) if has_t.all() else None
+    tr = tr[np.isfinite(tr)]
+    metric = rs[0].variant != "wp"  # weak perspective has no metric translation
+    # NaN (failed) compares False: a miss.
+    add_ok = np.mean([r.add < 0.1 * r.diameter for r in rs])
+    proj_ok = np.mean([r.proj_err < 5.0 for r in rs])
     return {
         "n": len(rs),
         "failed": int(sum(r.pose.R is None for r in rs)),
         "rot_mean": float(rot.mean()),
         "rot_median": float(np.median(rot)),
-        "trans_mean": float(tr.mean()) if has_t.all() else None,
-        "trans_median": float(np.median(tr)) if has_t.all() else None,
-        "add_01d": float(add_ok.mean()) if add_ok is not None else None,
-        "proj_5px": float(proj_ok.mean()) if proj_ok is not None else None,
+        "trans_mean": float(tr.mean()) if metric and tr.size else None,
+        "trans_median": float(np.median(tr)) if metric and tr.size else None,
+        "add_01d": float(add_ok) if metric else None,
+        "proj_5px": float(proj_ok) if metric else None,
         "acc_pi_6": metrics.acc_pi_over_6(rot),
     }
 
