@@ -141,10 +141,7 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     """Every BOP'19 target of a dataset: results.csv, summary.md, CDF plots, overlays."""
     from semkp_rs.evaluation import evaluate
 
-    ids = None
-    if args.image_ids:
-        lo, hi = _floats(args.image_ids.replace(":", ","), (2,), "--image-ids (lo:hi)")
-        ids = (int(lo), int(hi))
+    ids = _id_range(args.image_ids, "--image-ids")
     estimator = sk.PoseEstimator.from_files(args.model, args.keypoints, threads=args.threads)
     summary = evaluate(
         args.dataset, args.out, estimator, boxes=args.boxes, jitter=args.jitter, split=args.split,
@@ -152,6 +149,46 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     )  # fmt: skip
     _print_table(summary, ("fp", "epnp", "fp-uniform", "wp"))
     print(f"results.csv, summary.md, rotation_cdf.png, translation_cdf.png written to {args.out}/")
+    return 0
+
+
+def _id_range(text: str | None, what: str) -> tuple[int, int] | None:
+    if not text:
+        return None
+    lo, hi = _floats(text.replace(":", ","), (2,), f"{what} (lo:hi)")
+    return int(lo), int(hi)
+
+
+def render(args: argparse.Namespace) -> int:
+    """Render a domain-randomised synthetic BOP dataset of a dataset's objects (needs semkp[render])."""
+    from semkp_rs.render.synthesis import SynthesisConfig, dataset_like, write_dataset
+
+    models = Path(args.models) if args.models else (Path(args.like) / "models" if args.like else None)
+    if models is None:
+        raise UsageError("give --models (a folder of obj_NNNNNN meshes) or --like (a BOP dataset)")
+    keypoints = args.keypoints or (str(Path(args.like) / "kpts3d.json") if args.like else None)
+    if keypoints is None:
+        raise UsageError("give --keypoints (kpts3d.json) or --like (a BOP dataset with one)")
+    cfg = SynthesisConfig(**dataset_like(args.like)) if args.like else SynthesisConfig()
+    if args.K:
+        cfg.K = _intrinsics(args.K).tolist()
+    if args.size:
+        w, h = _floats(args.size.replace("x", ","), (2,), "--size (WxH)")
+        cfg.width, cfg.height = int(w), int(h)
+    if args.depth:
+        lo, hi = _floats(args.depth.replace(":", ","), (2,), "--depth (near:far)")
+        if not 0 < lo <= hi:
+            raise UsageError(f"--depth needs 0 < near ≤ far, got '{args.depth}'")
+        cfg.depth_range = (float(lo), float(hi))
+    objects = None
+    if args.objects:
+        objects = [int(o) for o in _floats(args.objects, tuple(range(1, 1000)), "--objects")]
+    write_dataset(
+        args.out, models, keypoints, args.frames, cfg, backgrounds=args.backgrounds,
+        real_dataset=args.real_backgrounds, real_image_ids=_id_range(args.real_image_ids, "--real-image-ids"),
+        object_ids=objects, workers=args.workers, seed=args.seed,
+    )  # fmt: skip
+    print(f"wrote {args.frames} frames to {args.out}/train (BOP format)")
     return 0
 
 
@@ -166,10 +203,16 @@ def _training_module(name: str, what: str):
 def train(args: argparse.Namespace) -> int:
     """Train the keypoint network on a BOP-format dataset (needs the ``train`` extra)."""
     loop = _training_module("loop", "training")
+    mix = None
+    if args.mix is not None:
+        mix = [float(w) for w in _floats(args.mix, (len(args.dataset),), "--mix")]
     cfg = loop.TrainConfig(
         dataset=args.dataset,
         out=args.out,
         split=args.split,
+        mix=mix,
+        val_dataset=args.val_dataset,
+        init=args.init,
         val_fraction=args.val_fraction,
         input_size=args.input_size,
         width=args.width,
@@ -249,15 +292,50 @@ def build_parser() -> argparse.ArgumentParser:
     _model_args(e)
     e.set_defaults(func=evaluate_cmd)
 
+    r = sub.add_parser("render", help="render a synthetic BOP dataset of the objects (needs semkp[render])")
+    r.add_argument("--out", required=True, help="output dataset folder (BOP format, split 'train')")
+    r.add_argument("--frames", type=int, default=1000, help="frames to render (default 1000)")
+    r.add_argument(
+        "--like", default=None, help="BOP dataset whose camera, image size, depths and models to use"
+    )
+    r.add_argument("--models", default=None, help="folder of obj_NNNNNN.ply/.obj/.off meshes")
+    r.add_argument("--keypoints", default=None, help="kpts3d.json with the objects' 3D keypoints")
+    r.add_argument("--objects", default=None, help="object ids to render, e.g. 1,5,6 (default: all)")
+    r.add_argument("--K", default=None, help="intrinsics fx,fy,cx,cy (default: --like's, else LM-O's)")
+    r.add_argument("--size", default=None, help="image size WxH (default: --like's, else 640x480)")
+    r.add_argument("--depth", default=None, help="object depth range near:far in model units")
+    r.add_argument("--backgrounds", default=None, help="folder of background photos")
+    r.add_argument(
+        "--real-backgrounds",
+        default=None,
+        help="BOP dataset whose frames (objects painted over) are backgrounds",
+    )
+    r.add_argument("--real-image-ids", default=None, help="image ids lo:hi of --real-backgrounds to use")
+    r.add_argument("--workers", type=int, default=2, help="render processes (default 2)")
+    r.add_argument("--seed", type=int, default=0)
+    r.set_defaults(func=render)
+
     t = sub.add_parser(
         "train", help="train the keypoint network on a BOP-format dataset (needs semkp[train])"
     )
-    t.add_argument("--dataset", required=True, help="BOP dataset folder with kpts3d.json at its root")
+    t.add_argument(
+        "--dataset",
+        action="append",
+        required=True,
+        help="BOP dataset folder with kpts3d.json at its root (repeat to mix, e.g. renders and real frames)",
+    )
     t.add_argument("--out", required=True, help="folder for checkpoints (last.pt) and history.json")
-    t.add_argument("--split", default="test", help="split folder to read (default: test)")
+    t.add_argument("--split", default=None, help="split folder to read (default: each dataset's only one)")
+    t.add_argument(
+        "--mix", default=None, help="sampling weight of each --dataset, e.g. 0.6,0.4 (default: by size)"
+    )
+    t.add_argument(
+        "--val-dataset", default=None, help="dataset whose last image ids validate (default: the first)"
+    )
     t.add_argument(
         "--val-fraction", type=float, default=0.2, help="last fraction of each scene's image ids held out"
     )
+    t.add_argument("--init", default=None, help="checkpoint whose weights start the run (fine-tuning)")
     t.add_argument("--input-size", type=int, default=128, help="network input side, 16·2ⁿ (default 128)")
     t.add_argument("--width", type=int, default=128, help="channels of the hourglass (default 128)")
     t.add_argument("--steps", type=int, default=4000, help="optimiser steps (default 4000)")

@@ -21,3 +21,7 @@ class UnknownObjectError(SemkpError):
 
 class DatasetError(SemkpError):
     """A dataset folder lacks a file or holds malformed annotations."""
+
+
+class RenderError(SemkpError):
+    """Rendering cannot start or was given bad input (no EGL/OpenGL, moderngl missing, bad K or pose)."""

@@ -53,13 +53,33 @@ def _read_json(path: Path):
         raise DatasetError(f"{path} is not valid JSON: {e}") from None
 
 
+def keypoints_dataset_name(path: Path) -> str | None:
+    """The dataset key of a ``{"<dataset>": {...}}`` keypoint file (e.g. ``"lmo"``), else ``None``."""
+    raw = _read_json(path)
+    if isinstance(raw, dict) and len(raw) == 1:
+        ((key, inner),) = raw.items()
+        if isinstance(inner, dict) and not key.lstrip("-").isdigit():
+            return key
+    return None
+
+
+def find_split(root: str | Path) -> str:
+    """The one split folder of a BOP dataset (a folder of scenes with ``scene_gt.json``)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"dataset folder {root} does not exist")
+    splits = sorted(d.name for d in root.iterdir() if d.is_dir() and any(d.glob("*/scene_gt.json")))
+    if len(splits) != 1:
+        found = ", ".join(splits) if splits else "none"
+        raise DatasetError(f"{root}: expected one split folder with scenes, found {found}; name the split")
+    return splits[0]
+
+
 def load_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[str]]]:
     """3D keypoints (p,3) and their names per object id from a ``kpts3d.json`` file."""
     raw = _read_json(path)
-    if isinstance(raw, dict) and len(raw) == 1:
-        (inner,) = raw.values()
-        if isinstance(inner, dict):
-            raw = inner
+    if keypoints_dataset_name(path) is not None:
+        (raw,) = raw.values()
     points, names = {}, {}
     try:
         for key, value in raw.items():
@@ -96,9 +116,9 @@ class BopDataset:
         self.root = Path(root)
         if not (self.root / split).is_dir():
             raise DatasetError(f"{self.root} has no split folder '{split}'")
-        self.keypoints_3d, self.keypoint_names = load_keypoints(
-            Path(keypoints_file) if keypoints_file else self.root / "kpts3d.json"
-        )
+        kp_path = Path(keypoints_file) if keypoints_file else self.root / "kpts3d.json"
+        self.keypoints_3d, self.keypoint_names = load_keypoints(kp_path)
+        self._keypoints_dataset = keypoints_dataset_name(kp_path)
         targets = None
         if targets_only and (self.root / "test_targets_bop19.json").exists():
             targets = {
@@ -161,7 +181,9 @@ class BopDataset:
         raise DatasetError(f"no image for id {im_id} in {scene_dir}/rgb")
 
     def object_name(self, obj_id: int) -> str:
-        if self.root.name.lower() in ("lm", "lmo", "linemod", "lm-o") and obj_id in LINEMOD_NAMES:
+        """LINEMOD's names for LM / LM-O (by folder name or the keypoint file's dataset key)."""
+        names = {self.root.name.lower(), (self._keypoints_dataset or "").lower()}
+        if names & {"lm", "lmo", "linemod", "lm-o"} and obj_id in LINEMOD_NAMES:
             return LINEMOD_NAMES[obj_id]
         return f"obj_{obj_id:06d}"
 

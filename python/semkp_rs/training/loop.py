@@ -12,8 +12,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import CropTransform
-from semkp_rs.datasets.bop import BopDataset, BopInstance
+from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split
+from semkp_rs.errors import DatasetError
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo
 from semkp_rs.training.data import Augmentation, CropSampler
@@ -25,9 +27,20 @@ PCK_ALPHA = 0.1
 
 @dataclass
 class TrainConfig:
-    dataset: str
+    """One training run. ``dataset`` is one BOP folder or a list of them (e.g. renders + real frames),
+    sampled per crop in the proportions ``mix`` (default: in proportion to their instance counts).
+
+    Validation uses the last ``val_fraction`` of the image ids of ``val_dataset`` (default: the
+    first dataset); when that dataset is also trained on, only its earlier ids are. ``init`` starts
+    from a checkpoint's weights (fine-tuning), with a fresh optimiser and schedule.
+    """
+
+    dataset: str | list[str]
     out: str
-    split: str = "test"
+    split: str | None = None  # None: each dataset's one split folder (e.g. test, train)
+    mix: list[float] | None = None
+    val_dataset: str | None = None
+    init: str | None = None
     val_fraction: float = 0.2
     min_visib: float = 0.1
     input_size: int = 128
@@ -54,9 +67,48 @@ def _lr_at(step: int, cfg: TrainConfig) -> float:
     return cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
 
 
-def model_info_for(dataset: BopDataset, cfg: TrainConfig) -> KeypointModelInfo:
-    objects = [(o, dataset.object_name(o), dataset.keypoint_names[o]) for o in dataset.object_ids]
-    return KeypointModelInfo.for_objects(cfg.input_size, cfg.crop_margin, objects, cfg.width, cfg.stacks)
+def model_info_for(datasets: BopDataset | list[BopDataset], cfg: TrainConfig) -> KeypointModelInfo:
+    """The network's objects: the union over ``datasets``, whose keypoints must agree by name and place."""
+    datasets = datasets if isinstance(datasets, list) else [datasets]
+    objects: dict[int, tuple[str, list[str], np.ndarray]] = {}
+    for ds in datasets:
+        for o in ds.object_ids:
+            entry = (ds.object_name(o), ds.keypoint_names[o], ds.keypoints_3d[o])
+            seen = objects.setdefault(o, entry)
+            if seen[1] != entry[1] or seen[2].shape != entry[2].shape or not np.allclose(seen[2], entry[2]):
+                raise DatasetError(
+                    f"object {o}: the keypoints of {ds.root} differ from another training dataset's"
+                )
+    triples = [(o, name, names) for o, (name, names, _) in sorted(objects.items())]
+    return KeypointModelInfo.for_objects(cfg.input_size, cfg.crop_margin, triples, cfg.width, cfg.stacks)
+
+
+def _datasets(cfg: TrainConfig) -> tuple[list[BopDataset], list, BopDataset, list, list[float]]:
+    """Datasets, their training instances, the validation dataset and instances, the mix weights."""
+    roots = [cfg.dataset] if isinstance(cfg.dataset, (str, Path)) else list(cfg.dataset)
+    if not roots:
+        raise DatasetError("training needs at least one dataset")
+    if cfg.mix is not None and (len(cfg.mix) != len(roots) or min(cfg.mix) < 0 or sum(cfg.mix) <= 0):
+        raise InvalidParameterError(
+            f"mix needs one non-negative weight per dataset ({len(roots)}), not all zero; got {cfg.mix}"
+        )
+    if not 0.0 <= cfg.val_fraction < 1.0:
+        raise InvalidParameterError(f"val_fraction must lie in [0, 1), got {cfg.val_fraction}")
+
+    def load(root) -> BopDataset:
+        return BopDataset(root, split=cfg.split or find_split(root), min_visib=cfg.min_visib)
+
+    datasets = [load(r) for r in roots]
+    val_root = cfg.val_dataset or roots[0]
+    same = [i for i, r in enumerate(roots) if Path(r).resolve() == Path(val_root).resolve()]
+    val_ds = datasets[same[0]] if same else load(val_root)
+    held_in, val_set = val_ds.split_by_image_id(cfg.val_fraction)
+    train_sets = [held_in if i in same else ds.instances for i, ds in enumerate(datasets)]
+    mix = list(cfg.mix) if cfg.mix is not None else [float(len(t)) for t in train_sets]
+    if not same:
+        datasets.append(val_ds)  # its objects join the network; its frames are never trained on
+        mix.append(0.0)
+    return datasets, train_sets, val_ds, val_set, mix
 
 
 def heatmap_loss(
@@ -159,6 +211,22 @@ def model_from_checkpoint(state: dict) -> StackedHourglass:
     return model.eval()
 
 
+def _load_initial_weights(model: StackedHourglass, path: str | Path, info: KeypointModelInfo) -> None:
+    """Fine-tuning: the weights of a checkpoint with the same architecture and objects."""
+    if not Path(path).is_file():
+        raise DatasetError(f"initial checkpoint not found: {path}")
+    state = load_checkpoint(path)
+    if state["model_config"] != model.config.to_dict():
+        raise InvalidParameterError(
+            f"checkpoint {path} has architecture {state['model_config']}, this run {model.config.to_dict()}"
+        )
+    theirs = [(o.id, o.keypoint_names) for o in state["model_info"].objects]
+    ours = [(o.id, o.keypoint_names) for o in info.objects]
+    if theirs != ours:
+        raise InvalidParameterError(f"checkpoint {path} was trained for other objects or keypoints")
+    model.load_state_dict(state["model"])
+
+
 def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) and return the last validation result; writes ``last.pt`` and ``history.json``."""
     out = Path(cfg.out)
@@ -169,17 +237,22 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
 
-    dataset = BopDataset(cfg.dataset, split=cfg.split, min_visib=cfg.min_visib)
-    train_set, val_set = dataset.split_by_image_id(cfg.val_fraction)
-    info = model_info_for(dataset, cfg)
+    datasets, train_sets, val_ds, val_set, mix = _datasets(cfg)
+    info = model_info_for(datasets, cfg)
     aug = Augmentation(**cfg.augmentation)
-    train_sampler = CropSampler(dataset, train_set, info)
-    val_sampler = CropSampler(dataset, val_set, info) if val_set else None
+    samplers = [CropSampler(ds, t, info) for ds, t in zip(datasets, train_sets) if t]
+    weights = np.array([w for w, t in zip(mix, train_sets) if t], dtype=np.float64)
+    if not samplers or weights.sum() <= 0:
+        raise DatasetError("no training instances (every dataset is empty or has mix weight 0)")
+    weights /= weights.sum()
+    val_sampler = CropSampler(val_ds, val_set, info) if val_set else None
 
     model = StackedHourglass(HourglassConfig(info.num_heatmaps, cfg.input_size, cfg.width, cfg.stacks))
     model = model.to(device).to(memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     step, history = 0, []
+    if cfg.init and not resume:
+        _load_initial_weights(model, cfg.init, info)
     if resume:
         state = load_checkpoint(resume)
         model.load_state_dict(state["model"])
@@ -194,8 +267,8 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc="train", unit="step")
     t0, seen, last_val = time.perf_counter(), 0, None
     while step < cfg.steps:
-        order = rng.integers(len(train_sampler), size=cfg.batch_size)
-        samples = [train_sampler.sample(int(i), aug, rng) for i in order]
+        sources = rng.choice(len(samplers), size=cfg.batch_size, p=weights)
+        samples = [samplers[k].sample(int(rng.integers(len(samplers[k]))), aug, rng) for k in sources]
         x = torch.from_numpy(info.normalise(np.stack([s[0] for s in samples]))).to(device)
         y = torch.from_numpy(np.stack([s[1] for s in samples])).to(device)
         for g in optimizer.param_groups:

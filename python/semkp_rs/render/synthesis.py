@@ -1,0 +1,483 @@
+"""Domain-randomised synthetic scenes of a dataset's objects, written as a BOP dataset.
+
+Each frame places several objects (uniformly random rotations: every side and in-plane angle;
+depths in the target camera's range; half the frames clustered so they occlude each other) on a
+background (a real photo crop, a procedural texture, or — optionally — a real frame of the training
+range with its annotated objects painted over), under a random light, then pastes cut-out
+occluders and applies colour jitter, blur, sensor noise and JPEG compression. Visibility
+(``bbox_visib``, ``visib_fract``, ``mask_visib/``) is computed after the occluders, from the
+rendered instance masks; ``bbox_obj`` and the full pixel count from a render of the object alone.
+
+Frame ``i`` draws its randomness from ``numpy.random.default_rng([seed, i])``: a dataset is the
+same whatever the number of worker processes.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import shutil
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from semkp_rs.datasets.bop import BopDataset, load_keypoints
+from semkp_rs.errors import DatasetError, RenderError
+from semkp_rs.mesh import load_mesh
+from semkp_rs.render.renderer import Light, Renderer
+
+#: Frames per BOP scene folder (BOP's own synthetic sets use 1000).
+FRAMES_PER_SCENE = 1000
+#: Image file suffixes read as background photos.
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+@dataclass
+class SynthesisConfig:
+    """What a synthetic dataset looks like; every range is sampled uniformly per frame or object."""
+
+    width: int = 640
+    height: int = 480
+    K: list = field(
+        default_factory=lambda: [[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0, 0, 1]]
+    )
+    depth_range: tuple[float, float] = (600.0, 1200.0)  # camera z of object centres, model units
+    objects_per_frame: tuple[int, int] = (3, 8)
+    cluster_prob: float = 0.5  # objects around one point of the image, occluding each other
+    background_photo_prob: float = 0.7  # else procedural, or a real frame when given
+    real_background_prob: float = 0.0
+    occluders: tuple[int, int] = (0, 3)
+    colour_randomisation_prob: float = 0.15  # replace an object's colours by a random tint of grey
+    tint_sigma: float = 0.08  # per-channel multiplicative jitter of an object's colours
+    noise_sigma: tuple[float, float] = (0.0, 6.0)
+    blur_prob: float = 0.3
+    jpeg_quality: tuple[int, int] = (70, 98)
+
+
+def uniform_rotation(rng: np.random.Generator) -> np.ndarray:
+    """A rotation drawn uniformly from SO(3) (a normalised Gaussian quaternion)."""
+    q = rng.normal(size=4)
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def procedural_texture(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """A random texture: multi-scale value noise, stripes, or a checkerboard, in random colours."""
+    kind = rng.integers(3)
+    if kind == 0:
+        img = np.zeros((height, width, 3), np.float32)
+        for octave in range(rng.integers(2, 5)):
+            cells = 2 ** (octave + 2)
+            small = rng.random((cells, max(2, cells * width // height), 3)).astype(np.float32)
+            img += cv2.resize(small, (width, height), interpolation=cv2.INTER_CUBIC) / 2**octave
+        img = (img - img.min()) / max(1e-6, float(np.ptp(img)))
+    else:
+        yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+        a = rng.uniform(0, np.pi)
+        period = rng.uniform(8, 80)
+        u = np.cos(a) * xx + np.sin(a) * yy
+        if kind == 1:
+            base = 0.5 + 0.5 * np.sin(2 * np.pi * u / period)
+        else:
+            v = -np.sin(a) * xx + np.cos(a) * yy
+            base = ((np.floor(u / period) + np.floor(v / period)) % 2).astype(np.float32)
+        c0, c1 = rng.random(3), rng.random(3)
+        img = base[..., None] * c0 + (1 - base[..., None]) * c1
+    return np.clip(img * 255, 0, 255).astype(np.uint8)
+
+
+def random_photo_crop(rng: np.random.Generator, photo: np.ndarray, height: int, width: int) -> np.ndarray:
+    """A random crop of ``photo`` resized to height×width, randomly flipped and colour-shifted."""
+    ph, pw = photo.shape[:2]
+    scale = rng.uniform(0.4, 1.0)
+    ch = max(8, int(min(ph, pw * height / width) * scale))
+    cw = max(8, int(ch * width / height))
+    cw, ch = min(cw, pw), min(ch, ph)
+    y0, x0 = rng.integers(0, ph - ch + 1), rng.integers(0, pw - cw + 1)
+    img = cv2.resize(photo[y0 : y0 + ch, x0 : x0 + cw], (width, height), interpolation=cv2.INTER_LINEAR)
+    if rng.random() < 0.5:
+        img = img[:, ::-1]
+    if rng.random() < 0.5:
+        img = img[::-1]
+    shift = rng.normal(0, 12, size=3)
+    return np.clip(img.astype(np.float32) * rng.uniform(0.7, 1.3) + shift, 0, 255).astype(np.uint8)
+
+
+def random_light(rng: np.random.Generator) -> Light:
+    """A light from the camera's hemisphere, of random colour, strength and shininess."""
+    d = rng.normal(size=3)
+    d[2] = -abs(d[2]) - 0.3  # towards the camera side of the objects
+    return Light(
+        direction=tuple(d / np.linalg.norm(d)),
+        color=tuple(np.clip(rng.normal(1.0, 0.08, size=3), 0.7, 1.2) * rng.uniform(0.8, 1.25)),
+        ambient=float(rng.uniform(0.2, 0.6)),
+        diffuse=float(rng.uniform(0.4, 0.9)),
+        specular=float(rng.uniform(0.0, 0.5)),
+        shininess=float(rng.uniform(5.0, 60.0)),
+    )
+
+
+class SceneSynthesizer:
+    """Renders frames of a synthetic dataset (one per process: it owns an OpenGL context)."""
+
+    def __init__(
+        self,
+        meshes: dict[int, Path],
+        cfg: SynthesisConfig,
+        photos: list[Path],
+        real_frames: list[tuple[Path, list[tuple[int, np.ndarray, np.ndarray]]]] | None = None,
+    ):
+        self.cfg = cfg
+        self.obj_ids = sorted(meshes)
+        self.K = np.asarray(cfg.K, dtype=np.float64)
+        self.renderer = Renderer(cfg.width, cfg.height)
+        self.vertices = {}
+        for obj_id, path in meshes.items():
+            mesh = load_mesh(path)
+            self.renderer.add_mesh(obj_id, mesh)
+            self.vertices[obj_id] = mesh.vertices
+        self.photos = [self._read(p) for p in photos]
+        self.real_frames = real_frames or []
+
+    @staticmethod
+    def _read(path: Path) -> np.ndarray:
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise DatasetError(f"cannot read background image {path}")
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def _poses(self, rng: np.random.Generator, obj_ids: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
+        cfg = self.cfg
+        Kinv = np.linalg.inv(self.K)
+        clustered = rng.random() < cfg.cluster_prob
+        centre = rng.uniform([0.25 * cfg.width, 0.25 * cfg.height], [0.75 * cfg.width, 0.75 * cfg.height])
+        poses = []
+        for _ in obj_ids:
+            if clustered:
+                uv = centre + rng.normal(0, 0.12, size=2) * [cfg.width, cfg.height]
+            else:
+                uv = rng.uniform([0.08 * cfg.width, 0.08 * cfg.height], [0.92 * cfg.width, 0.92 * cfg.height])
+            uv = np.clip(uv, [0, 0], [cfg.width, cfg.height])
+            z = rng.uniform(*cfg.depth_range)
+            poses.append((uniform_rotation(rng), z * (Kinv @ np.array([uv[0], uv[1], 1.0]))))
+        return poses
+
+    def _background(self, rng: np.random.Generator) -> np.ndarray:
+        cfg = self.cfg
+        r = rng.random()
+        if self.real_frames and r < cfg.real_background_prob:
+            return self._real_background(rng)
+        if self.photos and r < cfg.real_background_prob + cfg.background_photo_prob:
+            return random_photo_crop(rng, self.photos[rng.integers(len(self.photos))], cfg.height, cfg.width)
+        return procedural_texture(rng, cfg.height, cfg.width)
+
+    def _real_background(self, rng: np.random.Generator) -> np.ndarray:
+        """A real frame whose annotated objects are painted over with a photo or texture, so that
+        no unlabelled instance of a known object sits in the background."""
+        cfg = self.cfg
+        path, objects = self.real_frames[rng.integers(len(self.real_frames))]
+        img = cv2.resize(self._read(path), (cfg.width, cfg.height))
+        out = self.renderer.render(self.K, objects)
+        hole = cv2.dilate((out.mask > 0).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        fill = (
+            random_photo_crop(rng, self.photos[rng.integers(len(self.photos))], cfg.height, cfg.width)
+            if self.photos
+            else procedural_texture(rng, cfg.height, cfg.width)
+        )
+        img[hole] = fill[hole]
+        return img
+
+    def _occluders(self, rng: np.random.Generator, img: np.ndarray, visible: np.ndarray) -> None:
+        """Paste random polygons of photo/texture; hide the masks they cover (in place)."""
+        cfg = self.cfg
+        for _ in range(rng.integers(cfg.occluders[0], cfg.occluders[1] + 1)):
+            c = rng.uniform([0, 0], [cfg.width, cfg.height])
+            radius = rng.uniform(0.03, 0.12) * cfg.width
+            angles = np.sort(rng.uniform(0, 2 * np.pi, size=rng.integers(3, 9)))
+            pts = c + radius * rng.uniform(0.5, 1.0, size=(len(angles), 1)) * np.stack(
+                [np.cos(angles), np.sin(angles)], 1
+            )
+            poly = np.zeros(visible.shape, np.uint8)
+            cv2.fillPoly(poly, [np.round(pts).astype(np.int32)], 1)
+            cover = poly > 0
+            tex = (
+                random_photo_crop(rng, self.photos[rng.integers(len(self.photos))], cfg.height, cfg.width)
+                if self.photos and rng.random() < 0.7
+                else procedural_texture(rng, cfg.height, cfg.width)
+            )
+            img[cover] = tex[cover]
+            visible[cover] = 0
+
+    def frame(self, index: int, seed: int) -> tuple[np.ndarray, list[dict], list[np.ndarray], int]:
+        """Frame ``index``: RGB image, per-object annotations, visible masks, JPEG quality."""
+        cfg = self.cfg
+        rng = np.random.default_rng([seed, index])
+        lo, hi = (min(n, len(self.obj_ids)) for n in cfg.objects_per_frame)
+        n = int(rng.integers(lo, hi + 1))
+        obj_ids = [int(o) for o in rng.choice(self.obj_ids, size=n, replace=False)]
+        poses = self._poses(rng, obj_ids)
+        tints = []
+        for _ in obj_ids:
+            if rng.random() < cfg.colour_randomisation_prob:
+                tints.append(tuple(rng.uniform(0.3, 1.4, size=3)))
+            else:
+                tints.append(tuple(np.clip(rng.normal(1.0, cfg.tint_sigma, size=3), 0.5, 1.5)))
+        objects = [(o, R, t) for o, (R, t) in zip(obj_ids, poses)]
+        out = self.renderer.render(self.K, objects, random_light(rng), tints)
+        img = self._background(rng)
+        fg = out.mask > 0
+        img[fg] = out.rgb[fg]
+        visible = out.mask.copy()
+        self._occluders(rng, img, visible)
+        img = self._photometric(rng, img)
+        annotations, masks = [], []
+        for i, (o, R, t) in enumerate(objects):
+            full = self.renderer.render(self.K, [(o, R, t)]).mask > 0
+            vis = visible == i + 1
+            n_all, n_vis = int(full.sum()), int(vis.sum())
+            annotations.append(
+                {
+                    "obj_id": o,
+                    "cam_R_m2c": R.reshape(-1).tolist(),
+                    "cam_t_m2c": t.tolist(),
+                    "bbox_obj": _bbox(full),
+                    "bbox_visib": _bbox(vis),
+                    "px_count_all": n_all,
+                    "px_count_valid": n_all,
+                    "px_count_visib": n_vis,
+                    "visib_fract": n_vis / n_all if n_all else 0.0,
+                }
+            )
+            masks.append(vis)
+        return img, annotations, masks, int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
+
+    def _photometric(self, rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
+        cfg = self.cfg
+        f = img.astype(np.float32)
+        f = (f - f.mean()) * rng.uniform(0.8, 1.2) + f.mean() * rng.uniform(0.8, 1.2)
+        f *= np.clip(rng.normal(1.0, 0.05, size=3), 0.8, 1.2)
+        if rng.random() < cfg.blur_prob:
+            f = cv2.GaussianBlur(f, (0, 0), rng.uniform(0.4, 1.4))
+        sigma = rng.uniform(*cfg.noise_sigma)
+        if sigma > 0:
+            f += rng.normal(0, sigma, size=f.shape).astype(np.float32)
+        return np.clip(f, 0, 255).astype(np.uint8)
+
+
+def _bbox(mask: np.ndarray) -> list[int]:
+    """A mask's box as the BOP toolkit writes it (``calc_2d_bbox``): ``[x_min, y_min, x_max - x_min,
+    y_max - y_min]`` over pixel indices — one pixel narrower than the pixels' extent, kept so that
+    rendered and real BOP annotations agree; ``[-1, -1, 0, 0]`` when empty."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return [-1, -1, 0, 0]
+    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
+
+
+# --- dataset writing, parallel over processes ---------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _init_worker(args) -> None:
+    cv2.setNumThreads(1)
+    _WORKER["synth"] = SceneSynthesizer(*args[:-2])
+    _WORKER["out"], _WORKER["seed"] = args[-2], args[-1]
+
+
+def _render_one(index: int):
+    synth: SceneSynthesizer = _WORKER["synth"]
+    out: Path = _WORKER["out"]
+    img, annotations, masks, quality = synth.frame(index, _WORKER["seed"])
+    scene_dir = out / f"{index // FRAMES_PER_SCENE:06d}"
+    im_id = index % FRAMES_PER_SCENE
+    ok = cv2.imwrite(
+        str(scene_dir / "rgb" / f"{im_id:06d}.jpg"),
+        cv2.cvtColor(img, cv2.COLOR_RGB2BGR),
+        [cv2.IMWRITE_JPEG_QUALITY, quality],
+    )
+    for k, m in enumerate(masks):
+        ok &= cv2.imwrite(
+            str(scene_dir / "mask_visib" / f"{im_id:06d}_{k:06d}.png"), m.astype(np.uint8) * 255
+        )
+    if not ok:
+        raise RenderError(f"cannot write images under {scene_dir}")
+    return index, annotations
+
+
+def dataset_like(root: str | Path) -> dict:
+    """Camera K, image size and object depth range (5th–95th percentile) of a BOP dataset."""
+    ds = BopDataset(root)
+    z = np.array([i.t[2] for i in ds.instances])
+    img = BopDataset.load_rgb(ds.instances[0].image_path)
+    return {
+        "K": ds.instances[0].K.tolist(),
+        "width": int(img.shape[1]),
+        "height": int(img.shape[0]),
+        "depth_range": (float(np.percentile(z, 5)), float(np.percentile(z, 95))),
+    }
+
+
+def write_dataset(
+    out: str | Path,
+    models_dir: str | Path,
+    keypoints_file: str | Path,
+    frames: int,
+    cfg: SynthesisConfig,
+    backgrounds: str | Path | None = None,
+    real_dataset: str | Path | None = None,
+    real_image_ids: tuple[int, int] | None = None,
+    object_ids: list[int] | None = None,
+    split: str = "train",
+    workers: int = 1,
+    seed: int = 0,
+    progress: bool = True,
+) -> Path:
+    """Render ``frames`` frames into a BOP dataset at ``out`` (``<split>/<scene>/…``); returns ``out``.
+
+    ``models_dir`` holds ``obj_NNNNNN.{ply,obj,off}`` (BOP's naming) and is copied with
+    ``kpts3d.json`` into ``out``, so the result is a self-contained dataset.
+    """
+    out, models_dir = Path(out), Path(models_dir)
+    if frames < 1:
+        raise RenderError(f"frames must be ≥ 1, got {frames}")
+    if workers < 1:
+        raise RenderError(f"workers must be ≥ 1, got {workers}")
+    lo, hi = cfg.objects_per_frame
+    if not 1 <= lo <= hi:
+        raise RenderError(f"objects_per_frame must be 1 ≤ min ≤ max, got {cfg.objects_per_frame}")
+    if not 0 < cfg.depth_range[0] <= cfg.depth_range[1]:
+        raise RenderError(f"depth_range must be 0 < near ≤ far, got {cfg.depth_range}")
+    points, _ = load_keypoints(Path(keypoints_file))
+    meshes = _find_meshes(models_dir, points, object_ids)
+    photos = _find_photos(backgrounds) if backgrounds else []
+    real = _real_frames(real_dataset, real_image_ids) if real_dataset else None
+    if real and cfg.real_background_prob <= 0:
+        cfg.real_background_prob = 0.25
+    split_dir = out / split
+    for s in range((frames - 1) // FRAMES_PER_SCENE + 1):
+        for sub in ("rgb", "mask_visib"):
+            (split_dir / f"{s:06d}" / sub).mkdir(parents=True, exist_ok=True)
+    _copy_assets(out, models_dir, keypoints_file, meshes)
+    args = (meshes, cfg, photos, real, split_dir, seed)
+    results: dict[int, list[dict]] = {}
+    bar = tqdm(total=frames, disable=not progress, desc="render", unit="frame")
+    if workers == 1:
+        _init_worker(args)
+        try:
+            for index in range(frames):
+                i, ann = _render_one(index)
+                results[i] = ann
+                bar.update(1)
+        finally:
+            _WORKER.pop("synth").renderer.close()
+    else:
+        ctx = mp.get_context("spawn")  # a fresh OpenGL context per process
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(args,)) as pool:
+            for i, ann in pool.imap_unordered(_render_one, range(frames), chunksize=4):
+                results[i] = ann
+                bar.update(1)
+    bar.close()
+    _write_annotations(split_dir, results, np.asarray(cfg.K, float))
+    with open(out / "synthesis.json", "w") as f:
+        json.dump({"frames": frames, "seed": seed, "config": asdict(cfg)}, f, indent=2)
+    return out
+
+
+def _find_meshes(models_dir: Path, points: dict, object_ids: list[int] | None) -> dict[int, Path]:
+    """Mesh files of the wanted objects; by default every object with both keypoints and a mesh."""
+    if not models_dir.is_dir():
+        raise DatasetError(f"models folder {models_dir} does not exist")
+
+    def mesh_of(o: int) -> Path | None:
+        found = [models_dir / f"obj_{o:06d}{ext}" for ext in (".ply", ".obj", ".off")]
+        return next((p for p in found if p.exists()), None)
+
+    if object_ids:
+        unknown = [o for o in object_ids if o not in points]
+        if unknown:
+            raise DatasetError(f"objects {unknown} have no keypoints in the keypoint file")
+        missing = [o for o in object_ids if mesh_of(o) is None]
+        if missing:
+            raise DatasetError(f"no mesh obj_NNNNNN.ply/.obj/.off in {models_dir} for objects {missing}")
+        return {o: mesh_of(o) for o in object_ids}
+    meshes = {o: mesh_of(o) for o in sorted(points) if mesh_of(o) is not None}
+    if not meshes:
+        raise DatasetError(
+            f"no object of the keypoint file has a mesh obj_NNNNNN.ply/.obj/.off in {models_dir}"
+        )
+    return meshes
+
+
+def _find_photos(folder: str | Path) -> list[Path]:
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DatasetError(f"background folder {folder} does not exist")
+    photos = sorted(p for p in folder.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not photos:
+        raise DatasetError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in {folder}")
+    return photos
+
+
+def _real_frames(root, ids: tuple[int, int] | None):
+    ds = BopDataset(root)
+    frames: dict[Path, list] = {}
+    for inst in ds.instances:
+        if ids is None or ids[0] <= inst.im_id <= ids[1]:
+            frames.setdefault(inst.image_path, [])
+    # every annotated object of those frames, keypoints or not, is painted over
+    for scene_dir in sorted(p for p in (Path(root) / "test").iterdir() if p.is_dir()):
+        gts = json.loads((scene_dir / "scene_gt.json").read_text())
+        for im_key, objs in gts.items():
+            path = BopDataset._image_path(scene_dir, int(im_key))
+            if path in frames:
+                frames[path] = [
+                    (
+                        int(g["obj_id"]),
+                        np.array(g["cam_R_m2c"], float).reshape(3, 3),
+                        np.array(g["cam_t_m2c"], float),
+                    )
+                    for g in objs
+                    if int(g["obj_id"]) in ds.keypoints_3d
+                ]
+    if not frames:
+        raise DatasetError(f"no real frames in {root} with image ids {ids}")
+    return sorted(frames.items())
+
+
+def _copy_assets(out: Path, models_dir: Path, keypoints_file, meshes: dict[int, Path]) -> None:
+    (out / "models").mkdir(parents=True, exist_ok=True)
+    for path in meshes.values():
+        shutil.copy2(path, out / "models" / path.name)
+    for extra in ("models_info.json",):
+        if (models_dir / extra).exists():
+            shutil.copy2(models_dir / extra, out / "models" / extra)
+    eval_dir = models_dir.parent / "models_eval"
+    if eval_dir.is_dir():
+        shutil.copytree(eval_dir, out / "models_eval", dirs_exist_ok=True)
+    shutil.copy2(keypoints_file, out / "kpts3d.json")
+
+
+def _write_annotations(split_dir: Path, results: dict[int, list[dict]], K: np.ndarray) -> None:
+    gt_keys = ("obj_id", "cam_R_m2c", "cam_t_m2c")
+    scenes: dict[int, dict] = {}
+    for index in sorted(results):
+        s = scenes.setdefault(index // FRAMES_PER_SCENE, {"gt": {}, "info": {}, "cam": {}})
+        key = str(index % FRAMES_PER_SCENE)
+        s["gt"][key] = [{k: a[k] for k in gt_keys} for a in results[index]]
+        s["info"][key] = [{k: v for k, v in a.items() if k not in gt_keys} for a in results[index]]
+        s["cam"][key] = {"cam_K": K.reshape(-1).tolist(), "depth_scale": 1.0}
+    for s, d in scenes.items():
+        scene_dir = split_dir / f"{s:06d}"
+        for name, data in (("scene_gt", d["gt"]), ("scene_gt_info", d["info"]), ("scene_camera", d["cam"])):
+            with open(scene_dir / f"{name}.json", "w") as f:
+                json.dump(data, f)

@@ -1,0 +1,321 @@
+"""Headless renderer and synthetic BOP datasets (the ``render`` extra: moderngl + EGL)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from semkp_rs.camera import project
+from semkp_rs.datasets import BopDataset
+from semkp_rs.errors import DatasetError, RenderError
+from semkp_rs.mesh import Mesh, load_mesh
+
+moderngl = pytest.importorskip("moderngl")
+
+from semkp_rs.render import Renderer  # noqa: E402
+from semkp_rs.render.synthesis import SynthesisConfig, uniform_rotation, write_dataset  # noqa: E402
+
+K = np.array([[500.0, 0.0, 160.0], [0.0, 480.0, 120.0], [0.0, 0.0, 1.0]])
+W, H = 320, 240
+SAMPLE = Path(__file__).resolve().parents[1] / "python" / "semkp_rs" / "assets" / "lmo_sample"
+
+
+def cube(half: float = 20.0) -> Mesh:
+    """An axis-aligned cube centred at the origin, faces wound counter-clockwise seen from outside."""
+    v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * half
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    faces = [(a, b, c) for a, b, c, d in quads] + [(a, c, d) for a, b, c, d in quads]
+    return Mesh(v, np.array(faces, np.int64), np.full((8, 3), 0.8, np.float32))
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    try:
+        r = Renderer(W, H)
+    except RenderError as e:
+        pytest.skip(f"no headless OpenGL here: {e}")
+    r.add_mesh("cube", cube())
+    yield r
+    r.close()
+
+
+def test_cube_face_on_matches_the_projection_exactly(renderer):
+    t = np.array([3.0, -5.0, 400.0])
+    out = renderer.render(K, [("cube", np.eye(3), t)])
+    # The front face z = -20 projects to a rectangle; pixel i is covered when its centre i + ½ is inside.
+    corners = project(np.array([[-20, -20, -20], [20, 20, -20]], float), np.eye(3), t, K)
+    (u0, v0), (u1, v1) = corners
+    cols = np.arange(W) + 0.5
+    rows = np.arange(H) + 0.5
+    expected = ((rows >= v0) & (rows < v1))[:, None] & ((cols >= u0) & (cols < u1))[None, :]
+    assert np.array_equal(out.mask > 0, expected)
+    # Depth is the front face's camera z, to well under a millimetre.
+    assert np.abs(out.depth[expected] - (t[2] - 20.0)).max() < 1e-3
+    assert out.depth[~expected].max() == 0.0 and out.rgb[expected].min() > 0
+
+
+def test_visible_vertices_fall_in_the_mask_with_their_depth(renderer, rng):
+    for _ in range(5):
+        R = uniform_rotation(rng)
+        t = np.array([*rng.uniform(-30, 30, size=2), rng.uniform(300, 500)])
+        out = renderer.render(K, [("cube", R, t)])
+        mesh = cube()
+        uv = project(mesh.vertices, R, t, K)
+        z = (mesh.vertices @ R.T + t)[:, 2]
+        # A vertex is visible when it is not behind the cube's centre (convex body, 8 corners);
+        # probe just inside the silhouette, towards the projected centre.
+        centre = project(np.zeros((1, 3)), R, t, K)[0]
+        probe = uv + 1.5 * (centre - uv) / np.linalg.norm(centre - uv, axis=1, keepdims=True)
+        px = np.floor(probe).astype(int)
+        assert np.all(out.mask[px[:, 1], px[:, 0]] == 1)
+        front = z < t[2] - 1.0
+        assert np.all(np.abs(out.depth[px[front, 1], px[front, 0]] - z[front]) < 2.0)
+
+
+def test_one_pass_gives_occlusion_masks_and_depth(renderer):
+    near = ("cube", np.eye(3), np.array([0.0, 0.0, 300.0]))
+    far = ("cube", np.eye(3), np.array([15.0, 0.0, 400.0]))
+    out = renderer.render(K, [far, near])
+    alone = renderer.render(K, [far]).mask > 0
+    visible = out.mask == 1
+    assert visible.sum() < alone.sum() and np.all(alone[visible])
+    assert np.all(out.mask[renderer.render(K, [near]).mask > 0] == 2)  # the near cube hides the far one
+
+
+def test_renderer_matches_lmo_boxes_for_ground_truth_poses(renderer):
+    ds = BopDataset(SAMPLE)
+    r = Renderer(640, 480)
+    try:
+        diffs = []
+        for inst in ds.instances:
+            key = inst.obj_id
+            r.add_mesh(key, load_mesh(SAMPLE / "models_eval" / f"obj_{key:06d}.ply"))
+            full = r.render(inst.K, [(key, inst.R, inst.t)]).mask > 0
+            ys, xs = np.nonzero(full)
+            if xs.min() == 0 or ys.min() == 0 or xs.max() == 639 or ys.max() == 479:
+                continue  # truncated at the border: BOP's box extends past the image
+            box = np.array([xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()])
+            diffs.append(np.abs(box - inst.bbox_obj).max())
+    finally:
+        r.close()
+    # models_eval meshes are resampled, so allow a pixel; BOP's own box convention is w = max − min.
+    assert len(diffs) >= 15 and np.median(diffs) <= 1 and max(diffs) <= 2
+
+
+def test_bad_render_input_is_typed(renderer):
+    with pytest.raises(RenderError, match="no mesh"):
+        renderer.render(K, [("sphere", np.eye(3), np.array([0, 0, 300.0]))])
+    with pytest.raises(RenderError, match="K must"):
+        renderer.render(np.eye(2), [])
+    with pytest.raises(RenderError, match="finite"):
+        renderer.render(K, [("cube", np.eye(3), np.array([0, np.nan, 300.0]))])
+    with pytest.raises(RenderError, match="size"):
+        Renderer(0, 10)
+
+
+def test_missing_egl_says_what_to_install(monkeypatch):
+    def fail(*args, **kwargs):
+        raise Exception("eglGetDisplay failed")
+
+    monkeypatch.setattr(moderngl, "create_standalone_context", fail)
+    with pytest.raises(RenderError, match="apt-get install libegl1"):
+        Renderer(8, 8)
+
+
+# --- mesh files ---------------------------------------------------------------------------------
+
+
+def test_mesh_formats_load_with_their_appearance(tmp_path):
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    (tmp_path / "quad.off").write_text(
+        "OFF\n4 1 0\n" + "".join(f"{a} {b} {c}\n" for a, b, c in v) + "4 0 1 2 3\n"
+    )
+    off = load_mesh(tmp_path / "quad.off")
+    assert np.allclose(off.vertices, v) and off.faces.tolist() == [[0, 1, 2], [0, 2, 3]]
+
+    head = "ply\nformat {}\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+    head += "property uchar red\nproperty uchar green\nproperty uchar blue\nelement face 2\n"
+    head += "property list uchar int vertex_indices\nend_header\n"
+    colours = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 255]], np.uint8)
+    body = "".join(f"{a} {b} {c} {r} {g} {bl}\n" for (a, b, c), (r, g, bl) in zip(v, colours))
+    (tmp_path / "a.ply").write_text(head.format("ascii 1.0") + body + "3 0 1 2\n3 0 2 3\n")
+    vert = np.zeros(4, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")])
+    for k, c in enumerate("xyz"):
+        vert[c] = v[:, k]
+    for k, c in enumerate("rgb"):
+        vert[c] = colours[:, k]
+    faces = np.array([(3, (0, 1, 2)), (3, (0, 2, 3))], [("n", "u1"), ("i", "<i4", 3)])
+    binary_head = head.replace("red", "r").replace("green", "g").replace("blue", "b")
+    (tmp_path / "b.ply").write_bytes(
+        binary_head.format("binary_little_endian 1.0").encode() + vert.tobytes() + faces.tobytes()
+    )
+    for name in ("a.ply", "b.ply"):
+        m = load_mesh(tmp_path / name)
+        assert np.allclose(m.vertices, v) and m.faces.tolist() == [[0, 1, 2], [0, 2, 3]]
+        assert np.allclose(m.colors, colours / 255.0)
+
+    import cv2
+
+    tex = np.zeros((4, 4, 3), np.uint8)
+    tex[:, :, 1] = 200
+    cv2.imwrite(str(tmp_path / "tex.png"), tex)
+    (tmp_path / "q.mtl").write_text("newmtl m\nmap_Kd tex.png\n")
+    obj = "mtllib q.mtl\n" + "".join(f"v {a} {b} {c}\n" for a, b, c in v)
+    obj += "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 4/4\n"
+    (tmp_path / "q.obj").write_text(obj)
+    m = load_mesh(tmp_path / "q.obj")
+    assert m.texture is not None and m.texture[0, 0].tolist() == [0, 200, 0]
+    assert m.uvs.shape == (4, 2) and len(m.faces) == 2
+
+
+@pytest.mark.parametrize(
+    "name, text, match",
+    [
+        ("x.ply", "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n1\n", "malformed"),
+        ("x.ply", "not a ply", "not a PLY"),
+        ("x.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n", "truncated"),
+        ("x.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n", "refers to vertex"),
+        ("x.stl", "solid", "unsupported"),
+    ],
+)
+def test_malformed_meshes_raise_dataset_errors(tmp_path, name, text, match):
+    (tmp_path / name).write_text(text)
+    with pytest.raises(DatasetError, match=match):
+        load_mesh(tmp_path / name)
+    with pytest.raises(DatasetError, match="cannot read"):
+        load_mesh(tmp_path / "missing.ply")
+
+
+# --- synthetic datasets -------------------------------------------------------------------------
+
+
+def _tiny_models(tmp_path: Path) -> tuple[Path, Path]:
+    models = tmp_path / "models"
+    models.mkdir()
+    for oid, half in ((1, 20.0), (2, 30.0)):
+        c = cube(half)
+        (models / f"obj_{oid:06d}.off").write_text(
+            f"OFF\n{len(c.vertices)} {len(c.faces)} 0\n"
+            + "".join(f"{a} {b} {cc}\n" for a, b, cc in c.vertices)
+            + "".join(f"3 {a} {b} {cc}\n" for a, b, cc in c.faces)
+        )
+    kp = {
+        str(o): (np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]) * h).tolist()
+        for o, h in ((1, 20), (2, 30))
+    }
+    (tmp_path / "kpts3d.json").write_text(json.dumps({"cubes": kp}))
+    return models, tmp_path / "kpts3d.json"
+
+
+TINY = SynthesisConfig(width=160, height=120, K=[[150.0, 0, 80.0], [0, 150.0, 60.0], [0, 0, 1]],
+                       depth_range=(250.0, 400.0), objects_per_frame=(2, 2))  # fmt: skip
+
+
+def test_synthetic_dataset_is_bop_and_its_visibility_is_consistent(tmp_path):
+    models, kp = _tiny_models(tmp_path)
+    out = write_dataset(tmp_path / "synth", models, kp, 6, TINY, progress=False, seed=3)
+    ds = BopDataset(out, split="train")
+    assert {i.obj_id for i in ds.instances} == {1, 2} and len(ds.instances) >= 6
+    infos = json.loads((out / "train" / "000000" / "scene_gt_info.json").read_text())
+    import cv2
+
+    for im_key, objs in infos.items():
+        for k, info in enumerate(objs):
+            mask = cv2.imread(
+                str(out / "train" / "000000" / "mask_visib" / f"{int(im_key):06d}_{k:06d}.png"), 0
+            )
+            assert (mask > 0).sum() == info["px_count_visib"] <= info["px_count_all"]
+            assert info["visib_fract"] == pytest.approx(info["px_count_visib"] / max(1, info["px_count_all"]))
+            if info["px_count_visib"]:
+                ys, xs = np.nonzero(mask)
+                assert info["bbox_visib"] == [xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()]
+    # keypoints (cube corners) of objects inside the image project inside (or at) their object boxes
+    inside = [i for i in ds.instances if i.bbox_obj[0] > 0 and i.bbox_obj[1] > 0
+              and i.bbox_obj[0] + i.bbox_obj[2] < 159 and i.bbox_obj[1] + i.bbox_obj[3] < 119]  # fmt: skip
+    assert inside
+    for inst in inside:
+        uv = ds.keypoints_2d(inst)
+        x, y, w, h = inst.bbox_obj
+        assert np.all(
+            (uv[:, 0] > x - 2) & (uv[:, 0] < x + w + 2) & (uv[:, 1] > y - 2) & (uv[:, 1] < y + h + 2)
+        )
+    assert (out / "models" / "obj_000001.off").exists() and (out / "kpts3d.json").exists()
+
+
+def test_synthetic_dataset_is_deterministic_per_seed(tmp_path):
+    models, kp = _tiny_models(tmp_path)
+    a = write_dataset(tmp_path / "a", models, kp, 3, TINY, progress=False, seed=1)
+    b = write_dataset(tmp_path / "b", models, kp, 3, TINY, progress=False, seed=1, workers=2)
+    c = write_dataset(tmp_path / "c", models, kp, 3, TINY, progress=False, seed=2)
+    gt = [json.loads((d / "train" / "000000" / "scene_gt.json").read_text()) for d in (a, b, c)]
+    assert gt[0] == gt[1] and gt[0] != gt[2]
+    import cv2
+
+    ia = cv2.imread(str(a / "train" / "000000" / "rgb" / "000002.jpg"))
+    ib = cv2.imread(str(b / "train" / "000000" / "rgb" / "000002.jpg"))
+    assert np.array_equal(ia, ib)
+
+
+def test_synthesis_bad_input_is_typed(tmp_path):
+    models, kp = _tiny_models(tmp_path)
+    with pytest.raises(DatasetError, match="no keypoints"):
+        write_dataset(tmp_path / "o", models, kp, 1, TINY, object_ids=[7], progress=False)
+    with pytest.raises(DatasetError, match="does not exist"):
+        write_dataset(tmp_path / "o", tmp_path / "nowhere", kp, 1, TINY, progress=False)
+    (models / "obj_000002.off").write_text("OFF\n3 1 0\n0 0 0\n")
+    with pytest.raises(DatasetError, match="truncated"):
+        write_dataset(tmp_path / "o", models, kp, 1, TINY, progress=False)
+    with pytest.raises(RenderError, match="frames"):
+        write_dataset(tmp_path / "o", models, kp, 0, TINY, progress=False)
+
+
+# --- the custom-object recipe, end to end: render → train → export → predict -------------------
+
+
+def test_render_train_export_predict_round_trip(tmp_path, bop_fixture, capsys):
+    pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    from semkp_rs.cli import main
+
+    models, kp = _tiny_models(tmp_path)
+    synth = tmp_path / "synth"
+    render_args = ["render", "--models", str(models), "--keypoints", str(kp), "--frames", "6",
+                   "--workers", "1", "--K", "150,150,80,60", "--size", "160x120", "--depth", "250:400",
+                   "--out"]  # fmt: skip
+    assert main([*render_args, str(synth)]) == 0
+    assert main([*render_args, str(tmp_path / "synth2"), "--seed", "1"]) == 0
+    run = tmp_path / "run"
+    train_args = ["train", "--input-size", "32", "--width", "16", "--batch-size", "4", "--val-every", "3",
+                  "--threads", "1"]  # fmt: skip
+    assert main([*train_args, "--dataset", str(synth), "--out", str(run), "--steps", "3"]) == 0
+    # Fine-tune on two datasets mixed 1:3, validating on the second's last image ids.
+    tuned = tmp_path / "tuned"
+    assert main([*train_args, "--dataset", str(synth), "--dataset", str(tmp_path / "synth2"), "--mix", "1,3",
+                 "--val-dataset", str(tmp_path / "synth2"), "--init", str(run / "last.pt"),
+                 "--out", str(tuned), "--steps", "3"]) == 0  # fmt: skip
+    cfg = json.loads((tuned / "train_config.json").read_text())
+    assert cfg["mix"] == [1.0, 3.0] and cfg["init"] == str(run / "last.pt")
+    onnx_path = tmp_path / "cubes.onnx"
+    assert main(["export", str(tuned / "last.pt"), str(onnx_path)]) == 0
+    frame = synth / "train" / "000000" / "rgb" / "000000.jpg"
+    inst = next(i for i in BopDataset(synth, split="train").instances if i.im_id == 0)
+    box = ",".join(str(v) for v in inst.bbox_visib)
+    capsys.readouterr()
+    assert main(["predict", str(frame), "--box", box, "--object", str(inst.obj_id),
+                 "--model", str(onnx_path), "--keypoints", str(kp), "--K", "150,150,80,60",
+                 "--out", str(tmp_path / "pred")]) == 0  # fmt: skip
+    record = json.loads(capsys.readouterr().out)["objects"][0]
+    assert record["object"] == inst.obj_id and len(record["keypoints"]) == 4
+    assert np.allclose(np.asarray(record["R"]) @ np.asarray(record["R"]).T, np.eye(3), atol=1e-6)
+    # A dataset whose objects carry other keypoints cannot be mixed in.
+    assert main([*train_args, "--dataset", str(synth), "--dataset", str(bop_fixture), "--out",
+                 str(tmp_path / "bad"), "--steps", "1"]) == 2  # fmt: skip
+    assert "keypoints of" in capsys.readouterr().err
+    # --init with another architecture is refused with a one-line error.
+    wide = [a if a != "16" else "32" for a in train_args]
+    assert main([*wide, "--dataset", str(synth), "--init", str(run / "last.pt"), "--out", str(tmp_path / "w"),
+                 "--steps", "1"]) == 2  # fmt: skip
+    assert "architecture" in capsys.readouterr().err
