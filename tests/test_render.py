@@ -319,3 +319,18 @@ def test_render_train_export_predict_round_trip(tmp_path, bop_fixture, capsys):
     assert main([*wide, "--dataset", str(synth), "--init", str(run / "last.pt"), "--out", str(tmp_path / "w"),
                  "--steps", "1"]) == 2  # fmt: skip
     assert "architecture" in capsys.readouterr().err
+
+
+def test_upper_views_see_the_model_from_above_with_its_up_axis_up(rng):
+    from semkp_rs.render.synthesis import upper_view_rotation
+
+    for k in range(200):
+        ray = np.array([*rng.uniform(-0.4, 0.4, size=2), 1.0]) if k % 2 else np.array([0.0, 0.0, 1.0])
+        R = upper_view_rotation(rng, ray, (10.0, 60.0), 15.0)
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-12) and np.isclose(np.linalg.det(R), 1.0)
+        to_camera = -R.T @ ray / np.linalg.norm(ray)  # model frame
+        elevation = np.degrees(np.arcsin(to_camera[2]))
+        assert 10.0 - 1e-9 <= elevation <= 60.0 + 1e-9
+        if k % 2 == 0:  # on the optical axis the model's +z points up in the image (−y) ± the roll
+            up = R @ np.array([0.0, 0.0, 1.0])
+            assert up[1] < 0 and np.degrees(np.arctan2(abs(up[0]), -up[1])) <= 15.0 + 1e-9

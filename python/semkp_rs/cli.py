@@ -180,6 +180,14 @@ def render(args: argparse.Namespace) -> int:
         if not 0 < lo <= hi:
             raise UsageError(f"--depth needs 0 < near ≤ far, got '{args.depth}'")
         cfg.depth_range = (float(lo), float(hi))
+    cfg.views = args.views
+    if args.elevation:
+        lo, hi = _floats(args.elevation.replace(":", ","), (2,), "--elevation (lo:hi degrees)")
+        cfg.elevation_deg = (float(lo), float(hi))
+    if not 0.0 <= args.real_background_prob <= 1.0:
+        raise UsageError(f"--real-background-prob must lie in [0, 1], got {args.real_background_prob}")
+    if args.real_backgrounds:
+        cfg.real_background_prob = args.real_background_prob
     objects = None
     if args.objects:
         objects = [int(o) for o in _floats(args.objects, tuple(range(1, 1000)), "--objects")]
@@ -304,6 +312,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--K", default=None, help="intrinsics fx,fy,cx,cy (default: --like's, else LM-O's)")
     r.add_argument("--size", default=None, help="image size WxH (default: --like's, else 640x480)")
     r.add_argument("--depth", default=None, help="object depth range near:far in model units")
+    r.add_argument(
+        "--views",
+        choices=["sphere", "upper"],
+        default="sphere",
+        help="sphere: rotations uniform on SO(3); upper: camera above the model's xy-plane (z up), "
+        "every azimuth (default: sphere)",
+    )
+    r.add_argument("--elevation", default=None, help="camera elevation lo:hi in degrees (--views upper)")
     r.add_argument("--backgrounds", default=None, help="folder of background photos")
     r.add_argument(
         "--real-backgrounds",
@@ -311,6 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="BOP dataset whose frames (objects painted over) are backgrounds",
     )
     r.add_argument("--real-image-ids", default=None, help="image ids lo:hi of --real-backgrounds to use")
+    r.add_argument(
+        "--real-background-prob", type=float, default=0.25, help="share of frames on a real background (0.25)"
+    )
     r.add_argument("--workers", type=int, default=2, help="render processes (default 2)")
     r.add_argument("--seed", type=int, default=0)
     r.set_defaults(func=render)

@@ -45,10 +45,16 @@ class SynthesisConfig:
         default_factory=lambda: [[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0, 0, 1]]
     )
     depth_range: tuple[float, float] = (600.0, 1200.0)  # camera z of object centres, model units
+    # "sphere": rotations uniform on SO(3); "upper": the camera above the model's xy-plane (z up, as
+    # for objects standing on a table): every azimuth, elevations in ``elevation_deg`` (uniform in
+    # area), the model's up axis within ±``roll_deg`` of the image's up.
+    views: str = "sphere"
+    elevation_deg: tuple[float, float] = (-10.0, 85.0)
+    roll_deg: float = 15.0
     objects_per_frame: tuple[int, int] = (3, 8)
     cluster_prob: float = 0.5  # objects around one point of the image, occluding each other
     background_photo_prob: float = 0.7  # else procedural, or a real frame when given
-    real_background_prob: float = 0.0
+    real_background_prob: float = 0.25  # used only when real frames are given
     occluders: tuple[int, int] = (0, 3)
     colour_randomisation_prob: float = 0.15  # replace an object's colours by a random tint of grey
     tint_sigma: float = 0.08  # per-channel multiplicative jitter of an object's colours
@@ -68,6 +74,43 @@ def uniform_rotation(rng: np.random.Generator) -> np.ndarray:
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit vector ``a`` to unit vector ``b`` (Rodrigues)."""
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c < -1.0 + 1e-12:  # opposite: half a turn about any axis orthogonal to a
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1.0 + c)
+
+
+def upper_view_rotation(
+    rng: np.random.Generator, ray: np.ndarray, elevation_deg: tuple[float, float], roll_deg: float
+) -> np.ndarray:
+    """A model → camera rotation seeing the model from above its xy-plane along ``ray``.
+
+    Azimuth uniform, elevation uniform in area (in its sine) within ``elevation_deg``, and the
+    model's +z within ``roll_deg`` of the image's up direction (y points down in the image).
+    """
+    az = rng.uniform(0.0, 2.0 * np.pi)
+    lo, hi = np.sin(np.deg2rad(elevation_deg[0])), np.sin(np.deg2rad(elevation_deg[1]))
+    el = np.arcsin(rng.uniform(lo, hi))
+    to_camera = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    forward = -to_camera  # camera → object, model frame
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    norm = np.linalg.norm(right)
+    # Looking straight down, the image's up is free: take it along the azimuth.
+    right = right / norm if norm > 1e-9 else np.array([np.sin(az), -np.cos(az), 0.0])
+    down = np.cross(forward, right)
+    look = np.stack([right, down, forward])  # rows: camera axes in model coordinates
+    roll = np.deg2rad(rng.uniform(-roll_deg, roll_deg))
+    c, s = np.cos(roll), np.sin(roll)
+    spin = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return _rotation_between(np.array([0.0, 0.0, 1.0]), ray / np.linalg.norm(ray)) @ spin @ look
 
 
 def procedural_texture(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
@@ -168,7 +211,12 @@ class SceneSynthesizer:
                 uv = rng.uniform([0.08 * cfg.width, 0.08 * cfg.height], [0.92 * cfg.width, 0.92 * cfg.height])
             uv = np.clip(uv, [0, 0], [cfg.width, cfg.height])
             z = rng.uniform(*cfg.depth_range)
-            poses.append((uniform_rotation(rng), z * (Kinv @ np.array([uv[0], uv[1], 1.0]))))
+            t = z * (Kinv @ np.array([uv[0], uv[1], 1.0]))
+            if cfg.views == "upper":
+                R = upper_view_rotation(rng, t, cfg.elevation_deg, cfg.roll_deg)
+            else:
+                R = uniform_rotation(rng)
+            poses.append((R, t))
         return poses
 
     def _background(self, rng: np.random.Generator) -> np.ndarray:
@@ -352,6 +400,10 @@ def write_dataset(
         raise RenderError(f"frames must be ≥ 1, got {frames}")
     if workers < 1:
         raise RenderError(f"workers must be ≥ 1, got {workers}")
+    if cfg.views not in ("sphere", "upper"):
+        raise RenderError(f"views must be 'sphere' or 'upper', got {cfg.views!r}")
+    if not -90.0 <= cfg.elevation_deg[0] <= cfg.elevation_deg[1] <= 90.0:
+        raise RenderError(f"elevation_deg must satisfy -90 ≤ low ≤ high ≤ 90, got {cfg.elevation_deg}")
     lo, hi = cfg.objects_per_frame
     if not 1 <= lo <= hi:
         raise RenderError(f"objects_per_frame must be 1 ≤ min ≤ max, got {cfg.objects_per_frame}")
@@ -361,8 +413,6 @@ def write_dataset(
     meshes = _find_meshes(models_dir, points, object_ids)
     photos = _find_photos(backgrounds) if backgrounds else []
     real = _real_frames(real_dataset, real_image_ids) if real_dataset else None
-    if real and cfg.real_background_prob <= 0:
-        cfg.real_background_prob = 0.25
     split_dir = out / split
     for s in range((frames - 1) // FRAMES_PER_SCENE + 1):
         for sub in ("rgb", "mask_visib"):
