@@ -215,23 +215,40 @@ TINY = SynthesisConfig(width=160, height=120, K=[[150.0, 0, 80.0], [0, 150.0, 60
 
 
 def test_synthetic_dataset_is_bop_and_its_visibility_is_consistent(tmp_path):
-    models, kp = _tiny_models(tmp_path)
-    out = write_dataset(tmp_path / "synth", models, kp, 6, TINY, progress=False, seed=3)
-    ds = BopDataset(out, split="train")
-    assert {i.obj_id for i in ds.instances} == {1, 2} and len(ds.instances) >= 6
-    infos = json.loads((out / "train" / "000000" / "scene_gt_info.json").read_text())
     import cv2
 
-    for im_key, objs in infos.items():
-        for k, info in enumerate(objs):
-            mask = cv2.imread(
-                str(out / "train" / "000000" / "mask_visib" / f"{int(im_key):06d}_{k:06d}.png"), 0
-            )
-            assert (mask > 0).sum() == info["px_count_visib"] <= info["px_count_all"]
-            assert info["visib_fract"] == pytest.approx(info["px_count_visib"] / max(1, info["px_count_all"]))
-            if info["px_count_visib"]:
-                ys, xs = np.nonzero(mask)
-                assert info["bbox_visib"] == [xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()]
+    models, kp = _tiny_models(tmp_path)
+    cfg = SynthesisConfig(**{**TINY.__dict__, "occluders": (2, 3), "cluster_prob": 1.0})
+    out = write_dataset(tmp_path / "synth", models, kp, 6, cfg, progress=False, seed=3)
+    ds = BopDataset(out, split="train")
+    assert {i.obj_id for i in ds.instances} == {1, 2} and len(ds.instances) >= 6
+    scene = out / "train" / "000000"
+    gts = json.loads((scene / "scene_gt.json").read_text())
+    infos = json.loads((scene / "scene_gt_info.json").read_text())
+    alone = Renderer(160, 120)
+    for oid in (1, 2):
+        alone.add_mesh(oid, load_mesh(models / f"obj_{oid:06d}.off"))
+    hidden = 0
+    try:
+        for im_key, objs in infos.items():
+            masks = [cv2.imread(str(scene / "mask_visib" / f"{int(im_key):06d}_{k:06d}.png"), 0) > 0
+                     for k in range(len(objs))]  # fmt: skip
+            assert not np.any(masks[0] & masks[1])  # one visible object per pixel
+            for k, info in enumerate(objs):
+                gt = gts[im_key][k]
+                R, t = np.array(gt["cam_R_m2c"]).reshape(3, 3), np.array(gt["cam_t_m2c"])
+                full = alone.render(np.array(TINY.K), [(gt["obj_id"], R, t)]).mask > 0
+                assert full.sum() == info["px_count_all"] and np.all(full[masks[k]])  # visible ⊆ silhouette
+                assert masks[k].sum() == info["px_count_visib"]
+                assert info["visib_fract"] == pytest.approx(
+                    info["px_count_visib"] / max(1, info["px_count_all"])
+                )
+                hidden += info["px_count_all"] - info["px_count_visib"]
+                ys, xs = np.nonzero(full)
+                assert info["bbox_obj"] == [xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()]
+    finally:
+        alone.close()
+    assert hidden > 0  # clustered objects and occluders do hide pixels
     # keypoints (cube corners) of objects inside the image project inside (or at) their object boxes
     inside = [i for i in ds.instances if i.bbox_obj[0] > 0 and i.bbox_obj[1] > 0
               and i.bbox_obj[0] + i.bbox_obj[2] < 159 and i.bbox_obj[1] + i.bbox_obj[3] < 119]  # fmt: skip
@@ -243,20 +260,57 @@ def test_synthetic_dataset_is_bop_and_its_visibility_is_consistent(tmp_path):
             (uv[:, 0] > x - 2) & (uv[:, 0] < x + w + 2) & (uv[:, 1] > y - 2) & (uv[:, 1] < y + h + 2)
         )
     assert (out / "models" / "obj_000001.off").exists() and (out / "kpts3d.json").exists()
+    with pytest.raises(RenderError, match="not an empty folder"):
+        write_dataset(out, models, kp, 1, TINY, progress=False)
 
 
 def test_synthetic_dataset_is_deterministic_per_seed(tmp_path):
-    models, kp = _tiny_models(tmp_path)
-    a = write_dataset(tmp_path / "a", models, kp, 3, TINY, progress=False, seed=1)
-    b = write_dataset(tmp_path / "b", models, kp, 3, TINY, progress=False, seed=1, workers=2)
-    c = write_dataset(tmp_path / "c", models, kp, 3, TINY, progress=False, seed=2)
-    gt = [json.loads((d / "train" / "000000" / "scene_gt.json").read_text()) for d in (a, b, c)]
-    assert gt[0] == gt[1] and gt[0] != gt[2]
     import cv2
 
-    ia = cv2.imread(str(a / "train" / "000000" / "rgb" / "000002.jpg"))
-    ib = cv2.imread(str(b / "train" / "000000" / "rgb" / "000002.jpg"))
-    assert np.array_equal(ia, ib)
+    models, kp = _tiny_models(tmp_path)
+    a = write_dataset(tmp_path / "a", models, kp, 12, TINY, progress=False, seed=1)
+    b = write_dataset(tmp_path / "b", models, kp, 12, TINY, progress=False, seed=1, workers=2)
+    c = write_dataset(tmp_path / "c", models, kp, 12, TINY, progress=False, seed=2)
+    gt = [json.loads((d / "train" / "000000" / "scene_gt.json").read_text()) for d in (a, b, c)]
+    assert gt[0] == gt[1] and gt[0] != gt[2]
+    for k in range(12):
+        ia = cv2.imread(str(a / "train" / "000000" / "rgb" / f"{k:06d}.jpg"))
+        ib = cv2.imread(str(b / "train" / "000000" / "rgb" / f"{k:06d}.jpg"))
+        assert np.array_equal(ia, ib)
+
+
+def test_upper_views_and_real_backgrounds_with_a_subset_of_objects(tmp_path):
+    models, kp = _tiny_models(tmp_path)
+    real = write_dataset(tmp_path / "real", models, kp, 4, TINY, progress=False, seed=5)
+    cfg = SynthesisConfig(**{**TINY.__dict__, "views": "upper", "elevation_deg": (20.0, 50.0),
+                             "real_background_prob": 1.0, "background_photo_prob": 0.0})  # fmt: skip
+    # Object 1 only, on frames whose objects 1 and 2 are painted over.
+    out = write_dataset(
+        tmp_path / "up", models, kp, 4, cfg, real_dataset=real, object_ids=[1], progress=False
+    )
+    for objs in json.loads((out / "train" / "000000" / "scene_gt.json").read_text()).values():
+        for g in objs:
+            R, t = np.array(g["cam_R_m2c"]).reshape(3, 3), np.array(g["cam_t_m2c"])
+            to_camera = -R.T @ t / np.linalg.norm(t)
+            assert g["obj_id"] == 1 and 20.0 - 1e-6 <= np.degrees(np.arcsin(to_camera[2])) <= 50.0 + 1e-6
+
+
+def test_back_faces_and_metre_units_render(renderer):
+    flipped = cube()
+    flipped = Mesh(flipped.vertices, flipped.faces[:, ::-1].copy(), flipped.colors)
+    renderer.add_mesh("flipped", flipped)
+    t = np.array([3.0, -5.0, 400.0])
+    a = renderer.render(K, [("cube", np.eye(3), t)])
+    b = renderer.render(K, [("flipped", np.eye(3), t)])
+    assert np.array_equal(a.mask > 0, b.mask > 0) and np.allclose(a.depth, b.depth)
+    small = Renderer(W, H, near=0.01, far=10.0)  # a mesh in metres
+    try:
+        c = cube()
+        small.add_mesh("m", Mesh(c.vertices / 1000.0, c.faces, c.colors))
+        m = small.render(K, [("m", np.eye(3), t / 1000.0)])
+        assert np.array_equal(m.mask > 0, a.mask > 0) and np.abs(m.depth[m.mask > 0] - 0.38).max() < 1e-6
+    finally:
+        small.close()
 
 
 def test_synthesis_bad_input_is_typed(tmp_path):
@@ -270,6 +324,11 @@ def test_synthesis_bad_input_is_typed(tmp_path):
         write_dataset(tmp_path / "o", models, kp, 1, TINY, progress=False)
     with pytest.raises(RenderError, match="frames"):
         write_dataset(tmp_path / "o", models, kp, 0, TINY, progress=False)
+    # With worker processes a bad mesh is reported once, before any frame, not retried forever.
+    with pytest.raises(DatasetError, match="truncated"):
+        write_dataset(tmp_path / "o2", models, kp, 4, TINY, progress=False, workers=2)
+    with pytest.raises(RenderError, match="K must"):
+        write_dataset(tmp_path / "o3", models, kp, 1, SynthesisConfig(K=[[0, 0, 1], [0, 0, 1], [0, 0, 1]]))
 
 
 # --- the custom-object recipe, end to end: render → train → export → predict -------------------

@@ -174,6 +174,8 @@ def render(args: argparse.Namespace) -> int:
         cfg.K = _intrinsics(args.K).tolist()
     if args.size:
         w, h = _floats(args.size.replace("x", ","), (2,), "--size (WxH)")
+        if w != int(w) or h != int(h) or w < 1 or h < 1:
+            raise UsageError(f"--size needs two positive integers WxH, got '{args.size}'")
         cfg.width, cfg.height = int(w), int(h)
     if args.depth:
         lo, hi = _floats(args.depth.replace(":", ","), (2,), "--depth (near:far)")
@@ -181,6 +183,11 @@ def render(args: argparse.Namespace) -> int:
             raise UsageError(f"--depth needs 0 < near ≤ far, got '{args.depth}'")
         cfg.depth_range = (float(lo), float(hi))
     cfg.views = args.views
+    if args.elevation and args.views != "upper":
+        raise UsageError("--elevation applies to --views upper")
+    if not 0.0 <= args.photo_prob <= 1.0:
+        raise UsageError(f"--photo-prob must lie in [0, 1], got {args.photo_prob}")
+    cfg.background_photo_prob = args.photo_prob
     if args.elevation:
         lo, hi = _floats(args.elevation.replace(":", ","), (2,), "--elevation (lo:hi degrees)")
         cfg.elevation_deg = (float(lo), float(hi))
@@ -190,7 +197,10 @@ def render(args: argparse.Namespace) -> int:
         cfg.real_background_prob = args.real_background_prob
     objects = None
     if args.objects:
-        objects = [int(o) for o in _floats(args.objects, tuple(range(1, 1000)), "--objects")]
+        ids = _floats(args.objects, tuple(range(1, 1000)), "--objects")
+        if np.any(ids != np.round(ids)) or np.any(ids < 0):
+            raise UsageError(f"--objects needs non-negative integer ids, got '{args.objects}'")
+        objects = [int(o) for o in ids]
     write_dataset(
         args.out, models, keypoints, args.frames, cfg, backgrounds=args.backgrounds,
         real_dataset=args.real_backgrounds, real_image_ids=_id_range(args.real_image_ids, "--real-image-ids"),
@@ -321,6 +331,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--elevation", default=None, help="camera elevation lo:hi in degrees (--views upper)")
     r.add_argument("--backgrounds", default=None, help="folder of background photos")
+    r.add_argument(
+        "--photo-prob",
+        type=float,
+        default=0.7,
+        help="share of frames on a photo (default 0.7; rest procedural)",
+    )
     r.add_argument(
         "--real-backgrounds",
         default=None,

@@ -88,8 +88,9 @@ def _checked(path: Path, mesh: Mesh) -> Mesh:
         raise DatasetError(f"{path}: a mesh needs at least one triangle")
     if not np.all(np.isfinite(v)):
         raise DatasetError(f"{path}: non-finite vertex coordinates")
-    if f.min() < 0 or f.max() >= len(v):
-        raise DatasetError(f"{path}: a face refers to vertex {int(f.max())} of {len(v)}")
+    bad = f[(f < 0) | (f >= len(v))]
+    if len(bad):
+        raise DatasetError(f"{path}: a face refers to vertex {int(bad[0])}, but there are {len(v)} (0-based)")
     return mesh
 
 
@@ -241,7 +242,7 @@ def _obj_texture(path: Path, mtllibs: list[str]) -> np.ndarray | None:
         for ln in mtl.read_text(errors="replace").splitlines():
             parts = ln.split()
             if parts[:1] == ["map_Kd"]:
-                tex_path = path.parent / parts[-1]
+                tex_path = mtl.parent / parts[-1]  # relative to the material file
                 bgr = cv2.imread(str(tex_path), cv2.IMREAD_COLOR)
                 if bgr is None:
                     raise DatasetError(f"{path}: cannot read texture {tex_path}")

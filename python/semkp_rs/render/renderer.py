@@ -4,7 +4,7 @@ moderngl on an EGL context (Mesa's llvmpipe on a CPU-only machine). The camera i
 one pinhole convention (:func:`semkp_rs.camera.project`): ``X_cam = R X + t``, x right, y down,
 z forward, and pixel ``i`` covering ``[i, i+1)``. The vertex shader maps ``K X_cam`` straight to
 clip space, so OpenGL's pixel-centre sampling at ``i + 0.5`` matches that convention with no
-shift, and image row 0 is the top row. Because y points down, front faces wind clockwise.
+shift, and image row 0 is the top row. Faces are drawn from both sides (no culling).
 
 Depth is the camera z of the nearest surface, written as float32 (exact, not the depth buffer's
 non-linear value); 0 where no object is. The mask holds the index of the visible instance + 1.
@@ -12,6 +12,7 @@ non-linear value); 0 where no object is. The mask holds the index of the visible
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,6 +137,8 @@ class Renderer:
         if not 0 < near < far:
             raise RenderError(f"need 0 < near < far, got near={near}, far={far}")
         _load_triton_llvm_first()
+        # Mesa would otherwise write its shader cache under ~/.cache; nothing outside --out is written.
+        os.environ.setdefault("MESA_SHADER_CACHE_DISABLE", "true")
         try:
             import moderngl
         except ImportError:
@@ -227,8 +230,10 @@ class Renderer:
         self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         import moderngl
 
-        self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
-        self.ctx.front_face = "cw"
+        # No back-face culling: CAD meshes often have inconsistent winding or are open; the
+        # depth test alone gives the nearest surface.
+        self.ctx.disable(moderngl.CULL_FACE)
+        self.ctx.enable(moderngl.DEPTH_TEST)
         for i, (key, R, t) in enumerate(objects):
             if key not in self._meshes:
                 raise RenderError(f"no mesh uploaded under key {key!r}")

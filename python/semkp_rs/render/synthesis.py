@@ -17,6 +17,8 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import shutil
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -24,7 +26,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from semkp_rs.datasets.bop import BopDataset, load_keypoints
+from semkp_rs.datasets.bop import BopDataset, find_split, load_keypoints
 from semkp_rs.errors import DatasetError, RenderError
 from semkp_rs.mesh import load_mesh
 from semkp_rs.render.renderer import Light, Renderer
@@ -53,8 +55,10 @@ class SynthesisConfig:
     roll_deg: float = 15.0
     objects_per_frame: tuple[int, int] = (3, 8)
     cluster_prob: float = 0.5  # objects around one point of the image, occluding each other
-    background_photo_prob: float = 0.7  # else procedural, or a real frame when given
-    real_background_prob: float = 0.25  # used only when real frames are given
+    # Shares of the frames' backgrounds: real frames (only when given), photos, and the rest
+    # procedural textures.
+    real_background_prob: float = 0.25
+    background_photo_prob: float = 0.7
     occluders: tuple[int, int] = (0, 3)
     colour_randomisation_prob: float = 0.15  # replace an object's colours by a random tint of grey
     tint_sigma: float = 0.08  # per-channel multiplicative jitter of an object's colours
@@ -169,27 +173,62 @@ def random_light(rng: np.random.Generator) -> Light:
     )
 
 
+@dataclass(frozen=True)
+class RealFrame:
+    """A real frame used as a background: its image, camera and the annotated objects to paint over."""
+
+    path: Path
+    K: np.ndarray
+    objects: tuple  # (obj_id, R, t) of every annotated object
+
+
+def clip_range(z_min: float, z_max: float, radius: float) -> tuple[float, float]:
+    """OpenGL near/far planes for objects of ``radius`` at centre depths in [z_min, z_max]."""
+    return max(0.5 * (z_min - radius), 1e-3 * z_min), 2.0 * (z_max + radius)
+
+
+def _radius(meshes) -> float:
+    return max((float(np.linalg.norm(m.vertices, axis=1).max()) for m in meshes), default=0.0)
+
+
 class SceneSynthesizer:
-    """Renders frames of a synthetic dataset (one per process: it owns an OpenGL context)."""
+    """Renders frames of a synthetic dataset (one per process: it owns OpenGL contexts).
+
+    ``meshes`` maps object ids to mesh files; ``real_frames`` (optional) are backgrounds whose
+    annotated objects, with meshes in ``real_meshes``, are painted over.
+    """
 
     def __init__(
         self,
         meshes: dict[int, Path],
         cfg: SynthesisConfig,
         photos: list[Path],
-        real_frames: list[tuple[Path, list[tuple[int, np.ndarray, np.ndarray]]]] | None = None,
+        real_frames: list[RealFrame] | None = None,
+        real_meshes: dict[int, Path] | None = None,
     ):
         self.cfg = cfg
         self.obj_ids = sorted(meshes)
         self.K = np.asarray(cfg.K, dtype=np.float64)
-        self.renderer = Renderer(cfg.width, cfg.height)
-        self.vertices = {}
-        for obj_id, path in meshes.items():
-            mesh = load_mesh(path)
-            self.renderer.add_mesh(obj_id, mesh)
-            self.vertices[obj_id] = mesh.vertices
+        loaded = {o: load_mesh(p) for o, p in meshes.items()}
         self.photos = [self._read(p) for p in photos]
         self.real_frames = real_frames or []
+        self._real_meshes = {o: load_mesh(p) for o, p in (real_meshes or {}).items()}
+        self._real_renderers: dict[tuple[int, int], Renderer] = {}
+        self.renderer = Renderer(
+            cfg.width, cfg.height, *clip_range(*cfg.depth_range, _radius(loaded.values()))
+        )
+        try:
+            for obj_id, mesh in loaded.items():
+                self.renderer.add_mesh(obj_id, mesh)
+        except Exception:
+            self.renderer.close()
+            raise
+
+    def close(self) -> None:
+        self.renderer.close()
+        for r in self._real_renderers.values():
+            r.close()
+        self._real_renderers.clear()
 
     @staticmethod
     def _read(path: Path) -> np.ndarray:
@@ -222,9 +261,10 @@ class SceneSynthesizer:
     def _background(self, rng: np.random.Generator) -> np.ndarray:
         cfg = self.cfg
         r = rng.random()
-        if self.real_frames and r < cfg.real_background_prob:
+        real_share = cfg.real_background_prob if self.real_frames else 0.0
+        if r < real_share:
             return self._real_background(rng)
-        if self.photos and r < cfg.real_background_prob + cfg.background_photo_prob:
+        if self.photos and r < real_share + cfg.background_photo_prob:
             return random_photo_crop(rng, self.photos[rng.integers(len(self.photos))], cfg.height, cfg.width)
         return procedural_texture(rng, cfg.height, cfg.width)
 
@@ -232,10 +272,21 @@ class SceneSynthesizer:
         """A real frame whose annotated objects are painted over with a photo or texture, so that
         no unlabelled instance of a known object sits in the background."""
         cfg = self.cfg
-        path, objects = self.real_frames[rng.integers(len(self.real_frames))]
-        img = cv2.resize(self._read(path), (cfg.width, cfg.height))
-        out = self.renderer.render(self.K, objects)
-        hole = cv2.dilate((out.mask > 0).astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        frame = self.real_frames[rng.integers(len(self.real_frames))]
+        real = self._read(frame.path)
+        h, w = real.shape[:2]
+        renderer = self._real_renderers.get((w, h))
+        if renderer is None:
+            z = [float(t[2]) for f in self.real_frames for _, _, t in f.objects] or [1.0]
+            renderer = Renderer(w, h, *clip_range(min(z), max(z), _radius(self._real_meshes.values())))
+            for obj_id, mesh in self._real_meshes.items():
+                renderer.add_mesh(obj_id, mesh)
+            self._real_renderers[(w, h)] = renderer
+        # The objects' masks in the frame's own camera, dilated, then resized with the image.
+        mask = (renderer.render(frame.K, list(frame.objects)).mask > 0).astype(np.uint8)
+        mask = cv2.dilate(mask, np.ones((9, 9), np.uint8))
+        img = cv2.resize(real, (cfg.width, cfg.height))
+        hole = cv2.resize(mask, (cfg.width, cfg.height), interpolation=cv2.INTER_NEAREST) > 0
         fill = (
             random_photo_crop(rng, self.photos[rng.integers(len(self.photos))], cfg.height, cfg.width)
             if self.photos
@@ -324,10 +375,10 @@ class SceneSynthesizer:
 def _bbox(mask: np.ndarray) -> list[int]:
     """A mask's box as the BOP toolkit writes it (``calc_2d_bbox``): ``[x_min, y_min, x_max - x_min,
     y_max - y_min]`` over pixel indices — one pixel narrower than the pixels' extent, kept so that
-    rendered and real BOP annotations agree; ``[-1, -1, 0, 0]`` when empty."""
+    rendered and real BOP annotations agree; ``[-1, -1, -1, -1]`` when empty, as the toolkit writes."""
     ys, xs = np.nonzero(mask)
     if len(xs) == 0:
-        return [-1, -1, 0, 0]
+        return [-1, -1, -1, -1]
     return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
 
 
@@ -364,7 +415,7 @@ def _render_one(index: int):
 
 def dataset_like(root: str | Path) -> dict:
     """Camera K, image size and object depth range (5th–95th percentile) of a BOP dataset."""
-    ds = BopDataset(root)
+    ds = BopDataset(root, split=find_split(root))
     z = np.array([i.t[2] for i in ds.instances])
     img = BopDataset.load_rgb(ds.instances[0].image_path)
     return {
@@ -373,6 +424,27 @@ def dataset_like(root: str | Path) -> dict:
         "height": int(img.shape[0]),
         "depth_range": (float(np.percentile(z, 5)), float(np.percentile(z, 95))),
     }
+
+
+def check_config(cfg: SynthesisConfig) -> None:
+    """Raise :class:`RenderError` for a configuration no frame can be rendered with."""
+    if not (isinstance(cfg.width, int) and isinstance(cfg.height, int)) or cfg.width < 1 or cfg.height < 1:
+        raise RenderError(f"image size must be positive integers, got {cfg.width}×{cfg.height}")
+    K = np.asarray(cfg.K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise RenderError(f"K must be a finite 3×3 matrix with positive focal lengths, got {cfg.K}")
+    if cfg.views not in ("sphere", "upper"):
+        raise RenderError(f"views must be 'sphere' or 'upper', got {cfg.views!r}")
+    if not -90.0 <= cfg.elevation_deg[0] <= cfg.elevation_deg[1] <= 90.0:
+        raise RenderError(f"elevation_deg must satisfy -90 ≤ low ≤ high ≤ 90, got {cfg.elevation_deg}")
+    lo, hi = cfg.objects_per_frame
+    if not 1 <= lo <= hi:
+        raise RenderError(f"objects_per_frame must be 1 ≤ min ≤ max, got {cfg.objects_per_frame}")
+    if not 0 < cfg.depth_range[0] <= cfg.depth_range[1]:
+        raise RenderError(f"depth_range must be 0 < near ≤ far, got {cfg.depth_range}")
+    shares = (cfg.real_background_prob, cfg.background_photo_prob)
+    if min(shares) < 0 or sum(shares) > 1:
+        raise RenderError(f"background shares must be ≥ 0 and sum to at most 1, got {shares}")
 
 
 def write_dataset(
@@ -390,35 +462,32 @@ def write_dataset(
     seed: int = 0,
     progress: bool = True,
 ) -> Path:
-    """Render ``frames`` frames into a BOP dataset at ``out`` (``<split>/<scene>/…``); returns ``out``.
+    """Render ``frames`` frames into a new BOP dataset at ``out`` (``<split>/<scene>/…``); returns ``out``.
 
     ``models_dir`` holds ``obj_NNNNNN.{ply,obj,off}`` (BOP's naming) and is copied with
-    ``kpts3d.json`` into ``out``, so the result is a self-contained dataset.
+    ``kpts3d.json`` into ``out``, so the result is a self-contained dataset. ``out`` must not exist
+    or be empty. Everything is checked before the first frame: meshes, photos, the OpenGL context.
     """
     out, models_dir = Path(out), Path(models_dir)
     if frames < 1:
         raise RenderError(f"frames must be ≥ 1, got {frames}")
     if workers < 1:
         raise RenderError(f"workers must be ≥ 1, got {workers}")
-    if cfg.views not in ("sphere", "upper"):
-        raise RenderError(f"views must be 'sphere' or 'upper', got {cfg.views!r}")
-    if not -90.0 <= cfg.elevation_deg[0] <= cfg.elevation_deg[1] <= 90.0:
-        raise RenderError(f"elevation_deg must satisfy -90 ≤ low ≤ high ≤ 90, got {cfg.elevation_deg}")
-    lo, hi = cfg.objects_per_frame
-    if not 1 <= lo <= hi:
-        raise RenderError(f"objects_per_frame must be 1 ≤ min ≤ max, got {cfg.objects_per_frame}")
-    if not 0 < cfg.depth_range[0] <= cfg.depth_range[1]:
-        raise RenderError(f"depth_range must be 0 < near ≤ far, got {cfg.depth_range}")
+    check_config(cfg)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise RenderError(f"{out} exists and is not an empty folder: give a new --out")
     points, _ = load_keypoints(Path(keypoints_file))
     meshes = _find_meshes(models_dir, points, object_ids)
     photos = _find_photos(backgrounds) if backgrounds else []
-    real = _real_frames(real_dataset, real_image_ids) if real_dataset else None
+    real, real_meshes = _real_frames(real_dataset, real_image_ids) if real_dataset else (None, None)
+    # Fail here, with the reason, rather than in every worker process.
+    SceneSynthesizer(meshes, cfg, photos, real, real_meshes).close()
     split_dir = out / split
     for s in range((frames - 1) // FRAMES_PER_SCENE + 1):
         for sub in ("rgb", "mask_visib"):
             (split_dir / f"{s:06d}" / sub).mkdir(parents=True, exist_ok=True)
     _copy_assets(out, models_dir, keypoints_file, meshes)
-    args = (meshes, cfg, photos, real, split_dir, seed)
+    args = (meshes, cfg, photos, real, real_meshes, split_dir, seed)
     results: dict[int, list[dict]] = {}
     bar = tqdm(total=frames, disable=not progress, desc="render", unit="frame")
     if workers == 1:
@@ -429,13 +498,18 @@ def write_dataset(
                 results[i] = ann
                 bar.update(1)
         finally:
-            _WORKER.pop("synth").renderer.close()
+            _WORKER.pop("synth").close()
     else:
         ctx = mp.get_context("spawn")  # a fresh OpenGL context per process
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(args,)) as pool:
-            for i, ann in pool.imap_unordered(_render_one, range(frames), chunksize=4):
-                results[i] = ann
-                bar.update(1)
+        try:
+            with ProcessPoolExecutor(
+                workers, mp_context=ctx, initializer=_init_worker, initargs=(args,)
+            ) as pool:
+                for i, ann in pool.map(_render_one, range(frames)):
+                    results[i] = ann
+                    bar.update(1)
+        except BrokenProcessPool as e:
+            raise RenderError(f"a render worker process died ({e})") from None
     bar.close()
     _write_annotations(split_dir, results, np.asarray(cfg.K, float))
     with open(out / "synthesis.json", "w") as f:
@@ -478,30 +552,34 @@ def _find_photos(folder: str | Path) -> list[Path]:
     return photos
 
 
-def _real_frames(root, ids: tuple[int, int] | None):
-    ds = BopDataset(root)
-    frames: dict[Path, list] = {}
-    for inst in ds.instances:
-        if ids is None or ids[0] <= inst.im_id <= ids[1]:
-            frames.setdefault(inst.image_path, [])
-    # every annotated object of those frames, keypoints or not, is painted over
-    for scene_dir in sorted(p for p in (Path(root) / "test").iterdir() if p.is_dir()):
+def _real_frames(root, ids: tuple[int, int] | None) -> tuple[list[RealFrame], dict[int, Path]]:
+    """The real frames with image ids in ``ids`` and the meshes of every object annotated in them."""
+    root = Path(root)
+    split = find_split(root)
+    frames = []
+    for scene_dir in sorted(p for p in (root / split).iterdir() if (p / "scene_gt.json").exists()):
         gts = json.loads((scene_dir / "scene_gt.json").read_text())
-        for im_key, objs in gts.items():
-            path = BopDataset._image_path(scene_dir, int(im_key))
-            if path in frames:
-                frames[path] = [
+        cams = json.loads((scene_dir / "scene_camera.json").read_text())
+        for im_key in sorted(gts, key=int):
+            if ids is not None and not ids[0] <= int(im_key) <= ids[1]:
+                continue
+            try:
+                objects = tuple(
                     (
                         int(g["obj_id"]),
                         np.array(g["cam_R_m2c"], float).reshape(3, 3),
                         np.array(g["cam_t_m2c"], float),
                     )
-                    for g in objs
-                    if int(g["obj_id"]) in ds.keypoints_3d
-                ]
+                    for g in gts[im_key]
+                )
+                K = np.array(cams[im_key]["cam_K"], float).reshape(3, 3)
+            except (KeyError, ValueError, TypeError) as e:
+                raise DatasetError(f"{scene_dir}: malformed annotation of image {im_key} ({e})") from None
+            frames.append(RealFrame(BopDataset._image_path(scene_dir, int(im_key)), K, objects))
     if not frames:
-        raise DatasetError(f"no real frames in {root} with image ids {ids}")
-    return sorted(frames.items())
+        raise DatasetError(f"no real frames in {root / split} with image ids {ids}")
+    wanted = sorted({o for f in frames for o, _, _ in f.objects})
+    return frames, _find_meshes(root / "models", dict.fromkeys(wanted), wanted)
 
 
 def _copy_assets(out: Path, models_dir: Path, keypoints_file, meshes: dict[int, Path]) -> None:

@@ -15,7 +15,7 @@ from tqdm import tqdm
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import CropTransform
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split
-from semkp_rs.errors import DatasetError
+from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo
 from semkp_rs.training.data import Augmentation, CropSampler
@@ -197,7 +197,14 @@ def save_checkpoint(path: Path, model, optimizer, step: int, cfg: TrainConfig, i
 
 def load_checkpoint(path: str | Path) -> dict:
     """A checkpoint as plain data (tensors, ints, JSON strings): ``weights_only=True``, no pickle."""
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ModelFileError(f"checkpoint not found: {path}") from None
+    except Exception as e:  # torch raises UnpicklingError, RuntimeError, … for a file that is not one
+        raise ModelFileError(f"{path} is not a semkp checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict) or not {"model", "model_config", "model_info"} <= set(state):
+        raise ModelFileError(f"{path} is not a semkp checkpoint (no model, model_config, model_info)")
     for key in ("train_config", "model_config", "model_info", "rng", "history"):
         state[key] = (
             json.loads(state[key]) if key != "model_info" else KeypointModelInfo.from_json(state[key])
@@ -251,7 +258,9 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     model = model.to(device).to(memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     step, history = 0, []
-    if cfg.init and not resume:
+    if cfg.init and resume:
+        raise InvalidParameterError("give either init (fine-tune from weights) or resume (continue a run)")
+    if cfg.init:
         _load_initial_weights(model, cfg.init, info)
     if resume:
         state = load_checkpoint(resume)
