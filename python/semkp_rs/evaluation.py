@@ -18,6 +18,7 @@ from semkp_rs.datasets.bop import BopDataset, BopInstance, load_keypoints
 from semkp_rs.errors import DatasetError
 from semkp_rs.mesh import read_ply
 from semkp_rs.pipeline import ObjectPose, PoseEstimator
+from semkp_rs.symmetry import symmetric_rotation_error_deg, symmetric_translation_error
 from semkp_rs.viz import draw_mesh, line_plot, overlay, save_png
 
 #: (label, method, weighting): the rows of the paper's Tables I and II.
@@ -155,7 +156,10 @@ def evaluate(
                 if label == variants[0][0]:
                     stage_ms.setdefault("fit", []).append(fit_s * 1e3)
                 per_variant[label] = pose
-                results.append(_score(inst, label, pose, verts, K, diameter, symmetric, fit_s + detect_s))
+                syms = ds.symmetries.get(inst.obj_id, [])
+                results.append(
+                    _score(inst, label, pose, verts, K, diameter, symmetric, syms, fit_s + detect_s)
+                )
             if n_overlays < overlays and mesh_dir is not None:
                 box = box_of[(inst.scene_id, inst.im_id, inst.gt_index)]
                 margin = estimator.detector.info.crop_margin
@@ -170,17 +174,19 @@ def evaluate(
     return summary
 
 
-def _score(inst, label, pose: ObjectPose, verts, K, diameter, symmetric, time_s) -> InstanceResult:
+def _score(inst, label, pose: ObjectPose, verts, K, diameter, symmetric, syms, time_s) -> InstanceResult:
+    """Errors of one fit; rotation and translation errors of a symmetric object are the smallest
+    over its symmetric copies (``syms``, BOP's ``symmetries_discrete``), as BOP scores them."""
     nan = float("nan")
     if pose.R is None:
         return InstanceResult(inst, label, pose, 180.0, nan, nan, nan, diameter, symmetric, time_s)
-    rot = metrics.rotation_error_deg(pose.R, inst.R)
+    rot = symmetric_rotation_error_deg(pose.R, inst.R, syms)
     if pose.t is None:
         return InstanceResult(inst, label, pose, rot, nan, nan, nan, diameter, symmetric, time_s)
     add_fn = metrics.adds_error if symmetric else metrics.add_error
     return InstanceResult(
         inst, label, pose, rot,
-        metrics.translation_error(pose.t, inst.t),
+        symmetric_translation_error(pose.t, inst.R, inst.t, syms),
         add_fn(verts, pose.R, pose.t, inst.R, inst.t),
         metrics.projection_error(verts, K, pose.R, pose.t, inst.R, inst.t),
         diameter, symmetric, time_s,

@@ -18,6 +18,7 @@ import numpy as np
 from semkp_rs._core import project_to_so3
 from semkp_rs.camera import project
 from semkp_rs.errors import DatasetError
+from semkp_rs.symmetry import canonical_keypoints, load_symmetries
 
 #: Names of the LINEMOD objects (BOP ids), used by LM and LM-O; other datasets get ``obj_NNNNNN``.
 LINEMOD_NAMES = {
@@ -119,6 +120,7 @@ class BopDataset:
         kp_path = Path(keypoints_file) if keypoints_file else self.root / "kpts3d.json"
         self.keypoints_3d, self.keypoint_names = load_keypoints(kp_path)
         self._keypoints_dataset = keypoints_dataset_name(kp_path)
+        self.symmetries = load_symmetries(self.root)
         targets = None
         if targets_only and (self.root / "test_targets_bop19.json").exists():
             targets = {
@@ -188,8 +190,15 @@ class BopDataset:
         return f"obj_{obj_id:06d}"
 
     def keypoints_2d(self, inst: BopInstance) -> np.ndarray:
-        """The object's 3D keypoints projected with the ground-truth pose and K (p,2), pixels."""
-        return project(self.keypoints_3d[inst.obj_id], inst.R, inst.t, inst.K)
+        """The object's 3D keypoints projected with the ground-truth pose and K (p,2), pixels.
+
+        For an object with discrete symmetries, the canonical symmetric copy of the keypoints
+        (:func:`semkp_rs.symmetry.canonical_keypoints`), so that identical views get one label.
+        """
+        points = canonical_keypoints(
+            self.keypoints_3d[inst.obj_id], inst.R, inst.t, self.symmetries.get(inst.obj_id, [])
+        )
+        return project(points, inst.R, inst.t, inst.K)
 
     @staticmethod
     def load_rgb(path: Path) -> np.ndarray:
