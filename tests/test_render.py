@@ -393,3 +393,20 @@ def test_upper_views_see_the_model_from_above_with_its_up_axis_up(rng):
         if k % 2 == 0:  # on the optical axis the model's +z points up in the image (−y) ± the roll
             up = R @ np.array([0.0, 0.0, 1.0])
             assert up[1] < 0 and np.degrees(np.arctan2(abs(up[0]), -up[1])) <= 15.0 + 1e-9
+
+
+def test_textured_ply_loads_its_texture_file(tmp_path):
+    import cv2
+
+    tex = np.zeros((2, 2, 3), np.uint8)
+    tex[..., 2] = 255  # BGR: red
+    cv2.imwrite(str(tmp_path / "t.png"), tex)
+    head = ("ply\nformat ascii 1.0\ncomment TextureFile t.png\nelement vertex 3\nproperty float x\n"
+            "property float y\nproperty float z\nproperty float texture_u\nproperty float texture_v\n"
+            "element face 1\nproperty list uchar int vertex_indices\nend_header\n")  # fmt: skip
+    (tmp_path / "t.ply").write_text(head + "0 0 0 0 0\n1 0 0 1 0\n0 1 0 0 1\n3 0 1 2\n")
+    m = load_mesh(tmp_path / "t.ply")
+    assert m.texture[0, 0].tolist() == [255, 0, 0] and m.uvs.shape == (3, 2)
+    (tmp_path / "t.png").unlink()
+    with pytest.raises(DatasetError, match="cannot read texture"):
+        load_mesh(tmp_path / "t.ply")

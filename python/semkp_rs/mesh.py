@@ -172,7 +172,18 @@ def _read_ply_mesh(path: Path, data: bytes) -> Mesh:
     if verts is None or faces is None:
         raise DatasetError(f"{path}: PLY without vertices or faces")
     tri = faces if isinstance(faces, np.ndarray) else _fan(faces)
-    return Mesh(verts, tri, colors, None if uvs is None else uvs, None)
+    texture = None
+    tex_names = [ln.split(None, 2)[2] for ln in header if ln.startswith("comment TextureFile")]
+    if uvs is not None and tex_names:  # BOP's textured models name their image this way
+        texture = _read_texture(path, path.parent / tex_names[0].strip())
+    return Mesh(verts, tri, colors, uvs if texture is not None else None, texture)
+
+
+def _read_texture(mesh_path: Path, tex_path: Path) -> np.ndarray:
+    bgr = cv2.imread(str(tex_path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise DatasetError(f"{mesh_path}: cannot read texture {tex_path}")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 def _uvs(cols, names: list[str]) -> np.ndarray | None:
@@ -242,9 +253,5 @@ def _obj_texture(path: Path, mtllibs: list[str]) -> np.ndarray | None:
         for ln in mtl.read_text(errors="replace").splitlines():
             parts = ln.split()
             if parts[:1] == ["map_Kd"]:
-                tex_path = mtl.parent / parts[-1]  # relative to the material file
-                bgr = cv2.imread(str(tex_path), cv2.IMREAD_COLOR)
-                if bgr is None:
-                    raise DatasetError(f"{path}: cannot read texture {tex_path}")
-                return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                return _read_texture(path, mtl.parent / parts[-1])  # relative to the material file
     return None
