@@ -298,7 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="visib (GT visible-part boxes, default), obj (GT full boxes) or a JSON file",
     )
     e.add_argument("--jitter", type=float, default=0.0, help="box noise σ as a fraction of the box size")
-    e.add_argument("--split", default="test")
+    e.add_argument("--split", default=None, help="split folder (default: the dataset's only one)")
     e.add_argument("--image-ids", default=None, help="only image ids lo:hi (inclusive)")
     e.add_argument("--overlays", type=int, default=8, help="overlay PNGs to write (default 8)")
     e.add_argument(

@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from semkp_rs import metrics
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.datasets.bop import BopDataset, BopInstance, load_keypoints
+from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, load_keypoints
 from semkp_rs.errors import DatasetError
 from semkp_rs.mesh import read_ply
 from semkp_rs.pipeline import ObjectPose, PoseEstimator
@@ -93,7 +93,7 @@ def evaluate(
     estimator: PoseEstimator,
     boxes: str = "visib",
     jitter: float = 0.0,
-    split: str = "test",
+    split: str | None = None,
     image_ids: tuple[int, int] | None = None,
     overlays: int = 8,
     seed: int = 0,
@@ -111,7 +111,7 @@ def evaluate(
     variants = [v for v in VARIANTS if methods is None or v[0] in methods]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ds = BopDataset(dataset, split=split, targets_only=True)
+    ds = BopDataset(dataset, split=split or find_split(dataset), targets_only=True)
     if image_ids is not None:
         ds.instances = [i for i in ds.instances if image_ids[0] <= i.im_id <= image_ids[1]]
     known = [i for i in ds.instances if i.obj_id in estimator.shape_models]
