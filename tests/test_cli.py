@@ -65,13 +65,22 @@ def test_predict_writes_json_and_overlay(tmp_path, capsys):
         (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--K", "1,2,3"], "--K"),
         (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--K=-5,5,1,1"], "positive focal"),
         (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--model", "nope.onnx"], "not found"),
-        (["evaluate", "--dataset", "nowhere", "--out", "{tmp}"], "no split folder"),
+        (["evaluate", "--dataset", "nowhere", "--out", "{tmp}"], "does not exist"),
+        (
+            ["render", "--out", "{tmp}/r", "--models", "{tmp}", "--keypoints", "{tmp}/no.json"],
+            "missing dataset file",
+        ),
+        (["render", "--out", "{tmp}/r", "--like", "nowhere"], "does not exist"),
+        (["render", "--out", "{tmp}/r", "--like", "{sample}", "--size", "0x5"], "--size"),
+        (["render", "--out", "{tmp}/r", "--like", "{sample}", "--elevation", "0:40"], "--views upper"),
+        (["render", "--out", "{tmp}/r", "--like", "{sample}", "--frames", "0"], "frames must be"),
+        (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--mix", "1,2"], "--mix"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     bad = tmp_path / "bad.png"
     bad.write_bytes(b"not a png")
-    argv = [a.format(frame=FRAME, bad=bad, tmp=tmp_path) for a in argv]
+    argv = [a.format(frame=FRAME, bad=bad, tmp=tmp_path, sample=sample_dataset()) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("semkp: error:") and message in err and len(err.strip().splitlines()) == 1
