@@ -12,25 +12,15 @@ Measures, on the CPU (Mesa's llvmpipe through EGL):
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import numpy as np
+from bench_keypoints import median_ms  # the benches' one timing helper (same folder)
 
 from semkp_rs.datasets.bop import BopDataset
 from semkp_rs.mesh import load_mesh
 from semkp_rs.render import Renderer
 from semkp_rs.render.synthesis import SceneSynthesizer, SynthesisConfig, dataset_like
-
-
-def median_ms(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
 
 
 def main() -> None:

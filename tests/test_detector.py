@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from semkp_rs.datasets import BopDataset
+from semkp_rs.datasets.bop import nearest_copy
 from semkp_rs.detector import KeypointDetector, default_model_path
 from semkp_rs.errors import InvalidBoxError, InvalidImageError, ModelFileError, UnknownObjectError
 
@@ -48,7 +49,7 @@ def test_shipped_model_finds_keypoints_on_held_out_lmo_frames(detector):
     for inst in val[::4]:
         img = ds.load_rgb(inst.image_path)
         kp = detector.detect(img, inst.bbox_visib, inst.obj_id, color="rgb")[0].keypoints
-        err = np.linalg.norm(kp - ds.keypoints_2d(inst), axis=1)
+        err = np.linalg.norm(kp - nearest_copy(kp, ds.keypoints_2d_copies(inst)), axis=1)
         hits += (err < 0.1 * inst.bbox_visib[2:].max()).tolist()
     assert np.mean(hits) > 0.5
 

@@ -16,7 +16,8 @@ from semkp_rs.mesh import Mesh, load_mesh
 moderngl = pytest.importorskip("moderngl")
 
 from semkp_rs.render import Renderer  # noqa: E402
-from semkp_rs.render.synthesis import SynthesisConfig, uniform_rotation, write_dataset  # noqa: E402
+from semkp_rs.render.synthesis import SynthesisConfig, write_dataset  # noqa: E402
+from semkp_rs.synthetic import random_rotation  # noqa: E402
 
 K = np.array([[500.0, 0.0, 160.0], [0.0, 480.0, 120.0], [0.0, 0.0, 1.0]])
 W, H = 320, 240
@@ -59,7 +60,7 @@ def test_cube_face_on_matches_the_projection_exactly(renderer):
 
 def test_visible_vertices_fall_in_the_mask_with_their_depth(renderer, rng):
     for _ in range(5):
-        R = uniform_rotation(rng)
+        R = random_rotation(rng)
         t = np.array([*rng.uniform(-30, 30, size=2), rng.uniform(300, 500)])
         out = renderer.render(K, [("cube", R, t)])
         mesh = cube()
@@ -410,3 +411,19 @@ def test_textured_ply_loads_its_texture_file(tmp_path):
     (tmp_path / "t.png").unlink()
     with pytest.raises(DatasetError, match="cannot read texture"):
         load_mesh(tmp_path / "t.ply")
+
+
+def test_two_renderers_in_one_thread_keep_their_own_contexts(renderer):
+    t = np.array([0.0, 0.0, 400.0])
+    first = renderer.render(K, [("cube", np.eye(3), t)])
+    other = Renderer(64, 48)
+    try:
+        other.add_mesh("cube", cube())
+        small = other.render(K / np.array([[5.0], [5.0], [1.0]]), [("cube", np.eye(3), t)])
+        again = renderer.render(K, [("cube", np.eye(3), t)])  # after the other context was used
+        assert small.mask.shape == (48, 64) and small.mask.any()
+    finally:
+        other.close()
+    after_close = renderer.render(K, [("cube", np.eye(3), t)])
+    for out in (again, after_close):
+        assert np.array_equal(out.mask, first.mask) and np.array_equal(out.rgb, first.rgb)

@@ -99,6 +99,11 @@ def load_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[st
     return points, names
 
 
+def nearest_copy(predicted: np.ndarray, copies: list[np.ndarray]) -> np.ndarray:
+    """The copy of the ground-truth keypoints with the smallest mean distance to ``predicted``."""
+    return min(copies, key=lambda c: float(np.mean(np.linalg.norm(predicted - c, axis=1))))
+
+
 class BopDataset:
     """The annotated instances of one split of a BOP dataset, with their projected keypoints.
 
@@ -199,6 +204,16 @@ class BopDataset:
             self.keypoints_3d[inst.obj_id], inst.R, inst.t, self.symmetries.get(inst.obj_id, [])
         )
         return project(points, inst.R, inst.t, inst.K)
+
+    def keypoints_2d_copies(self, inst: BopInstance) -> list[np.ndarray]:
+        """The projected keypoints of the annotated pose and of each symmetric copy (p,2 each).
+
+        A prediction for a symmetric object is right if it matches any of them: score keypoints
+        against the nearest copy (:func:`nearest_copy`).
+        """
+        pts = self.keypoints_3d[inst.obj_id]
+        copies = [pts] + [pts @ Rk.T + tk for Rk, tk in self.symmetries.get(inst.obj_id, [])]
+        return [project(c, inst.R, inst.t, inst.K) for c in copies]
 
     @staticmethod
     def load_rgb(path: Path) -> np.ndarray:

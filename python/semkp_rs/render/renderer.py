@@ -165,6 +165,10 @@ class Renderer:
 
     def add_mesh(self, key, mesh: Mesh) -> None:
         """Upload ``mesh`` under ``key`` (vertex colours, else its texture, else grey)."""
+        with self.ctx:  # several renderers may share a thread: use this one's context
+            self._add_mesh(key, mesh)
+
+    def _add_mesh(self, key, mesh: Mesh) -> None:
         n = len(mesh.vertices)
         colors = mesh.colors if mesh.colors is not None else np.full((n, 3), 0.7, np.float32)
         uvs = mesh.uvs if mesh.uvs is not None else np.zeros((n, 2), np.float32)
@@ -187,9 +191,10 @@ class Renderer:
         self._meshes[key] = (vao, vbo, ibo, texture)
 
     def close(self) -> None:
-        for entry in self._meshes.values():
-            self._release(entry)
-        self._meshes.clear()
+        with self.ctx:
+            for entry in self._meshes.values():
+                self._release(entry)
+            self._meshes.clear()
         self.ctx.release()
 
     @staticmethod
@@ -212,6 +217,10 @@ class Renderer:
         tints: list[tuple[float, float, float]] | None = None,
     ) -> RenderOutput:
         """Render ``objects`` — (mesh key, R (3,3), t (3,)) — in one pass with a shared depth test."""
+        with self.ctx:
+            return self._render(K, objects, light, tints)
+
+    def _render(self, K, objects, light: Light, tints) -> RenderOutput:
         K = np.asarray(K, dtype=np.float64)
         if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
             raise RenderError(f"K must be a finite 3×3 matrix with positive focal lengths, got {K.tolist()}")

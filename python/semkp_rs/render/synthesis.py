@@ -30,6 +30,7 @@ from semkp_rs.datasets.bop import BopDataset, find_split, load_keypoints
 from semkp_rs.errors import DatasetError, RenderError
 from semkp_rs.mesh import load_mesh
 from semkp_rs.render.renderer import Light, Renderer
+from semkp_rs.synthetic import random_rotation
 
 #: Frames per BOP scene folder (BOP's own synthetic sets use 1000).
 FRAMES_PER_SCENE = 1000
@@ -65,19 +66,6 @@ class SynthesisConfig:
     noise_sigma: tuple[float, float] = (0.0, 6.0)
     blur_prob: float = 0.3
     jpeg_quality: tuple[int, int] = (70, 98)
-
-
-def uniform_rotation(rng: np.random.Generator) -> np.ndarray:
-    """A rotation drawn uniformly from SO(3) (a normalised Gaussian quaternion)."""
-    q = rng.normal(size=4)
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -210,7 +198,7 @@ class SceneSynthesizer:
         self.obj_ids = sorted(meshes)
         self.K = np.asarray(cfg.K, dtype=np.float64)
         loaded = {o: load_mesh(p) for o, p in meshes.items()}
-        self.photos = [self._read(p) for p in photos]
+        self.photos = [BopDataset.load_rgb(p) for p in photos]
         self.real_frames = real_frames or []
         self._real_meshes = {o: load_mesh(p) for o, p in (real_meshes or {}).items()}
         self._real_renderers: dict[tuple[int, int], Renderer] = {}
@@ -230,13 +218,6 @@ class SceneSynthesizer:
             r.close()
         self._real_renderers.clear()
 
-    @staticmethod
-    def _read(path: Path) -> np.ndarray:
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise DatasetError(f"cannot read background image {path}")
-        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-
     def _poses(self, rng: np.random.Generator, obj_ids: list[int]) -> list[tuple[np.ndarray, np.ndarray]]:
         cfg = self.cfg
         Kinv = np.linalg.inv(self.K)
@@ -254,7 +235,7 @@ class SceneSynthesizer:
             if cfg.views == "upper":
                 R = upper_view_rotation(rng, t, cfg.elevation_deg, cfg.roll_deg)
             else:
-                R = uniform_rotation(rng)
+                R = random_rotation(rng)
             poses.append((R, t))
         return poses
 
@@ -273,7 +254,7 @@ class SceneSynthesizer:
         no unlabelled instance of a known object sits in the background."""
         cfg = self.cfg
         frame = self.real_frames[rng.integers(len(self.real_frames))]
-        real = self._read(frame.path)
+        real = BopDataset.load_rgb(frame.path)
         h, w = real.shape[:2]
         renderer = self._real_renderers.get((w, h))
         if renderer is None:

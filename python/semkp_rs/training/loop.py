@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import CropTransform
-from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split
+from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, nearest_copy
 from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo
@@ -145,14 +145,16 @@ def validate(
         samples = [sampler.sample(i, none, rng) for i in idx]
         x = torch.from_numpy(info.normalise(np.stack([s[0] for s in samples]))).to(device)
         heat = model(x.contiguous(memory_format=torch.channels_last)).float().cpu().numpy()
-        for i, (_, _, kp_heat), h in zip(idx, samples, heat):
+        for i, h in zip(idx, heat):
             inst: BopInstance = sampler.instances[i]
             ch = info.object(inst.obj_id)
             pos, _ = decode_heatmaps(h[ch.start : ch.stop])
             crop_tf = CropTransform.from_box(inst.bbox_visib, info.input_size, margin=info.crop_margin)
             pred = crop_tf.to_image(pos * info.stride)
-            gt = crop_tf.to_image(kp_heat * info.stride)
-            inside = np.all((kp_heat >= 0) & (kp_heat < info.heatmap_size), axis=1)
+            # A symmetric object's prediction is scored against the nearest symmetric copy.
+            gt = nearest_copy(pred, sampler.dataset.keypoints_2d_copies(inst))
+            kp_gt = crop_tf.to_crop(gt) / info.stride
+            inside = np.all((kp_gt >= 0) & (kp_gt < info.heatmap_size), axis=1)
             err = np.linalg.norm(pred - gt, axis=1)[inside]
             thr = PCK_ALPHA * inst.bbox_visib[2:].max()
             d = per_obj.setdefault(inst.obj_id, {"err": [], "hit": []})
