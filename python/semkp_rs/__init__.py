@@ -40,6 +40,7 @@ from semkp_rs.errors import (
     InvalidBoxError,
     InvalidImageError,
     ModelFileError,
+    RenderError,
     UnknownObjectError,
 )
 from semkp_rs.heatmaps import decode_heatmaps
@@ -68,6 +69,7 @@ __all__ = [
     "ObjectChannels",
     "ObjectPose",
     "PoseEstimator",
+    "RenderError",
     "SemkpError",
     "ShapeModel",
     "ShapeModelError",
