@@ -152,10 +152,16 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pair(text: str, what: str, sep: str = ":") -> tuple[float, float]:
+    """Two numbers written ``a<sep>b`` (``lo:hi``, ``WxH``)."""
+    a, b = _floats(text.replace(sep, ","), (2,), what)
+    return float(a), float(b)
+
+
 def _id_range(text: str | None, what: str) -> tuple[int, int] | None:
     if not text:
         return None
-    lo, hi = _floats(text.replace(":", ","), (2,), f"{what} (lo:hi)")
+    lo, hi = _pair(text, f"{what} (lo:hi)")
     return int(lo), int(hi)
 
 
@@ -172,29 +178,21 @@ def render(args: argparse.Namespace) -> int:
     cfg = SynthesisConfig(**dataset_like(args.like)) if args.like else SynthesisConfig()
     if args.K:
         cfg.K = _intrinsics(args.K).tolist()
+    # Ranges (size, depths, elevations, shares) are checked once, by write_dataset.
     if args.size:
-        w, h = _floats(args.size.replace("x", ","), (2,), "--size (WxH)")
+        w, h = _pair(args.size, "--size (WxH)", sep="x")
         if w != int(w) or h != int(h) or w < 1 or h < 1:
             raise UsageError(f"--size needs two positive integers WxH, got '{args.size}'")
         cfg.width, cfg.height = int(w), int(h)
     if args.depth:
-        lo, hi = _floats(args.depth.replace(":", ","), (2,), "--depth (near:far)")
-        if not 0 < lo <= hi:
-            raise UsageError(f"--depth needs 0 < near ≤ far, got '{args.depth}'")
-        cfg.depth_range = (float(lo), float(hi))
+        cfg.depth_range = _pair(args.depth, "--depth (near:far)")
     cfg.views = args.views
     if args.elevation and args.views != "upper":
         raise UsageError("--elevation applies to --views upper")
-    if not 0.0 <= args.photo_prob <= 1.0:
-        raise UsageError(f"--photo-prob must lie in [0, 1], got {args.photo_prob}")
-    cfg.background_photo_prob = args.photo_prob
     if args.elevation:
-        lo, hi = _floats(args.elevation.replace(":", ","), (2,), "--elevation (lo:hi degrees)")
-        cfg.elevation_deg = (float(lo), float(hi))
-    if not 0.0 <= args.real_background_prob <= 1.0:
-        raise UsageError(f"--real-background-prob must lie in [0, 1], got {args.real_background_prob}")
-    if args.real_backgrounds:
-        cfg.real_background_prob = args.real_background_prob
+        cfg.elevation_deg = _pair(args.elevation, "--elevation (lo:hi degrees)")
+    cfg.background_photo_prob = args.photo_prob
+    cfg.real_background_prob = args.real_background_prob
     objects = None
     if args.objects:
         ids = _floats(args.objects, tuple(range(1, 1000)), "--objects")

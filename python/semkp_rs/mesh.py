@@ -48,11 +48,6 @@ class Mesh:
         norm = np.linalg.norm(n, axis=1, keepdims=True)
         return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
-    @property
-    def diameter_bound(self) -> float:
-        """The diagonal of the axis-aligned bounding box (an upper bound on the diameter)."""
-        return float(np.linalg.norm(self.vertices.max(0) - self.vertices.min(0)))
-
 
 def load_mesh(path: str | Path) -> Mesh:
     """The mesh of a ``.ply``, ``.off`` or ``.obj`` file (an OBJ's ``map_Kd`` texture included)."""

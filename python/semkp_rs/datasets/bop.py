@@ -54,9 +54,8 @@ def _read_json(path: Path):
         raise DatasetError(f"{path} is not valid JSON: {e}") from None
 
 
-def keypoints_dataset_name(path: Path) -> str | None:
+def _dataset_key(raw) -> str | None:
     """The dataset key of a ``{"<dataset>": {...}}`` keypoint file (e.g. ``"lmo"``), else ``None``."""
-    raw = _read_json(path)
     if isinstance(raw, dict) and len(raw) == 1:
         ((key, inner),) = raw.items()
         if isinstance(inner, dict) and not key.lstrip("-").isdigit():
@@ -78,8 +77,15 @@ def find_split(root: str | Path) -> str:
 
 def load_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[str]]]:
     """3D keypoints (p,3) and their names per object id from a ``kpts3d.json`` file."""
+    points, names, _ = _read_keypoints(path)
+    return points, names
+
+
+def _read_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[str]], str | None]:
+    """:func:`load_keypoints`, plus the file's dataset key (e.g. ``"lmo"``) when it has one."""
     raw = _read_json(path)
-    if keypoints_dataset_name(path) is not None:
+    key = _dataset_key(raw)
+    if key is not None:
         (raw,) = raw.values()
     points, names = {}, {}
     try:
@@ -96,7 +102,7 @@ def load_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[st
             points[obj_id] = pts
     except (ValueError, TypeError, AttributeError) as e:
         raise DatasetError(f"{path}: malformed keypoints ({e})") from None
-    return points, names
+    return points, names, key
 
 
 def nearest_copy(predicted: np.ndarray, copies: list[np.ndarray]) -> np.ndarray:
@@ -123,8 +129,7 @@ class BopDataset:
         if not (self.root / split).is_dir():
             raise DatasetError(f"{self.root} has no split folder '{split}'")
         kp_path = Path(keypoints_file) if keypoints_file else self.root / "kpts3d.json"
-        self.keypoints_3d, self.keypoint_names = load_keypoints(kp_path)
-        self._keypoints_dataset = keypoints_dataset_name(kp_path)
+        self.keypoints_3d, self.keypoint_names, self._keypoints_dataset = _read_keypoints(kp_path)
         self.symmetries = load_symmetries(self.root)
         targets = None
         if targets_only and (self.root / "test_targets_bop19.json").exists():

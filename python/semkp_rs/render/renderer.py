@@ -102,6 +102,20 @@ def _load_triton_llvm_first() -> None:
         pass
 
 
+def check_size(width, height) -> None:
+    """Raise :class:`RenderError` unless the image size is two positive integers."""
+    if not (isinstance(width, int) and isinstance(height, int)) or width < 1 or height < 1:
+        raise RenderError(f"image size must be positive integers, got {width}×{height}")
+
+
+def check_intrinsics(K) -> np.ndarray:
+    """``K`` as a float64 3×3 array, or :class:`RenderError` if it is not finite with positive focals."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise RenderError(f"K must be a finite 3×3 matrix with positive focal lengths, got {K.tolist()}")
+    return K
+
+
 @dataclass(frozen=True)
 class Light:
     """Phong lighting in the camera frame; ``direction`` points from the surface towards the light."""
@@ -132,8 +146,7 @@ class Renderer:
     """
 
     def __init__(self, width: int, height: int, near: float = 10.0, far: float = 100000.0):
-        if not (isinstance(width, int) and isinstance(height, int)) or width < 1 or height < 1:
-            raise RenderError(f"image size must be positive integers, got {width}×{height}")
+        check_size(width, height)
         if not 0 < near < far:
             raise RenderError(f"need 0 < near < far, got near={near}, far={far}")
         _load_triton_llvm_first()
@@ -153,6 +166,7 @@ class Renderer:
                 f"no headless OpenGL context ({e}); install EGL and Mesa: apt-get install libegl1 "
                 "libegl-mesa0 libgl1-mesa-dri libgl1"
             ) from None
+        self._gl = moderngl
         self.width, self.height, self.near, self.far = width, height, near, far
         self.program = self.ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
         self._color = self.ctx.renderbuffer((width, height), 4)
@@ -221,9 +235,7 @@ class Renderer:
             return self._render(K, objects, light, tints)
 
     def _render(self, K, objects, light: Light, tints) -> RenderOutput:
-        K = np.asarray(K, dtype=np.float64)
-        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise RenderError(f"K must be a finite 3×3 matrix with positive focal lengths, got {K.tolist()}")
+        K = check_intrinsics(K)
         prog = self.program
         prog["intr"].value = (K[0, 0], K[1, 1], K[0, 2], K[1, 2])
         prog["skew"].value = K[0, 1]
@@ -237,12 +249,10 @@ class Renderer:
         prog["shininess"].value = light.shininess
         self.fbo.use()
         self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        import moderngl
-
         # No back-face culling: CAD meshes often have inconsistent winding or are open; the
         # depth test alone gives the nearest surface.
-        self.ctx.disable(moderngl.CULL_FACE)
-        self.ctx.enable(moderngl.DEPTH_TEST)
+        self.ctx.disable(self._gl.CULL_FACE)
+        self.ctx.enable(self._gl.DEPTH_TEST)
         for i, (key, R, t) in enumerate(objects):
             if key not in self._meshes:
                 raise RenderError(f"no mesh uploaded under key {key!r}")

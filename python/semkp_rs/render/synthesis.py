@@ -29,7 +29,7 @@ from tqdm import tqdm
 from semkp_rs.datasets.bop import BopDataset, find_split, load_keypoints
 from semkp_rs.errors import DatasetError, RenderError
 from semkp_rs.mesh import load_mesh
-from semkp_rs.render.renderer import Light, Renderer
+from semkp_rs.render.renderer import Light, Renderer, check_intrinsics, check_size
 from semkp_rs.synthetic import random_rotation
 
 #: Frames per BOP scene folder (BOP's own synthetic sets use 1000).
@@ -202,6 +202,7 @@ class SceneSynthesizer:
         self.real_frames = real_frames or []
         self._real_meshes = {o: load_mesh(p) for o, p in (real_meshes or {}).items()}
         self._real_renderers: dict[tuple[int, int], Renderer] = {}
+        self._holes: dict[Path, np.ndarray] = {}  # a real frame's painted-over region, per frame
         self.renderer = Renderer(
             cfg.width, cfg.height, *clip_range(*cfg.depth_range, _radius(loaded.values()))
         )
@@ -246,7 +247,7 @@ class SceneSynthesizer:
         if r < real_share:
             return self._real_background(rng)
         if self.photos and r < real_share + cfg.background_photo_prob:
-            return random_photo_crop(rng, self.photos[rng.integers(len(self.photos))], cfg.height, cfg.width)
+            return self._photo(rng)
         return procedural_texture(rng, cfg.height, cfg.width)
 
     def _real_background(self, rng: np.random.Generator) -> np.ndarray:
@@ -256,25 +257,36 @@ class SceneSynthesizer:
         frame = self.real_frames[rng.integers(len(self.real_frames))]
         real = BopDataset.load_rgb(frame.path)
         h, w = real.shape[:2]
-        renderer = self._real_renderers.get((w, h))
-        if renderer is None:
-            z = [float(t[2]) for f in self.real_frames for _, _, t in f.objects] or [1.0]
-            renderer = Renderer(w, h, *clip_range(min(z), max(z), _radius(self._real_meshes.values())))
-            for obj_id, mesh in self._real_meshes.items():
-                renderer.add_mesh(obj_id, mesh)
-            self._real_renderers[(w, h)] = renderer
-        # The objects' masks in the frame's own camera, dilated, then resized with the image.
-        mask = (renderer.render(frame.K, list(frame.objects)).mask > 0).astype(np.uint8)
-        mask = cv2.dilate(mask, np.ones((9, 9), np.uint8))
+        hole = self._holes.get(frame.path)
+        if hole is None:
+            # The objects' masks in the frame's own camera, dilated, then resized with the image.
+            mask = (self._real_renderer(w, h).render(frame.K, list(frame.objects)).mask > 0).astype(np.uint8)
+            mask = cv2.dilate(mask, np.ones((9, 9), np.uint8))
+            hole = cv2.resize(mask, (cfg.width, cfg.height), interpolation=cv2.INTER_NEAREST) > 0
+            self._holes[frame.path] = hole
         img = cv2.resize(real, (cfg.width, cfg.height))
-        hole = cv2.resize(mask, (cfg.width, cfg.height), interpolation=cv2.INTER_NEAREST) > 0
-        fill = (
-            random_photo_crop(rng, self.photos[rng.integers(len(self.photos))], cfg.height, cfg.width)
-            if self.photos
-            else procedural_texture(rng, cfg.height, cfg.width)
-        )
+        fill = self._photo(rng) if self.photos else procedural_texture(rng, cfg.height, cfg.width)
         img[hole] = fill[hole]
         return img
+
+    def _real_renderer(self, width: int, height: int) -> Renderer:
+        """A renderer of the real frames' size, with every real-frame object's mesh (made once)."""
+        renderer = self._real_renderers.get((width, height))
+        if renderer is None:
+            z = [float(t[2]) for f in self.real_frames for _, _, t in f.objects] or [1.0]
+            renderer = Renderer(
+                width, height, *clip_range(min(z), max(z), _radius(self._real_meshes.values()))
+            )
+            for obj_id, mesh in self._real_meshes.items():
+                renderer.add_mesh(obj_id, mesh)
+            self._real_renderers[(width, height)] = renderer
+        return renderer
+
+    def _photo(self, rng: np.random.Generator) -> np.ndarray:
+        """A random crop of a random background photo, of the frame's size."""
+        return random_photo_crop(
+            rng, self.photos[rng.integers(len(self.photos))], self.cfg.height, self.cfg.width
+        )
 
     def _occluders(self, rng: np.random.Generator, img: np.ndarray, visible: np.ndarray) -> None:
         """Paste random polygons of photo/texture; hide the masks they cover (in place)."""
@@ -290,7 +302,7 @@ class SceneSynthesizer:
             cv2.fillPoly(poly, [np.round(pts).astype(np.int32)], 1)
             cover = poly > 0
             tex = (
-                random_photo_crop(rng, self.photos[rng.integers(len(self.photos))], cfg.height, cfg.width)
+                self._photo(rng)
                 if self.photos and rng.random() < 0.7
                 else procedural_texture(rng, cfg.height, cfg.width)
             )
@@ -407,13 +419,13 @@ def dataset_like(root: str | Path) -> dict:
     }
 
 
-def check_config(cfg: SynthesisConfig) -> None:
-    """Raise :class:`RenderError` for a configuration no frame can be rendered with."""
-    if not (isinstance(cfg.width, int) and isinstance(cfg.height, int)) or cfg.width < 1 or cfg.height < 1:
-        raise RenderError(f"image size must be positive integers, got {cfg.width}×{cfg.height}")
-    K = np.asarray(cfg.K, dtype=np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise RenderError(f"K must be a finite 3×3 matrix with positive focal lengths, got {cfg.K}")
+def check_config(cfg: SynthesisConfig, real_frames: bool = False) -> None:
+    """Raise :class:`RenderError` for a configuration no frame can be rendered with.
+
+    The real-background share counts only when real frames are given (``real_frames``).
+    """
+    check_size(cfg.width, cfg.height)
+    check_intrinsics(cfg.K)
     if cfg.views not in ("sphere", "upper"):
         raise RenderError(f"views must be 'sphere' or 'upper', got {cfg.views!r}")
     if not -90.0 <= cfg.elevation_deg[0] <= cfg.elevation_deg[1] <= 90.0:
@@ -423,7 +435,7 @@ def check_config(cfg: SynthesisConfig) -> None:
         raise RenderError(f"objects_per_frame must be 1 ≤ min ≤ max, got {cfg.objects_per_frame}")
     if not 0 < cfg.depth_range[0] <= cfg.depth_range[1]:
         raise RenderError(f"depth_range must be 0 < near ≤ far, got {cfg.depth_range}")
-    shares = (cfg.real_background_prob, cfg.background_photo_prob)
+    shares = (cfg.real_background_prob if real_frames else 0.0, cfg.background_photo_prob)
     if min(shares) < 0 or sum(shares) > 1:
         raise RenderError(f"background shares must be ≥ 0 and sum to at most 1, got {shares}")
 
@@ -454,7 +466,7 @@ def write_dataset(
         raise RenderError(f"frames must be ≥ 1, got {frames}")
     if workers < 1:
         raise RenderError(f"workers must be ≥ 1, got {workers}")
-    check_config(cfg)
+    check_config(cfg, real_frames=real_dataset is not None)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise RenderError(f"{out} exists and is not an empty folder: give a new --out")
     points, _ = load_keypoints(Path(keypoints_file))

@@ -222,9 +222,7 @@ def model_from_checkpoint(state: dict) -> StackedHourglass:
 
 def _load_initial_weights(model: StackedHourglass, path: str | Path, info: KeypointModelInfo) -> None:
     """Fine-tuning: the weights of a checkpoint with the same architecture and objects."""
-    if not Path(path).is_file():
-        raise DatasetError(f"initial checkpoint not found: {path}")
-    state = load_checkpoint(path)
+    state = load_checkpoint(path)  # ModelFileError when missing or not a checkpoint
     if state["model_config"] != model.config.to_dict():
         raise InvalidParameterError(
             f"checkpoint {path} has architecture {state['model_config']}, this run {model.config.to_dict()}"
