@@ -12,12 +12,17 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use crate::camera::Intrinsics;
 use crate::error::{FitError, Result};
 use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmScratch};
-use crate::observations::FitOptions;
+use crate::observations::{FitOptions, Prior, Robust};
+use crate::robust::{
+    polish_prior, refine_inliers, tightened_threshold, weighted_residuals, RobustScratch,
+};
 use crate::rotation::{exp_so3, is_rotation, project_to_so3, skew};
 use crate::shape::ShapeModel;
 use crate::spd::solve_spd_in_place;
+use crate::status::FitStatus;
 use crate::weak_perspective::{
-    good_fit, set_rotation_start, solve_normalised, starts as weak_starts, WeakPerspectiveScratch,
+    good_fit, inlier_threshold, is_planar, set_rotation_start, solve_normalised,
+    starts as weak_starts, NormalisedOutcome, WeakPerspectiveScratch, RIVAL_RATIO,
 };
 
 /// Result of a full-perspective fit, in the model's units (translation) and pixels (residual).
@@ -29,13 +34,36 @@ pub struct FullPerspectiveFit {
     pub coeffs: Vec<f64>,
     /// Camera-frame depth of every model keypoint.
     pub depths: Vec<f64>,
-    /// Final objective `½ Σ d_j ‖reprojection error_j‖² + λ/2 ‖c‖²`, in px².
+    /// Final objective `½ Σ_inliers d_j ‖reprojection error_j‖² + λ/2 Σ (c_i/σ_i)²`, in px².
     pub residual: f64,
+    /// Iterations of the winning start's full-perspective refinement, ≤ max_iter.
     pub iterations: usize,
-    /// Converged on the gradient test with every weighted keypoint in front of the camera.
+    /// Why the winning start stopped.
+    pub status: FitStatus,
+    /// `status == Converged`: converged on the gradient test with every weighted keypoint in front
+    /// of the camera.
     pub converged: bool,
     /// Weighted keypoints at depth ≤ 0 (a rejected solution when non-zero).
     pub points_behind_camera: usize,
+    /// Per keypoint: kept by the robust loss (see [`crate::Robust`]).
+    pub inliers: Vec<bool>,
+    /// The prior weight λ the fit ended with, px².
+    pub lam: f64,
+    /// The inlier threshold ĉ in px, or `None` with the robust loss off.
+    pub robust_scale: Option<f64>,
+    /// The other refined start (the planar or depth-reversal ambiguity) when its residual is
+    /// within a factor of 4 of the winner's; empty otherwise.
+    pub alternatives: Vec<FullPerspectiveAlternative>,
+}
+
+/// A second solution of a full-perspective fit (see [`FullPerspectiveFit::alternatives`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FullPerspectiveAlternative {
+    pub rotation: Matrix3<f64>,
+    pub translation: Vector3<f64>,
+    pub coeffs: Vec<f64>,
+    /// Its objective, comparable to the winner's `residual`, px².
+    pub residual: f64,
 }
 
 /// Budget of the weak-perspective starts.
@@ -56,7 +84,10 @@ pub struct FullPerspectiveScratch {
     gram: Vec<f64>,
     rhs: Vec<f64>,
     lm: LmScratch,
+    robust: RobustScratch,
     states: [FpState; 3],
+    /// Inlier weights of `states[0]` (the winner) and `states[1]`.
+    eff: [Vec<f64>; 2],
 }
 
 #[derive(Debug, Default, Clone)]
@@ -117,9 +148,16 @@ pub fn fit_full_perspective_with(
     let kk = model.num_components();
     let p = model.num_keypoints();
 
-    let mut iterations = 0;
-    match r0 {
-        Some(r) => set_rotation_start(&mut scratch.wp, model, r),
+    let wp_out: NormalisedOutcome = match r0 {
+        Some(r) => {
+            set_rotation_start(&mut scratch.wp, model, r);
+            NormalisedOutcome {
+                iterations: 0,
+                status: FitStatus::Converged,
+                lam: crate::weak_perspective::initial_lam(opts, scratch.wp.obs.spread),
+                c2: None,
+            }
+        }
         None => {
             // The start only has to be near: weak perspective cannot fit perspective data exactly,
             // and Gauss–Newton crawls on such large residuals.
@@ -128,9 +166,9 @@ pub fn fit_full_perspective_with(
                 tol: START_TOL,
                 ..*opts
             };
-            iterations += solve_normalised(&mut scratch.wp, model, &start_opts).0;
+            solve_normalised(&mut scratch.wp, model, &start_opts)
         }
-    }
+    };
 
     let FullPerspectiveScratch {
         wp,
@@ -141,22 +179,23 @@ pub fn fit_full_perspective_with(
         gram,
         rhs,
         lm,
+        robust,
         states,
+        eff,
     } = scratch;
     let obs = &wp.obs;
+    let d = &obs.d[..];
     rays.clear();
     rays.extend(keypoints.iter().map(|u| camera.ray(u)));
     shape.resize(p, Vector3::zeros());
     on_rays.resize(p, Vector3::zeros());
-    weighted_mode_gram(model, &obs.d, mode_gram);
-    let problem = FpProblem {
+    let planar = is_planar(model, d);
+    let mut problem = FpProblem {
         model,
         u: keypoints,
-        d: &obs.d,
         camera,
         inv_spread: 1.0 / obs.spread,
-        lam: opts.lam / (obs.spread * obs.spread),
-        weight_sum: obs.weight_sum,
+        lam: wp_out.lam,
     };
     let mut buffers = AlternationBuffers {
         rays,
@@ -166,16 +205,24 @@ pub fn fit_full_perspective_with(
         gram,
         rhs,
     };
-    let mut best: Option<(f64, bool)> = None;
-    for start in weak_starts(wp) {
-        if best.is_some_and(|(c, _)| good_fit(c, obs.weight_sum)) {
+    // (cost, status, iterations) of the winner, and the cost of the runner-up.
+    let mut best: Option<(f64, FitStatus, usize)> = None;
+    let mut runner_up: Option<f64> = None;
+    let mut c2 = wp_out.c2;
+    // The threshold tightens once, on the first start, so every start is scored with the same one.
+    let mut tightened = false;
+    let mut lam = wp_out.lam;
+    for (start, start_eff) in weak_starts(wp) {
+        if !planar && best.is_some_and(|(c, _, _)| good_fit(c, obs.weight_sum)) {
             break;
         }
         let [winner, current, trial] = &mut *states;
+        let [eff_win, eff_cur] = &mut *eff;
         for st in [&mut *winner, &mut *current, &mut *trial] {
-            st.c.clear();
             st.c.resize(kk, 0.0);
         }
+        eff_cur.clear();
+        eff_cur.extend_from_slice(start_eff);
         // Weak perspective's t̄ is the image of the model origin and s = f / depth.
         let s_px = start.s * obs.spread;
         let t_px = obs.centroid + start.t * obs.spread;
@@ -183,35 +230,119 @@ pub fn fit_full_perspective_with(
         current.r = start.r;
         current.t = camera.ray(&t_px) * depth;
         current.c.copy_from_slice(&start.c);
-        let sweeps = alternate_object_space(&problem, current, &mut buffers, opts.max_iter);
-        ensure_in_front(&problem, current);
+        problem.lam = wp_out.lam;
+        weighted_mode_gram(model, eff_cur, buffers.mode_gram);
+        let sweeps =
+            alternate_object_space(&problem, eff_cur, current, &mut buffers, opts.max_iter);
+        ensure_in_front(&problem, eff_cur, current);
         let budget = opts.max_iter.saturating_sub(sweeps).max(1);
-        let out = minimize(&problem, current, trial, lm, budget, opts.tol);
-        iterations += sweeps + out.iterations;
-        if best.is_none_or(|(c, _)| out.cost < c) {
-            best = Some((out.cost, out.converged));
+        let mut out = minimize(&problem, eff_cur, current, trial, lm, budget, opts.tol);
+        let mut used = sweeps + out.iterations;
+        if c2.is_none() && r0.is_some() {
+            c2 = inlier_threshold(opts, obs.spread);
+        }
+        if let Some(c2) = c2.as_mut() {
+            let rest = opts.max_iter.saturating_sub(used).max(1);
+            let g = refine_inliers(
+                &problem, d, eff_cur, current, trial, lm, robust, *c2, rest, opts.tol,
+            );
+            used += g.iterations;
+            if let Some(last) = g.last {
+                out = last;
+            }
+            // A rigid model fitted under full perspective has no model error: its residuals are
+            // the keypoints' noise, so the automatic threshold tightens to what that noise
+            // supports. (A deformable class model's residuals carry the shape error the noise
+            // estimate misses; tightening there drops good keypoints — measured in
+            // docs/benchmarks.md.)
+            if opts.robust == Robust::Auto && kk == 0 && !tightened {
+                tightened = true;
+                weighted_residuals(&problem, d, current, &mut robust.r2);
+                if let Some(tight) =
+                    tightened_threshold(&robust.r2, eff_cur, *c2, &mut robust.sorted)
+                {
+                    *c2 = tight;
+                    let rest = opts.max_iter.saturating_sub(used).max(1);
+                    let g = refine_inliers(
+                        &problem, d, eff_cur, current, trial, lm, robust, tight, rest, opts.tol,
+                    );
+                    used += g.iterations;
+                    if let Some(last) = g.last {
+                        out = last;
+                    }
+                }
+            }
+        }
+        if opts.lam == Prior::Auto && kk > 0 {
+            let rest = opts.max_iter.saturating_sub(used).max(1);
+            let g = polish_prior(
+                &mut problem,
+                eff_cur,
+                current,
+                trial,
+                lm,
+                &mut robust.r2,
+                rest,
+                opts.tol,
+            );
+            used += g.iterations;
+            if let Some(o) = g.last {
+                out = o;
+            }
+        }
+        let cost = robust_cost(&problem, d, eff_cur, current, c2, &mut robust.r2);
+        if best.is_none_or(|(c, _, _)| cost < c) {
+            runner_up = best.map(|b| b.0);
+            best = Some((cost, out.status, used.min(opts.max_iter)));
+            lam = problem.lam;
             std::mem::swap(winner, current);
+            std::mem::swap(eff_win, eff_cur);
+        } else {
+            runner_up = Some(cost);
         }
     }
-    let (cost, converged) = best.unwrap_or((f64::INFINITY, false));
+    let (cost, status, iterations) = best.unwrap_or((f64::INFINITY, FitStatus::NoDescent, 0));
     let winner = &states[0];
     let depths: Vec<f64> = (0..p)
         .map(|j| (winner.r * model.point(j, &winner.c) + winner.t).z)
         .collect();
     let behind = depths
         .iter()
-        .zip(&obs.d)
+        .zip(d)
         .filter(|(z, &d)| d > 0.0 && **z <= 0.0)
         .count();
+    let status = if behind > 0 {
+        FitStatus::PointsBehindCamera
+    } else {
+        status
+    };
+    let spread2 = obs.spread * obs.spread;
+    let alternatives = match runner_up {
+        Some(other) if planar || other < RIVAL_RATIO * cost + 1e-14 * obs.weight_sum => {
+            let alt = &states[1];
+            vec![FullPerspectiveAlternative {
+                rotation: alt.r,
+                translation: alt.t,
+                coeffs: alt.c.clone(),
+                residual: other * spread2,
+            }]
+        }
+        _ => Vec::new(),
+    };
     let fit = FullPerspectiveFit {
         rotation: winner.r,
         translation: winner.t,
         coeffs: winner.c.clone(),
         depths,
-        residual: cost * obs.spread * obs.spread,
+        residual: cost * spread2,
         iterations,
-        converged: converged && behind == 0,
+        status,
+        converged: status.is_converged(),
         points_behind_camera: behind,
+        inliers: eff[0].iter().map(|&e| e > 0.0).collect(),
+        lam: if kk == 0 { 0.0 } else { lam * spread2 },
+        robust_scale: c2.map(|c2| c2.sqrt() * obs.spread),
+        alternatives,
     };
     let finite = fit
         .rotation
@@ -226,11 +357,33 @@ pub fn fit_full_perspective_with(
     Ok(fit)
 }
 
+/// `½ Σ min(d_j ‖r_j‖², ĉ²) + prior`, or the plain inlier cost without a threshold.
+fn robust_cost(
+    problem: &FpProblem,
+    d: &[f64],
+    eff: &[f64],
+    st: &FpState,
+    c2: Option<f64>,
+    r2: &mut Vec<f64>,
+) -> f64 {
+    let prior = 0.5 * problem.lam * problem.model.prior_energy(&st.c);
+    let Some(c2) = c2 else {
+        return problem.cost(eff, st).unwrap_or(f64::INFINITY);
+    };
+    weighted_residuals(problem, d, st, r2);
+    0.5 * r2
+        .iter()
+        .filter(|v| !v.is_nan())
+        .map(|v| v.min(c2))
+        .sum::<f64>()
+        + prior
+}
+
 /// Push the object along the optical axis until every weighted keypoint is in front of the camera.
-fn ensure_in_front(problem: &FpProblem, st: &mut FpState) {
+fn ensure_in_front(problem: &FpProblem, d: &[f64], st: &mut FpState) {
     let mut min_z = f64::INFINITY;
     let mut max_extent: f64 = 0.0;
-    for (j, &d) in problem.d.iter().enumerate() {
+    for (j, &d) in d.iter().enumerate() {
         if d > 0.0 {
             let y = st.r * problem.model.point(j, &st.c);
             min_z = min_z.min((y + st.t).z);
@@ -264,7 +417,7 @@ struct AlternationBuffers<'a> {
     shape: &'a mut Vec<Vector3<f64>>,
     /// The current shape's points moved onto their rays: `z_j w̃_j`.
     on_rays: &'a mut Vec<Vector3<f64>>,
-    mode_gram: &'a [f64],
+    mode_gram: &'a mut Vec<f64>,
     gram: &'a mut Vec<f64>,
     rhs: &'a mut Vec<f64>,
 }
@@ -273,13 +426,14 @@ struct AlternationBuffers<'a> {
 /// every update; λ is carried to object units by (depth / focal)². Returns the sweeps done.
 fn alternate_object_space(
     problem: &FpProblem,
+    d: &[f64],
     st: &mut FpState,
     buf: &mut AlternationBuffers,
     max_iter: usize,
 ) -> usize {
     let model = problem.model;
-    let d = problem.d;
     let k = st.c.len();
+    let weight_sum: f64 = d.iter().sum();
     let lam_obj = |t: &Vector3<f64>| {
         let depth_per_px = t.z.abs() / problem.camera.focal();
         problem.lam * (problem.inv_spread.recip() * depth_per_px).powi(2)
@@ -299,13 +453,13 @@ fn alternate_object_space(
             yc += y * d[j];
             xc += buf.shape[j] * d[j];
         }
-        cost = 0.5 * cost + 0.5 * lam_obj(&st.t) * st.c.iter().map(|c| c * c).sum::<f64>();
+        cost = 0.5 * cost + 0.5 * lam_obj(&st.t) * model.prior_energy(&st.c);
         if previous.is_finite() && previous - cost <= 1e-4 * previous {
             return sweep;
         }
         previous = cost;
-        yc /= problem.weight_sum;
-        xc /= problem.weight_sum;
+        yc /= weight_sum;
+        xc /= weight_sum;
         // Weighted Procrustes: R = argmax Σ d ⟨Y − ȳ, R (X − x̄)⟩, det-corrected.
         let mut cov = Matrix3::zeros();
         for (j, y) in buf.on_rays.iter().enumerate() {
@@ -324,11 +478,11 @@ fn alternate_object_space(
                 }
             }
             buf.gram.clear();
-            buf.gram.extend_from_slice(buf.mode_gram);
+            buf.gram.extend_from_slice(&buf.mode_gram[..]);
             let trace: f64 = (0..k).map(|a| buf.gram[a * k + a]).sum();
             let lam = lam_obj(&st.t);
             for a in 0..k {
-                buf.gram[a * k + a] += lam + 1e-12 * trace;
+                buf.gram[a * k + a] += lam * model.precision(a) + 1e-12 * trace;
             }
             if solve_spd_in_place(buf.gram, buf.rhs, k) {
                 st.c.copy_from_slice(buf.rhs);
@@ -338,15 +492,13 @@ fn alternate_object_space(
     sweeps
 }
 
-/// The reprojection objective, residuals divided by the keypoint spread.
+/// The reprojection objective, residuals divided by the keypoint spread; weights passed per call.
 struct FpProblem<'a> {
     model: &'a ShapeModel,
     u: &'a [Vector2<f64>],
-    d: &'a [f64],
     camera: Intrinsics,
     inv_spread: f64,
     lam: f64,
-    weight_sum: f64,
 }
 
 impl LeastSquares for FpProblem<'_> {
@@ -356,13 +508,17 @@ impl LeastSquares for FpProblem<'_> {
         6 + self.model.num_components()
     }
 
-    fn gradient_unit(&self) -> f64 {
-        self.weight_sum.sqrt()
+    fn lam(&self) -> f64 {
+        self.lam
     }
 
-    fn cost(&self, st: &FpState) -> Option<f64> {
+    fn set_lam(&mut self, lam: f64) {
+        self.lam = lam;
+    }
+
+    fn cost(&self, d: &[f64], st: &FpState) -> Option<f64> {
         let mut f = 0.0;
-        for (j, (u, &d)) in self.u.iter().zip(self.d).enumerate() {
+        for (j, (u, &d)) in self.u.iter().zip(d).enumerate() {
             if d > 0.0 {
                 let x = st.r * self.model.point(j, &st.c) + st.t;
                 if !(x.z > 0.0) {
@@ -371,16 +527,31 @@ impl LeastSquares for FpProblem<'_> {
                 f += d * ((u - self.camera.project(&x)) * self.inv_spread).norm_squared();
             }
         }
-        Some(0.5 * f + 0.5 * self.lam * st.c.iter().map(|c| c * c).sum::<f64>())
+        Some(0.5 * f + 0.5 * self.lam * self.model.prior_energy(&st.c))
     }
 
-    fn normal_equations(&self, st: &FpState, h: &mut [f64], g: &mut [f64], jac: &mut [f64]) -> f64 {
+    fn residual_sq(&self, st: &FpState, j: usize) -> f64 {
+        let x = st.r * self.model.point(j, &st.c) + st.t;
+        if !(x.z > 0.0) {
+            return f64::INFINITY;
+        }
+        ((self.u[j] - self.camera.project(&x)) * self.inv_spread).norm_squared()
+    }
+
+    fn normal_equations(
+        &self,
+        d: &[f64],
+        st: &FpState,
+        h: &mut [f64],
+        g: &mut [f64],
+        jac: &mut [f64],
+    ) -> f64 {
         let n = self.num_params();
         h.fill(0.0);
         g.fill(0.0);
         let cam = &self.camera;
         let mut f = 0.0;
-        for (j, (u, &d)) in self.u.iter().zip(self.d).enumerate() {
+        for (j, (u, &d)) in self.u.iter().zip(d).enumerate() {
             if d == 0.0 {
                 continue;
             }
@@ -418,11 +589,12 @@ impl LeastSquares for FpProblem<'_> {
         }
         for (i, c) in st.c.iter().enumerate() {
             let a = 6 + i;
-            h[a * n + a] += self.lam;
-            g[a] += self.lam * c;
+            let l = self.lam * self.model.precision(i);
+            h[a * n + a] += l;
+            g[a] += l * c;
         }
         symmetrize(h, n);
-        0.5 * f + 0.5 * self.lam * st.c.iter().map(|c| c * c).sum::<f64>()
+        0.5 * f + 0.5 * self.lam * self.model.prior_energy(&st.c)
     }
 
     fn retract(&self, st: &FpState, step: &[f64], out: &mut FpState) {

@@ -17,16 +17,19 @@ pub mod full_perspective;
 mod lm;
 pub mod observations;
 mod relaxation;
+mod robust;
 pub mod rotation;
 pub mod shape;
 mod spd;
+pub mod status;
 pub mod weak_perspective;
 
 #[cfg(feature = "python")]
 mod python;
 
 pub use error::{FitError, Result};
-pub use observations::FitOptions;
+pub use observations::{FitOptions, Prior, Robust};
 pub use rotation::{project_to_so3, rotation_error_deg};
 pub use shape::{Components, ShapeModel};
+pub use status::FitStatus;
 pub use weak_perspective::{fit_weak_perspective, WeakPerspectiveFit};

@@ -6,24 +6,30 @@
 //! more than `tol` (relative to the keypoint spread) of the residual.
 
 use crate::spd::solve_spd_in_place;
+use crate::status::FitStatus;
 
-/// A weighted least-squares objective in normalised units.
+/// A weighted least-squares objective in normalised units; the keypoint weights `d` are passed to
+/// every call, so a robust loss can re-weight the same problem.
 pub(crate) trait LeastSquares {
     type State: Clone;
     fn num_params(&self) -> usize;
-    /// `sqrt(Σ d)`: the gradient test's unit.
-    fn gradient_unit(&self) -> f64;
     /// The objective, or `None` where it is undefined (a point behind the camera).
-    fn cost(&self, state: &Self::State) -> Option<f64>;
+    fn cost(&self, d: &[f64], state: &Self::State) -> Option<f64>;
     /// Gauss–Newton normal equations at `state`: `h = JᵀDJ (+ prior)`, `g = ∇f`; returns the cost.
     /// `jac` (2 × num_params) is room for one keypoint's Jacobian.
     fn normal_equations(
         &self,
+        d: &[f64],
         state: &Self::State,
         h: &mut [f64],
         g: &mut [f64],
         jac: &mut [f64],
     ) -> f64;
+    /// `‖r_j‖²` of keypoint `j` at `state`, unweighted; +∞ where undefined.
+    fn residual_sq(&self, state: &Self::State, j: usize) -> f64;
+    /// The weight of the shape prior (normalised units), and a way to change it.
+    fn lam(&self) -> f64;
+    fn set_lam(&mut self, lam: f64);
     /// `out = state ⊞ step` (rotation by the exponential map, the rest additively).
     fn retract(&self, state: &Self::State, step: &[f64], out: &mut Self::State);
 }
@@ -42,12 +48,13 @@ pub(crate) struct LmScratch {
 pub(crate) struct LmOutcome {
     pub cost: f64,
     pub iterations: usize,
-    pub converged: bool,
+    pub status: FitStatus,
 }
 
-/// Minimise from `state` (updated in place) for at most `max_iter` iterations.
+/// Minimise from `state` (updated in place) for at most `max_iter` iterations, with weights `d`.
 pub(crate) fn minimize<P: LeastSquares>(
     problem: &P,
+    d: &[f64],
     state: &mut P::State,
     trial: &mut P::State,
     scratch: &mut LmScratch,
@@ -60,18 +67,20 @@ pub(crate) fn minimize<P: LeastSquares>(
     scratch.a.resize(n * n, 0.0);
     scratch.step.resize(n, 0.0);
     scratch.jac.resize(2 * n, 0.0);
-    let unit = problem.gradient_unit();
+    // The gradient test's unit: `sqrt(Σ d)`.
+    let unit = d.iter().sum::<f64>().sqrt();
     let mut damping = 1e-6;
     let mut cost =
-        problem.normal_equations(state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
+        problem.normal_equations(d, state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
     let mut iterations = 0;
     let mut stalled = 0;
+    let mut stop = FitStatus::MaxIterations;
     while iterations < max_iter {
         if gradient_converged(&scratch.h, &scratch.g, n, tol * unit) {
             return LmOutcome {
                 cost,
                 iterations,
-                converged: true,
+                status: FitStatus::Converged,
             };
         }
         iterations += 1;
@@ -87,7 +96,7 @@ pub(crate) fn minimize<P: LeastSquares>(
             }
             if solve_spd_in_place(&mut scratch.a, &mut scratch.step, n) {
                 problem.retract(state, &scratch.step, trial);
-                if let Some(c) = problem.cost(trial) {
+                if let Some(c) = problem.cost(d, trial) {
                     if c <= cost {
                         accepted = true;
                         break;
@@ -97,12 +106,13 @@ pub(crate) fn minimize<P: LeastSquares>(
             damping *= 8.0;
         }
         if !accepted {
+            stop = FitStatus::NoDescent;
             break;
         }
         std::mem::swap(state, trial);
         damping = (damping / 8.0).max(1e-12);
         let previous = cost;
-        cost = problem.normal_equations(state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
+        cost = problem.normal_equations(d, state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
         // Steps that no longer change the cost can still shrink the gradient, but three in a row
         // mean rounding (or a large-residual minimum, where Gauss–Newton crawls): stop there and
         // let the gradient test judge.
@@ -112,14 +122,19 @@ pub(crate) fn minimize<P: LeastSquares>(
             0
         };
         if stalled >= 3 {
+            stop = FitStatus::Stalled;
             break;
         }
     }
-    let converged = gradient_converged(&scratch.h, &scratch.g, n, tol * unit);
+    let status = if gradient_converged(&scratch.h, &scratch.g, n, tol * unit) {
+        FitStatus::Converged
+    } else {
+        stop
+    };
     LmOutcome {
         cost,
         iterations,
-        converged,
+        status,
     }
 }
 

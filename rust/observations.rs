@@ -8,14 +8,57 @@ use nalgebra::{Matrix2, Vector2};
 use crate::error::{FitError, Result};
 use crate::shape::{is_collinear, ShapeModel};
 
+/// How strongly the shape coefficients are pulled towards the mean shape.
+///
+/// Both fits minimise `½ Σ d_j ‖r_j‖² + λ/2 Σ_i (c_i / σ_i)²` with pixel residuals `r_j` and the
+/// model's coefficient spreads `σ_i` ([`ShapeModel::coeff_std`]). Under Gaussian keypoint noise of
+/// σ px on a keypoint of weight 1 and a normal prior `c_i ~ N(0, σ_i²)`, the MAP estimate is
+/// `λ = σ²`: the prior strength is the noise variance, in px².
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Prior {
+    /// `λ = σ̂²`, the noise variance estimated from the fit's own residuals,
+    /// `σ̂² = Σ d_j ‖r_j‖² / (2 n − 6 − k)` over its n keypoints: a first fit at `σ =`
+    /// [`AUTO_PRIOR_START`] × the keypoint spread; λ re-estimated from all its residuals (outliers
+    /// inflate it, which keeps the shape stiff while the robust loss looks for them); and after the
+    /// robust loss, re-estimated from the inliers and polished, up to three times while it falls.
+    /// With no residual degree of freedom (e.g. 4 keypoints and k = 2) the current value stays.
+    Auto,
+    /// A fixed λ in px² (≥ 0).
+    Fixed(f64),
+}
+
+/// A robust loss on top of the confidence weights: a truncated quadratic, minimised by graduated
+/// non-convexity (Yang, Antonante, Tzoumas, Carlone, RA-L 2020).
+///
+/// A keypoint is an inlier when its weighted residual satisfies `d_j ‖r_j‖² ≤ ĉ²`; the fit then
+/// ignores the others. The fit reports which keypoints it kept.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Robust {
+    /// Plain weighted least squares: every keypoint counts.
+    Off,
+    /// `ĉ =` [`AUTO_ROBUST_SCALE`] × the keypoint spread (the weighted RMS distance of the
+    /// keypoints from their centroid, px): a semantic keypoint that far from where the fitted
+    /// shape puts it lies on another part of the object — it is a wrong detection, not a noisy
+    /// one. Scale-free, so it needs no noise level; the fraction was chosen on the class-level
+    /// suite of `benches/bench_class_fit.py` from {0.25, 0.35, 0.4, 0.45} (docs/benchmarks.md).
+    Auto,
+    /// `ĉ` given in px (> 0), for a keypoint of weight 1.
+    Scale(f64),
+}
+
+/// The first-fit prior of [`Prior::Auto`]: a noise level of 3% of the keypoints' RMS spread.
+pub const AUTO_PRIOR_START: f64 = 0.03;
+/// The inlier threshold of [`Robust::Auto`], relative to the keypoints' RMS spread.
+pub const AUTO_ROBUST_SCALE: f64 = 0.4;
+
 /// Options shared by both fits.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitOptions {
-    /// Tikhonov weight λ on the shape coefficients, in px² per unit coefficient² (≥ 0). For a PCA
-    /// model (unit-variance coefficients) and unit weights, λ = σ² is the MAP estimate under
-    /// keypoint noise of σ px and a standard normal prior on the coefficients.
-    pub lam: f64,
-    /// Cap on iterations (alternation sweeps plus Levenberg–Marquardt steps), ≥ 1.
+    /// Weight of the shape prior (see [`Prior`]).
+    pub lam: Prior,
+    /// Robust loss (see [`Robust`]).
+    pub robust: Robust,
+    /// Cap on the iterations of one start (alternation sweeps plus Levenberg–Marquardt steps), ≥ 1.
     pub max_iter: usize,
     /// Gradient tolerance, unit-free (see [`crate::lm`]); 0 runs to `max_iter`.
     pub tol: f64,
@@ -24,7 +67,8 @@ pub struct FitOptions {
 impl Default for FitOptions {
     fn default() -> Self {
         Self {
-            lam: 1.0,
+            lam: Prior::Auto,
+            robust: Robust::Auto,
             max_iter: 200,
             tol: 1e-8,
         }
@@ -32,12 +76,31 @@ impl Default for FitOptions {
 }
 
 impl FitOptions {
+    /// Plain weighted least squares with a fixed prior `lam` (px²): the round-1 behaviour.
+    pub fn least_squares(lam: f64) -> Self {
+        Self {
+            lam: Prior::Fixed(lam),
+            robust: Robust::Off,
+            ..Self::default()
+        }
+    }
+
     pub(crate) fn validate(&self) -> Result<()> {
-        if !(self.lam >= 0.0) || !self.lam.is_finite() {
-            return Err(FitError::InvalidParameter {
-                name: "lam",
-                reason: format!("must be finite and >= 0, got {}", self.lam),
-            });
+        if let Prior::Fixed(lam) = self.lam {
+            if !(lam >= 0.0) || !lam.is_finite() {
+                return Err(FitError::InvalidParameter {
+                    name: "lam",
+                    reason: format!("must be finite and >= 0, got {lam}"),
+                });
+            }
+        }
+        if let Robust::Scale(c) = self.robust {
+            if !(c > 0.0) || !c.is_finite() {
+                return Err(FitError::InvalidParameter {
+                    name: "robust_scale",
+                    reason: format!("must be finite and > 0 px, got {c}"),
+                });
+            }
         }
         if self.max_iter == 0 {
             return Err(FitError::InvalidParameter {

@@ -14,7 +14,7 @@ use pyo3::prelude::*;
 use crate::batch::{fit_full_perspective_batch, fit_weak_perspective_batch};
 use crate::full_perspective::{fit_full_perspective, FullPerspectiveFit};
 use crate::weak_perspective::{fit_weak_perspective, WeakPerspectiveFit};
-use crate::{rotation, Components, FitError as CoreError, FitOptions, ShapeModel};
+use crate::{rotation, Components, FitError as CoreError, FitOptions, Prior, Robust, ShapeModel};
 
 create_exception!(
     semkp_rs,
@@ -172,14 +172,30 @@ fn matrix_to_py<'py>(py: Python<'py>, m: &Matrix3<f64>) -> Bound<'py, PyArray2<f
     Array2::from_shape_fn((3, 3), |(i, j)| m[(i, j)]).into_pyarray(py)
 }
 
-fn options(lam: f64, max_iter: i64, tol: f64) -> PyResult<FitOptions> {
+fn options(
+    lam: Option<f64>,
+    robust: bool,
+    robust_scale: Option<f64>,
+    max_iter: i64,
+    tol: f64,
+) -> PyResult<FitOptions> {
     if max_iter < 1 {
         return Err(InvalidParameterError::new_err(format!(
             "invalid max_iter: must be >= 1, got {max_iter}"
         )));
     }
+    if !robust && robust_scale.is_some() {
+        return Err(InvalidParameterError::new_err(
+            "invalid robust_scale: given with robust=False, where it has no effect",
+        ));
+    }
     let opts = FitOptions {
-        lam,
+        lam: lam.map_or(Prior::Auto, Prior::Fixed),
+        robust: match (robust, robust_scale) {
+            (false, _) => Robust::Off,
+            (true, None) => Robust::Auto,
+            (true, Some(c)) => Robust::Scale(c),
+        },
         max_iter: max_iter as usize,
         tol,
     };
@@ -209,12 +225,13 @@ pub struct PyShapeModel {
 #[pymethods]
 impl PyShapeModel {
     #[new]
-    #[pyo3(signature = (mean, basis=None, keypoint_names=None))]
+    #[pyo3(signature = (mean, basis=None, keypoint_names=None, coeff_std=None))]
     fn new(
         py: Python<'_>,
         mean: &Bound<'_, PyAny>,
         basis: Option<&Bound<'_, PyAny>>,
         keypoint_names: Option<Vec<String>>,
+        coeff_std: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let (m, shape) = checked_array(py, mean, "mean", &[None, Some(3)], "(p, 3)")
             .map_err(|e| ShapeModelError::new_err(e.value(py).to_string()))?;
@@ -241,6 +258,11 @@ impl PyShapeModel {
             model = model
                 .with_keypoint_names(names)
                 .map_err(|e| ShapeModelError::new_err(e.to_string()))?;
+        }
+        if let Some(std) = coeff_std.filter(|s| !s.is_none()) {
+            let k = model.num_components();
+            let (v, _) = checked_array(py, std, "coeff_std", &[Some(k)], &format!("({k},)"))?;
+            model = model.with_coeff_std(v).map_err(to_py)?;
         }
         Ok(Self { inner: model })
     }
@@ -315,6 +337,14 @@ impl PyShapeModel {
     #[getter]
     fn explained_variance<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         self.inner.explained_variance().to_vec().into_pyarray(py)
+    }
+
+    /// Population standard deviation of each coefficient, (k,): the prior is c_i ~ N(0, std_i²).
+    /// 1 for a PCA model (its modes are one standard deviation long) and, unless stated, for a
+    /// given basis.
+    #[getter]
+    fn coeff_std<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.inner.coeff_std().to_vec().into_pyarray(py)
     }
 
     #[getter]
@@ -401,10 +431,49 @@ impl PyWeakPerspectiveResult {
     fn converged(&self) -> bool {
         self.fit.converged
     }
+    /// Why the fit stopped: "converged", "max_iterations", "stalled", "no_descent" or
+    /// "points_behind_camera".
+    #[getter]
+    fn status(&self) -> &'static str {
+        self.fit.status.as_str()
+    }
+    /// Per keypoint, (p,) bool: kept by the robust loss (every weighted keypoint when it is off).
+    #[getter]
+    fn inliers<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        self.fit.inliers.clone().into_pyarray(py)
+    }
+    /// The prior weight λ (px²) the fit ended with: the estimated noise variance when lam=None.
+    #[getter]
+    fn lam(&self) -> f64 {
+        self.fit.lam
+    }
+    /// The inlier threshold in px (for a keypoint of weight 1); None with robust=False.
+    #[getter]
+    fn robust_scale(&self) -> Option<f64> {
+        self.fit.robust_scale
+    }
+    /// Other solutions worth knowing (the depth reversal of a planar or ambiguous shape), the
+    /// best first: dicts with R, t, scale, coeffs and residual (comparable to ``residual``).
+    #[getter]
+    fn alternatives<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, pyo3::types::PyDict>>> {
+        self.fit
+            .alternatives
+            .iter()
+            .map(|a| {
+                let d = pyo3::types::PyDict::new(py);
+                d.set_item("R", matrix_to_py(py, &a.rotation))?;
+                d.set_item("t", vec![a.translation.x, a.translation.y].into_pyarray(py))?;
+                d.set_item("scale", a.scale)?;
+                d.set_item("coeffs", a.coeffs.clone().into_pyarray(py))?;
+                d.set_item("residual", a.residual)?;
+                Ok(d)
+            })
+            .collect()
+    }
     fn __repr__(&self) -> String {
         format!(
-            "WeakPerspectiveResult(scale={:.6}, residual={:.6}, iterations={}, converged={})",
-            self.fit.scale, self.fit.residual, self.fit.iterations, self.fit.converged
+            "WeakPerspectiveResult(scale={:.6}, residual={:.6}, iterations={}, status={})",
+            self.fit.scale, self.fit.residual, self.fit.iterations, self.fit.status
         )
     }
 }
@@ -445,6 +514,44 @@ impl PyFullPerspectiveResult {
     fn converged(&self) -> bool {
         self.fit.converged
     }
+    /// Why the fit stopped: "converged", "max_iterations", "stalled", "no_descent" or
+    /// "points_behind_camera".
+    #[getter]
+    fn status(&self) -> &'static str {
+        self.fit.status.as_str()
+    }
+    /// Per keypoint, (p,) bool: kept by the robust loss (every weighted keypoint when it is off).
+    #[getter]
+    fn inliers<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        self.fit.inliers.clone().into_pyarray(py)
+    }
+    /// The prior weight λ (px²) the fit ended with: the estimated noise variance when lam=None.
+    #[getter]
+    fn lam(&self) -> f64 {
+        self.fit.lam
+    }
+    /// The inlier threshold in px (for a keypoint of weight 1); None with robust=False.
+    #[getter]
+    fn robust_scale(&self) -> Option<f64> {
+        self.fit.robust_scale
+    }
+    /// The other refined solution (the planar or depth-reversal ambiguity) when its residual is
+    /// within 4× of the winner's: dicts with R, t, coeffs and residual.
+    #[getter]
+    fn alternatives<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, pyo3::types::PyDict>>> {
+        self.fit
+            .alternatives
+            .iter()
+            .map(|a| {
+                let d = pyo3::types::PyDict::new(py);
+                d.set_item("R", matrix_to_py(py, &a.rotation))?;
+                d.set_item("t", a.translation.as_slice().to_vec().into_pyarray(py))?;
+                d.set_item("coeffs", a.coeffs.clone().into_pyarray(py))?;
+                d.set_item("residual", a.residual)?;
+                Ok(d)
+            })
+            .collect()
+    }
     #[getter]
     fn points_behind_camera(&self) -> usize {
         self.fit.points_behind_camera
@@ -452,8 +559,8 @@ impl PyFullPerspectiveResult {
     fn __repr__(&self) -> String {
         let t = self.fit.translation;
         format!(
-            "FullPerspectiveResult(t=[{:.6}, {:.6}, {:.6}], residual={:.6}, iterations={}, converged={})",
-            t.x, t.y, t.z, self.fit.residual, self.fit.iterations, self.fit.converged
+            "FullPerspectiveResult(t=[{:.6}, {:.6}, {:.6}], residual={:.6}, iterations={}, status={})",
+            t.x, t.y, t.z, self.fit.residual, self.fit.iterations, self.fit.status
         )
     }
 }
@@ -466,6 +573,8 @@ trait PoseFit {
     fn residual(&self) -> f64;
     fn iterations(&self) -> usize;
     fn converged(&self) -> bool;
+    fn status(&self) -> crate::FitStatus;
+    fn inliers(&self) -> &[bool];
 }
 
 macro_rules! impl_pose_fit {
@@ -488,6 +597,12 @@ macro_rules! impl_pose_fit {
             }
             fn converged(&self) -> bool {
                 self.converged
+            }
+            fn status(&self) -> crate::FitStatus {
+                self.status
+            }
+            fn inliers(&self) -> &[bool] {
+                &self.inliers
             }
         }
     };
@@ -601,6 +716,22 @@ impl PyBatchResult {
         let c: Vec<bool> = self.each().iter().map(|f| f.converged()).collect();
         c.into_pyarray(py)
     }
+    /// Stop reasons, (n,) str (see ``WeakPerspectiveResult.status``).
+    #[getter]
+    fn status<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let names: Vec<&str> = self.each().iter().map(|f| f.status().as_str()).collect();
+        py.import("numpy")?.call_method1("array", (names,))
+    }
+    /// Robust inlier flags, (n, p) bool.
+    #[getter]
+    fn inliers<'py>(&self, py: Python<'py>) -> Bound<'py, PyArrayDyn<bool>> {
+        let fits = self.each();
+        let p = fits.first().map_or(0, |f| f.inliers().len());
+        let data: Vec<bool> = fits.iter().flat_map(|f| f.inliers().to_vec()).collect();
+        Array::from_shape_vec(IxDyn(&[fits.len(), p]), data)
+            .expect("every fit has p flags")
+            .into_pyarray(py)
+    }
     fn __repr__(&self) -> String {
         let kind = match self.fits {
             BatchFits::Weak(_) => "weak",
@@ -616,21 +747,24 @@ fn model_shape(model: &ShapeModel) -> (usize, String) {
 }
 
 #[pyfunction]
+#[allow(clippy::too_many_arguments)]
 #[pyo3(name = "fit_weak_perspective")]
-#[pyo3(signature = (keypoints, model, weights=None, lam=1.0, max_iter=200, tol=1e-8))]
+#[pyo3(signature = (keypoints, model, weights=None, lam=None, robust=true, robust_scale=None, max_iter=200, tol=1e-8))]
 fn fit_weak_perspective_py(
     py: Python<'_>,
     keypoints: &Bound<'_, PyAny>,
     model: &PyShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
-    lam: f64,
+    lam: Option<f64>,
+    robust: bool,
+    robust_scale: Option<f64>,
     max_iter: i64,
     tol: f64,
 ) -> PyResult<PyWeakPerspectiveResult> {
     let (p, describe) = model_shape(&model.inner);
     let (kp, _) = checked_array(py, keypoints, "keypoints", &[Some(p), Some(2)], &describe)?;
     let w = optional_weights(py, weights, &[Some(p)], &format!("({p},)"))?;
-    let opts = options(lam, max_iter, tol)?;
+    let opts = options(lam, robust, robust_scale, max_iter, tol)?;
     let pts = points2(&kp);
     let m = &model.inner;
     let fit = py
@@ -641,7 +775,7 @@ fn fit_weak_perspective_py(
 
 #[pyfunction]
 #[pyo3(name = "fit_full_perspective")]
-#[pyo3(signature = (keypoints, K, model, weights=None, lam=1.0, R0=None, max_iter=200, tol=1e-8))]
+#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, R0=None, robust=true, robust_scale=None, max_iter=200, tol=1e-8))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 fn fit_full_perspective_py(
     py: Python<'_>,
@@ -649,8 +783,10 @@ fn fit_full_perspective_py(
     K: &Bound<'_, PyAny>,
     model: &PyShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
-    lam: f64,
+    lam: Option<f64>,
     R0: Option<&Bound<'_, PyAny>>,
+    robust: bool,
+    robust_scale: Option<f64>,
     max_iter: i64,
     tol: f64,
 ) -> PyResult<PyFullPerspectiveResult> {
@@ -662,7 +798,7 @@ fn fit_full_perspective_py(
         Some(r) if !r.is_none() => Some(matrix3(py, r, "R0")?),
         _ => None,
     };
-    let opts = options(lam, max_iter, tol)?;
+    let opts = options(lam, robust, robust_scale, max_iter, tol)?;
     let pts = points2(&kp);
     let m = &model.inner;
     let fit = py
@@ -698,19 +834,22 @@ fn batch_inputs(
 }
 
 #[pyfunction]
+#[allow(clippy::too_many_arguments)]
 #[pyo3(name = "fit_weak_perspective_batch")]
-#[pyo3(signature = (keypoints, model, weights=None, lam=1.0, max_iter=200, tol=1e-8))]
+#[pyo3(signature = (keypoints, model, weights=None, lam=None, robust=true, robust_scale=None, max_iter=200, tol=1e-8))]
 fn fit_weak_perspective_batch_py(
     py: Python<'_>,
     keypoints: &Bound<'_, PyAny>,
     model: &PyShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
-    lam: f64,
+    lam: Option<f64>,
+    robust: bool,
+    robust_scale: Option<f64>,
     max_iter: i64,
     tol: f64,
 ) -> PyResult<PyBatchResult> {
     let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
-    let opts = options(lam, max_iter, tol)?;
+    let opts = options(lam, robust, robust_scale, max_iter, tol)?;
     let m = &model.inner;
     let fits = py
         .detach(|| fit_weak_perspective_batch(m, &pts, w.as_deref(), &opts))
@@ -722,7 +861,7 @@ fn fit_weak_perspective_batch_py(
 
 #[pyfunction]
 #[pyo3(name = "fit_full_perspective_batch")]
-#[pyo3(signature = (keypoints, K, model, weights=None, lam=1.0, max_iter=200, tol=1e-8))]
+#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, robust=true, robust_scale=None, max_iter=200, tol=1e-8))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 fn fit_full_perspective_batch_py(
     py: Python<'_>,
@@ -730,13 +869,15 @@ fn fit_full_perspective_batch_py(
     K: &Bound<'_, PyAny>,
     model: &PyShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
-    lam: f64,
+    lam: Option<f64>,
+    robust: bool,
+    robust_scale: Option<f64>,
     max_iter: i64,
     tol: f64,
 ) -> PyResult<PyBatchResult> {
     let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
     let k = matrix3(py, K, "K")?;
-    let opts = options(lam, max_iter, tol)?;
+    let opts = options(lam, robust, robust_scale, max_iter, tol)?;
     let m = &model.inner;
     let fits = py
         .detach(|| fit_full_perspective_batch(m, &pts, &k, w.as_deref(), &opts))

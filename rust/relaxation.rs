@@ -377,3 +377,70 @@ fn synchronise(blocks: &[Matrix2x3<f64>]) -> (Matrix2x3<f64>, [f64; MAX_BLOCKS])
     }
     (rbar, amplitudes)
 }
+
+/// The two weak-perspective poses of a planar shape in closed form (a tie without noise).
+///
+/// With the mean's plane axes `E = [e1 e2]` (its two largest principal directions) and the
+/// weighted affine map `w − w̄ ≈ M p` of the in-plane coordinates `p = Eᵀ(x − x̄)`, `M = s R̄ E`
+/// is the top-left block (times s) of the rotation `R Q`, `Q = [e1 e2 n]`. Row-orthonormality of
+/// that rotation fixes `s = σ1(M)` and its third column up to sign, `±sqrt(1 − σ2²/σ1²) u2`: the
+/// two signs are the planar ambiguity.
+pub(crate) fn planar_pair(
+    model: &ShapeModel,
+    w: &[Vector2<f64>],
+    d: &[f64],
+) -> Option<[RelaxedPose; 2]> {
+    let eig = Scatter::of(model.mean(), |j| d[j]).eigen()?;
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let axis = |i: usize| eig.eigenvectors.column(order[i]).into_owned();
+    let (e1, e2) = (axis(0), axis(1));
+    let n = e1.cross(&e2);
+    let total: f64 = d.iter().sum();
+    let (mut xc, mut wc) = (Vector3::zeros(), Vector2::zeros());
+    for (j, &dj) in d.iter().enumerate() {
+        xc += model.mean()[j] * dj;
+        wc += w[j] * dj;
+    }
+    xc /= total;
+    wc /= total;
+    let (mut pp, mut wp) = (Matrix2::zeros(), Matrix2::zeros());
+    for (j, &dj) in d.iter().enumerate() {
+        let x = model.mean()[j] - xc;
+        let p = Vector2::new(e1.dot(&x), e2.dot(&x));
+        pp += p * p.transpose() * dj;
+        wp += (w[j] - wc) * p.transpose() * dj;
+    }
+    let m = wp * pp.try_inverse()?;
+    // Singular values and left singular vectors of the 2×2 M from the eigen-decomposition of MMᵀ.
+    let g = m * m.transpose();
+    let (a, b, c) = (g[(0, 0)], g[(0, 1)], g[(1, 1)]);
+    let half_gap = (0.25 * (a - c) * (a - c) + b * b).sqrt();
+    let (l1, l2) = (
+        0.5 * (a + c) + half_gap,
+        (0.5 * (a + c) - half_gap).max(0.0),
+    );
+    if !(l1 > 0.0) || !l1.is_finite() {
+        return None;
+    }
+    let angle = 0.5 * (2.0 * b).atan2(a - c);
+    let u2 = Vector2::new(-angle.sin(), angle.cos());
+    let s = l1.sqrt();
+    let block = m / s;
+    let height = (1.0 - l2 / l1).max(0.0).sqrt();
+    let q = Matrix3::from_columns(&[e1, e2, n]);
+    let pose = |sign: f64| {
+        let col = u2 * (sign * height);
+        let r1 = Vector3::new(block[(0, 0)], block[(0, 1)], col.x);
+        let r2 = Vector3::new(block[(1, 0)], block[(1, 1)], col.y);
+        let rq = Matrix3::from_rows(&[r1.transpose(), r2.transpose(), r1.cross(&r2).transpose()]);
+        let rotation = project_to_so3(&(rq * q.transpose()));
+        let y = rotation * xc;
+        RelaxedPose {
+            rotation,
+            scale: s,
+            translation: wc - Vector2::new(y.x, y.y) * s,
+        }
+    };
+    Some([pose(1.0), pose(-1.0)])
+}

@@ -23,6 +23,8 @@ pub struct ShapeModel {
     scale: f64,
     kept_keypoints: Vec<usize>,
     keypoint_names: Option<Vec<String>>,
+    /// Standard deviation of each coefficient over the population: the prior is `c_i ~ N(0, σ_i²)`.
+    coeff_std: Vec<f64>,
 }
 
 impl ShapeModel {
@@ -51,6 +53,7 @@ impl ShapeModel {
                 "the mean shape's keypoints are collinear or coincide".into(),
             ));
         }
+        let k = flat.len() / p;
         Ok(Self {
             mean,
             basis: flat,
@@ -58,6 +61,7 @@ impl ShapeModel {
             scale: 1.0,
             kept_keypoints: all,
             keypoint_names: None,
+            coeff_std: vec![1.0; k],
         })
     }
 
@@ -157,6 +161,7 @@ impl ShapeModel {
         } else {
             (Vec::new(), Vec::new())
         };
+        let k = modes.len() / q;
         Ok(Self {
             mean,
             basis: modes,
@@ -164,6 +169,7 @@ impl ShapeModel {
             scale: scale_sum / n as f64,
             kept_keypoints: kept,
             keypoint_names: None,
+            coeff_std: vec![1.0; k],
         })
     }
 
@@ -178,6 +184,52 @@ impl ShapeModel {
         }
         self.keypoint_names = Some(names);
         Ok(self)
+    }
+
+    /// State the population spread of each coefficient (one finite value > 0 per mode), for a
+    /// basis given in other units than one standard deviation per mode — e.g. unit-norm modes with
+    /// the PCA's standard deviations `sqrt(eigenvalue / (n − 1))`.
+    pub fn with_coeff_std(mut self, std: Vec<f64>) -> Result<Self> {
+        let k = self.num_components();
+        if std.len() != k {
+            return Err(FitError::InvalidParameter {
+                name: "coeff_std",
+                reason: format!("{} values given for {k} modes", std.len()),
+            });
+        }
+        if let Some((i, v)) = std
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !(**v > 0.0) || !v.is_finite())
+        {
+            return Err(FitError::InvalidParameter {
+                name: "coeff_std",
+                reason: format!("must be finite and > 0, but coeff_std[{i}] = {v}"),
+            });
+        }
+        self.coeff_std = std;
+        Ok(self)
+    }
+
+    /// Population standard deviation of each coefficient (1 per mode unless stated: a PCA model's
+    /// modes are one standard deviation long, and a given basis is taken as such).
+    pub fn coeff_std(&self) -> &[f64] {
+        &self.coeff_std
+    }
+
+    /// Prior precision `1 / σ_i²` of coefficient `i`.
+    #[inline]
+    pub(crate) fn precision(&self, i: usize) -> f64 {
+        1.0 / (self.coeff_std[i] * self.coeff_std[i])
+    }
+
+    /// `Σ_i (c_i / σ_i)²`.
+    pub(crate) fn prior_energy(&self, coeffs: &[f64]) -> f64 {
+        coeffs
+            .iter()
+            .enumerate()
+            .map(|(i, c)| c * c * self.precision(i))
+            .sum()
     }
 
     pub fn num_keypoints(&self) -> usize {
@@ -339,6 +391,17 @@ impl Scatter {
             .all(|v| v.is_finite())
             .then(|| SymmetricEigen::new(self.matrix))
     }
+}
+
+/// Thickness of the weighted points relative to their second axis: `sqrt(λ_min / λ_mid)` of their
+/// scatter; 0 for coplanar points.
+pub(crate) fn thickness(pts: &[Vector3<f64>], weight: impl Fn(usize) -> f64) -> f64 {
+    let Some(eig) = Scatter::of(pts, weight).eigen() else {
+        return f64::NAN;
+    };
+    let mut ev = [eig.eigenvalues[0], eig.eigenvalues[1], eig.eigenvalues[2]];
+    ev.sort_by(|a, b| b.total_cmp(a));
+    (ev[2].max(0.0) / ev[1]).sqrt()
 }
 
 /// Whether the weighted points lie (to relative spread 1e-6) on a line or at one point.

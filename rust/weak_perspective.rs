@@ -9,11 +9,17 @@
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 use crate::error::{FitError, Result};
-use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmScratch};
-use crate::observations::{FitOptions, Observations};
-use crate::relaxation::{relax, RelaxationScratch};
+use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmOutcome, LmScratch};
+use crate::observations::{
+    FitOptions, Observations, Prior, Robust, AUTO_PRIOR_START, AUTO_ROBUST_SCALE,
+};
+use crate::relaxation::{planar_pair, relax, RelaxationScratch};
+use crate::robust::{
+    graduated_non_convexity, mean_noise_var, polish_prior, weighted_residuals, RobustScratch,
+};
 use crate::rotation::{exp_so3, skew};
-use crate::shape::{Scatter, ShapeModel};
+use crate::shape::{thickness, Scatter, ShapeModel};
+use crate::status::FitStatus;
 
 /// Result of a weak-perspective fit, in the caller's pixel units.
 #[derive(Debug, Clone, PartialEq)]
@@ -25,10 +31,35 @@ pub struct WeakPerspectiveFit {
     /// Pixels per model unit.
     pub scale: f64,
     pub coeffs: Vec<f64>,
-    /// Final objective `½ Σ d_j ‖r_j‖² + λ/2 ‖c‖²`, in px².
+    /// Final objective `½ Σ_inliers d_j ‖r_j‖² + λ/2 Σ (c_i/σ_i)²`, in px².
     pub residual: f64,
+    /// Iterations (alternation sweeps, Levenberg–Marquardt steps) spent on the winning start, ≤ max_iter.
     pub iterations: usize,
+    /// Why the winning start stopped.
+    pub status: FitStatus,
+    /// `status == Converged`.
     pub converged: bool,
+    /// Per keypoint: kept by the robust loss (all weighted keypoints when it is off); keypoints
+    /// of weight 0 are never inliers.
+    pub inliers: Vec<bool>,
+    /// The prior weight λ the fit ended with, px².
+    pub lam: f64,
+    /// The inlier threshold ĉ in px (for a keypoint of weight 1), or `None` with the robust loss off.
+    pub robust_scale: Option<f64>,
+    /// Other local minima worth knowing — the depth reversal of a (near-)planar or ambiguous
+    /// shape — each with its residual, the best first; empty when the winner is clear.
+    pub alternatives: Vec<WeakPerspectiveAlternative>,
+}
+
+/// A second solution of a weak-perspective fit (see [`WeakPerspectiveFit::alternatives`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct WeakPerspectiveAlternative {
+    pub rotation: Matrix3<f64>,
+    pub translation: Vector2<f64>,
+    pub scale: f64,
+    pub coeffs: Vec<f64>,
+    /// Its objective, comparable to the winner's `residual`, px².
+    pub residual: f64,
 }
 
 /// Alternation sweeps before the joint finish: enough to settle the coupled scale and shape.
@@ -36,6 +67,11 @@ const SWEEPS: usize = 3;
 
 /// A second start is refined when its cost is within this factor of the first's.
 pub(crate) const RIVAL_RATIO: f64 = 4.0;
+
+/// Shapes thinner than this (smallest over middle axis of their weighted keypoints) are treated as
+/// planar: their depth reversal fits weak-perspective keypoints (nearly) as well as the truth, so
+/// both solutions are always refined and reported.
+pub const PLANAR_THICKNESS: f64 = 0.1;
 
 /// A fit whose RMS residual is below 1% of the keypoint spread explains the keypoints: further
 /// starts are for escaping wrong local minima, whose residuals are far larger.
@@ -50,10 +86,15 @@ pub struct WeakPerspectiveScratch {
     relaxation: RelaxationScratch,
     lm: LmScratch,
     states: [WpState; 3],
+    /// Effective (inlier) weights of `states[0]` and `states[1]`.
+    pub(crate) eff: [Vec<f64>; 2],
+    robust: RobustScratch,
     ridge: Vec<f64>,
     rhs: Vec<f64>,
     /// How many of `states` are starts worth a full-perspective refinement (winner first).
     starts: usize,
+    /// Objective of each start (normalised units).
+    costs: [f64; 2],
 }
 
 #[derive(Debug, Default, Clone)]
@@ -90,20 +131,42 @@ pub fn fit_weak_perspective_with(
 ) -> Result<WeakPerspectiveFit> {
     opts.validate()?;
     scratch.obs.load(model, keypoints, weights)?;
-    let (iterations, converged) = solve_normalised(scratch, model, opts);
+    let out = solve_normalised(scratch, model, opts);
     let obs = &scratch.obs;
-    let best = &scratch.states[0];
     let spread = obs.spread;
+    let to_px = |st: &WpState| (obs.centroid + st.t * spread, st.s * spread);
+    let (translation, scale) = to_px(&scratch.states[0]);
+    let best = &scratch.states[0];
+    let alternatives = (1..scratch.starts)
+        .map(|i| {
+            let st = &scratch.states[i];
+            let (translation, scale) = to_px(st);
+            WeakPerspectiveAlternative {
+                rotation: st.r,
+                translation,
+                scale,
+                coeffs: st.c.clone(),
+                residual: scratch.costs[i] * spread * spread,
+            }
+        })
+        .collect();
     let fit = WeakPerspectiveFit {
         rotation: best.r,
-        translation: obs.centroid + best.t * spread,
-        scale: best.s * spread,
+        translation,
+        scale,
         coeffs: best.c.clone(),
-        residual: WpProblem::new(model, obs, opts.lam / (spread * spread)).cost_of(best)
-            * spread
-            * spread,
-        iterations,
-        converged,
+        residual: scratch.costs[0] * spread * spread,
+        iterations: out.iterations,
+        status: out.status,
+        converged: out.status.is_converged(),
+        inliers: scratch.eff[0].iter().map(|&e| e > 0.0).collect(),
+        lam: if model.num_components() == 0 {
+            0.0
+        } else {
+            out.lam * spread * spread
+        },
+        robust_scale: out.c2.map(|c2| c2.sqrt() * spread),
+        alternatives,
     };
     let finite = fit
         .rotation
@@ -111,81 +174,241 @@ pub fn fit_weak_perspective_with(
         .chain(fit.translation.iter())
         .chain(&fit.coeffs)
         .all(|v| v.is_finite());
-    if !finite || !fit.scale.is_finite() || !fit.residual.is_finite() {
+    if !finite || !(fit.scale > 0.0) || !fit.scale.is_finite() || !fit.residual.is_finite() {
         return Err(FitError::IllConditioned("weak perspective"));
     }
     Ok(fit)
 }
 
-/// The fit on the unit-spread observations in `scratch.obs`; the winner is left in `states[0]`.
-/// Returns the iterations spent and whether the winner converged.
+/// What [`solve_normalised`] settled on, in normalised units.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct NormalisedOutcome {
+    pub iterations: usize,
+    pub status: FitStatus,
+    /// Final prior weight.
+    pub lam: f64,
+    /// Squared inlier threshold, `None` with the robust loss off.
+    pub c2: Option<f64>,
+}
+
+/// Whether the weighted mean shape is thin enough for the planar ambiguity.
+pub(crate) fn is_planar(model: &ShapeModel, d: &[f64]) -> bool {
+    thickness(model.mean(), |j| d[j]) < PLANAR_THICKNESS
+}
+
+/// The starting prior weight, normalised.
+pub(crate) fn initial_lam(opts: &FitOptions, spread: f64) -> f64 {
+    match opts.lam {
+        Prior::Fixed(lam) => lam / (spread * spread),
+        Prior::Auto => AUTO_PRIOR_START * AUTO_PRIOR_START,
+    }
+}
+
+/// The squared inlier threshold on `d_j ‖r_j‖²`, normalised (unit keypoint spread).
+pub(crate) fn inlier_threshold(opts: &FitOptions, spread: f64) -> Option<f64> {
+    match opts.robust {
+        Robust::Off => None,
+        Robust::Scale(c) => Some((c / spread).powi(2)),
+        Robust::Auto => Some(AUTO_ROBUST_SCALE * AUTO_ROBUST_SCALE),
+    }
+}
+
+/// The fit on the unit-spread observations in `scratch.obs`; the winner is left in `states[0]`
+/// with its inlier weights in `eff[0]`.
 pub(crate) fn solve_normalised(
     scratch: &mut WeakPerspectiveScratch,
     model: &ShapeModel,
     opts: &FitOptions,
-) -> (usize, bool) {
+) -> NormalisedOutcome {
     let k = model.num_components();
     let WeakPerspectiveScratch {
         obs,
         relaxation,
         lm,
         states,
+        eff,
+        robust,
         ridge,
         rhs,
         starts,
+        costs,
     } = scratch;
-    let problem = WpProblem::new(model, obs, opts.lam / (obs.spread * obs.spread));
+    let d = &obs.d[..];
+    let lam0 = initial_lam(opts, obs.spread);
+    let mut problem = WpProblem::new(model, &obs.w, lam0);
     for st in states.iter_mut() {
         st.c.clear();
         st.c.resize(k, 0.0);
     }
+    let planar = is_planar(model, d);
     let [best, candidate, trial] = states;
-    let init = relax(model, &obs.w, &obs.d, &mut best.c, relaxation);
-    best.r = init.rotation;
-    best.s = init.scale;
-    best.t = init.translation;
-    // Depth reversal: reflect the scene in the image plane and the model in its thinnest plane.
-    candidate.r = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0))
-        * init.rotation
-        * thin_axis_reflection(model, &obs.d);
-    candidate.c.copy_from_slice(&best.c);
-
-    let mut refine = |st: &mut WpState, ridge: &mut Vec<f64>, rhs: &mut Vec<f64>| {
-        let sweeps = problem.alternate(st, SWEEPS.min(opts.max_iter), ridge, rhs);
-        let budget = opts.max_iter.saturating_sub(sweeps).max(1);
-        let out = minimize(&problem, st, trial, lm, budget, opts.tol);
-        problem.normalise_sign(st);
-        (out, sweeps + out.iterations)
-    };
-    let (out_a, iter_a) = refine(best, ridge, rhs);
-    // The reversal is refined only where one sweep already brings it near the first solution's
-    // cost (flat shapes, noisy views); elsewhere it is a clearly worse local minimum.
-    let sweep = problem.alternate(candidate, 1, ridge, rhs);
-    let near_tie = !good_fit(out_a.cost, problem.weight_sum)
-        && problem.cost_of(candidate) < RIVAL_RATIO * out_a.cost + 1e-14 * problem.weight_sum;
-    if !near_tie {
-        *starts = 1;
-        return (iter_a + sweep, out_a.converged);
+    match planar.then(|| planar_pair(model, &obs.w, d)).flatten() {
+        // A planar shape: both solutions of the ambiguity in closed form.
+        Some([a, b]) => {
+            (best.r, best.s, best.t) = (a.rotation, a.scale, a.translation);
+            (candidate.r, candidate.s, candidate.t) = (b.rotation, b.scale, b.translation);
+        }
+        None => {
+            let init = relax(model, &obs.w, d, &mut best.c, relaxation);
+            (best.r, best.s, best.t) = (init.rotation, init.scale, init.translation);
+            // Depth reversal: reflect the scene in the image plane and the model in its
+            // thinnest plane.
+            candidate.r = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0))
+                * init.rotation
+                * thin_axis_reflection(model, d);
+            candidate.c.copy_from_slice(&best.c);
+        }
     }
-    let (out_b, iter_b) = refine(candidate, ridge, rhs);
-    let converged = if out_b.cost < out_a.cost {
-        std::mem::swap(best, candidate);
-        out_b.converged
-    } else {
-        out_a.converged
+
+    let mut c2: Option<f64> = None;
+    let mut bufs = RefineBuffers {
+        lm,
+        robust,
+        ridge,
+        rhs,
     };
-    let (low, high) = (out_a.cost.min(out_b.cost), out_a.cost.max(out_b.cost));
-    *starts = if high < RIVAL_RATIO * low + 1e-14 * problem.weight_sum {
-        2
-    } else {
-        1
-    };
-    (iter_a + sweep + iter_b, converged)
+    let [eff_a, eff_b] = eff;
+    let (mut out_a, mut iter_a) = refine_start(
+        &problem, d, obs.spread, opts, best, trial, eff_a, &mut c2, &mut bufs,
+    );
+    costs[0] = problem.robust_cost(d, best, c2, &mut bufs.robust.r2);
+    // The reversal is refined where one sweep already brings it near the first solution's cost
+    // (flat shapes, noisy views), and always for planar shapes; elsewhere it is a clearly worse
+    // local minimum.
+    let eff_sum: f64 = eff_a.iter().sum();
+    let sweep = problem.alternate(eff_a, candidate, 1, bufs.ridge, bufs.rhs);
+    let near_tie = planar
+        || (!good_fit(out_a.cost, eff_sum)
+            && problem.robust_cost(d, candidate, c2, &mut bufs.robust.r2)
+                < RIVAL_RATIO * costs[0] + 1e-14 * obs.weight_sum);
+    *starts = 1;
+    if near_tie {
+        let (out_b, iter_b) = refine_start(
+            &problem, d, obs.spread, opts, candidate, trial, eff_b, &mut c2, &mut bufs,
+        );
+        costs[1] = problem.robust_cost(d, candidate, c2, &mut bufs.robust.r2);
+        if costs[1] < costs[0] {
+            std::mem::swap(best, candidate);
+            std::mem::swap(eff_a, eff_b);
+            costs.swap(0, 1);
+            out_a = out_b;
+            iter_a = iter_b;
+        } else {
+            iter_a += sweep;
+        }
+        if planar || costs[1] < RIVAL_RATIO * costs[0] + 1e-14 * obs.weight_sum {
+            *starts = 2;
+        }
+    }
+    // The automatic prior: the noise variance of each start's inliers, then a polish at it.
+    let mut lam = lam0;
+    if opts.lam == Prior::Auto && k > 0 {
+        for (i, st) in [&mut *best, &mut *candidate]
+            .into_iter()
+            .take(*starts)
+            .enumerate()
+        {
+            let e = if i == 0 { &*eff_a } else { &*eff_b };
+            let mut polish = WpProblem::new(model, &obs.w, lam0);
+            let rest = opts.max_iter.saturating_sub(iter_a).max(1);
+            let g = polish_prior(
+                &mut polish,
+                e,
+                st,
+                trial,
+                bufs.lm,
+                &mut bufs.robust.r2,
+                rest,
+                opts.tol,
+            );
+            polish.normalise_sign(st);
+            if i == 0 {
+                lam = polish.lam;
+                iter_a += g.iterations;
+                if let Some(o) = g.last {
+                    out_a = o;
+                }
+            }
+        }
+        problem = WpProblem::new(model, &obs.w, lam);
+    }
+    let ends = [(&*best, &*eff_a), (&*candidate, &*eff_b)];
+    for (cost, (st, e)) in costs.iter_mut().zip(ends).take(*starts) {
+        *cost = problem.cost_of(e, st);
+    }
+    NormalisedOutcome {
+        iterations: iter_a.min(opts.max_iter),
+        status: out_a.status,
+        lam,
+        c2,
+    }
 }
 
-/// The starts left by the last [`solve_normalised`] or [`set_rotation_start`], the best first.
-pub(crate) fn starts(scratch: &WeakPerspectiveScratch) -> &[WpState] {
-    &scratch.states[..scratch.starts]
+struct RefineBuffers<'a> {
+    lm: &'a mut LmScratch,
+    robust: &'a mut RobustScratch,
+    ridge: &'a mut Vec<f64>,
+    rhs: &'a mut Vec<f64>,
+}
+
+/// Least squares from a start (alternation, then Levenberg–Marquardt), then the robust loss on
+/// it, the threshold `c2` set from the first start's residuals; returns (outcome, iterations).
+#[allow(clippy::too_many_arguments)]
+fn refine_start(
+    start: &WpProblem,
+    d: &[f64],
+    spread: f64,
+    opts: &FitOptions,
+    st: &mut WpState,
+    trial: &mut WpState,
+    eff: &mut Vec<f64>,
+    c2: &mut Option<f64>,
+    b: &mut RefineBuffers,
+) -> (LmOutcome, usize) {
+    let params = 6 + st.c.len();
+    let sweeps = start.alternate(d, st, SWEEPS.min(opts.max_iter), b.ridge, b.rhs);
+    let budget = opts.max_iter.saturating_sub(sweeps).max(1);
+    let mut out = minimize(start, d, st, trial, b.lm, budget, opts.tol);
+    let mut used = sweeps + out.iterations;
+    // The automatic prior, first estimate: the noise variance of all residuals. Outliers inflate
+    // it, which is what the robust stage needs — a stiff shape cannot bend towards them.
+    let mut lam = start.lam;
+    if opts.lam == Prior::Auto && !st.c.is_empty() {
+        weighted_residuals(start, d, st, &mut b.robust.r2);
+        if let Some(var) = mean_noise_var(&b.robust.r2, params) {
+            lam = var.max(start.lam);
+            let rest = opts.max_iter.saturating_sub(used).max(1);
+            let refit = WpProblem::new(start.model, start.w, lam);
+            out = minimize(&refit, d, st, trial, b.lm, rest, opts.tol);
+            used += out.iterations;
+        }
+    }
+    let problem = &WpProblem::new(start.model, start.w, lam);
+    eff.clear();
+    eff.extend_from_slice(d);
+    if c2.is_none() {
+        *c2 = inlier_threshold(opts, spread);
+    }
+    if let Some(c2) = *c2 {
+        let rest = opts.max_iter.saturating_sub(used);
+        let g = graduated_non_convexity(
+            problem, d, eff, st, trial, b.lm, b.robust, c2, rest, opts.tol,
+        );
+        used += g.iterations;
+        if let Some(last) = g.last {
+            out = last;
+        }
+    }
+    problem.normalise_sign(st);
+    (out, used)
+}
+
+/// The starts left by the last [`solve_normalised`] or [`set_rotation_start`], the best first,
+/// each with its inlier weights.
+pub(crate) fn starts(scratch: &WeakPerspectiveScratch) -> impl Iterator<Item = (&WpState, &[f64])> {
+    scratch.states[..scratch.starts]
+        .iter()
+        .zip(scratch.eff.iter().map(|e| &e[..]))
 }
 
 /// The single start of rotation `r`, the mean shape and closed-form (s, t̄), on the loaded
@@ -195,13 +418,15 @@ pub(crate) fn set_rotation_start(
     model: &ShapeModel,
     r: Matrix3<f64>,
 ) {
-    let problem = WpProblem::new(model, &scratch.obs, 0.0);
+    let problem = WpProblem::new(model, &scratch.obs.w, 0.0);
     let st = &mut scratch.states[0];
     st.r = r;
     st.c.clear();
     st.c.resize(model.num_components(), 0.0);
-    problem.update_scale_translation(st);
+    problem.update_scale_translation(&scratch.obs.d, st);
     problem.normalise_sign(st);
+    scratch.eff[0].clear();
+    scratch.eff[0].extend_from_slice(&scratch.obs.d);
     scratch.starts = 1;
 }
 
@@ -214,35 +439,50 @@ fn thin_axis_reflection(model: &ShapeModel, d: &[f64]) -> Matrix3<f64> {
     Matrix3::identity() - n * n.transpose() * 2.0
 }
 
-/// The objective on unit-spread keypoints, λ rescaled to match.
+/// The objective on unit-spread keypoints, λ rescaled to match; weights are passed per call.
 pub(crate) struct WpProblem<'a> {
     model: &'a ShapeModel,
     w: &'a [Vector2<f64>],
-    d: &'a [f64],
     lam: f64,
-    weight_sum: f64,
 }
 
 impl<'a> WpProblem<'a> {
-    fn new(model: &'a ShapeModel, obs: &'a Observations, lam: f64) -> Self {
-        Self {
-            model,
-            w: &obs.w,
-            d: &obs.d,
-            lam,
-            weight_sum: obs.weight_sum,
-        }
+    fn new(model: &'a ShapeModel, w: &'a [Vector2<f64>], lam: f64) -> Self {
+        Self { model, w, lam }
     }
 
-    fn cost_of(&self, st: &WpState) -> f64 {
+    #[inline]
+    fn residual(&self, st: &WpState, j: usize) -> Vector2<f64> {
+        let y = st.r * self.model.point(j, &st.c);
+        self.w[j] - Vector2::new(y.x, y.y) * st.s - st.t
+    }
+
+    fn prior(&self, c: &[f64]) -> f64 {
+        0.5 * self.lam * self.model.prior_energy(c)
+    }
+
+    fn cost_of(&self, d: &[f64], st: &WpState) -> f64 {
         let mut f = 0.0;
-        for (j, (w, &d)) in self.w.iter().zip(self.d).enumerate() {
-            if d > 0.0 {
-                let y = st.r * self.model.point(j, &st.c);
-                f += d * (w - Vector2::new(y.x, y.y) * st.s - st.t).norm_squared();
+        for (j, &dj) in d.iter().enumerate() {
+            if dj > 0.0 {
+                f += dj * self.residual(st, j).norm_squared();
             }
         }
-        0.5 * f + 0.5 * self.lam * st.c.iter().map(|c| c * c).sum::<f64>()
+        0.5 * f + self.prior(&st.c)
+    }
+
+    /// `½ Σ min(d_j ‖r_j‖², ĉ²) + prior` (the plain cost without a threshold).
+    fn robust_cost(&self, d: &[f64], st: &WpState, c2: Option<f64>, r2: &mut Vec<f64>) -> f64 {
+        let Some(c2) = c2 else {
+            return self.cost_of(d, st);
+        };
+        weighted_residuals(self, d, st, r2);
+        0.5 * r2
+            .iter()
+            .filter(|v| !v.is_nan())
+            .map(|v| v.min(c2))
+            .sum::<f64>()
+            + self.prior(&st.c)
     }
 
     /// Make the scale positive: `(s, R) ~ (−s, diag(−1, −1, 1) R)` project identically.
@@ -257,6 +497,7 @@ impl<'a> WpProblem<'a> {
     /// stops early once a sweep gains less than 0.1%. Returns the sweeps done.
     fn alternate(
         &self,
+        d: &[f64],
         st: &mut WpState,
         sweeps: usize,
         ridge: &mut Vec<f64>,
@@ -265,12 +506,12 @@ impl<'a> WpProblem<'a> {
         let k = st.c.len();
         let mut cost = f64::INFINITY;
         for sweep in 0..sweeps {
-            self.update_scale_translation(st);
+            self.update_scale_translation(d, st);
             if k > 0 {
-                self.update_coeffs(st, ridge, rhs);
+                self.update_coeffs(d, st, ridge, rhs);
             }
-            self.update_rotation(st);
-            let new_cost = self.cost_of(st);
+            self.update_rotation(d, st);
+            let new_cost = self.cost_of(d, st);
             if cost.is_finite() && cost - new_cost <= 1e-3 * cost {
                 return sweep + 1;
             }
@@ -281,21 +522,23 @@ impl<'a> WpProblem<'a> {
 
     /// Weighted least squares of `w ≈ s q + t` for the projected shape `q`; two passes, since
     /// centring after summing would cancel digits for models whose origin is far from their points.
-    fn update_scale_translation(&self, st: &mut WpState) {
+    fn update_scale_translation(&self, d: &[f64], st: &mut WpState) {
         let (mut qm, mut wm) = (Vector2::zeros(), Vector2::zeros());
-        for (j, (w, &d)) in self.w.iter().zip(self.d).enumerate() {
+        let mut total = 0.0;
+        for (j, &dj) in d.iter().enumerate() {
             let y = st.r * self.model.point(j, &st.c);
-            qm += Vector2::new(y.x, y.y) * d;
-            wm += w * d;
+            qm += Vector2::new(y.x, y.y) * dj;
+            wm += self.w[j] * dj;
+            total += dj;
         }
-        qm /= self.weight_sum;
-        wm /= self.weight_sum;
+        qm /= total;
+        wm /= total;
         let (mut num, mut den) = (0.0, 0.0);
-        for (j, (w, &d)) in self.w.iter().zip(self.d).enumerate() {
+        for (j, &dj) in d.iter().enumerate() {
             let y = st.r * self.model.point(j, &st.c);
             let q = Vector2::new(y.x, y.y) - qm;
-            num += d * q.dot(&(w - wm));
-            den += d * q.norm_squared();
+            num += dj * q.dot(&(self.w[j] - wm));
+            den += dj * q.norm_squared();
         }
         if den > 0.0 {
             st.s = num / den;
@@ -303,32 +546,32 @@ impl<'a> WpProblem<'a> {
         st.t = wm - qm * st.s;
     }
 
-    fn update_coeffs(&self, st: &mut WpState, ridge: &mut Vec<f64>, rhs: &mut Vec<f64>) {
+    fn update_coeffs(&self, d: &[f64], st: &mut WpState, ridge: &mut Vec<f64>, rhs: &mut Vec<f64>) {
         let k = st.c.len();
         ridge.clear();
         ridge.resize(k * k, 0.0);
         rhs.clear();
         rhs.resize(k, 0.0);
-        for (j, (w, &d)) in self.w.iter().zip(self.d).enumerate() {
-            if d == 0.0 {
+        for (j, &dj) in d.iter().enumerate() {
+            if dj == 0.0 {
                 continue;
             }
             let y0 = st.r * self.model.mean()[j];
-            let target = w - st.t - Vector2::new(y0.x, y0.y) * st.s;
+            let target = self.w[j] - st.t - Vector2::new(y0.x, y0.y) * st.s;
             for a in 0..k {
                 let ya = st.r * self.model.mode(a)[j] * st.s;
                 let qa = Vector2::new(ya.x, ya.y);
-                rhs[a] += d * qa.dot(&target);
+                rhs[a] += dj * qa.dot(&target);
                 for b in a..k {
                     let yb = st.r * self.model.mode(b)[j] * st.s;
-                    ridge[a * k + b] += d * qa.dot(&Vector2::new(yb.x, yb.y));
+                    ridge[a * k + b] += dj * qa.dot(&Vector2::new(yb.x, yb.y));
                 }
             }
         }
         symmetrize(ridge, k);
         let trace: f64 = (0..k).map(|a| ridge[a * k + a]).sum();
         for a in 0..k {
-            ridge[a * k + a] += self.lam + 1e-12 * trace;
+            ridge[a * k + a] += self.lam * self.model.precision(a) + 1e-12 * trace;
         }
         if crate::spd::solve_spd_in_place(ridge, rhs, k) {
             st.c.copy_from_slice(rhs);
@@ -336,21 +579,21 @@ impl<'a> WpProblem<'a> {
     }
 
     /// One Gauss–Newton step on SO(3), halved until the rotation part of the cost decreases.
-    fn update_rotation(&self, st: &mut WpState) {
+    fn update_rotation(&self, d: &[f64], st: &mut WpState) {
         let mut h = Matrix3::zeros();
         let mut g = Vector3::zeros();
         let mut cost = 0.0;
-        for (j, (w, &d)) in self.w.iter().zip(self.d).enumerate() {
-            if d == 0.0 {
+        for (j, &dj) in d.iter().enumerate() {
+            if dj == 0.0 {
                 continue;
             }
             let y = st.r * self.model.point(j, &st.c);
-            let e = w - Vector2::new(y.x, y.y) * st.s - st.t;
+            let e = self.w[j] - Vector2::new(y.x, y.y) * st.s - st.t;
             let sk = skew(&y) * st.s;
             let jac = sk.fixed_rows::<2>(0);
-            h += jac.transpose() * jac * d;
-            g += jac.transpose() * e * d;
-            cost += d * e.norm_squared();
+            h += jac.transpose() * jac * dj;
+            g += jac.transpose() * e * dj;
+            cost += dj * e.norm_squared();
         }
         let Some(step) = h.try_inverse().map(|hi| -(hi * g)) else {
             return;
@@ -359,9 +602,11 @@ impl<'a> WpProblem<'a> {
         for _ in 0..8 {
             let r = exp_so3(&(step * scale)) * st.r;
             let mut c = 0.0;
-            for (j, (w, &d)) in self.w.iter().zip(self.d).enumerate() {
-                let y = r * self.model.point(j, &st.c);
-                c += d * (w - Vector2::new(y.x, y.y) * st.s - st.t).norm_squared();
+            for (j, &dj) in d.iter().enumerate() {
+                if dj > 0.0 {
+                    let y = r * self.model.point(j, &st.c);
+                    c += dj * (self.w[j] - Vector2::new(y.x, y.y) * st.s - st.t).norm_squared();
+                }
             }
             if c < cost {
                 st.r = r;
@@ -379,26 +624,41 @@ impl LeastSquares for WpProblem<'_> {
         6 + self.model.num_components()
     }
 
-    fn gradient_unit(&self) -> f64 {
-        self.weight_sum.sqrt()
+    fn lam(&self) -> f64 {
+        self.lam
     }
 
-    fn cost(&self, st: &WpState) -> Option<f64> {
-        Some(self.cost_of(st))
+    fn set_lam(&mut self, lam: f64) {
+        self.lam = lam;
     }
 
-    fn normal_equations(&self, st: &WpState, h: &mut [f64], g: &mut [f64], jac: &mut [f64]) -> f64 {
+    fn cost(&self, d: &[f64], st: &WpState) -> Option<f64> {
+        Some(self.cost_of(d, st))
+    }
+
+    fn residual_sq(&self, st: &WpState, j: usize) -> f64 {
+        self.residual(st, j).norm_squared()
+    }
+
+    fn normal_equations(
+        &self,
+        d: &[f64],
+        st: &WpState,
+        h: &mut [f64],
+        g: &mut [f64],
+        jac: &mut [f64],
+    ) -> f64 {
         let n = self.num_params();
         h.fill(0.0);
         g.fill(0.0);
         let mut f = 0.0;
-        for (j, (w, &d)) in self.w.iter().zip(self.d).enumerate() {
-            if d == 0.0 {
+        for (j, &dj) in d.iter().enumerate() {
+            if dj == 0.0 {
                 continue;
             }
             let y = st.r * self.model.point(j, &st.c);
-            let e = w - Vector2::new(y.x, y.y) * st.s - st.t;
-            f += d * e.norm_squared();
+            let e = self.w[j] - Vector2::new(y.x, y.y) * st.s - st.t;
+            f += dj * e.norm_squared();
             let s = st.s;
             let (j0, j1) = jac.split_at_mut(n);
             // ∂e/∂δ = s P [Y]×, with R ← exp([δ]×) R.
@@ -409,15 +669,16 @@ impl LeastSquares for WpProblem<'_> {
                 j0[6 + i] = -s * b.x;
                 j1[6 + i] = -s * b.y;
             }
-            accumulate_point(h, g, jac, [e.x, e.y], d, n);
+            accumulate_point(h, g, jac, [e.x, e.y], dj, n);
         }
         for (i, c) in st.c.iter().enumerate() {
             let a = 6 + i;
-            h[a * n + a] += self.lam;
-            g[a] += self.lam * c;
+            let l = self.lam * self.model.precision(i);
+            h[a * n + a] += l;
+            g[a] += l * c;
         }
         symmetrize(h, n);
-        0.5 * f + 0.5 * self.lam * st.c.iter().map(|c| c * c).sum::<f64>()
+        0.5 * f + self.prior(&st.c)
     }
 
     fn retract(&self, st: &WpState, step: &[f64], out: &mut WpState) {

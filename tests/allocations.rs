@@ -40,16 +40,20 @@ fn iteration_count_does_not_change_allocations() {
     let r = rng.rotation();
     let mut uv = project_full(&model, &c, &r, &Vector3::new(0.1, 0.2, 6.0), &cam);
     add_noise(&mut rng, &mut uv, 2.0);
-    // tol = 0 never passes the gradient test, so the loops run until their caps or a stall.
+    // Two gross outliers, so the robust loss re-weights and restarts.
+    uv[1].x += 80.0;
+    uv[6].y -= 90.0;
+    // tol = 0 never passes the gradient test, so the loops run until their caps or a stall; the
+    // defaults estimate the prior and run the robust loss.
     let short = FitOptions {
-        lam: 1.0,
         max_iter: 5,
         tol: 0.0,
+        ..FitOptions::default()
     };
     let long = FitOptions {
-        lam: 1.0,
         max_iter: 150,
         tol: 0.0,
+        ..FitOptions::default()
     };
     let mut wp = WeakPerspectiveScratch::default();
     let mut fp = FullPerspectiveScratch::default();

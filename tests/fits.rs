@@ -4,10 +4,11 @@ use common::*;
 use nalgebra::{Vector2, Vector3};
 use semkp::batch::{fit_full_perspective_batch, fit_weak_perspective_batch};
 use semkp::full_perspective::fit_full_perspective;
-use semkp::{fit_weak_perspective, rotation_error_deg, FitOptions};
+use semkp::{fit_weak_perspective, rotation_error_deg, FitOptions, Prior, Robust};
 
 const EXACT: FitOptions = FitOptions {
-    lam: 0.0,
+    lam: Prior::Fixed(0.0),
+    robust: Robust::Off,
     max_iter: 200,
     tol: 1e-8,
 };

@@ -5,7 +5,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use proptest::prelude::*;
 use semkp::batch::fit_full_perspective_batch;
 use semkp::full_perspective::fit_full_perspective;
-use semkp::{fit_weak_perspective, Components, FitOptions, ShapeModel};
+use semkp::{fit_weak_perspective, Components, FitOptions, Prior, Robust, ShapeModel};
 
 /// Mostly ordinary values, with NaN, ±inf, zeros, huge and tiny magnitudes mixed in.
 fn wild() -> impl Strategy<Value = f64> {
@@ -69,15 +69,22 @@ proptest! {
     #[test]
     fn fits_never_panic_and_return_finite_results((mean, basis, kp, w, kv, lam) in setup()) {
         let Ok(model) = ShapeModel::new(mean, basis) else { return Ok(()) };
-        let opts = FitOptions { lam, max_iter: 60, tol: 1e-8 };
-        if let Ok(fit) = fit_weak_perspective(&model, &kp, w.as_deref(), &opts) {
-            prop_assert!(finite_matrix(&fit.rotation) && fit.scale.is_finite() && fit.residual.is_finite());
-            prop_assert!((fit.rotation.determinant() - 1.0).abs() < 1e-9);
+        let opts = FitOptions { lam: Prior::Fixed(lam), robust: Robust::Off, max_iter: 60, tol: 1e-8 };
+        let defaults = FitOptions { max_iter: 60, ..FitOptions::default() };
+        for o in [&opts, &defaults] {
+            if let Ok(fit) = fit_weak_perspective(&model, &kp, w.as_deref(), o) {
+                prop_assert!(finite_matrix(&fit.rotation) && fit.scale.is_finite() && fit.residual.is_finite());
+                prop_assert!((fit.rotation.determinant() - 1.0).abs() < 1e-9);
+                prop_assert!(fit.lam.is_finite() && fit.iterations <= 60);
+            }
         }
         let k = Matrix3::new(kv[0], kv[1], kv[2], 0.0, kv[3], kv[4], 0.0, 0.0, 1.0);
-        if let Ok(fit) = fit_full_perspective(&model, &kp, &k, w.as_deref(), None, &opts) {
-            prop_assert!(finite_matrix(&fit.rotation) && fit.translation.iter().all(|v| v.is_finite()));
-            prop_assert!(fit.depths.iter().all(|v| v.is_finite()) && fit.residual.is_finite());
+        for o in [&opts, &defaults] {
+            if let Ok(fit) = fit_full_perspective(&model, &kp, &k, w.as_deref(), None, o) {
+                prop_assert!(finite_matrix(&fit.rotation) && fit.translation.iter().all(|v| v.is_finite()));
+                prop_assert!(fit.depths.iter().all(|v| v.is_finite()) && fit.residual.is_finite());
+                prop_assert!(fit.iterations <= 60);
+            }
         }
         // A plausible camera too, so the fits get past K validation.
         let good_k = Matrix3::new(500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0);

@@ -82,14 +82,33 @@ def _noisy_scene(rng, m, c, sigma, outliers):
 
 
 def test_weights_beat_uniform_weights_with_outliers(rng):
+    # Plain least squares: the confidence weights alone must tame low-confidence outliers.
     weighted, uniform = [], []
     for i in range(100):
         m = deformable(rng, 10, 2)
         c = rng.normal(size=2)
         R, _, uv, w = _noisy_scene(rng, m, c, sigma=2.0, outliers=1 + i % 2)
-        weighted.append(sk.rotation_error_deg(sk.fit_full_perspective(uv, K, m, weights=w, lam=4.0).R, R))
-        uniform.append(sk.rotation_error_deg(sk.fit_full_perspective(uv, K, m, lam=4.0).R, R))
+        fit = lambda **kw: sk.fit_full_perspective(uv, K, m, lam=4.0, robust=False, **kw).R  # noqa: E731
+        weighted.append(sk.rotation_error_deg(fit(weights=w), R))
+        uniform.append(sk.rotation_error_deg(fit(), R))
     assert np.median(weighted) < 0.5 * np.median(uniform)
+
+
+def test_robust_default_needs_no_weights_against_outliers(rng):
+    # The same scenes at uniform weight: the robust loss finds the outliers the weights marked.
+    robust, plain, found = [], [], 0
+    for i in range(100):
+        m = deformable(rng, 10, 2)
+        c = rng.normal(size=2)
+        R, _, uv, w = _noisy_scene(rng, m, c, sigma=2.0, outliers=1 + i % 2)
+        r = sk.fit_full_perspective(uv, K, m)
+        robust.append(sk.rotation_error_deg(r.R, R))
+        plain.append(sk.rotation_error_deg(sk.fit_full_perspective(uv, K, m, robust=False).R, R))
+        assert r.inliers.dtype == bool and r.inliers.shape == (10,)
+        found += int(np.all(r.inliers == (w == 1.0)))
+        assert r.robust_scale > 0 and r.status in ("converged", "stalled", "max_iterations", "no_descent")
+    assert np.median(robust) < 0.5 * np.median(plain)
+    assert found >= 60, found
 
 
 def test_full_perspective_beats_weak_perspective_on_perspective_data(rng):
@@ -105,14 +124,17 @@ def test_full_perspective_beats_weak_perspective_on_perspective_data(rng):
 
 @pytest.mark.parametrize("sigma", [1.0, 3.0])
 def test_full_perspective_with_exact_rigid_shape_matches_or_beats_opencv(rng, sigma):
-    ours, epnp, sqpnp = [], [], []
+    ours, robust, epnp, sqpnp = [], [], [], []
     for _ in range(300):
         m = rigid_object(rng)
         R, t = random_pose(rng)
         X = m.mean
         uv = project(X, R, t) + rng.normal(scale=sigma, size=(10, 2))
-        fit = sk.fit_full_perspective(uv, K, m)
+        # Least squares is the maximum-likelihood fit under Gaussian noise; the robust default
+        # must not cost accuracy on such data either.
+        fit = sk.fit_full_perspective(uv, K, m, robust=False)
         ours.append(sk.rotation_error_deg(fit.R, R))
+        robust.append(sk.rotation_error_deg(sk.fit_full_perspective(uv, K, m).R, R))
         reprojection = np.linalg.norm(project(X, fit.R, fit.t) - uv)
         for flag, out in [(cv2.SOLVEPNP_EPNP, epnp), (cv2.SOLVEPNP_SQPNP, sqpnp)]:
             ok, rvec, tvec = cv2.solvePnP(X, uv, K, None, flags=flag)
@@ -123,6 +145,7 @@ def test_full_perspective_with_exact_rigid_shape_matches_or_beats_opencv(rng, si
             assert reprojection <= np.linalg.norm(project(X, Rc, tvec.ravel()) - uv) + 1e-9
     assert np.median(ours) < np.median(epnp)
     assert np.median(ours) <= 1.05 * np.median(sqpnp)
+    assert np.median(robust) <= 1.05 * np.median(sqpnp)
 
 
 def test_batches_match_single_fits(rng):

@@ -1,0 +1,118 @@
+"""Breakdown curves: rotation error against the fraction of gross outliers, semkp vs OpenCV.
+
+Scenes as in ``bench_fit.py`` (10 keypoints, ~100 mm objects at 500–800 mm, LINEMOD camera,
+σ = 1 px), a fraction of the keypoints replaced by points anywhere within the object's image box
+(enlarged by 50%), given full confidence (weight 1) or low confidence (0.3). Methods on the same
+inputs: semkp's full-perspective fit with defaults (robust) and with ``robust=False``, OpenCV's
+``solvePnPRansac`` (EPnP hypotheses, 8 px threshold, its defaults otherwise) and SQPnP, all given the
+exact shape; a rigid and a deformable (k = 2) model. Writes the curves to a PNG when ``--png``.
+
+    python benches/bench_robust.py [--scenes 300] [--png docs/img/breakdown.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+
+import semkp_rs as sk
+from semkp_rs.camera import project
+from semkp_rs.synthetic import random_rotation
+
+K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
+FRACTIONS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+
+
+def scene(rng, p, k, fraction, confidence):
+    X = rng.normal(scale=50.0, size=(p, 3))
+    basis = rng.normal(scale=10.0, size=(k, p, 3))
+    c = rng.normal(size=k)
+    shape = X + np.tensordot(c, basis, 1) if k else X
+    R = random_rotation(rng)
+    t = np.array([rng.uniform(-60, 60), rng.uniform(-60, 60), rng.uniform(500, 800)])
+    uv = project(shape, R, t, K) + rng.normal(size=(p, 2))
+    w = np.ones(p)
+    n_bad = int(round(fraction * p))
+    if n_bad:
+        lo, hi = uv.min(0), uv.max(0)
+        pad = 0.25 * (hi - lo)
+        bad = rng.choice(p, size=n_bad, replace=False)
+        uv[bad] = rng.uniform(lo - pad, hi + pad, size=(n_bad, 2))
+        w[bad] = confidence
+    return X, basis, shape, R, t, uv, w
+
+
+def run(rng, n, p, k, fraction, confidence):
+    err = {}
+    times = {}
+    for _ in range(n):
+        X, basis, shape, R, t, uv, w = scene(rng, p, k, fraction, confidence)
+        model = sk.ShapeModel(X, basis) if k else sk.ShapeModel(X)
+        fits = {
+            "semkp FP": lambda: sk.fit_full_perspective(uv, K, model, weights=w).R,
+            "semkp FP robust=False": lambda: sk.fit_full_perspective(uv, K, model, weights=w, robust=False).R,
+        }
+        for name, fn in fits.items():
+            t0 = time.perf_counter()
+            Re = fn()
+            times.setdefault(name, []).append(time.perf_counter() - t0)
+            err.setdefault(name, []).append(sk.rotation_error_deg(Re, R))
+        t0 = time.perf_counter()
+        ok, rvec, _, _ = cv2.solvePnPRansac(shape, uv, K, None, reprojectionError=8.0, flags=cv2.SOLVEPNP_EPNP)
+        times.setdefault("OpenCV RANSAC (exact shape)", []).append(time.perf_counter() - t0)
+        Re = cv2.Rodrigues(rvec)[0] if ok else np.diag([1.0, -1.0, -1.0])
+        err.setdefault("OpenCV RANSAC (exact shape)", []).append(sk.rotation_error_deg(Re, R))
+        t0 = time.perf_counter()
+        _, rvec, _ = cv2.solvePnP(shape, uv, K, None, flags=cv2.SOLVEPNP_SQPNP)
+        times.setdefault("OpenCV SQPnP (exact shape)", []).append(time.perf_counter() - t0)
+        err.setdefault("OpenCV SQPnP (exact shape)", []).append(sk.rotation_error_deg(cv2.Rodrigues(rvec)[0], R))
+    return {m: np.median(v) for m, v in err.items()}, {m: np.median(v) * 1e6 for m, v in times.items()}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--png", default=None)
+    args = ap.parse_args()
+    rng = np.random.default_rng(args.seed)
+    curves = {}
+    for k in (0, 2):
+        for confidence in (1.0, 0.3):
+            title = f"{'rigid' if k == 0 else 'deformable k=2'}, outlier weight {confidence:g}"
+            print(f"\n## {title}: median rotation error (°) [median µs per call]")
+            rows = {}
+            for f in FRACTIONS:
+                med, us = run(rng, args.scenes, 10, k, f, confidence)
+                for m in med:
+                    rows.setdefault(m, []).append((med[m], us[m]))
+            print(f"{'method':<30}" + "".join(f"{f:>14.0%}" for f in FRACTIONS))
+            for m, vals in rows.items():
+                print(f"{m:<30}" + "".join(f"{e:>8.2f} [{u:3.0f}]" for e, u in vals))
+            curves[title] = rows
+    if args.png:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, len(curves), figsize=(4.2 * len(curves), 3.6), sharey=True)
+        for ax, (title, rows) in zip(axes, curves.items()):
+            for m, vals in rows.items():
+                ax.plot([100 * f for f in FRACTIONS], [max(e, 1e-2) for e, _ in vals], marker="o", label=m)
+            ax.set_yscale("log")
+            ax.set_title(title, fontsize=9)
+            ax.set_xlabel("outliers (%)")
+            ax.grid(alpha=0.3)
+        axes[0].set_ylabel("median rotation error (°)")
+        axes[0].legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(args.png, dpi=120)
+        print(f"\nwrote {args.png}")
+
+
+if __name__ == "__main__":
+    main()
