@@ -1,11 +1,12 @@
 //! Full-perspective fit (intrinsics known): metric rotation, translation and shape.
 //!
-//! Initialised from the weak-perspective solutions (or a caller's R0); then the alternation of the
-//! paper on the object-space residual `ξ = W̃ Z − R S(c) − T 1ᵀ` — closed-form depths, weighted
-//! Procrustes for (R, T), weighted ridge for c — and a Levenberg–Marquardt finish on the weighted
-//! reprojection error `½ Σ d_j ‖u_j − π(K (R S_j(c) + T))‖² + λ/2 ‖c‖²`, the maximum-likelihood
-//! objective under pixel noise, which stops on its gradient. Steps that put a weighted keypoint
-//! behind the camera are rejected.
+//! Initialised from the weak-perspective solutions (or a caller's R0) and their inliers, refined by
+//! Levenberg–Marquardt on the weighted reprojection error
+//! `½ Σ d_j ‖u_j − π(K (R S_j(c) + T))‖² + λ/2 Σ (c_i/σ_i)²`, the maximum-likelihood objective
+//! under pixel noise, which stops on its gradient; then the robust loss's inlier refinement and the
+//! automatic prior's polish. Steps that put a weighted keypoint behind the camera are rejected.
+//! (The paper's object-space alternation between the two — closed-form depths, Procrustes, ridge —
+//! changed no result on any suite of `benches/` and cost 10% of a fit, so it was dropped.)
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 
@@ -18,11 +19,11 @@ use crate::robust::{
 };
 use crate::rotation::{exp_so3, is_rotation, project_to_so3, skew};
 use crate::shape::ShapeModel;
-use crate::spd::solve_spd_in_place;
 use crate::status::FitStatus;
 use crate::weak_perspective::{
     good_fit, inlier_threshold, is_planar, set_rotation_start, solve_normalised,
-    starts as weak_starts, NormalisedOutcome, WeakPerspectiveScratch, RIVAL_RATIO,
+    starts as weak_starts, NormalisedOutcome, WeakPerspectiveScratch, NEAR_TOL, PRIOR_PASSES,
+    RIVAL_RATIO,
 };
 
 /// Result of a full-perspective fit, in the model's units (translation) and pixels (residual).
@@ -67,22 +68,13 @@ pub struct FullPerspectiveAlternative {
 }
 
 /// Budget of the weak-perspective starts.
-const START_MAX_ITER: usize = 6;
+const START_MAX_ITER: usize = 4;
 const START_TOL: f64 = 1e-6;
-
-/// Cap on the object-space alternation, which only has to bring the finish into its basin.
-const ALTERNATION_MAX: usize = 3;
 
 /// Buffers of a fit, reused across fits.
 #[derive(Debug, Default, Clone)]
 pub struct FullPerspectiveScratch {
     wp: WeakPerspectiveScratch,
-    rays: Vec<Vector3<f64>>,
-    shape: Vec<Vector3<f64>>,
-    on_rays: Vec<Vector3<f64>>,
-    mode_gram: Vec<f64>,
-    gram: Vec<f64>,
-    rhs: Vec<f64>,
     lm: LmScratch,
     robust: RobustScratch,
     states: [FpState; 3],
@@ -166,18 +158,12 @@ pub fn fit_full_perspective_with(
                 tol: START_TOL,
                 ..*opts
             };
-            solve_normalised(&mut scratch.wp, model, &start_opts)
+            solve_normalised(&mut scratch.wp, model, &start_opts, true)
         }
     };
 
     let FullPerspectiveScratch {
         wp,
-        rays,
-        shape,
-        on_rays,
-        mode_gram,
-        gram,
-        rhs,
         lm,
         robust,
         states,
@@ -185,25 +171,13 @@ pub fn fit_full_perspective_with(
     } = scratch;
     let obs = &wp.obs;
     let d = &obs.d[..];
-    rays.clear();
-    rays.extend(keypoints.iter().map(|u| camera.ray(u)));
-    shape.resize(p, Vector3::zeros());
-    on_rays.resize(p, Vector3::zeros());
-    let planar = is_planar(model, d);
+    let planar = is_planar(obs);
     let mut problem = FpProblem {
         model,
         u: keypoints,
         camera,
         inv_spread: 1.0 / obs.spread,
         lam: wp_out.lam,
-    };
-    let mut buffers = AlternationBuffers {
-        rays,
-        shape,
-        on_rays,
-        mode_gram,
-        gram,
-        rhs,
     };
     // (cost, status, iterations) of the winner, and the cost of the runner-up.
     let mut best: Option<(f64, FitStatus, usize)> = None;
@@ -231,13 +205,18 @@ pub fn fit_full_perspective_with(
         current.t = camera.ray(&t_px) * depth;
         current.c.copy_from_slice(&start.c);
         problem.lam = wp_out.lam;
-        weighted_mode_gram(model, eff_cur, buffers.mode_gram);
-        let sweeps =
-            alternate_object_space(&problem, eff_cur, current, &mut buffers, opts.max_iter);
         ensure_in_front(&problem, eff_cur, current);
-        let budget = opts.max_iter.saturating_sub(sweeps).max(1);
-        let mut out = minimize(&problem, eff_cur, current, trial, lm, budget, opts.tol);
-        let mut used = sweeps + out.iterations;
+        let budget = opts.max_iter;
+        // With the prior still to be estimated, the first solve only has to get near: the polish
+        // at the estimated λ finishes it to `tol`.
+        let auto_prior = opts.lam == Prior::Auto && kk > 0;
+        let first_tol = if auto_prior {
+            opts.tol.max(NEAR_TOL)
+        } else {
+            opts.tol
+        };
+        let mut out = minimize(&problem, eff_cur, current, trial, lm, budget, first_tol);
+        let mut used = out.iterations;
         if c2.is_none() && r0.is_some() {
             c2 = inlier_threshold(opts, obs.spread);
         }
@@ -282,6 +261,7 @@ pub fn fit_full_perspective_with(
                 trial,
                 lm,
                 &mut robust.r2,
+                PRIOR_PASSES,
                 rest,
                 opts.tol,
             );
@@ -393,103 +373,6 @@ fn ensure_in_front(problem: &FpProblem, d: &[f64], st: &mut FpState) {
     if min_z <= 0.0 {
         st.t.z += max_extent - min_z + 1e-9;
     }
-}
-
-/// `Σ_j d_j B_jᵀ B_j` over the modes (k × k): the ridge system's matrix, which no rotation changes.
-fn weighted_mode_gram(model: &ShapeModel, d: &[f64], out: &mut Vec<f64>) {
-    let k = model.num_components();
-    out.clear();
-    out.resize(k * k, 0.0);
-    for (j, &dj) in d.iter().enumerate() {
-        for a in 0..k {
-            let ba = model.mode(a)[j];
-            for b in a..k {
-                out[a * k + b] += dj * ba.dot(&model.mode(b)[j]);
-            }
-        }
-    }
-    symmetrize(out, k);
-}
-
-/// Buffers of the object-space alternation.
-struct AlternationBuffers<'a> {
-    rays: &'a [Vector3<f64>],
-    shape: &'a mut Vec<Vector3<f64>>,
-    /// The current shape's points moved onto their rays: `z_j w̃_j`.
-    on_rays: &'a mut Vec<Vector3<f64>>,
-    mode_gram: &'a mut Vec<f64>,
-    gram: &'a mut Vec<f64>,
-    rhs: &'a mut Vec<f64>,
-}
-
-/// The paper's alternation on `½ Σ d ‖z_j w̃_j − R S_j − T‖² + λ_obj/2 ‖c‖²`, with the weights in
-/// every update; λ is carried to object units by (depth / focal)². Returns the sweeps done.
-fn alternate_object_space(
-    problem: &FpProblem,
-    d: &[f64],
-    st: &mut FpState,
-    buf: &mut AlternationBuffers,
-    max_iter: usize,
-) -> usize {
-    let model = problem.model;
-    let k = st.c.len();
-    let weight_sum: f64 = d.iter().sum();
-    let lam_obj = |t: &Vector3<f64>| {
-        let depth_per_px = t.z.abs() / problem.camera.focal();
-        problem.lam * (problem.inv_spread.recip() * depth_per_px).powi(2)
-    };
-    let mut previous = f64::INFINITY;
-    let sweeps = ALTERNATION_MAX.min(max_iter);
-    for sweep in 0..sweeps {
-        model.shape_into(&st.c, buf.shape);
-        // Closed-form depths: each point of the current pose moved onto its ray.
-        let mut cost = 0.0;
-        let (mut yc, mut xc) = (Vector3::zeros(), Vector3::zeros());
-        for (j, ray) in buf.rays.iter().enumerate() {
-            let x = st.r * buf.shape[j] + st.t;
-            let y = ray * (ray.dot(&x) / ray.norm_squared());
-            buf.on_rays[j] = y;
-            cost += d[j] * (y - x).norm_squared();
-            yc += y * d[j];
-            xc += buf.shape[j] * d[j];
-        }
-        cost = 0.5 * cost + 0.5 * lam_obj(&st.t) * model.prior_energy(&st.c);
-        if previous.is_finite() && previous - cost <= 1e-4 * previous {
-            return sweep;
-        }
-        previous = cost;
-        yc /= weight_sum;
-        xc /= weight_sum;
-        // Weighted Procrustes: R = argmax Σ d ⟨Y − ȳ, R (X − x̄)⟩, det-corrected.
-        let mut cov = Matrix3::zeros();
-        for (j, y) in buf.on_rays.iter().enumerate() {
-            cov += (y - yc) * (buf.shape[j] - xc).transpose() * d[j];
-        }
-        st.r = project_to_so3(&cov);
-        st.t = yc - st.r * xc;
-        if k > 0 {
-            // Weighted ridge for c against the same points: Rᵀ(Y − T) − B0 in the model frame.
-            buf.rhs.clear();
-            buf.rhs.resize(k, 0.0);
-            for (j, y) in buf.on_rays.iter().enumerate() {
-                let target = st.r.transpose() * (y - st.t) - model.mean()[j];
-                for (a, r) in buf.rhs.iter_mut().enumerate() {
-                    *r += d[j] * model.mode(a)[j].dot(&target);
-                }
-            }
-            buf.gram.clear();
-            buf.gram.extend_from_slice(&buf.mode_gram[..]);
-            let trace: f64 = (0..k).map(|a| buf.gram[a * k + a]).sum();
-            let lam = lam_obj(&st.t);
-            for a in 0..k {
-                buf.gram[a * k + a] += lam * model.precision(a) + 1e-12 * trace;
-            }
-            if solve_spd_in_place(buf.gram, buf.rhs, k) {
-                st.c.copy_from_slice(buf.rhs);
-            }
-        }
-    }
-    sweeps
 }
 
 /// The reprojection objective, residuals divided by the keypoint spread; weights passed per call.

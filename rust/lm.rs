@@ -159,13 +159,14 @@ pub(crate) fn accumulate_point(
     d: f64,
     n: usize,
 ) {
-    let (j0, j1) = jac.split_at(n);
+    let (j0, j1) = jac[..2 * n].split_at(n);
     for a in 0..n {
         let (u, v) = (d * j0[a], d * j1[a]);
         g[a] += u * e[0] + v * e[1];
-        let row = &mut h[a * n..(a + 1) * n];
-        for b in a..n {
-            row[b] += u * j0[b] + v * j1[b];
+        // Zipped slices: no bounds checks in the inner loop, which then vectorises.
+        let row = &mut h[a * n + a..(a + 1) * n];
+        for ((r, x), y) in row.iter_mut().zip(&j0[a..]).zip(&j1[a..]) {
+            *r += u * x + v * y;
         }
     }
 }

@@ -6,7 +6,7 @@
 use nalgebra::{Matrix2, Vector2};
 
 use crate::error::{FitError, Result};
-use crate::shape::{is_collinear, ShapeModel};
+use crate::shape::{Axes, ShapeModel};
 
 /// How strongly the shape coefficients are pulled towards the mean shape.
 ///
@@ -126,6 +126,8 @@ pub(crate) struct Observations {
     pub centroid: Vector2<f64>,
     pub spread: f64,
     pub weight_sum: f64,
+    /// Principal axes of the weighted mean shape (planarity, the depth reversal), computed once.
+    pub axes: Axes,
 }
 
 impl Observations {
@@ -204,8 +206,11 @@ impl Observations {
             return Err(FitError::DegenerateKeypoints);
         }
         let dref = &self.d;
-        if is_collinear(model.mean(), |j| dref[j]) {
-            return Err(FitError::DegenerateShape);
+        match Axes::of(model.mean(), |j| dref[j]) {
+            Some(axes) if axes.collinear() => return Err(FitError::DegenerateShape),
+            Some(axes) => self.axes = axes,
+            // An overflowed scatter is not collinearity; the fit reports it as ill-conditioned.
+            None => self.axes.values = [f64::NAN; 3],
         }
         self.centroid = centroid;
         self.spread = trace.sqrt();

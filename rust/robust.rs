@@ -92,8 +92,8 @@ pub(crate) fn mean_noise_var(r2: &[f64], params: usize) -> Option<f64> {
 }
 
 /// The automatic prior's last stage: set λ to the noise variance of the residuals under weights
-/// `eff` and re-minimise, up to three times while the estimate falls by half or more. Returns the
-/// iterations spent and the last outcome.
+/// `eff` and re-minimise, up to `passes` times while the estimate falls by half or more. Returns
+/// the iterations spent and the last outcome.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn polish_prior<P: LeastSquares>(
     problem: &mut P,
@@ -102,12 +102,13 @@ pub(crate) fn polish_prior<P: LeastSquares>(
     trial: &mut P::State,
     lm: &mut LmScratch,
     r2: &mut Vec<f64>,
+    passes: usize,
     budget: usize,
     tol: f64,
 ) -> GncOutcome {
     let params = problem.num_params();
     let (mut used, mut last) = (0, None);
-    for _ in 0..3 {
+    for _ in 0..passes {
         weighted_residuals(problem, eff, st, r2);
         let Some(var) = mean_noise_var(r2, params) else {
             break;

@@ -48,7 +48,7 @@ impl ShapeModel {
         let flat: Vec<Vector3<f64>> = basis.into_iter().flatten().collect();
         check_finite("basis", flat.iter())?;
         let all: Vec<usize> = (0..p).collect();
-        if is_collinear(&mean, |_| 1.0) {
+        if Axes::of(&mean, |_| 1.0).is_some_and(|a| a.collinear()) {
             return Err(FitError::InvalidShapeModel(
                 "the mean shape's keypoints are collinear or coincide".into(),
             ));
@@ -150,7 +150,7 @@ impl ShapeModel {
         let mean: Vec<Vector3<f64>> = (0..q)
             .map(|j| Vector3::new(mean_row[3 * j], mean_row[3 * j + 1], mean_row[3 * j + 2]))
             .collect();
-        if is_collinear(&mean, |_| 1.0) {
+        if Axes::of(&mean, |_| 1.0).is_some_and(|a| a.collinear()) {
             return Err(FitError::InvalidShapeModel(
                 "the mean shape's keypoints are collinear".into(),
             ));
@@ -393,28 +393,33 @@ impl Scatter {
     }
 }
 
-/// Thickness of the weighted points relative to their second axis: `sqrt(λ_min / λ_mid)` of their
-/// scatter; 0 for coplanar points.
-pub(crate) fn thickness(pts: &[Vector3<f64>], weight: impl Fn(usize) -> f64) -> f64 {
-    let Some(eig) = Scatter::of(pts, weight).eigen() else {
-        return f64::NAN;
-    };
-    let mut ev = [eig.eigenvalues[0], eig.eigenvalues[1], eig.eigenvalues[2]];
-    ev.sort_by(|a, b| b.total_cmp(a));
-    (ev[2].max(0.0) / ev[1]).sqrt()
+/// Principal axes of weighted 3D points: eigenvalues of their scatter, largest first, and the
+/// matching unit axes as columns.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(crate) struct Axes {
+    pub values: [f64; 3],
+    pub vectors: Matrix3<f64>,
 }
 
-/// Whether the weighted points lie (to relative spread 1e-6) on a line or at one point.
-pub(crate) fn is_collinear(pts: &[Vector3<f64>], weight: impl Fn(usize) -> f64) -> bool {
-    let scatter = Scatter::of(pts, weight);
-    if !(scatter.total > 0.0) {
-        return true;
+impl Axes {
+    /// `None` for a non-finite (overflowed) scatter.
+    pub fn of(pts: &[Vector3<f64>], weight: impl Fn(usize) -> f64) -> Option<Self> {
+        let eig = Scatter::of(pts, weight).eigen()?;
+        let mut order = [0usize, 1, 2];
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        Some(Self {
+            values: order.map(|i| eig.eigenvalues[i]),
+            vectors: Matrix3::from_columns(&order.map(|i| eig.eigenvectors.column(i).into_owned())),
+        })
     }
-    // Overflow is not collinearity; the fit reports it as ill-conditioned.
-    let Some(eig) = scatter.eigen() else {
-        return false;
-    };
-    let mut ev = [eig.eigenvalues[0], eig.eigenvalues[1], eig.eigenvalues[2]];
-    ev.sort_by(|a, b| b.total_cmp(a));
-    !(ev[0] > 0.0) || ev[1] <= 1e-12 * ev[0]
+
+    /// Whether the points lie (to relative spread 1e-6) on a line or at one point.
+    pub fn collinear(&self) -> bool {
+        !(self.values[0] > 0.0) || self.values[1] <= 1e-12 * self.values[0]
+    }
+
+    /// Thickness relative to the second axis, `sqrt(λ_min / λ_mid)`: 0 for coplanar points.
+    pub fn thickness(&self) -> f64 {
+        (self.values[2].max(0.0) / self.values[1]).sqrt()
+    }
 }

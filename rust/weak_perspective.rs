@@ -13,12 +13,12 @@ use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmOutcome,
 use crate::observations::{
     FitOptions, Observations, Prior, Robust, AUTO_PRIOR_START, AUTO_ROBUST_SCALE,
 };
-use crate::relaxation::{planar_pair, relax, RelaxationScratch};
+use crate::relaxation::{planar_pair, relax};
 use crate::robust::{
     graduated_non_convexity, mean_noise_var, polish_prior, weighted_residuals, RobustScratch,
 };
 use crate::rotation::{exp_so3, skew};
-use crate::shape::{thickness, Scatter, ShapeModel};
+use crate::shape::{Axes, ShapeModel};
 use crate::status::FitStatus;
 
 /// Result of a weak-perspective fit, in the caller's pixel units.
@@ -62,6 +62,12 @@ pub struct WeakPerspectiveAlternative {
     pub residual: f64,
 }
 
+/// Gradient tolerance of a solve that is followed by a polish at a re-estimated prior.
+pub(crate) const NEAR_TOL: f64 = 1e-4;
+
+/// Re-estimations of the automatic prior at the end of a fit (see [`Prior::Auto`]).
+pub(crate) const PRIOR_PASSES: usize = 3;
+
 /// Alternation sweeps before the joint finish: enough to settle the coupled scale and shape.
 const SWEEPS: usize = 3;
 
@@ -83,7 +89,6 @@ pub(crate) fn good_fit(normalised_cost: f64, weight_sum: f64) -> bool {
 #[derive(Debug, Default, Clone)]
 pub struct WeakPerspectiveScratch {
     pub(crate) obs: Observations,
-    relaxation: RelaxationScratch,
     lm: LmScratch,
     states: [WpState; 3],
     /// Effective (inlier) weights of `states[0]` and `states[1]`.
@@ -131,7 +136,7 @@ pub fn fit_weak_perspective_with(
 ) -> Result<WeakPerspectiveFit> {
     opts.validate()?;
     scratch.obs.load(model, keypoints, weights)?;
-    let out = solve_normalised(scratch, model, opts);
+    let out = solve_normalised(scratch, model, opts, false);
     let obs = &scratch.obs;
     let spread = obs.spread;
     let to_px = |st: &WpState| (obs.centroid + st.t * spread, st.s * spread);
@@ -192,8 +197,8 @@ pub(crate) struct NormalisedOutcome {
 }
 
 /// Whether the weighted mean shape is thin enough for the planar ambiguity.
-pub(crate) fn is_planar(model: &ShapeModel, d: &[f64]) -> bool {
-    thickness(model.mean(), |j| d[j]) < PLANAR_THICKNESS
+pub(crate) fn is_planar(obs: &Observations) -> bool {
+    obs.axes.thickness() < PLANAR_THICKNESS
 }
 
 /// The starting prior weight, normalised.
@@ -215,15 +220,18 @@ pub(crate) fn inlier_threshold(opts: &FitOptions, spread: f64) -> Option<f64> {
 
 /// The fit on the unit-spread observations in `scratch.obs`; the winner is left in `states[0]`
 /// with its inlier weights in `eff[0]`.
+///
+/// `start_only` (a full-perspective fit's start) skips the final polish of the automatic prior,
+/// which the full-perspective refinement redoes on its own residuals.
 pub(crate) fn solve_normalised(
     scratch: &mut WeakPerspectiveScratch,
     model: &ShapeModel,
     opts: &FitOptions,
+    start_only: bool,
 ) -> NormalisedOutcome {
     let k = model.num_components();
     let WeakPerspectiveScratch {
         obs,
-        relaxation,
         lm,
         states,
         eff,
@@ -240,23 +248,25 @@ pub(crate) fn solve_normalised(
         st.c.clear();
         st.c.resize(k, 0.0);
     }
-    let planar = is_planar(model, d);
+    let planar = is_planar(obs);
     let [best, candidate, trial] = states;
-    match planar.then(|| planar_pair(model, &obs.w, d)).flatten() {
+    match planar
+        .then(|| planar_pair(model, &obs.w, d, &obs.axes))
+        .flatten()
+    {
         // A planar shape: both solutions of the ambiguity in closed form.
         Some([a, b]) => {
             (best.r, best.s, best.t) = (a.rotation, a.scale, a.translation);
             (candidate.r, candidate.s, candidate.t) = (b.rotation, b.scale, b.translation);
         }
         None => {
-            let init = relax(model, &obs.w, d, &mut best.c, relaxation);
+            let init = relax(model, &obs.w, d);
             (best.r, best.s, best.t) = (init.rotation, init.scale, init.translation);
             // Depth reversal: reflect the scene in the image plane and the model in its
             // thinnest plane.
             candidate.r = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0))
                 * init.rotation
-                * thin_axis_reflection(model, d);
-            candidate.c.copy_from_slice(&best.c);
+                * thin_axis_reflection(&obs.axes);
         }
     }
 
@@ -268,7 +278,7 @@ pub(crate) fn solve_normalised(
         rhs,
     };
     let [eff_a, eff_b] = eff;
-    let (mut out_a, mut iter_a) = refine_start(
+    let (mut out_a, mut iter_a, mut lam_a) = refine_start(
         &problem, d, obs.spread, opts, best, trial, eff_a, &mut c2, &mut bufs,
     );
     costs[0] = problem.robust_cost(d, best, c2, &mut bufs.robust.r2);
@@ -283,7 +293,7 @@ pub(crate) fn solve_normalised(
                 < RIVAL_RATIO * costs[0] + 1e-14 * obs.weight_sum);
     *starts = 1;
     if near_tie {
-        let (out_b, iter_b) = refine_start(
+        let (out_b, iter_b, lam_b) = refine_start(
             &problem, d, obs.spread, opts, candidate, trial, eff_b, &mut c2, &mut bufs,
         );
         costs[1] = problem.robust_cost(d, candidate, c2, &mut bufs.robust.r2);
@@ -293,6 +303,7 @@ pub(crate) fn solve_normalised(
             costs.swap(0, 1);
             out_a = out_b;
             iter_a = iter_b;
+            lam_a = lam_b;
         } else {
             iter_a += sweep;
         }
@@ -301,8 +312,8 @@ pub(crate) fn solve_normalised(
         }
     }
     // The automatic prior: the noise variance of each start's inliers, then a polish at it.
-    let mut lam = lam0;
-    if opts.lam == Prior::Auto && k > 0 {
+    let mut lam = lam_a;
+    if opts.lam == Prior::Auto && k > 0 && !start_only {
         for (i, st) in [&mut *best, &mut *candidate]
             .into_iter()
             .take(*starts)
@@ -318,6 +329,7 @@ pub(crate) fn solve_normalised(
                 trial,
                 bufs.lm,
                 &mut bufs.robust.r2,
+                PRIOR_PASSES,
                 rest,
                 opts.tol,
             );
@@ -364,17 +376,31 @@ fn refine_start(
     eff: &mut Vec<f64>,
     c2: &mut Option<f64>,
     b: &mut RefineBuffers,
-) -> (LmOutcome, usize) {
+) -> (LmOutcome, usize, f64) {
     let params = 6 + st.c.len();
     let sweeps = start.alternate(d, st, SWEEPS.min(opts.max_iter), b.ridge, b.rhs);
     let budget = opts.max_iter.saturating_sub(sweeps).max(1);
-    let mut out = minimize(start, d, st, trial, b.lm, budget, opts.tol);
+    // With the prior still to be estimated, this first solve only has to get near; the polish at
+    // the estimated λ finishes it to `tol`.
+    let first_tol = if opts.lam == Prior::Auto && !st.c.is_empty() {
+        opts.tol.max(NEAR_TOL)
+    } else {
+        opts.tol
+    };
+    let mut out = minimize(start, d, st, trial, b.lm, budget, first_tol);
     let mut used = sweeps + out.iterations;
-    // The automatic prior, first estimate: the noise variance of all residuals. Outliers inflate
-    // it, which is what the robust stage needs — a stiff shape cannot bend towards them.
+    eff.clear();
+    eff.extend_from_slice(d);
+    if c2.is_none() {
+        *c2 = inlier_threshold(opts, spread);
+    }
+    weighted_residuals(start, d, st, &mut b.robust.r2);
+    let outliers_suspected = c2.is_some_and(|c2| b.robust.r2.iter().any(|&r| r > c2));
+    // Where the robust loss has work to do, the automatic prior is first re-estimated from all
+    // residuals: outliers inflate it, which is what the robust stage needs — a stiff shape cannot
+    // bend towards them.
     let mut lam = start.lam;
-    if opts.lam == Prior::Auto && !st.c.is_empty() {
-        weighted_residuals(start, d, st, &mut b.robust.r2);
+    if outliers_suspected && opts.lam == Prior::Auto && !st.c.is_empty() {
         if let Some(var) = mean_noise_var(&b.robust.r2, params) {
             lam = var.max(start.lam);
             let rest = opts.max_iter.saturating_sub(used).max(1);
@@ -384,12 +410,7 @@ fn refine_start(
         }
     }
     let problem = &WpProblem::new(start.model, start.w, lam);
-    eff.clear();
-    eff.extend_from_slice(d);
-    if c2.is_none() {
-        *c2 = inlier_threshold(opts, spread);
-    }
-    if let Some(c2) = *c2 {
+    if let Some(c2) = c2.filter(|_| outliers_suspected) {
         let rest = opts.max_iter.saturating_sub(used);
         let g = graduated_non_convexity(
             problem, d, eff, st, trial, b.lm, b.robust, c2, rest, opts.tol,
@@ -400,7 +421,7 @@ fn refine_start(
         }
     }
     problem.normalise_sign(st);
-    (out, used)
+    (out, used, lam)
 }
 
 /// The starts left by the last [`solve_normalised`] or [`set_rotation_start`], the best first,
@@ -431,11 +452,8 @@ pub(crate) fn set_rotation_start(
 }
 
 /// `I − 2 n nᵀ` for the weighted mean shape's axis of least spread `n`.
-fn thin_axis_reflection(model: &ShapeModel, d: &[f64]) -> Matrix3<f64> {
-    let Some(eig) = Scatter::of(model.mean(), |j| d[j]).eigen() else {
-        return Matrix3::repeat(f64::NAN);
-    };
-    let n = eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned();
+fn thin_axis_reflection(axes: &Axes) -> Matrix3<f64> {
+    let n = axes.vectors.column(2).into_owned();
     Matrix3::identity() - n * n.transpose() * 2.0
 }
 
