@@ -71,7 +71,12 @@ def run_reference(root: Path, cases, method_rows):
         infile.write_text(json.dumps(payload))
         driver = Path(__file__).parent / "reference"
         cmd = [
-            "octave", "--no-gui", "-q", "--path", str(driver), "--eval",
+            "octave",
+            "--no-gui",
+            "-q",
+            "--path",
+            str(driver),
+            "--eval",
             f"run_reference('{root}', '{infile}', '{outfile}')",
         ]
         subprocess.run(cmd, check=True, capture_output=True, text=True)
@@ -171,8 +176,14 @@ def main():
     for coeff_std in (1.0, 0.5, 2.0):
         cases = fit_suites.deformable_suite(args.synthetic, coeff_std=coeff_std, seed=args.seed)
         errors, times = evaluate(cases, args.reference)
-        report(f"synthetic deformable p=10 k=2, coefficients ~ N(0, {coeff_std:g}²), σ=3 px, "
-               "1-2 outliers at weight 0.05", cases, errors, times, per_group=False)
+        report(
+            f"synthetic deformable p=10 k=2, coefficients ~ N(0, {coeff_std:g}²), σ=3 px, "
+            "1-2 outliers at weight 0.05",
+            cases,
+            errors,
+            times,
+            per_group=False,
+        )
 
 
 if __name__ == "__main__":

@@ -51,24 +51,24 @@ def run(rng, n, p, k, fraction, confidence):
     for _ in range(n):
         X, basis, shape, R, t, uv, w = scene(rng, p, k, fraction, confidence)
         model = sk.ShapeModel(X, basis) if k else sk.ShapeModel(X)
-        fits = {
-            "semkp FP": lambda: sk.fit_full_perspective(uv, K, model, weights=w).R,
-            "semkp FP robust=False": lambda: sk.fit_full_perspective(uv, K, model, weights=w, robust=False).R,
-        }
-        for name, fn in fits.items():
+        for name, kw in [("semkp FP", {}), ("semkp FP robust=False", {"robust": False})]:
             t0 = time.perf_counter()
-            Re = fn()
+            Re = sk.fit_full_perspective(uv, K, model, weights=w, **kw).R
             times.setdefault(name, []).append(time.perf_counter() - t0)
             err.setdefault(name, []).append(sk.rotation_error_deg(Re, R))
         t0 = time.perf_counter()
-        ok, rvec, _, _ = cv2.solvePnPRansac(shape, uv, K, None, reprojectionError=8.0, flags=cv2.SOLVEPNP_EPNP)
+        ok, rvec, _, _ = cv2.solvePnPRansac(
+            shape, uv, K, None, reprojectionError=8.0, flags=cv2.SOLVEPNP_EPNP
+        )
         times.setdefault("OpenCV RANSAC (exact shape)", []).append(time.perf_counter() - t0)
         Re = cv2.Rodrigues(rvec)[0] if ok else np.diag([1.0, -1.0, -1.0])
         err.setdefault("OpenCV RANSAC (exact shape)", []).append(sk.rotation_error_deg(Re, R))
         t0 = time.perf_counter()
         _, rvec, _ = cv2.solvePnP(shape, uv, K, None, flags=cv2.SOLVEPNP_SQPNP)
         times.setdefault("OpenCV SQPnP (exact shape)", []).append(time.perf_counter() - t0)
-        err.setdefault("OpenCV SQPnP (exact shape)", []).append(sk.rotation_error_deg(cv2.Rodrigues(rvec)[0], R))
+        err.setdefault("OpenCV SQPnP (exact shape)", []).append(
+            sk.rotation_error_deg(cv2.Rodrigues(rvec)[0], R)
+        )
     return {m: np.median(v) for m, v in err.items()}, {m: np.median(v) * 1e6 for m, v in times.items()}
 
 

@@ -125,9 +125,7 @@ def class_suite(root, setting: str, views_per_model: int = 8, seed: int = 0) -> 
                 t = np.array([rng.uniform(-0.3, 0.3) * size, rng.uniform(-0.3, 0.3) * size, depth])
                 uv = project(X0, R, t, CLASS_K)
                 uv, w, bad = corrupt(rng, uv, setting)
-                cases.append(
-                    Case(cls, name, uv, w, CLASS_K, R, t, X0, model.mean, model.basis, bad)
-                )
+                cases.append(Case(cls, name, uv, w, CLASS_K, R, t, X0, model.mean, model.basis, bad))
     return cases
 
 
@@ -144,8 +142,15 @@ def reference_format_model(rng, p: int, k: int):
     return mean, basis
 
 
-def deformable_suite(n: int, p: int = 10, k: int = 2, coeff_std: float = 1.0, sigma: float = 3.0,
-                     outliers: tuple[int, int] = (1, 2), seed: int = 0) -> list[Case]:
+def deformable_suite(
+    n: int,
+    p: int = 10,
+    k: int = 2,
+    coeff_std: float = 1.0,
+    sigma: float = 3.0,
+    outliers: tuple[int, int] = (1, 2),
+    seed: int = 0,
+) -> list[Case]:
     """Cases of the synthetic deformable suite (see the module doc)."""
     rng = np.random.default_rng(seed)
     cases = []

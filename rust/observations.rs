@@ -210,7 +210,12 @@ impl Observations {
             Some(axes) if axes.collinear() => return Err(FitError::DegenerateShape),
             Some(axes) => self.axes = axes,
             // An overflowed scatter is not collinearity; the fit reports it as ill-conditioned.
-            None => self.axes.values = [f64::NAN; 3],
+            None => {
+                self.axes = Axes {
+                    values: [f64::NAN; 3],
+                    vectors: nalgebra::Matrix3::repeat(f64::NAN),
+                }
+            }
         }
         self.centroid = centroid;
         self.spread = trace.sqrt();

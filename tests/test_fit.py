@@ -88,9 +88,9 @@ def test_weights_beat_uniform_weights_with_outliers(rng):
         m = deformable(rng, 10, 2)
         c = rng.normal(size=2)
         R, _, uv, w = _noisy_scene(rng, m, c, sigma=2.0, outliers=1 + i % 2)
-        fit = lambda **kw: sk.fit_full_perspective(uv, K, m, lam=4.0, robust=False, **kw).R  # noqa: E731
-        weighted.append(sk.rotation_error_deg(fit(weights=w), R))
-        uniform.append(sk.rotation_error_deg(fit(), R))
+        for out, weights in ((weighted, w), (uniform, None)):
+            fit = sk.fit_full_perspective(uv, K, m, weights=weights, lam=4.0, robust=False)
+            out.append(sk.rotation_error_deg(fit.R, R))
     assert np.median(weighted) < 0.5 * np.median(uniform)
 
 

@@ -102,3 +102,34 @@ def test_shape_models_must_match_the_network(estimator):
         PoseEstimator(estimator.detector, {8: sk.ShapeModel(np.random.default_rng(0).normal(size=(5, 3)))})
     with pytest.raises(sk.ModelFileError, match="does not know"):
         PoseEstimator(estimator.detector, {3: sk.ShapeModel(np.random.default_rng(0).normal(size=(5, 3)))})
+
+
+def test_robust_pipeline_drops_a_wrong_keypoint_and_reports_it(estimator, rng):
+    robust = PoseEstimator(estimator.detector, estimator.shape_models)
+    plain = PoseEstimator(estimator.detector, estimator.shape_models, robust=False)
+    errs_r, errs_p = [], []
+    for _ in range(20):
+        X, R, t, uv = _scene(estimator, rng)
+        uv = uv + rng.normal(scale=1.0, size=uv.shape)
+        uv[2] += [60.0, -45.0]  # a confident detection on the wrong part of the object
+        conf = np.full(len(uv), 0.9)
+        r = robust.fit(8, uv, conf, K=K, method="fp")
+        p = plain.fit(8, uv, conf, K=K, method="fp")
+        assert not r.inliers[2] and r.inliers.sum() == len(uv) - 1 and r.status in ("converged", "stalled")
+        assert p.inliers.all()
+        errs_r.append(sk.rotation_error_deg(r.R, R))
+        errs_p.append(sk.rotation_error_deg(p.R, R))
+    assert np.median(errs_r) < 0.3 * np.median(errs_p)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"lam": -1.0}, "lam"),
+        ({"robust_scale": 0.0}, "robust_scale"),
+        ({"robust": False, "robust_scale": 2.0}, "robust_scale"),
+    ],
+)
+def test_bad_fit_options_fail_at_construction(estimator, kwargs, message):
+    with pytest.raises(sk.InvalidParameterError, match=message):
+        PoseEstimator(estimator.detector, estimator.shape_models, **kwargs)

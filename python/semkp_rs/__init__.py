@@ -7,9 +7,14 @@ Training and export (``semkp_rs.training``) need the ``train`` extra (PyTorch).
 Conventions follow OpenCV: float64 arrays, points as rows, ``keypoints`` in pixels,
 ``X_cam = R @ X + t``, camera x right / y down / z forward.
 
-The Tikhonov weight ``lam`` (default 1.0) is in px² per unit coefficient²: both fits minimise
-``½ Σ_j d_j ‖r_j‖² + lam/2 ‖c‖²`` with pixel residuals ``r_j``. For a PCA model (unit-variance
-coefficients) and unit weights, ``lam = σ²`` is the MAP estimate for keypoint noise of σ px.
+Both fits minimise ``½ Σ_j d_j ‖r_j‖² + lam/2 Σ_i (c_i / σ_i)²`` over the inlier keypoints, with
+pixel residuals ``r_j``, confidence weights ``d_j`` and the model's coefficient spreads ``σ_i``
+(``ShapeModel.coeff_std``: 1 for a PCA model, whose modes are one standard deviation long). Under
+keypoint noise of σ px, ``lam = σ²`` is the MAP estimate; the default ``lam=None`` estimates σ² from
+the fit's own residuals. The default ``robust=True`` drops keypoints that no pose explains (a
+truncated quadratic minimised by graduated non-convexity) and reports them in ``inliers``; every
+result says why it stopped in ``status``, and a planar shape's second solution is in
+``alternatives``.
 """
 
 from semkp_rs._core import (

@@ -19,7 +19,11 @@ class InvalidParameterError(FitError): ...
 
 class ShapeModel:
     def __init__(
-        self, mean: ArrayLike, basis: ArrayLike | None = None, keypoint_names: Sequence[str] | None = None
+        self,
+        mean: ArrayLike,
+        basis: ArrayLike | None = None,
+        keypoint_names: Sequence[str] | None = None,
+        coeff_std: ArrayLike | None = None,
     ) -> None: ...
     @staticmethod
     def from_instances(
@@ -34,6 +38,8 @@ class ShapeModel:
     def basis(self) -> FloatArray: ...
     @property
     def explained_variance(self) -> FloatArray: ...
+    @property
+    def coeff_std(self) -> FloatArray: ...
     @property
     def keypoint_names(self) -> list[str] | None: ...
     @property
@@ -61,6 +67,16 @@ class WeakPerspectiveResult:
     def iterations(self) -> int: ...
     @property
     def converged(self) -> bool: ...
+    @property
+    def status(self) -> str: ...
+    @property
+    def inliers(self) -> npt.NDArray[np.bool_]: ...
+    @property
+    def lam(self) -> float: ...
+    @property
+    def robust_scale(self) -> float | None: ...
+    @property
+    def alternatives(self) -> list[dict[str, FloatArray | float]]: ...
 
 class FullPerspectiveResult:
     @property
@@ -79,6 +95,16 @@ class FullPerspectiveResult:
     def converged(self) -> bool: ...
     @property
     def points_behind_camera(self) -> int: ...
+    @property
+    def status(self) -> str: ...
+    @property
+    def inliers(self) -> npt.NDArray[np.bool_]: ...
+    @property
+    def lam(self) -> float: ...
+    @property
+    def robust_scale(self) -> float | None: ...
+    @property
+    def alternatives(self) -> list[dict[str, FloatArray | float]]: ...
 
 class BatchResult:
     def __len__(self) -> int: ...
@@ -97,12 +123,18 @@ class BatchResult:
     def iterations(self) -> npt.NDArray[np.uint64]: ...
     @property
     def converged(self) -> npt.NDArray[np.bool_]: ...
+    @property
+    def status(self) -> npt.NDArray[np.str_]: ...
+    @property
+    def inliers(self) -> npt.NDArray[np.bool_]: ...
 
 def fit_weak_perspective(
     keypoints: ArrayLike,
     model: ShapeModel,
     weights: ArrayLike | None = None,
-    lam: float = 1.0,
+    lam: float | None = None,
+    robust: bool = True,
+    robust_scale: float | None = None,
     max_iter: int = 200,
     tol: float = 1e-8,
 ) -> WeakPerspectiveResult: ...
@@ -111,8 +143,10 @@ def fit_full_perspective(
     K: ArrayLike,
     model: ShapeModel,
     weights: ArrayLike | None = None,
-    lam: float = 1.0,
+    lam: float | None = None,
     R0: ArrayLike | None = None,
+    robust: bool = True,
+    robust_scale: float | None = None,
     max_iter: int = 200,
     tol: float = 1e-8,
 ) -> FullPerspectiveResult: ...
@@ -120,7 +154,9 @@ def fit_weak_perspective_batch(
     keypoints: ArrayLike,
     model: ShapeModel,
     weights: ArrayLike | None = None,
-    lam: float = 1.0,
+    lam: float | None = None,
+    robust: bool = True,
+    robust_scale: float | None = None,
     max_iter: int = 200,
     tol: float = 1e-8,
 ) -> BatchResult: ...
@@ -129,7 +165,9 @@ def fit_full_perspective_batch(
     K: ArrayLike,
     model: ShapeModel,
     weights: ArrayLike | None = None,
-    lam: float = 1.0,
+    lam: float | None = None,
+    robust: bool = True,
+    robust_scale: float | None = None,
     max_iter: int = 200,
     tol: float = 1e-8,
 ) -> BatchResult: ...

@@ -88,7 +88,9 @@ def predict(args: argparse.Namespace) -> int:
     dist = _floats(args.dist, (4, 5, 8), "--dist") if args.dist else None
     if dist is not None and K is None:
         raise UsageError("--dist needs --K")
-    estimator = sk.PoseEstimator.from_files(args.model, args.keypoints, threads=args.threads)
+    estimator = sk.PoseEstimator.from_files(
+        args.model, args.keypoints, threads=args.threads, robust=args.robust
+    )
     poses = estimator.estimate(
         bgr, boxes, args.object, color="bgr", K=K, dist=dist, method=args.method, weighting=args.weighting,
         return_heatmaps=True,
@@ -116,6 +118,8 @@ def predict(args: argparse.Namespace) -> int:
                 "confidences": pose.confidences.tolist(),
                 "residual_px2": pose.residual,
                 "converged": pose.converged,
+                "status": pose.status,
+                "inliers": None if pose.inliers is None else pose.inliers.tolist(),
                 "failure": pose.failure,
                 "timing_ms": pose.timing_ms,
             }
@@ -142,7 +146,9 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     from semkp_rs.evaluation import evaluate
 
     ids = _id_range(args.image_ids, "--image-ids")
-    estimator = sk.PoseEstimator.from_files(args.model, args.keypoints, threads=args.threads)
+    estimator = sk.PoseEstimator.from_files(
+        args.model, args.keypoints, threads=args.threads, robust=args.robust
+    )
     summary = evaluate(
         args.dataset, args.out, estimator, boxes=args.boxes, jitter=args.jitter, split=args.split,
         image_ids=ids, overlays=args.overlays, methods=tuple(args.method) if args.method else None,
@@ -150,6 +156,13 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     _print_table(summary, ("fp", "epnp", "fp-uniform", "wp"))
     print(f"results.csv, summary.md, rotation_cdf.png, translation_cdf.png written to {args.out}/")
     return 0
+
+
+def _robust_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--robust", action=argparse.BooleanOptionalAction, default=True,
+        help="robust loss that drops wrong keypoints (default: on; --no-robust for least squares)",
+    )  # fmt: skip
 
 
 def _pair(text: str, what: str, sep: str = ":") -> tuple[float, float]:
@@ -282,6 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dist", default=None, help="OpenCV distortion k1,k2,p1,p2[,k3[,k4,k5,k6]] (needs --K)")
     p.add_argument("--method", choices=["fp", "wp", "epnp"], default=None, help="default: fp with K, else wp")
     p.add_argument("--weighting", choices=["confidence", "uniform"], default="confidence")
+    _robust_flag(p)
     p.add_argument("--mesh", default=None, help="PLY mesh of the object to draw with the pose")
     p.add_argument("--out", default="semkp-predict", help="output folder (default: semkp-predict)")
     _model_args(p)
@@ -296,6 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="visib (GT visible-part boxes, default), obj (GT full boxes) or a JSON file",
     )
     e.add_argument("--jitter", type=float, default=0.0, help="box noise σ as a fraction of the box size")
+    _robust_flag(e)
     e.add_argument("--split", default=None, help="split folder (default: the dataset's only one)")
     e.add_argument("--image-ids", default=None, help="only image ids lo:hi (inclusive)")
     e.add_argument("--overlays", type=int, default=8, help="overlay PNGs to write (default 8)")

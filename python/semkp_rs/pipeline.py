@@ -56,6 +56,11 @@ class ObjectPose:
     weights: np.ndarray
     residual: float
     converged: bool
+    #: Why the fit stopped ("converged", "max_iterations", "stalled", "no_descent",
+    #: "points_behind_camera"; "failed" with ``failure`` set; "epnp" for the OpenCV baseline).
+    status: str = "converged"
+    #: Per keypoint: kept by the robust loss (all True with it off, or for ``epnp``).
+    inliers: np.ndarray | None = None
     timing_ms: dict[str, float] = field(default_factory=dict)
     failure: str | None = None
     heatmaps: np.ndarray | None = None  # (p,h,w), when asked for
@@ -110,10 +115,19 @@ class PoseEstimator:
     baseline: unweighted keypoints into OpenCV's EPnP).
 
     ``shape_models`` maps object ids to shape models whose keypoints are the network's channels
-    of that object, in order.
+    of that object, in order. ``lam`` (None: estimated, see ``fit_full_perspective``), ``robust``
+    and ``robust_scale`` are passed to the fits; the robust loss is on by default, decided on
+    LM-O's held-out frames (docs/evaluation.md).
     """
 
-    def __init__(self, detector: KeypointDetector, shape_models: dict[int, ShapeModel], lam: float = 1.0):
+    def __init__(
+        self,
+        detector: KeypointDetector,
+        shape_models: dict[int, ShapeModel],
+        lam: float | None = None,
+        robust: bool = True,
+        robust_scale: float | None = None,
+    ):
         for obj_id, model in shape_models.items():
             if obj_id not in detector.objects:
                 raise ModelFileError(
@@ -126,19 +140,36 @@ class PoseEstimator:
                 )
         self.detector = detector
         self.shape_models = dict(shape_models)
-        self.lam = lam
+        # Checked once here, so a bad value is an error, not a failure of every object.
+        if lam is not None and not (isinstance(lam, (int, float)) and np.isfinite(lam) and lam >= 0):
+            raise InvalidParameterError(f"invalid lam: must be None or a finite number >= 0, got {lam!r}")
+        if robust_scale is not None and not (
+            isinstance(robust_scale, (int, float)) and np.isfinite(robust_scale) and robust_scale > 0
+        ):
+            raise InvalidParameterError(f"invalid robust_scale: must be None or > 0 px, got {robust_scale!r}")
+        if robust_scale is not None and not robust:
+            raise InvalidParameterError(
+                "invalid robust_scale: given with robust=False, where it has no effect"
+            )
+        self.fit_options = dict(lam=lam, robust=bool(robust), robust_scale=robust_scale)
 
     @classmethod
     def from_files(
-        cls, model: str | Path | None = None, keypoints: str | Path | None = None, threads: int | None = None
+        cls,
+        model: str | Path | None = None,
+        keypoints: str | Path | None = None,
+        threads: int | None = None,
+        **fit_options,
     ) -> PoseEstimator:
         """A keypoint network (``.onnx``) and rigid shape models from a ``kpts3d.json`` file.
 
-        Defaults: the shipped LM-O network and LM-O's keypoints.
+        Defaults: the shipped LM-O network and LM-O's keypoints. ``fit_options``: ``lam``,
+        ``robust``, ``robust_scale`` (see the class).
         """
         detector = KeypointDetector(model, threads=threads)
         points, _ = load_keypoints(Path(keypoints) if keypoints else default_keypoints_path())
-        return cls(detector, {o: ShapeModel(p) for o, p in points.items() if o in detector.objects})
+        models = {o: ShapeModel(p) for o, p in points.items() if o in detector.objects}
+        return cls(detector, models, **fit_options)
 
     def estimate(
         self,
@@ -211,7 +242,7 @@ class PoseEstimator:
         )
         try:
             if method == "fp":
-                r = fit_full_perspective(pts, K, model, weights=weights, lam=self.lam)
+                r = fit_full_perspective(pts, K, model, weights=weights, **self.fit_options)
                 return ObjectPose(
                     R=r.R,
                     t=r.t,
@@ -219,10 +250,12 @@ class PoseEstimator:
                     translation_2d=None,
                     residual=r.residual,
                     converged=r.converged,
+                    status=r.status,
+                    inliers=r.inliers,
                     **common,
                 )
             if method == "wp":
-                r = fit_weak_perspective(pts, model, weights=weights, lam=self.lam)
+                r = fit_weak_perspective(pts, model, weights=weights, **self.fit_options)
                 R = ray_rotation(r.t[0], r.t[1], K) @ r.R if K is not None else r.R
                 return ObjectPose(
                     R=R,
@@ -231,6 +264,8 @@ class PoseEstimator:
                     translation_2d=r.t,
                     residual=r.residual,
                     converged=r.converged,
+                    status=r.status,
+                    inliers=r.inliers,
                     **common,
                 )
             ok, rvec, tvec = cv2.solvePnP(model.mean, pts, K, None, flags=cv2.SOLVEPNP_EPNP)
@@ -243,10 +278,12 @@ class PoseEstimator:
                 translation_2d=None,
                 residual=res,
                 converged=bool(ok),
+                status="epnp",
+                inliers=np.ones(len(pts), dtype=bool),
                 **common,
             )
         except (FitError, cv2.error) as e:
             return ObjectPose(
                 R=None, t=None, scale=None, translation_2d=None, residual=float("inf"), converged=False,
-                failure=f"{type(e).__name__}: {e}", **common,
+                status="failed", failure=f"{type(e).__name__}: {e}", **common,
             )  # fmt: skip
