@@ -5,7 +5,9 @@ Scenes as in ``bench_fit.py`` (10 keypoints, ~100 mm objects at 500–800 mm, LI
 (enlarged by 50%), given full confidence (weight 1) or low confidence (0.3). Methods on the same
 inputs: semkp's full-perspective fit with defaults (robust) and with ``robust=False``, OpenCV's
 ``solvePnPRansac`` (EPnP hypotheses, 8 px threshold, its defaults otherwise) and SQPnP, all given the
-exact shape; a rigid and a deformable (k = 2) model. Writes the curves to a PNG when ``--png``.
+exact shape; a rigid and a deformable (k = 2) model. Prints the median rotation error and the
+time per call; ``--png`` draws the share of scenes solved to within 5° against the outlier
+fraction, one panel per model and outlier weight.
 
     python benches/bench_robust.py [--scenes 300] [--png docs/img/breakdown.png]
 """
@@ -24,6 +26,8 @@ from semkp_rs.synthetic import random_rotation
 
 K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
 FRACTIONS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+#: A scene counts as solved below this rotation error (the PNG's y axis).
+SOLVED_DEG = 5.0
 
 
 def scene(rng, p, k, fraction, confidence):
@@ -61,15 +65,32 @@ def run(rng, n, p, k, fraction, confidence):
             shape, uv, K, None, reprojectionError=8.0, flags=cv2.SOLVEPNP_EPNP
         )
         times.setdefault("OpenCV RANSAC (exact shape)", []).append(time.perf_counter() - t0)
-        Re = cv2.Rodrigues(rvec)[0] if ok else np.diag([1.0, -1.0, -1.0])
-        err.setdefault("OpenCV RANSAC (exact shape)", []).append(sk.rotation_error_deg(Re, R))
-        t0 = time.perf_counter()
-        _, rvec, _ = cv2.solvePnP(shape, uv, K, None, flags=cv2.SOLVEPNP_SQPNP)
-        times.setdefault("OpenCV SQPnP (exact shape)", []).append(time.perf_counter() - t0)
-        err.setdefault("OpenCV SQPnP (exact shape)", []).append(
+        e = (
             sk.rotation_error_deg(cv2.Rodrigues(rvec)[0], R)
+            if ok and rvec is not None and rvec.size == 3
+            else 180.0
         )
-    return {m: np.median(v) for m, v in err.items()}, {m: np.median(v) * 1e6 for m, v in times.items()}
+        err.setdefault("OpenCV RANSAC (exact shape)", []).append(e)
+        t0 = time.perf_counter()
+        ok, rvec, _ = cv2.solvePnP(shape, uv, K, None, flags=cv2.SOLVEPNP_SQPNP)
+        times.setdefault("OpenCV SQPnP (exact shape)", []).append(time.perf_counter() - t0)
+        # A failed solve (no solution returned) counts as the worst error, 180°.
+        e = (
+            sk.rotation_error_deg(cv2.Rodrigues(rvec)[0], R)
+            if ok and rvec is not None and rvec.size == 3
+            else 180.0
+        )
+        err.setdefault("OpenCV SQPnP (exact shape)", []).append(e)
+    return (
+        {m: np.median(v) for m, v in err.items()},
+        {m: np.median(v) * 1e6 for m, v in times.items()},
+        {m: float(np.mean(np.asarray(v) < SOLVED_DEG)) for m, v in err.items()},
+    )
+
+
+def _short(method: str) -> str:
+    """A legend label that fits the panel."""
+    return method.replace(" (exact shape)", "").replace(" robust=False", ", least sq.")
 
 
 def main():
@@ -84,33 +105,29 @@ def main():
         for confidence in (1.0, 0.3):
             title = f"{'rigid' if k == 0 else 'deformable k=2'}, outlier weight {confidence:g}"
             print(f"\n## {title}: median rotation error (°) [median µs per call]")
-            rows = {}
+            rows, solved = {}, {}
             for f in FRACTIONS:
-                med, us = run(rng, args.scenes, 10, k, f, confidence)
+                med, us, ok = run(rng, args.scenes, 10, k, f, confidence)
                 for m in med:
                     rows.setdefault(m, []).append((med[m], us[m]))
+                    solved.setdefault(m, []).append(ok[m])
             print(f"{'method':<30}" + "".join(f"{f:>14.0%}" for f in FRACTIONS))
             for m, vals in rows.items():
                 print(f"{m:<30}" + "".join(f"{e:>8.2f} [{u:3.0f}]" for e, u in vals))
-            curves[title] = rows
+            curves[title] = solved
     if args.png:
-        import matplotlib
+        from semkp_rs.viz import line_plot, save_png
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, axes = plt.subplots(1, len(curves), figsize=(4.2 * len(curves), 3.6), sharey=True)
-        for ax, (title, rows) in zip(axes, curves.items()):
-            for m, vals in rows.items():
-                ax.plot([100 * f for f in FRACTIONS], [max(e, 1e-2) for e, _ in vals], marker="o", label=m)
-            ax.set_yscale("log")
-            ax.set_title(title, fontsize=9)
-            ax.set_xlabel("outliers (%)")
-            ax.grid(alpha=0.3)
-        axes[0].set_ylabel("median rotation error (°)")
-        axes[0].legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(args.png, dpi=120)
+        x = np.array([100 * f for f in FRACTIONS])
+        panels = [
+            line_plot(
+                [(_short(m), x, np.array(v)) for m, v in solved.items()],
+                "outliers (%)", f"share within {SOLVED_DEG:g} deg", 50.0, from_origin=False, title=title,
+            )
+            for title, solved in curves.items()
+        ]  # fmt: skip
+        grid = np.concatenate([np.concatenate(panels[:2], 1), np.concatenate(panels[2:], 1)], 0)
+        save_png(args.png, grid)
         print(f"\nwrote {args.png}")
 
 

@@ -286,7 +286,7 @@ pub(crate) fn solve_normalised(
     // (flat shapes, noisy views), and always for planar shapes; elsewhere it is a clearly worse
     // local minimum.
     let eff_sum: f64 = eff_a.iter().sum();
-    let sweep = problem.alternate(eff_a, candidate, 1, bufs.ridge, bufs.rhs);
+    problem.alternate(eff_a, candidate, 1, bufs.ridge, bufs.rhs);
     let near_tie = planar
         || (!good_fit(out_a.cost, eff_sum)
             && problem.robust_cost(d, candidate, c2, &mut bufs.robust.r2)
@@ -304,8 +304,6 @@ pub(crate) fn solve_normalised(
             out_a = out_b;
             iter_a = iter_b;
             lam_a = lam_b;
-        } else {
-            iter_a += sweep;
         }
         if planar || costs[1] < RIVAL_RATIO * costs[0] + 1e-14 * obs.weight_sum {
             *starts = 2;

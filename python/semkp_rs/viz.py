@@ -81,8 +81,13 @@ def overlay(
 _PALETTE = ((220, 50, 50), (40, 120, 220), (40, 170, 60), (230, 150, 20), (140, 60, 200))
 
 
-def line_plot(curves, xlabel: str, ylabel: str, x_max: float, size=(640, 420)) -> np.ndarray:
-    """A plain line chart (RGB uint8) of ``(label, x, y)`` curves, y in [0, 1], x clipped to x_max."""
+def line_plot(
+    curves, xlabel: str, ylabel: str, x_max: float, size=(640, 420), from_origin: bool = True, title: str = ""
+) -> np.ndarray:
+    """A plain line chart (RGB uint8) of ``(label, x, y)`` curves, y in [0, 1], x clipped to x_max.
+
+    ``from_origin`` starts every curve at (0, 0), as a CDF does; ``title`` is printed top right.
+    """
     w, h = size
     left, right, top, bottom = 60, 20, 20, 50
     img = np.full((h, w, 3), 255, np.uint8)
@@ -106,9 +111,12 @@ def line_plot(curves, xlabel: str, ylabel: str, x_max: float, size=(640, 420)) -
         img, xlabel, (left + pw // 2 - 60, h - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA
     )
     cv2.putText(img, ylabel, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    if title:
+        cv2.putText(img, title, (w // 2 - 40, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     for i, (label, x, y) in enumerate(curves):
         colour = _PALETTE[i % len(_PALETTE)]
-        px, py = to_px(np.concatenate([[0], x]), np.concatenate([[0], y]))
+        start = [0] if from_origin else []
+        px, py = to_px(np.concatenate([start, x]), np.concatenate([start, y]))
         pts = np.stack([px, py], axis=1).round().astype(np.int32)
         cv2.polylines(img, [pts], False, colour, 2, cv2.LINE_AA)
         ly = top + 20 + 18 * i
