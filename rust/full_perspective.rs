@@ -17,13 +17,13 @@ use crate::observations::{FitOptions, Prior, Robust};
 use crate::robust::{
     polish_prior, refine_inliers, tightened_threshold, weighted_residuals, RobustScratch,
 };
-use crate::rotation::{exp_so3, is_rotation, project_to_so3, skew};
+use crate::rotation::{exp_so3, is_rotation, project_to_so3, rotation_error_deg, skew};
 use crate::shape::ShapeModel;
 use crate::status::FitStatus;
 use crate::weak_perspective::{
     good_fit, inlier_threshold, is_planar, set_rotation_start, solve_normalised,
-    starts as weak_starts, NormalisedOutcome, WeakPerspectiveScratch, NEAR_TOL, PRIOR_PASSES,
-    RIVAL_RATIO,
+    starts as weak_starts, NormalisedOutcome, WeakPerspectiveScratch, DISTINCT_DEG, NEAR_TOL,
+    PRIOR_PASSES, RIVAL_RATIO,
 };
 
 /// Result of a full-perspective fit, in the model's units (translation) and pixels (residual).
@@ -35,7 +35,8 @@ pub struct FullPerspectiveFit {
     pub coeffs: Vec<f64>,
     /// Camera-frame depth of every model keypoint.
     pub depths: Vec<f64>,
-    /// Final objective `½ Σ_inliers d_j ‖reprojection error_j‖² + λ/2 Σ (c_i/σ_i)²`, in px².
+    /// Final objective, in px²: the truncated quadratic `½ Σ_j min(d_j ‖reprojection error_j‖²,
+    /// ĉ²) + λ/2 Σ (c_i/σ_i)²` (with the robust loss off, `½ Σ_j d_j ‖…‖² + λ/2 Σ (c_i/σ_i)²`).
     pub residual: f64,
     /// Iterations of the winning start's full-perspective refinement, ≤ max_iter.
     pub iterations: usize,
@@ -52,8 +53,9 @@ pub struct FullPerspectiveFit {
     pub lam: f64,
     /// The inlier threshold ĉ in px, or `None` with the robust loss off.
     pub robust_scale: Option<f64>,
-    /// The other refined start (the planar or depth-reversal ambiguity) when its residual is
-    /// within a factor of 4 of the winner's; empty otherwise.
+    /// The other refined start (the planar or depth-reversal ambiguity) when its objective is
+    /// within a factor of 4 of the winner's (always for planar shapes) and its rotation differs by
+    /// more than [`crate::weak_perspective::DISTINCT_DEG`]; empty otherwise.
     pub alternatives: Vec<FullPerspectiveAlternative>,
 }
 
@@ -179,15 +181,15 @@ pub fn fit_full_perspective_with(
         inv_spread: 1.0 / obs.spread,
         lam: wp_out.lam,
     };
-    // (cost, status, iterations) of the winner, and the cost of the runner-up.
-    let mut best: Option<(f64, FitStatus, usize)> = None;
-    let mut runner_up: Option<f64> = None;
+    // The winner and the runner-up, ranked at the first start's λ.
+    let mut best: Option<Scored> = None;
+    let mut runner_up: Option<Scored> = None;
+    let mut common_lam: Option<f64> = None;
     let mut c2 = wp_out.c2;
     // The threshold tightens once, on the first start, so every start is scored with the same one.
     let mut tightened = false;
-    let mut lam = wp_out.lam;
     for (start, start_eff) in weak_starts(wp) {
-        if !planar && best.is_some_and(|(c, _, _)| good_fit(c, obs.weight_sum)) {
+        if !planar && best.is_some_and(|b| good_fit(b.cost, obs.weight_sum)) {
             break;
         }
         let [winner, current, trial] = &mut *states;
@@ -221,7 +223,7 @@ pub fn fit_full_perspective_with(
             c2 = inlier_threshold(opts, obs.spread);
         }
         if let Some(c2) = c2.as_mut() {
-            let rest = opts.max_iter.saturating_sub(used).max(1);
+            let rest = opts.max_iter.saturating_sub(used);
             let g = refine_inliers(
                 &problem, d, eff_cur, current, trial, lm, robust, *c2, rest, opts.tol,
             );
@@ -241,7 +243,7 @@ pub fn fit_full_perspective_with(
                     tightened_threshold(&robust.r2, eff_cur, *c2, &mut robust.sorted)
                 {
                     *c2 = tight;
-                    let rest = opts.max_iter.saturating_sub(used).max(1);
+                    let rest = opts.max_iter.saturating_sub(used);
                     let g = refine_inliers(
                         &problem, d, eff_cur, current, trial, lm, robust, tight, rest, opts.tol,
                     );
@@ -253,7 +255,7 @@ pub fn fit_full_perspective_with(
             }
         }
         if opts.lam == Prior::Auto && kk > 0 {
-            let rest = opts.max_iter.saturating_sub(used).max(1);
+            let rest = opts.max_iter.saturating_sub(used);
             let g = polish_prior(
                 &mut problem,
                 eff_cur,
@@ -270,18 +272,41 @@ pub fn fit_full_perspective_with(
                 out = o;
             }
         }
+        // Its own objective (the residual it reports), and a score at one common λ for ranking.
         let cost = robust_cost(&problem, d, eff_cur, current, c2, &mut robust.r2);
-        if best.is_none_or(|(c, _, _)| cost < c) {
-            runner_up = best.map(|b| b.0);
-            best = Some((cost, out.status, used.min(opts.max_iter)));
-            lam = problem.lam;
+        let own_lam = problem.lam;
+        problem.lam = *common_lam.get_or_insert(own_lam);
+        let score = robust_cost(&problem, d, eff_cur, current, c2, &mut robust.r2);
+        problem.lam = own_lam;
+        let this = Scored {
+            score,
+            cost,
+            status: out.status,
+            iterations: used,
+            lam: own_lam,
+        };
+        if best.is_none_or(|b| score < b.score) {
+            runner_up = best;
+            best = Some(this);
             std::mem::swap(winner, current);
             std::mem::swap(eff_win, eff_cur);
         } else {
-            runner_up = Some(cost);
+            runner_up = Some(this);
         }
     }
-    let (cost, status, iterations) = best.unwrap_or((f64::INFINITY, FitStatus::NoDescent, 0));
+    let Scored {
+        score,
+        cost,
+        status,
+        iterations,
+        lam,
+    } = best.unwrap_or(Scored {
+        score: f64::INFINITY,
+        cost: f64::INFINITY,
+        status: FitStatus::NoDescent,
+        iterations: 0,
+        lam: wp_out.lam,
+    });
     let winner = &states[0];
     let depths: Vec<f64> = (0..p)
         .map(|j| (winner.r * model.point(j, &winner.c) + winner.t).z)
@@ -297,14 +322,26 @@ pub fn fit_full_perspective_with(
         status
     };
     let spread2 = obs.spread * obs.spread;
+    // The runner-up is an alternative when it is a rival (always for planar shapes), a distinct
+    // solution and finite.
+    let alt = &states[1];
     let alternatives = match runner_up {
-        Some(other) if planar || other < RIVAL_RATIO * cost + 1e-14 * obs.weight_sum => {
-            let alt = &states[1];
+        Some(other)
+            if (planar || other.score < RIVAL_RATIO * score + 1e-14 * obs.weight_sum)
+                && rotation_error_deg(&winner.r, &alt.r) > DISTINCT_DEG
+                && alt
+                    .r
+                    .iter()
+                    .chain(alt.t.iter())
+                    .chain(&alt.c)
+                    .all(|v| v.is_finite())
+                && other.cost.is_finite() =>
+        {
             vec![FullPerspectiveAlternative {
                 rotation: alt.r,
                 translation: alt.t,
                 coeffs: alt.c.clone(),
-                residual: other * spread2,
+                residual: other.cost * spread2,
             }]
         }
         _ => Vec::new(),
@@ -335,6 +372,16 @@ pub fn fit_full_perspective_with(
         return Err(FitError::IllConditioned("full perspective"));
     }
     Ok(fit)
+}
+
+/// A finished start: its score at the common λ (for ranking), its own objective, why it stopped.
+#[derive(Debug, Clone, Copy)]
+struct Scored {
+    score: f64,
+    cost: f64,
+    status: FitStatus,
+    iterations: usize,
+    lam: f64,
 }
 
 /// `½ Σ min(d_j ‖r_j‖², ĉ²) + prior`, or the plain inlier cost without a threshold.

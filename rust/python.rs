@@ -174,10 +174,10 @@ fn matrix_to_py<'py>(py: Python<'py>, m: &Matrix3<f64>) -> Bound<'py, PyArray2<f
 
 fn options(
     lam: Option<f64>,
-    robust: bool,
-    robust_scale: Option<f64>,
     max_iter: i64,
     tol: f64,
+    robust: bool,
+    robust_scale: Option<f64>,
 ) -> PyResult<FitOptions> {
     if max_iter < 1 {
         return Err(InvalidParameterError::new_err(format!(
@@ -749,22 +749,22 @@ fn model_shape(model: &ShapeModel) -> (usize, String) {
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 #[pyo3(name = "fit_weak_perspective")]
-#[pyo3(signature = (keypoints, model, weights=None, lam=None, robust=true, robust_scale=None, max_iter=200, tol=1e-8))]
+#[pyo3(signature = (keypoints, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
 fn fit_weak_perspective_py(
     py: Python<'_>,
     keypoints: &Bound<'_, PyAny>,
     model: &PyShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
     lam: Option<f64>,
-    robust: bool,
-    robust_scale: Option<f64>,
     max_iter: i64,
     tol: f64,
+    robust: bool,
+    robust_scale: Option<f64>,
 ) -> PyResult<PyWeakPerspectiveResult> {
     let (p, describe) = model_shape(&model.inner);
     let (kp, _) = checked_array(py, keypoints, "keypoints", &[Some(p), Some(2)], &describe)?;
     let w = optional_weights(py, weights, &[Some(p)], &format!("({p},)"))?;
-    let opts = options(lam, robust, robust_scale, max_iter, tol)?;
+    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
     let pts = points2(&kp);
     let m = &model.inner;
     let fit = py
@@ -775,7 +775,7 @@ fn fit_weak_perspective_py(
 
 #[pyfunction]
 #[pyo3(name = "fit_full_perspective")]
-#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, R0=None, robust=true, robust_scale=None, max_iter=200, tol=1e-8))]
+#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, R0=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 fn fit_full_perspective_py(
     py: Python<'_>,
@@ -785,10 +785,10 @@ fn fit_full_perspective_py(
     weights: Option<&Bound<'_, PyAny>>,
     lam: Option<f64>,
     R0: Option<&Bound<'_, PyAny>>,
-    robust: bool,
-    robust_scale: Option<f64>,
     max_iter: i64,
     tol: f64,
+    robust: bool,
+    robust_scale: Option<f64>,
 ) -> PyResult<PyFullPerspectiveResult> {
     let (p, describe) = model_shape(&model.inner);
     let (kp, _) = checked_array(py, keypoints, "keypoints", &[Some(p), Some(2)], &describe)?;
@@ -798,7 +798,7 @@ fn fit_full_perspective_py(
         Some(r) if !r.is_none() => Some(matrix3(py, r, "R0")?),
         _ => None,
     };
-    let opts = options(lam, robust, robust_scale, max_iter, tol)?;
+    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
     let pts = points2(&kp);
     let m = &model.inner;
     let fit = py
@@ -836,20 +836,20 @@ fn batch_inputs(
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 #[pyo3(name = "fit_weak_perspective_batch")]
-#[pyo3(signature = (keypoints, model, weights=None, lam=None, robust=true, robust_scale=None, max_iter=200, tol=1e-8))]
+#[pyo3(signature = (keypoints, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
 fn fit_weak_perspective_batch_py(
     py: Python<'_>,
     keypoints: &Bound<'_, PyAny>,
     model: &PyShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
     lam: Option<f64>,
-    robust: bool,
-    robust_scale: Option<f64>,
     max_iter: i64,
     tol: f64,
+    robust: bool,
+    robust_scale: Option<f64>,
 ) -> PyResult<PyBatchResult> {
     let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
-    let opts = options(lam, robust, robust_scale, max_iter, tol)?;
+    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
     let m = &model.inner;
     let fits = py
         .detach(|| fit_weak_perspective_batch(m, &pts, w.as_deref(), &opts))
@@ -861,7 +861,7 @@ fn fit_weak_perspective_batch_py(
 
 #[pyfunction]
 #[pyo3(name = "fit_full_perspective_batch")]
-#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, robust=true, robust_scale=None, max_iter=200, tol=1e-8))]
+#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 fn fit_full_perspective_batch_py(
     py: Python<'_>,
@@ -870,14 +870,14 @@ fn fit_full_perspective_batch_py(
     model: &PyShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
     lam: Option<f64>,
-    robust: bool,
-    robust_scale: Option<f64>,
     max_iter: i64,
     tol: f64,
+    robust: bool,
+    robust_scale: Option<f64>,
 ) -> PyResult<PyBatchResult> {
     let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
     let k = matrix3(py, K, "K")?;
-    let opts = options(lam, robust, robust_scale, max_iter, tol)?;
+    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
     let m = &model.inner;
     let fits = py
         .detach(|| fit_full_perspective_batch(m, &pts, &k, w.as_deref(), &opts))

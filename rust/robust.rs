@@ -121,7 +121,7 @@ pub(crate) fn polish_prior<P: LeastSquares>(
             st,
             trial,
             lm,
-            budget.saturating_sub(used).max(1),
+            budget.saturating_sub(used),
             tol,
         );
         used += out.iterations;
@@ -129,6 +129,12 @@ pub(crate) fn polish_prior<P: LeastSquares>(
         if !falls {
             break;
         }
+    }
+    if last.is_none() {
+        // No residual degree of freedom: λ stays, and the (loose) earlier solve is finished to tol.
+        let out = minimize(problem, eff, st, trial, lm, budget, tol);
+        used += out.iterations;
+        last = Some(out);
     }
     GncOutcome {
         iterations: used,
@@ -221,7 +227,7 @@ pub(crate) fn graduated_non_convexity<P: LeastSquares>(
         };
     }
     keep_min_inliers(d, &rs.r2, eff, &mut rs.sorted);
-    let rest = budget.saturating_sub(used).max(1);
+    let rest = budget.saturating_sub(used);
     let out = minimize(problem, eff, st, trial, lm, rest, tol);
     GncOutcome {
         iterations: used + out.iterations,
@@ -282,7 +288,11 @@ fn keep_min_inliers(d: &[f64], r2: &[f64], eff: &mut [f64], sorted: &mut Vec<f64
     sorted.clear();
     sorted.extend(r2.iter().copied().filter(|v| !v.is_nan()));
     sorted.sort_by(f64::total_cmp);
-    let Some(&cut) = sorted.get(MIN_INLIERS.min(sorted.len()) - 1) else {
+    let Some(&cut) = MIN_INLIERS
+        .min(sorted.len())
+        .checked_sub(1)
+        .and_then(|i| sorted.get(i))
+    else {
         return;
     };
     for (j, e) in eff.iter_mut().enumerate() {

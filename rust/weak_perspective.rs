@@ -31,7 +31,8 @@ pub struct WeakPerspectiveFit {
     /// Pixels per model unit.
     pub scale: f64,
     pub coeffs: Vec<f64>,
-    /// Final objective `½ Σ_inliers d_j ‖r_j‖² + λ/2 Σ (c_i/σ_i)²`, in px².
+    /// Final objective, in px²: the truncated quadratic `½ Σ_j min(d_j ‖r_j‖², ĉ²) + λ/2 Σ
+    /// (c_i/σ_i)²` (with the robust loss off, `½ Σ_j d_j ‖r_j‖² + λ/2 Σ (c_i/σ_i)²`).
     pub residual: f64,
     /// Iterations (alternation sweeps, Levenberg–Marquardt steps) spent on the winning start, ≤ max_iter.
     pub iterations: usize,
@@ -47,7 +48,9 @@ pub struct WeakPerspectiveFit {
     /// The inlier threshold ĉ in px (for a keypoint of weight 1), or `None` with the robust loss off.
     pub robust_scale: Option<f64>,
     /// Other local minima worth knowing — the depth reversal of a (near-)planar or ambiguous
-    /// shape — each with its residual, the best first; empty when the winner is clear.
+    /// shape, when its objective is within 4× of the winner's (always for planar shapes) and its
+    /// rotation differs by more than [`DISTINCT_DEG`] — each with its residual; empty when the
+    /// winner is clear.
     pub alternatives: Vec<WeakPerspectiveAlternative>,
 }
 
@@ -73,6 +76,10 @@ const SWEEPS: usize = 3;
 
 /// A second start is refined when its cost is within this factor of the first's.
 pub(crate) const RIVAL_RATIO: f64 = 4.0;
+
+/// Two solutions closer than this (degrees) are one: a second start that converged back to the
+/// winner is not reported as an alternative.
+pub const DISTINCT_DEG: f64 = 1.0;
 
 /// Shapes thinner than this (smallest over middle axis of their weighted keypoints) are treated as
 /// planar: their depth reversal fits weak-perspective keypoints (nearly) as well as the truth, so
@@ -153,6 +160,11 @@ pub fn fit_weak_perspective_with(
                 coeffs: st.c.clone(),
                 residual: scratch.costs[i] * spread * spread,
             }
+        })
+        .filter(|a| {
+            a.rotation.iter().chain(&a.coeffs).all(|v| v.is_finite())
+                && a.scale.is_finite()
+                && a.residual.is_finite()
         })
         .collect();
     let fit = WeakPerspectiveFit {
@@ -243,7 +255,7 @@ pub(crate) fn solve_normalised(
     } = scratch;
     let d = &obs.d[..];
     let lam0 = initial_lam(opts, obs.spread);
-    let mut problem = WpProblem::new(model, &obs.w, lam0);
+    let problem = WpProblem::new(model, &obs.w, lam0);
     for st in states.iter_mut() {
         st.c.clear();
         st.c.resize(k, 0.0);
@@ -278,7 +290,8 @@ pub(crate) fn solve_normalised(
         rhs,
     };
     let [eff_a, eff_b] = eff;
-    let (mut out_a, mut iter_a, mut lam_a) = refine_start(
+    // Per start: (outcome, iterations, λ); the winner is always in `best`, `eff_a`, `costs[0]`.
+    let mut run_a = refine_start(
         &problem, d, obs.spread, opts, best, trial, eff_a, &mut c2, &mut bufs,
     );
     costs[0] = problem.robust_cost(d, best, c2, &mut bufs.robust.r2);
@@ -288,38 +301,29 @@ pub(crate) fn solve_normalised(
     let eff_sum: f64 = eff_a.iter().sum();
     problem.alternate(eff_a, candidate, 1, bufs.ridge, bufs.rhs);
     let near_tie = planar
-        || (!good_fit(out_a.cost, eff_sum)
+        || (!good_fit(run_a.0.cost, eff_sum)
             && problem.robust_cost(d, candidate, c2, &mut bufs.robust.r2)
                 < RIVAL_RATIO * costs[0] + 1e-14 * obs.weight_sum);
     *starts = 1;
+    let mut run_b = run_a;
     if near_tie {
-        let (out_b, iter_b, lam_b) = refine_start(
+        run_b = refine_start(
             &problem, d, obs.spread, opts, candidate, trial, eff_b, &mut c2, &mut bufs,
         );
         costs[1] = problem.robust_cost(d, candidate, c2, &mut bufs.robust.r2);
-        if costs[1] < costs[0] {
-            std::mem::swap(best, candidate);
-            std::mem::swap(eff_a, eff_b);
-            costs.swap(0, 1);
-            out_a = out_b;
-            iter_a = iter_b;
-            lam_a = lam_b;
-        }
-        if planar || costs[1] < RIVAL_RATIO * costs[0] + 1e-14 * obs.weight_sum {
-            *starts = 2;
-        }
+        *starts = 2;
     }
     // The automatic prior: the noise variance of each start's inliers, then a polish at it.
-    let mut lam = lam_a;
     if opts.lam == Prior::Auto && k > 0 && !start_only {
-        for (i, st) in [&mut *best, &mut *candidate]
-            .into_iter()
-            .take(*starts)
-            .enumerate()
+        for (st, e, run) in [
+            (&mut *best, &*eff_a, &mut run_a),
+            (&mut *candidate, &*eff_b, &mut run_b),
+        ]
+        .into_iter()
+        .take(*starts)
         {
-            let e = if i == 0 { &*eff_a } else { &*eff_b };
-            let mut polish = WpProblem::new(model, &obs.w, lam0);
-            let rest = opts.max_iter.saturating_sub(iter_a).max(1);
+            let mut polish = WpProblem::new(model, &obs.w, run.2);
+            let rest = opts.max_iter.saturating_sub(run.1);
             let g = polish_prior(
                 &mut polish,
                 e,
@@ -332,22 +336,38 @@ pub(crate) fn solve_normalised(
                 opts.tol,
             );
             polish.normalise_sign(st);
-            if i == 0 {
-                lam = polish.lam;
-                iter_a += g.iterations;
-                if let Some(o) = g.last {
-                    out_a = o;
-                }
+            run.1 += g.iterations;
+            run.2 = polish.lam;
+            if let Some(o) = g.last {
+                run.0 = o;
             }
         }
-        problem = WpProblem::new(model, &obs.w, lam);
     }
-    let ends = [(&*best, &*eff_a), (&*candidate, &*eff_b)];
-    for (cost, (st, e)) in costs.iter_mut().zip(ends).take(*starts) {
-        *cost = problem.cost_of(e, st);
+    // Rank the starts on one objective: the truncated cost at the first start's λ.
+    if *starts == 2 {
+        let common = WpProblem::new(model, &obs.w, run_a.2);
+        let a = common.robust_cost(d, best, c2, &mut bufs.robust.r2);
+        let b = common.robust_cost(d, candidate, c2, &mut bufs.robust.r2);
+        if b < a {
+            std::mem::swap(best, candidate);
+            std::mem::swap(eff_a, eff_b);
+            std::mem::swap(&mut run_a, &mut run_b);
+        }
+        // A second start that is no rival, or that came back to the winner, is no alternative.
+        let rival = planar || a.max(b) < RIVAL_RATIO * a.min(b) + 1e-14 * obs.weight_sum;
+        let distinct = crate::rotation::rotation_error_deg(&best.r, &candidate.r) > DISTINCT_DEG;
+        if !(rival && distinct) {
+            *starts = 1;
+        }
+    }
+    let (out_a, iter_a, lam) = run_a;
+    // Each start's residual: its truncated cost at its own λ.
+    for (i, st) in [&*best, &*candidate].into_iter().enumerate().take(*starts) {
+        let own = WpProblem::new(model, &obs.w, if i == 0 { lam } else { run_b.2 });
+        costs[i] = own.robust_cost(d, st, c2, &mut bufs.robust.r2);
     }
     NormalisedOutcome {
-        iterations: iter_a.min(opts.max_iter),
+        iterations: iter_a,
         status: out_a.status,
         lam,
         c2,
@@ -377,7 +397,7 @@ fn refine_start(
 ) -> (LmOutcome, usize, f64) {
     let params = 6 + st.c.len();
     let sweeps = start.alternate(d, st, SWEEPS.min(opts.max_iter), b.ridge, b.rhs);
-    let budget = opts.max_iter.saturating_sub(sweeps).max(1);
+    let budget = opts.max_iter.saturating_sub(sweeps);
     // With the prior still to be estimated, this first solve only has to get near; the polish at
     // the estimated λ finishes it to `tol`.
     let first_tol = if opts.lam == Prior::Auto && !st.c.is_empty() {
@@ -401,7 +421,7 @@ fn refine_start(
     if outliers_suspected && opts.lam == Prior::Auto && !st.c.is_empty() {
         if let Some(var) = mean_noise_var(&b.robust.r2, params) {
             lam = var.max(start.lam);
-            let rest = opts.max_iter.saturating_sub(used).max(1);
+            let rest = opts.max_iter.saturating_sub(used);
             let refit = WpProblem::new(start.model, start.w, lam);
             out = minimize(&refit, d, st, trial, b.lm, rest, opts.tol);
             used += out.iterations;
@@ -546,6 +566,9 @@ impl<'a> WpProblem<'a> {
             qm += Vector2::new(y.x, y.y) * dj;
             wm += self.w[j] * dj;
             total += dj;
+        }
+        if !(total > 0.0) {
+            return;
         }
         qm /= total;
         wm /= total;

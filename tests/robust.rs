@@ -325,3 +325,37 @@ fn invalid_robust_scale_is_rejected() {
     };
     assert!(fit_weak_perspective(&model, &uv, None, &opts).is_err());
 }
+
+#[test]
+fn no_fit_spends_more_than_max_iter() {
+    let mut rng = Rng::new(17);
+    let cam = camera();
+    for max_iter in 1..12 {
+        for k in [0, 2] {
+            let model = random_model(&mut rng, 10, k, 1.0);
+            let c = coeffs(&mut rng, k, 1.0);
+            let r = rng.rotation();
+            let mut uv = project_full(&model, &c, &r, &Vector3::new(0.1, 0.0, 7.0), &cam);
+            add_noise(&mut rng, &mut uv, 2.0);
+            uv[3] += Vector2::new(90.0, -60.0);
+            let opts = FitOptions {
+                max_iter,
+                tol: 0.0,
+                ..FitOptions::default()
+            };
+            let wp = fit_weak_perspective(&model, &uv, None, &opts).unwrap();
+            let fp = fit_full_perspective(&model, &uv, &cam, None, None, &opts).unwrap();
+            assert!(
+                wp.iterations <= max_iter,
+                "WP {} > {max_iter}",
+                wp.iterations
+            );
+            assert!(
+                fp.iterations <= max_iter,
+                "FP {} > {max_iter}",
+                fp.iterations
+            );
+            assert!(!wp.converged && !fp.converged, "tol = 0 never converges");
+        }
+    }
+}

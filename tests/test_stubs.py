@@ -17,8 +17,11 @@ def test_every_stubbed_function_has_the_module_signature():
     functions = [n for n in _stub_tree().body if isinstance(n, ast.FunctionDef)]
     assert functions
     for node in functions:
-        params = list(inspect.signature(getattr(core, node.name)).parameters)
-        assert params == [a.arg for a in node.args.args], node.name
+        sig = inspect.signature(getattr(core, node.name))
+        positional = [n for n, p in sig.parameters.items() if p.kind != p.KEYWORD_ONLY]
+        keyword_only = [n for n, p in sig.parameters.items() if p.kind == p.KEYWORD_ONLY]
+        assert positional == [a.arg for a in node.args.args], node.name
+        assert keyword_only == [a.arg for a in node.args.kwonlyargs], node.name
 
 
 def test_every_stubbed_class_member_exists_and_nothing_public_is_unstubbed():

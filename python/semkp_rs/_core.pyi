@@ -133,10 +133,11 @@ def fit_weak_perspective(
     model: ShapeModel,
     weights: ArrayLike | None = None,
     lam: float | None = None,
-    robust: bool = True,
-    robust_scale: float | None = None,
     max_iter: int = 200,
     tol: float = 1e-8,
+    *,
+    robust: bool = True,
+    robust_scale: float | None = None,
 ) -> WeakPerspectiveResult: ...
 def fit_full_perspective(
     keypoints: ArrayLike,
@@ -145,20 +146,22 @@ def fit_full_perspective(
     weights: ArrayLike | None = None,
     lam: float | None = None,
     R0: ArrayLike | None = None,
-    robust: bool = True,
-    robust_scale: float | None = None,
     max_iter: int = 200,
     tol: float = 1e-8,
+    *,
+    robust: bool = True,
+    robust_scale: float | None = None,
 ) -> FullPerspectiveResult: ...
 def fit_weak_perspective_batch(
     keypoints: ArrayLike,
     model: ShapeModel,
     weights: ArrayLike | None = None,
     lam: float | None = None,
-    robust: bool = True,
-    robust_scale: float | None = None,
     max_iter: int = 200,
     tol: float = 1e-8,
+    *,
+    robust: bool = True,
+    robust_scale: float | None = None,
 ) -> BatchResult: ...
 def fit_full_perspective_batch(
     keypoints: ArrayLike,
@@ -166,10 +169,11 @@ def fit_full_perspective_batch(
     model: ShapeModel,
     weights: ArrayLike | None = None,
     lam: float | None = None,
-    robust: bool = True,
-    robust_scale: float | None = None,
     max_iter: int = 200,
     tol: float = 1e-8,
+    *,
+    robust: bool = True,
+    robust_scale: float | None = None,
 ) -> BatchResult: ...
 def rotation_error_deg(R1: ArrayLike, R2: ArrayLike) -> float: ...
 def project_to_so3(m: ArrayLike) -> FloatArray: ...

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import time
 from dataclasses import dataclass, field, replace
 from importlib import resources
@@ -64,6 +65,11 @@ class ObjectPose:
     timing_ms: dict[str, float] = field(default_factory=dict)
     failure: str | None = None
     heatmaps: np.ndarray | None = None  # (p,h,w), when asked for
+
+
+def _is_real(x) -> bool:
+    """A real number (numpy scalars included), not a bool."""
+    return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
 
 
 def _check_K(K) -> np.ndarray:
@@ -141,10 +147,10 @@ class PoseEstimator:
         self.detector = detector
         self.shape_models = dict(shape_models)
         # Checked once here, so a bad value is an error, not a failure of every object.
-        if lam is not None and not (isinstance(lam, (int, float)) and np.isfinite(lam) and lam >= 0):
+        if lam is not None and not (_is_real(lam) and np.isfinite(lam) and lam >= 0):
             raise InvalidParameterError(f"invalid lam: must be None or a finite number >= 0, got {lam!r}")
         if robust_scale is not None and not (
-            isinstance(robust_scale, (int, float)) and np.isfinite(robust_scale) and robust_scale > 0
+            _is_real(robust_scale) and np.isfinite(robust_scale) and robust_scale > 0
         ):
             raise InvalidParameterError(f"invalid robust_scale: must be None or > 0 px, got {robust_scale!r}")
         if robust_scale is not None and not robust:
