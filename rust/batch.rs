@@ -1,4 +1,10 @@
 //! Many instances of one shape model, fitted in parallel (rayon), buffers reused per thread.
+//!
+//! The fits run on a pool owned by this module and rebuilt in a forked child: rayon's global pool
+//! would be copied into a `fork()`ed process (Python's `multiprocessing` default on Linux) without
+//! its threads, and the child's first batch would wait for them forever.
+
+use std::sync::{Arc, Mutex};
 
 use nalgebra::{Matrix3, Vector2};
 use rayon::prelude::*;
@@ -47,8 +53,49 @@ fn check_lengths(
     Ok(n)
 }
 
+/// The process's pool, tagged with the id of the process that built it.
+static POOL: Mutex<Option<(u32, Arc<rayon::ThreadPool>)>> = Mutex::new(None);
+
+/// The pool of this process, built on first use and again after a `fork()`.
+fn pool() -> Arc<rayon::ThreadPool> {
+    let pid = std::process::id();
+    let mut slot = POOL.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((owner, pool)) = slot.as_ref() {
+        if *owner == pid {
+            return pool.clone();
+        }
+    }
+    // A pool inherited through fork() has no threads in this process; dropping it would wait on
+    // them, so it is leaked.
+    if let Some((_, stale)) = slot.take() {
+        std::mem::forget(stale);
+    }
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let pool = Arc::new(
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .or_else(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
+            .expect("a rayon pool of one thread can always be built"),
+    );
+    *slot = Some((pid, pool.clone()));
+    pool
+}
+
+/// Collect per-instance results; the error reported is the one of the lowest failing index,
+/// whatever order the threads finished in.
+fn first_error<T>(
+    results: Vec<std::result::Result<T, BatchError>>,
+) -> std::result::Result<Vec<T>, BatchError> {
+    let mut out = Vec::with_capacity(results.len());
+    for r in results {
+        out.push(r?);
+    }
+    Ok(out)
+}
+
 /// Weak-perspective fits of `n` instances: `keypoints` is `n × p` points, `weights` `n × p`.
-/// Every instance is fitted; the first failure (lowest index) is returned as the error.
+/// Every instance is fitted; the failure of the lowest index is returned as the error.
 pub fn fit_weak_perspective_batch(
     model: &ShapeModel,
     keypoints: &[Vector2<f64>],
@@ -58,14 +105,17 @@ pub fn fit_weak_perspective_batch(
     let p = model.num_keypoints();
     let n =
         check_lengths(model, keypoints, weights).map_err(|error| BatchError { index: 0, error })?;
-    (0..n)
-        .into_par_iter()
-        .map_init(WeakPerspectiveScratch::default, |scratch, i| {
-            let w = weights.map(|w| &w[i * p..(i + 1) * p]);
-            fit_weak_perspective_with(scratch, model, &keypoints[i * p..(i + 1) * p], w, opts)
-                .map_err(|error| BatchError { index: i, error })
-        })
-        .collect()
+    let results = pool().install(|| {
+        (0..n)
+            .into_par_iter()
+            .map_init(WeakPerspectiveScratch::default, |scratch, i| {
+                let w = weights.map(|w| &w[i * p..(i + 1) * p]);
+                fit_weak_perspective_with(scratch, model, &keypoints[i * p..(i + 1) * p], w, opts)
+                    .map_err(|error| BatchError { index: i, error })
+            })
+            .collect()
+    });
+    first_error(results)
 }
 
 /// Full-perspective fits of `n` instances seen by one camera `k`.
@@ -79,20 +129,23 @@ pub fn fit_full_perspective_batch(
     let p = model.num_keypoints();
     let n =
         check_lengths(model, keypoints, weights).map_err(|error| BatchError { index: 0, error })?;
-    (0..n)
-        .into_par_iter()
-        .map_init(FullPerspectiveScratch::default, |scratch, i| {
-            let w = weights.map(|w| &w[i * p..(i + 1) * p]);
-            fit_full_perspective_with(
-                scratch,
-                model,
-                &keypoints[i * p..(i + 1) * p],
-                k,
-                w,
-                None,
-                opts,
-            )
-            .map_err(|error| BatchError { index: i, error })
-        })
-        .collect()
+    let results = pool().install(|| {
+        (0..n)
+            .into_par_iter()
+            .map_init(FullPerspectiveScratch::default, |scratch, i| {
+                let w = weights.map(|w| &w[i * p..(i + 1) * p]);
+                fit_full_perspective_with(
+                    scratch,
+                    model,
+                    &keypoints[i * p..(i + 1) * p],
+                    k,
+                    w,
+                    None,
+                    opts,
+                )
+                .map_err(|error| BatchError { index: i, error })
+            })
+            .collect()
+    });
+    first_error(results)
 }

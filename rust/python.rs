@@ -305,7 +305,7 @@ impl PyShapeModel {
         let (n, p) = (shape[0], shape[1]);
         let mut model = py
             .detach(|| ShapeModel::from_instances(&data, n, p, components))
-            .map_err(|e| ShapeModelError::new_err(e.to_string()))?;
+            .map_err(to_py)?;
         if let Some(names) = keypoint_names {
             let kept: Vec<String> = model
                 .kept_keypoints()
@@ -649,7 +649,10 @@ impl PyBatchResult {
 #[pymethods]
 impl PyBatchResult {
     fn __len__(&self) -> usize {
-        self.each().len()
+        match &self.fits {
+            BatchFits::Weak(f) => f.len(),
+            BatchFits::Full(f) => f.len(),
+        }
     }
     fn __getitem__(&self, py: Python<'_>, index: isize) -> PyResult<Py<PyAny>> {
         let n = self.__len__() as isize;
@@ -922,7 +925,13 @@ fn project_to_so3<'py>(
     m: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let m = matrix3(py, m, "m")?;
-    Ok(matrix_to_py(py, &rotation::project_to_so3(&m)))
+    let r = rotation::project_to_so3(&m);
+    if !r.iter().all(|v| v.is_finite()) {
+        return Err(InvalidInputError::new_err(
+            "m is the zero matrix: it has no nearest rotation",
+        ));
+    }
+    Ok(matrix_to_py(py, &r))
 }
 
 #[pymodule]

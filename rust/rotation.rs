@@ -28,6 +28,13 @@ pub fn project_to_so3(m: &Matrix3<f64>) -> Matrix3<f64> {
     if !m.iter().all(|v| v.is_finite()) {
         return Matrix3::repeat(f64::NAN);
     }
+    // The projection is scale-invariant; dividing by the largest entry keeps the SVD away from
+    // overflow (1e154·R) and underflow (1e-160·R). A zero matrix has no nearest rotation.
+    let top = m.amax();
+    if !(top > 0.0) {
+        return Matrix3::repeat(f64::NAN);
+    }
+    let m = m / top;
     let svd = m.svd(true, true);
     // nalgebra always returns both factors when asked; the fallbacks are unreachable but panic-free.
     let u = svd.u.unwrap_or_else(Matrix3::identity);

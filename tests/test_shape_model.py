@@ -57,10 +57,12 @@ def test_variance_threshold_and_explicit_count(rng):
     cum = np.cumsum(sk.ShapeModel.from_instances(inst, n_components=3).explained_variance)
     assert m95.num_components == int(np.searchsorted(cum, 0.95) + 1)
     assert sk.ShapeModel.from_instances(inst, n_components=0).num_components == 0
-    with pytest.raises(sk.ShapeModelError, match="variance"):
+    # Out-of-range options are parameter errors, not model errors (one error bridge).
+    with pytest.raises(sk.InvalidParameterError, match="variance"):
         sk.ShapeModel.from_instances(inst, variance=1.5)
-    with pytest.raises(sk.ShapeModelError, match="n_components"):
+    with pytest.raises(sk.InvalidParameterError, match="n_components"):
         sk.ShapeModel.from_instances(inst, n_components=100)
+
 
 
 def test_missing_keypoints_are_dropped_and_reported(rng):

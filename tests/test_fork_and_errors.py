@@ -1,0 +1,56 @@
+"""Batches in a fork()ed child, the batch error's index, and the rotation projection's edge cases."""
+
+import multiprocessing as mp
+
+import numpy as np
+import pytest
+
+import semkp_rs as sk
+from semkp_rs.synthetic import project_weak, random_rotation
+
+K = np.array([[572.4, 0.0, 325.3], [0.0, 573.6, 242.0], [0.0, 0.0, 1.0]])
+
+
+def _batch(n: int = 64) -> tuple[np.ndarray, sk.ShapeModel]:
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(8, 3))
+    uv = np.stack([project_weak(X, random_rotation(rng), 60.0, np.array([320.0, 240.0])) for _ in range(n)])
+    return uv, sk.ShapeModel(X)
+
+
+def _child(queue) -> None:
+    uv, model = _batch()
+    queue.put(
+        len(sk.fit_weak_perspective_batch(uv, model)) + len(sk.fit_full_perspective_batch(uv, K, model))
+    )
+
+
+def test_batches_work_in_a_forked_child_after_one_ran_in_the_parent():
+    uv, model = _batch()
+    assert len(sk.fit_full_perspective_batch(uv, K, model)) == 64  # the parent's pool now exists
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_child, args=(queue,))
+    child.start()
+    child.join(60)
+    if child.is_alive():
+        child.kill()
+        pytest.fail("a batch fit hung in the forked child")
+    assert child.exitcode == 0 and queue.get(timeout=5) == 128
+
+
+def test_batch_error_names_the_lowest_failing_instance():
+    uv, model = _batch(400)
+    for bad in (7, 350):
+        broken = uv.copy()
+        broken[bad:] = broken[bad, 0]  # every keypoint at one point, from instance `bad` on
+        with pytest.raises(sk.DegenerateInputError, match=f"instance {bad}:"):
+            sk.fit_weak_perspective_batch(broken, model)
+
+
+def test_rotation_projection_is_scale_free_and_refuses_zero():
+    R = random_rotation(np.random.default_rng(1))
+    for scale in (1e154, 1e-160, 3.0):
+        assert np.allclose(sk.project_to_so3(scale * R), R, atol=1e-12)
+    with pytest.raises(sk.InvalidInputError, match="zero matrix"):
+        sk.project_to_so3(np.zeros((3, 3)))
