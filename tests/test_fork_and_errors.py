@@ -54,3 +54,9 @@ def test_rotation_projection_is_scale_free_and_refuses_zero():
         assert np.allclose(sk.project_to_so3(scale * R), R, atol=1e-12)
     with pytest.raises(sk.InvalidInputError, match="zero matrix"):
         sk.project_to_so3(np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize("threads", [0, -1, 10**6, 1.5, True, "2"])
+def test_detector_threads_are_bounded_typed_errors(threads):
+    with pytest.raises(sk.InvalidParameterError, match="threads"):
+        sk.KeypointDetector(threads=threads)

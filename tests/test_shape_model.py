@@ -64,7 +64,6 @@ def test_variance_threshold_and_explicit_count(rng):
         sk.ShapeModel.from_instances(inst, n_components=100)
 
 
-
 def test_missing_keypoints_are_dropped_and_reported(rng):
     p, n = 8, 30
     inst = rng.normal(scale=30.0, size=(n, p, 3))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numbers
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -11,10 +13,23 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 
+from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import CropTransform, check_box, check_image
 from semkp_rs.errors import InvalidImageError, ModelFileError, UnknownObjectError
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import METADATA_KEY, KeypointModelInfo, ObjectChannels
+
+#: Most ONNX Runtime threads a detector may ask for, per CPU: more only adds memory and contention
+#: (10⁶ threads took minutes and gigabytes before this bound).
+THREADS_PER_CPU = 4
+
+
+def check_threads(threads) -> None:
+    """``threads`` as an integer in [1, 4 × CPUs], else :class:`InvalidParameterError`."""
+    limit = THREADS_PER_CPU * (os.cpu_count() or 1)
+    if not isinstance(threads, numbers.Integral) or isinstance(threads, bool) or not 1 <= threads <= limit:
+        raise InvalidParameterError(f"invalid threads: must be an integer in [1, {limit}], got {threads!r}")
+
 
 #: The shipped model's file name inside ``semkp_rs/assets``.
 DEFAULT_MODEL = "lmo_hourglass.onnx"
@@ -55,8 +70,7 @@ class KeypointDetector:
             raise ModelFileError(f"keypoint model not found: {self.path}")
         options = ort.SessionOptions()
         if threads is not None:
-            if threads < 1:
-                raise ValueError(f"threads must be ≥ 1, got {threads}")
+            check_threads(threads)
             options.intra_op_num_threads = threads
             options.inter_op_num_threads = 1
         try:

@@ -3,7 +3,6 @@ Acc@π/6) for ``fp``, ``wp``, ``epnp`` and ``fp`` with uniform weights, BOP resu
 
 from __future__ import annotations
 
-import csv
 import json
 import time
 from dataclasses import dataclass
@@ -14,6 +13,7 @@ from tqdm import tqdm
 
 from semkp_rs import metrics
 from semkp_rs._core import InvalidParameterError
+from semkp_rs.bop_results import Estimate, write_results
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, load_keypoints
 from semkp_rs.errors import DatasetError
 from semkp_rs.mesh import read_ply
@@ -239,18 +239,23 @@ def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, varian
         if label == "wp":
             continue  # no metric translation: nothing to write in the BOP format
         name = "results.csv" if label == "fp" else f"results_{label}.csv"
-        with open(out / name, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(["scene_id", "im_id", "obj_id", "score", "R", "t", "time"])
-            for r in results:
-                if r.variant != label or r.pose.R is None:
-                    continue
-                score = float(np.mean(r.pose.confidences))
-                R = " ".join(f"{v:.8f}" for v in r.pose.R.ravel())
-                t = " ".join(f"{v:.6f}" for v in r.pose.t)
-                w.writerow(
-                    [r.inst.scene_id, r.inst.im_id, r.inst.obj_id, f"{score:.4f}", R, t, f"{r.time_s:.4f}"]
+        rows = [r for r in results if r.variant == label and r.pose.R is not None]
+        # BOP scores one running time per image: the image's whole time, shared by its estimates.
+        image_time: dict[tuple[int, int], float] = {}
+        for r in results:
+            if r.variant == label:
+                key = (r.inst.scene_id, r.inst.im_id)
+                image_time[key] = image_time.get(key, 0.0) + r.time_s
+        write_results(
+            out / name,
+            (
+                Estimate(
+                    r.inst.scene_id, r.inst.im_id, r.inst.obj_id, float(np.mean(r.pose.confidences)),
+                    r.pose.R, r.pose.t, image_time[(r.inst.scene_id, r.inst.im_id)],
                 )
+                for r in rows
+            ),
+        )  # fmt: skip
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     lines = [
         "# semkp evaluation",

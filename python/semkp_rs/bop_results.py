@@ -1,0 +1,117 @@
+"""BOP results files (``scene_id,im_id,obj_id,score,R,t,time``): paired write / read / check.
+
+The rules are the ones the BOP toolkit's checker (``bop_toolkit_lib.inout.check_bop_results``)
+applies, so a file that passes :func:`check_results` is accepted there: that exact header; integer
+ids; a finite score; ``R`` as 9 and ``t`` as 3 space-separated finite numbers (row-major, mm);
+and one ``time`` per image — the image's whole processing time in seconds, shared by every
+estimate of that image (-1 where unknown).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from semkp_rs.errors import DatasetError
+
+HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One pose estimate of one object in one image."""
+
+    scene_id: int
+    im_id: int
+    obj_id: int
+    score: float
+    R: np.ndarray  # (3, 3)
+    t: np.ndarray  # (3,), mm
+    time: float  # s, the image's; -1 if unknown
+
+
+def check_estimates(estimates: Iterable[Estimate]) -> list[Estimate]:
+    """The estimates as a list, or :class:`DatasetError` naming the first that breaks a rule."""
+    out = list(estimates)
+    times: dict[tuple[int, int], float] = {}
+    for n, e in enumerate(out):
+        where = f"estimate {n} (scene {e.scene_id}, image {e.im_id}, object {e.obj_id})"
+        for name in ("scene_id", "im_id", "obj_id"):
+            v = getattr(e, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0:
+                raise DatasetError(f"{where}: {name} must be an integer >= 0, got {v!r}")
+        if not math.isfinite(float(e.score)):
+            raise DatasetError(f"{where}: score is not finite ({e.score})")
+        R, t = np.asarray(e.R, dtype=np.float64), np.asarray(e.t, dtype=np.float64)
+        if R.size != 9 or t.size != 3 or not (np.isfinite(R).all() and np.isfinite(t).all()):
+            raise DatasetError(f"{where}: R needs 9 and t 3 finite values, got {R.size} and {t.size}")
+        if not (math.isfinite(float(e.time)) and (e.time >= 0 or e.time == -1)):
+            raise DatasetError(f"{where}: time must be seconds >= 0 or -1, got {e.time}")
+        key = (int(e.scene_id), int(e.im_id))
+        if times.setdefault(key, float(e.time)) != float(e.time):
+            raise DatasetError(
+                f"the running time for scene {key[0]} and image {key[1]} is not the same for all "
+                f"estimates ({times[key]} and {e.time}): BOP wants one time per image"
+            )
+    return out
+
+
+def write_results(path: str | Path, estimates: Iterable[Estimate]) -> Path:
+    """Check ``estimates`` and write them to ``path``, atomically (a temporary file renamed)."""
+    rows = check_estimates(estimates)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(HEADER)
+            for e in rows:
+                R = " ".join(f"{v:.8f}" for v in np.asarray(e.R, dtype=np.float64).ravel())
+                t = " ".join(f"{v:.6f}" for v in np.asarray(e.t, dtype=np.float64).ravel())
+                w.writerow([e.scene_id, e.im_id, e.obj_id, f"{e.score:.4f}", R, t, f"{e.time:.4f}"])
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_results(path: str | Path) -> list[Estimate]:
+    """The estimates of a results file; :class:`DatasetError` on a malformed one."""
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{path}: cannot read ({e})") from None
+    reader = csv.reader(lines)
+    header = tuple(next(reader, ()))
+    if header != HEADER:
+        raise DatasetError(f"{path}: header must be {','.join(HEADER)}, got {','.join(header)!r}")
+    out = []
+    for n, row in enumerate(reader, start=2):
+        if len(row) != len(HEADER):
+            raise DatasetError(f"{path}:{n}: expected {len(HEADER)} columns, got {len(row)}")
+        try:
+            sid, iid, oid = (int(v) for v in row[:3])
+            R = np.array([float(v) for v in row[4].split()]).reshape(3, 3)
+            t = np.array([float(v) for v in row[5].split()])
+            out.append(Estimate(sid, iid, oid, float(row[3]), R, t, float(row[6])))
+        except ValueError as e:
+            raise DatasetError(f"{path}:{n}: malformed row ({e})") from None
+    try:
+        return check_estimates(out)
+    except DatasetError as e:
+        raise DatasetError(f"{path}: {e}") from None
+
+
+def check_results(path: str | Path) -> None:
+    """Raise :class:`DatasetError` unless ``path`` is a results file BOP's checker accepts."""
+    read_results(path)
