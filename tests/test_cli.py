@@ -75,12 +75,35 @@ def test_predict_writes_json_and_overlay(tmp_path, capsys):
         (["render", "--out", "{tmp}/r", "--like", "{sample}", "--elevation", "0:40"], "--views upper"),
         (["render", "--out", "{tmp}/r", "--like", "{sample}", "--frames", "0"], "frames must be"),
         (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--mix", "1,2"], "--mix"),
+        (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--threads", "0"], "threads"),
+        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--split", "../.."], "folder name"),
+        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--jitter", "-1"], "jitter"),
+        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--image-ids", "10:5"], "lo <= hi"),
+        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_empty}"], "has a box"),
+        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_dict}"], "JSON list"),
+        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_str}"], "detection 0"),
+        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_nobbox}"], "bbox"),
+        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_nullid}"], "image_id"),
+        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_score}"], "score"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     bad = tmp_path / "bad.png"
     bad.write_bytes(b"not a png")
-    argv = [a.format(frame=FRAME, bad=bad, tmp=tmp_path, sample=sample_dataset()) for a in argv]
+    files = {
+        "boxes_empty": "[]",
+        "boxes_dict": "{}",
+        "boxes_str": '["a"]',
+        "boxes_nobbox": '[{"scene_id": 2, "image_id": 801, "category_id": 1}]',
+        "boxes_nullid": '[{"scene_id": 2, "image_id": null, "category_id": 1}]',
+        "boxes_score": json.dumps(
+            [{"scene_id": 2, "image_id": 801, "category_id": 1, "bbox": [1, 2, 3, 4], "score": "x"}]
+        ),
+    }
+    for name, text in files.items():
+        (tmp_path / f"{name}.json").write_text(text)
+    paths = {name: tmp_path / f"{name}.json" for name in files}
+    argv = [a.format(frame=FRAME, bad=bad, tmp=tmp_path, sample=sample_dataset(), **paths) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("semkp: error:") and message in err and len(err.strip().splitlines()) == 1

@@ -59,3 +59,23 @@ def test_lmo_targets_and_keypoints_lie_on_the_objects():
         inside.append(np.mean((kp >= [x - 2, y - 2]) & (kp <= [x + w + 2, y + h + 2])))
     # Semantic keypoints sit on the object's surface, so they project inside its full box.
     assert np.mean(inside) > 0.99
+
+
+def test_annotations_that_disagree_are_refused_not_dropped(tmp_path):
+    """scene_gt_info with fewer entries than scene_gt would make evaluate score fewer instances."""
+    from semkp_rs.cli import sample_dataset
+
+    root = tmp_path / "ds"
+    shutil.copytree(sample_dataset(), root)
+    (scene,) = [p for p in (root / "test").iterdir() if p.is_dir()]
+    original = (scene / "scene_gt_info.json").read_text()
+    infos = json.loads(original)
+    key = sorted(infos)[0]
+    infos[key] = infos[key][:3]
+    (scene / "scene_gt_info.json").write_text(json.dumps(infos))
+    with pytest.raises(DatasetError, match="instances in scene_gt.json but 3"):
+        BopDataset(root)
+    (scene / "scene_gt_info.json").write_text(original)
+    shutil.copytree(scene, root / "test" / "scene_two")
+    with pytest.raises(DatasetError, match="named by its number"):
+        BopDataset(root)

@@ -60,3 +60,45 @@ def test_rotation_projection_is_scale_free_and_refuses_zero():
 def test_detector_threads_are_bounded_typed_errors(threads):
     with pytest.raises(sk.InvalidParameterError, match="threads"):
         sk.KeypointDetector(threads=threads)
+
+
+@pytest.fixture(scope="module")
+def estimator():
+    return sk.PoseEstimator.from_files(threads=1)
+
+
+@pytest.mark.parametrize(
+    "boxes, ids, error, message",
+    [
+        ([[10, 10, 50, 50]], "abc", sk.UnknownObjectError, "integers"),
+        ([[10, 10, 50, 50]], [1.7], sk.UnknownObjectError, "integers"),
+        ([[10, 10, 50, 50]], [None], sk.UnknownObjectError, "integers"),
+        (None, [1], sk.InvalidBoxError, "shape"),
+        ([["a", 1, 2, 3]], [1], sk.InvalidBoxError, "numbers"),
+        ([[10, 10, 50, 50], [20, 20, 50, 50]], [1], sk.InvalidBoxError, "2 boxes but 1"),
+    ],
+)
+def test_image_side_type_errors_are_typed(estimator, boxes, ids, error, message):
+    image = np.zeros((120, 160, 3), np.uint8)
+    with pytest.raises(error, match=message):
+        estimator.estimate(image, boxes, ids, color="rgb")
+    with pytest.raises(error, match=message):
+        estimator.detector.detect(image, boxes, ids, color="rgb")
+
+
+def test_many_boxes_run_in_bounded_chunks_with_the_same_keypoints(estimator):
+    from semkp_rs.detector import NETWORK_CHUNK
+
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, size=(240, 320, 3), dtype=np.uint8)
+    n = 2 * NETWORK_CHUNK + 3
+    boxes = np.column_stack(
+        [rng.uniform(0, 200, n), rng.uniform(0, 150, n), np.full(n, 60.0), np.full(n, 70.0)]
+    )
+    ids = [1] * n
+    many = estimator.detector.detect(image, boxes, ids, color="rgb")
+    one = [estimator.detector.detect(image, b, 1, color="rgb")[0] for b in boxes[[0, NETWORK_CHUNK, n - 1]]]
+    assert len(many) == n
+    for a, b in zip([many[0], many[NETWORK_CHUNK], many[n - 1]], one):
+        np.testing.assert_allclose(a.keypoints, b.keypoints, atol=1e-3)
+    assert estimator.detector.detect(image, [], [], color="rgb") == []

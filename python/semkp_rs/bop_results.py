@@ -1,4 +1,5 @@
-"""BOP results files (``scene_id,im_id,obj_id,score,R,t,time``): paired write / read / check.
+"""BOP results files (``scene_id,im_id,obj_id,score,R,t,time``) and detection files: paired
+write / read / check.
 
 The rules are the ones the BOP toolkit's checker (``bop_toolkit_lib.inout.check_bop_results``)
 applies, so a file that passes :func:`check_results` is accepted there: that exact header; integer
@@ -10,6 +11,7 @@ estimate of that image (-1 where unknown).
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import tempfile
@@ -115,3 +117,83 @@ def read_results(path: str | Path) -> list[Estimate]:
 def check_results(path: str | Path) -> None:
     """Raise :class:`DatasetError` unless ``path`` is a results file BOP's checker accepts."""
     read_results(path)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One 2D detection in BOP's format: an object's box ``[x, y, w, h]`` (px) with a score."""
+
+    scene_id: int
+    im_id: int
+    obj_id: int
+    bbox: np.ndarray  # (4,)
+    score: float
+
+
+def _detection(n: int, d) -> Detection:
+    where = f"detection {n}"
+    if not isinstance(d, dict):
+        raise DatasetError(
+            f"{where}: expected an object with scene_id, image_id, category_id, bbox, got {d!r}"
+        )
+    ids = []
+    for names in (("scene_id",), ("image_id", "im_id"), ("category_id", "obj_id")):
+        value = next((d[k] for k in names if k in d), None)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise DatasetError(f"{where}: {names[0]} must be an integer >= 0, got {value!r}")
+        ids.append(value)
+    bbox = d.get("bbox")
+    ok = (
+        isinstance(bbox, list)
+        and len(bbox) == 4
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in bbox)
+    )
+    if not ok:
+        raise DatasetError(f"{where}: bbox must be four finite numbers [x, y, w, h], got {bbox!r}")
+    score = d.get("score", 1.0)
+    if not isinstance(score, (int, float)) or isinstance(score, bool) or not math.isfinite(score):
+        raise DatasetError(f"{where}: score must be a finite number, got {score!r}")
+    return Detection(ids[0], ids[1], ids[2], np.asarray(bbox, dtype=np.float64), float(score))
+
+
+def read_detections(path: str | Path) -> list[Detection]:
+    """BOP-style detections (a JSON list of ``{scene_id, image_id, category_id, bbox, score}``;
+    ``im_id``/``obj_id`` accepted too); :class:`DatasetError` naming the first malformed entry."""
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DatasetError(f"cannot read boxes file {path}: {e}") from None
+    if not isinstance(raw, list):
+        raise DatasetError(f"{path}: a boxes file is a JSON list of detections, got {type(raw).__name__}")
+    try:
+        return [_detection(n, d) for n, d in enumerate(raw)]
+    except DatasetError as e:
+        raise DatasetError(f"{path}: {e}") from None
+
+
+def write_detections(path: str | Path, detections: Iterable[Detection]) -> Path:
+    """Write detections in the format :func:`read_detections` reads, atomically."""
+    rows = [
+        {
+            "scene_id": int(d.scene_id),
+            "image_id": int(d.im_id),
+            "category_id": int(d.obj_id),
+            "bbox": [float(v) for v in d.bbox],
+            "score": float(d.score),
+        }
+        for d in detections
+    ]
+    for n, r in enumerate(rows):
+        _detection(n, r)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(rows, f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

@@ -175,6 +175,8 @@ def _id_range(text: str | None, what: str) -> tuple[int, int] | None:
     if not text:
         return None
     lo, hi = _pair(text, f"{what} (lo:hi)")
+    if lo != int(lo) or hi != int(hi) or lo < 0 or lo > hi:
+        raise UsageError(f"{what} must be integers lo:hi with 0 <= lo <= hi, got '{text}'")
     return int(lo), int(hi)
 
 

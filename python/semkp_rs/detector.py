@@ -15,9 +15,12 @@ import onnxruntime as ort
 
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import CropTransform, check_box, check_image
-from semkp_rs.errors import InvalidImageError, ModelFileError, UnknownObjectError
+from semkp_rs.errors import InvalidBoxError, InvalidImageError, ModelFileError, UnknownObjectError
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import METADATA_KEY, KeypointModelInfo, ObjectChannels
+
+#: Boxes sent through the network at once by :meth:`KeypointDetector.detect`.
+NETWORK_CHUNK = 16
 
 #: Most ONNX Runtime threads a detector may ask for, per CPU: more only adds memory and contention
 #: (10⁶ threads took minutes and gigabytes before this bound).
@@ -96,16 +99,7 @@ class KeypointDetector:
         image = check_image(image)
         if color not in ("rgb", "bgr"):
             raise InvalidImageError(f"color must be 'rgb' or 'bgr', got {color!r}")
-        boxes = np.asarray(boxes, dtype=np.float64)
-        if boxes.ndim == 1:
-            boxes = boxes[None]
-        ids = np.atleast_1d(np.asarray(obj_ids))
-        if len(ids) != len(boxes):
-            raise ValueError(f"got {len(boxes)} boxes but {len(ids)} object ids")
-        for i in ids:
-            if int(i) not in self.objects:
-                known = sorted(self.objects)
-                raise UnknownObjectError(f"object id {int(i)} is not in this model (it knows {known})")
+        boxes, ids = self.check_boxes_and_ids(boxes, obj_ids)
         size = self.info.input_size
         transforms = [
             CropTransform.from_box(check_box(box, image.shape), size, self.info.crop_margin) for box in boxes
@@ -116,6 +110,34 @@ class KeypointDetector:
         if color != self.info.color:
             crops = crops[..., ::-1]
         return self.info.normalise(crops), transforms
+
+    def check_boxes_and_ids(self, boxes, obj_ids) -> tuple[np.ndarray, list[int]]:
+        """Boxes as an (N, 4) float array and ids as N known integer ids, or a typed error."""
+        try:
+            arr = np.asarray(boxes, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InvalidBoxError(
+                f"boxes must be numbers [x, y, w, h] (or a list of them), got {boxes!r}"
+            ) from None
+        if arr.size == 0:
+            arr = arr.reshape(0, 4)
+        elif arr.ndim == 1 and arr.size == 4:
+            arr = arr[None]
+        if arr.ndim != 2 or arr.shape[1] != 4:
+            raise InvalidBoxError(f"boxes must have shape (N, 4) or (4,), got {arr.shape}")
+        raw = [obj_ids] if np.ndim(obj_ids) == 0 else list(np.asarray(obj_ids, dtype=object).ravel())
+        ids = []
+        for i in raw:
+            if isinstance(i, (bool, np.bool_)) or not isinstance(i, (numbers.Integral, np.integer)):
+                raise UnknownObjectError(f"object ids must be integers, got {i!r}")
+            if int(i) not in self.objects:
+                raise UnknownObjectError(
+                    f"object id {int(i)} is not in this model (it knows {sorted(self.objects)})"
+                )
+            ids.append(int(i))
+        if len(ids) != len(arr):
+            raise InvalidBoxError(f"got {len(arr)} boxes but {len(ids)} object ids")
+        return arr, ids
 
     def heatmaps(self, batch: np.ndarray) -> np.ndarray:
         """Raw network output (N, all channels, h, w) for an input batch from :meth:`crops`."""
@@ -149,15 +171,26 @@ class KeypointDetector:
 
         ``image`` is H×W×3 uint8 in the colour order ``color`` ('rgb' or 'bgr', OpenCV's imread).
         """
-        t0 = time.perf_counter()
-        batch, transforms = self.crops(image, boxes, obj_ids, color=color)
-        if len(batch) == 0:
+        image = check_image(image)
+        boxes, ids = self.check_boxes_and_ids(boxes, obj_ids)
+        dets: list[Keypoints2D] = []
+        spent = {"crop": 0.0, "network": 0.0, "decode": 0.0}
+        # Bounded chunks: the network's memory grows with its batch (≈ 3.6 MB per box at once).
+        for lo in range(0, len(ids), NETWORK_CHUNK):
+            t0 = time.perf_counter()
+            batch, transforms = self.crops(
+                image, boxes[lo : lo + NETWORK_CHUNK], ids[lo : lo + NETWORK_CHUNK], color=color
+            )
+            t1 = time.perf_counter()
+            heat = self.heatmaps(batch)
+            t2 = time.perf_counter()
+            dets += self.decode(
+                heat, transforms, ids[lo : lo + NETWORK_CHUNK], return_heatmaps=return_heatmaps
+            )
+            t3 = time.perf_counter()
+            for key, dt in (("crop", t1 - t0), ("network", t2 - t1), ("decode", t3 - t2)):
+                spent[key] += dt
+        if not dets:
             return []
-        t1 = time.perf_counter()
-        heat = self.heatmaps(batch)
-        t2 = time.perf_counter()
-        dets = self.decode(heat, transforms, obj_ids, return_heatmaps=return_heatmaps)
-        t3 = time.perf_counter()
-        per_box = 1e3 / len(dets)
-        timing = {"crop": (t1 - t0) * per_box, "network": (t2 - t1) * per_box, "decode": (t3 - t2) * per_box}
+        timing = {key: dt * 1e3 / len(dets) for key, dt in spent.items()}
         return [replace(d, timing_ms=dict(timing)) for d in dets]

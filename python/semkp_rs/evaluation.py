@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from semkp_rs import metrics
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.bop_results import Estimate, write_results
+from semkp_rs.bop_results import Estimate, read_detections, write_results
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, load_keypoints
 from semkp_rs.errors import DatasetError
 from semkp_rs.mesh import read_ply
@@ -56,20 +56,12 @@ def _boxes(ds: BopDataset, source: str, jitter: float, seed: int) -> dict[tuple[
                 i.bbox_visib if source == "visib" else i.bbox_obj
             ).copy()
     else:
-        try:
-            dets = json.loads(Path(source).read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise DatasetError(f"cannot read boxes file {source}: {e}") from None
-        # [{"scene_id", "image_id"/"im_id", "category_id"/"obj_id", "bbox", "score"}]: best box per object.
+        # The best-scoring box per object of each image.
         best: dict[tuple[int, int, int], tuple[float, np.ndarray]] = {}
-        for d in dets:
-            key = (
-                int(d["scene_id"]),
-                int(d.get("image_id", d.get("im_id"))),
-                int(d.get("category_id", d.get("obj_id"))),
-            )
-            if key not in best or d.get("score", 0) > best[key][0]:
-                best[key] = (float(d.get("score", 0)), np.asarray(d["bbox"], float))
+        for d in read_detections(source):
+            key = (d.scene_id, d.im_id, d.obj_id)
+            if key not in best or d.score > best[key][0]:
+                best[key] = (d.score, d.bbox)
         for i in ds.instances:
             if (i.scene_id, i.im_id, i.obj_id) in best:
                 out[(i.scene_id, i.im_id, i.gt_index)] = best[(i.scene_id, i.im_id, i.obj_id)][1].copy()
@@ -105,6 +97,8 @@ def evaluate(
     ``results.csv`` (``fp``), ``results_<variant>.csv``, ``summary.md``, ``summary.json``,
     ``rotation_cdf.png``, ``translation_cdf.png`` and overlays."""
     labels = [v[0] for v in VARIANTS]
+    if not (isinstance(jitter, (int, float)) and np.isfinite(jitter) and jitter >= 0):
+        raise InvalidParameterError(f"invalid jitter: must be a finite fraction >= 0, got {jitter!r}")
     for m in methods or ():
         if m not in labels:
             raise InvalidParameterError(f"method must be among {labels}, got {m!r}")
@@ -127,6 +121,8 @@ def evaluate(
     for i in known:
         if (i.scene_id, i.im_id, i.gt_index) in box_of:
             by_image.setdefault((i.scene_id, i.im_id), []).append(i)
+    if not by_image:
+        raise DatasetError(f"no target instance of {dataset} has a box in {boxes!r}")
     n_overlays = 0
     for (_, _), insts in tqdm(sorted(by_image.items()), desc="evaluate", unit="image", disable=not progress):
         image = ds.load_rgb(insts[0].image_path)

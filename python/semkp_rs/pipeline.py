@@ -200,7 +200,7 @@ class PoseEstimator:
         _check_options(method, weighting, K)
         K = _check_K(K) if K is not None else None
         dist = _check_dist(dist, K)
-        ids = [int(i) for i in np.atleast_1d(obj_ids)]
+        boxes, ids = self.detector.check_boxes_and_ids(boxes, obj_ids)
         for i in ids:
             if i in self.detector.objects and i not in self.shape_models:
                 raise ModelFileError(f"no shape model for object {i}")

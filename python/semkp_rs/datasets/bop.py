@@ -63,6 +63,12 @@ def _dataset_key(raw) -> str | None:
     return None
 
 
+def _finite(values: np.ndarray, name: str) -> np.ndarray:
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"{name} has a non-finite value: {values.tolist()}")
+    return values
+
+
 def find_split(root: str | Path) -> str:
     """The one split folder of a BOP dataset (a folder of scenes with ``scene_gt.json``)."""
     root = Path(root)
@@ -126,6 +132,8 @@ class BopDataset:
         min_visib: float = 0.0,
     ):
         self.root = Path(root)
+        if not isinstance(split, str) or not split or split in (".", "..") or "/" in split or "\\" in split:
+            raise DatasetError(f"a split is a folder name inside the dataset, got {split!r}")
         if not (self.root / split).is_dir():
             raise DatasetError(f"{self.root} has no split folder '{split}'")
         kp_path = Path(keypoints_file) if keypoints_file else self.root / "kpts3d.json"
@@ -145,14 +153,27 @@ class BopDataset:
         self.object_ids = sorted({i.obj_id for i in self.instances})
 
     def _read_scene(self, scene_dir: Path, targets, min_visib: float) -> list[BopInstance]:
+        if not scene_dir.name.isdigit():
+            raise DatasetError(f"{scene_dir}: a BOP scene folder is named by its number")
         scene_id = int(scene_dir.name)
         cams = _read_json(scene_dir / "scene_camera.json")
         gts = _read_json(scene_dir / "scene_gt.json")
         infos = _read_json(scene_dir / "scene_gt_info.json")
+        if not all(isinstance(d, dict) for d in (cams, gts, infos)):
+            raise DatasetError(f"{scene_dir}: scene_camera, scene_gt and scene_gt_info must be JSON objects")
+        if bad := [k for k in gts if not str(k).isdigit()]:
+            raise DatasetError(f"{scene_dir}/scene_gt.json: image keys must be numbers, got {bad[0]!r}")
         out = []
         for im_key in sorted(gts, key=int):
             im_id = int(im_key)
             image_path = self._image_path(scene_dir, im_id)
+            n_gt, n_info = len(gts[im_key]), len(infos.get(im_key, []))
+            if n_gt != n_info:
+                # zip() would silently score only the first instances.
+                raise DatasetError(
+                    f"{scene_dir}: image {im_id} has {n_gt} instances in scene_gt.json but {n_info} "
+                    "in scene_gt_info.json"
+                )
             try:
                 K = np.array(cams[im_key]["cam_K"], dtype=np.float64).reshape(3, 3)
                 for gt_index, (gt, info) in enumerate(zip(gts[im_key], infos[im_key])):
@@ -173,7 +194,7 @@ class BopDataset:
                             K=K,
                             # Stored to 8 digits: re-orthonormalise so rotation checks hold.
                             R=project_to_so3(np.array(gt["cam_R_m2c"], dtype=np.float64).reshape(3, 3)),
-                            t=np.array(gt["cam_t_m2c"], dtype=np.float64).reshape(3),
+                            t=_finite(np.array(gt["cam_t_m2c"], dtype=np.float64).reshape(3), "cam_t_m2c"),
                             bbox_obj=np.array(info["bbox_obj"], dtype=np.float64),
                             bbox_visib=np.array(info["bbox_visib"], dtype=np.float64),
                             visib_fract=float(info["visib_fract"]),
