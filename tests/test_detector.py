@@ -78,3 +78,52 @@ def test_missing_corrupt_and_bare_model_files(tmp_path):
 def test_bad_input(detector, image, boxes, ids, color, error, message):
     with pytest.raises(error, match=message):
         detector.detect(image, boxes, ids, color=color)
+
+
+def _with_metadata(tmp_path, edit, name="lie.onnx"):
+    import json
+
+    onnx = pytest.importorskip("onnx")
+    from semkp_rs.detector import default_model_path
+    from semkp_rs.model_info import METADATA_KEY
+
+    model = onnx.load(str(default_model_path()))
+    (prop,) = [p for p in model.metadata_props if p.key == METADATA_KEY]
+    meta = json.loads(prop.value)
+    prop.value = json.dumps(edit(meta))
+    path = tmp_path / name
+    onnx.save(model, str(path))
+    return path
+
+
+def _set(**kw):
+    return lambda m: {**m, **kw}
+
+
+def _objects(change):
+    def edit(m):
+        objs = [dict(o) for o in m["objects"]]
+        change(objs)
+        return {**m, "objects": objs}
+
+    return edit
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (_set(heatmap_size=16), "heatmap size 16"),
+        (_set(input_size=96), "input"),
+        (_set(crop_margin=0.0), "crop_margin"),
+        (_set(crop_margin=float("nan")), "crop_margin"),
+        (_set(std=[0.2, 0.0, 0.2]), "std"),
+        (_set(mean=[float("nan"), 0.4, 0.4]), "finite"),
+        (_set(heatmap_size=0), "heatmap_size"),
+        (_objects(lambda o: o[1].update(id=o[0]["id"])), "duplicate object ids"),
+        (_objects(lambda o: o[-1].update(stop=o[-1]["stop"] + 40)), "channels"),
+        (lambda m: None, "malformed"),
+    ],
+)
+def test_model_metadata_that_lies_is_refused_at_load(tmp_path, edit, message):
+    with pytest.raises(ModelFileError, match=message):
+        KeypointDetector(_with_metadata(tmp_path, edit))

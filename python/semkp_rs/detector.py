@@ -88,6 +88,8 @@ class KeypointDetector:
                 f"{self.path} has no '{METADATA_KEY}' metadata; export it with `semkp export`"
             )
         self.info = KeypointModelInfo.from_json(meta[METADATA_KEY])
+        # The metadata must describe this graph: a lie would give wrong or NaN keypoints silently.
+        self.info.check_network(self._session.get_inputs()[0].shape, self._session.get_outputs()[0].shape)
         #: The objects this model knows, by id.
         self.objects: dict[int, ObjectChannels] = {o.id: o for o in self.info.objects}
         self._input = self._session.get_inputs()[0].name

@@ -114,8 +114,60 @@ class KeypointModelInfo:
                 mean=tuple(float(v) for v in d["mean"]),
                 std=tuple(float(v) for v in d["std"]),
             )
-        except (ValueError, KeyError, TypeError) as e:
+        except (ValueError, KeyError, TypeError, AttributeError) as e:
             raise ModelFileError(f"malformed semkp metadata: {e}") from None
-        if info.color not in ("rgb", "bgr") or len(info.mean) != 3 or len(info.std) != 3:
-            raise ModelFileError("malformed semkp metadata: colour order or normalisation")
+        info.check()
         return info
+
+    def check(self) -> None:
+        """Each value in its domain, the channel layout contiguous and unique; else ModelFileError."""
+
+        def bad(why: str) -> ModelFileError:
+            return ModelFileError(f"malformed semkp metadata: {why}")
+
+        if self.color not in ("rgb", "bgr"):
+            raise bad(f"color must be 'rgb' or 'bgr', got {self.color!r}")
+        if len(self.mean) != 3 or len(self.std) != 3 or not all(np.isfinite(self.mean + self.std)):
+            raise bad(f"mean and std must be 3 finite values each, got {self.mean} and {self.std}")
+        if min(self.std) <= 0:
+            raise bad(f"std must be positive, got {self.std}")
+        if not (np.isfinite(self.crop_margin) and self.crop_margin >= 1.0):
+            raise bad(f"crop_margin must be a finite factor >= 1, got {self.crop_margin}")
+        if self.input_size < 16 or self.heatmap_size < 1 or self.heatmap_size > self.input_size:
+            raise bad(
+                f"input_size {self.input_size} and heatmap_size {self.heatmap_size} are not a network's"
+            )
+        if not self.objects:
+            raise bad("no objects")
+        ids = [o.id for o in self.objects]
+        if len(set(ids)) != len(ids):
+            raise bad(f"duplicate object ids {sorted(i for i in set(ids) if ids.count(i) > 1)}")
+        stop = 0
+        for o in self.objects:
+            if o.start != stop or o.stop <= o.start or len(o.keypoint_names) != o.num_keypoints:
+                raise bad(f"object {o.id}: channels [{o.start}, {o.stop}) with {len(o.keypoint_names)} names")
+            stop = o.stop
+
+    def check_network(self, input_shape, output_shape) -> None:
+        """The graph's real input (N, 3, S, S) and output (N, C, h, w) agree with this metadata
+        (dimensions that are symbolic in the graph are not checked)."""
+
+        def fixed(dim):
+            return dim if isinstance(dim, int) else None
+
+        ins = [fixed(d) for d in input_shape]
+        outs = [fixed(d) for d in output_shape]
+        if len(ins) != 4 or ins[1] not in (None, 3) or any(d not in (None, self.input_size) for d in ins[2:]):
+            raise ModelFileError(
+                f"the network's input {list(input_shape)} is not (N, 3, {self.input_size}, {self.input_size})"
+            )
+        if len(outs) != 4:
+            raise ModelFileError(f"the network's output {list(output_shape)} is not (N, C, h, w)")
+        if outs[1] is not None and outs[1] < self.num_heatmaps:
+            raise ModelFileError(
+                f"the metadata names {self.num_heatmaps} heatmap channels, the network has {outs[1]}"
+            )
+        if any(d not in (None, self.heatmap_size) for d in outs[2:]):
+            raise ModelFileError(
+                f"the metadata's heatmap size {self.heatmap_size} is not the network's {outs[2:]}"
+            )
