@@ -95,3 +95,19 @@ def test_a_failed_fit_counts_as_a_miss_not_as_a_missing_column():
     assert row["trans_median"] == 20.0 and row["trans_mean"] == 20.0  # over the two fits that gave t
     assert row["add_01d"] == pytest.approx(1 / 3) and row["proj_5px"] == pytest.approx(1 / 3)
     assert row["rot_median"] == 4.0 and row["acc_pi_6"] == pytest.approx(2 / 3)
+
+
+def test_a_second_run_leaves_no_stale_outputs_and_says_what_it_wrote(estimator, tmp_path, capsys):
+    from semkp_rs.cli import main
+
+    opts = dict(image_ids=(801, 801), overlays=0, progress=False)
+    evaluate(sample_dataset(), tmp_path, estimator, **opts)
+    assert (tmp_path / "results.csv").exists()
+    (tmp_path / "notes.txt").write_text("mine")  # not an evaluation file: must survive
+    capsys.readouterr()
+    argv = ["evaluate", "--dataset", str(sample_dataset()), "--out", str(tmp_path), "--method", "wp"]
+    assert main(argv + ["--image-ids", "801:801", "--overlays", "0"]) == 0
+    printed = capsys.readouterr().out
+    assert not list(tmp_path.glob("results*.csv")), "a wp-only run writes no results file"
+    assert "results.csv" not in printed and "summary.md" in printed
+    assert (tmp_path / "notes.txt").read_text() == "mine"

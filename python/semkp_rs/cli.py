@@ -143,7 +143,7 @@ def predict(args: argparse.Namespace) -> int:
 
 def evaluate_cmd(args: argparse.Namespace) -> int:
     """Every BOP'19 target of a dataset: results.csv, summary.md, CDF plots, overlays."""
-    from semkp_rs.evaluation import evaluate
+    from semkp_rs.evaluation import evaluate, written_outputs
 
     ids = _id_range(args.image_ids, "--image-ids")
     estimator = sk.PoseEstimator.from_files(
@@ -154,7 +154,7 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
         image_ids=ids, overlays=args.overlays, methods=tuple(args.method) if args.method else None,
     )  # fmt: skip
     _print_table(summary, ("fp", "epnp", "fp-uniform", "wp"))
-    print(f"results.csv, summary.md, rotation_cdf.png, translation_cdf.png written to {args.out}/")
+    print(f"{', '.join(written_outputs(args.out))} written to {args.out}/")
     return 0
 
 

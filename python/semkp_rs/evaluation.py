@@ -72,6 +72,40 @@ def _boxes(ds: BopDataset, source: str, jitter: float, seed: int) -> dict[tuple[
     return out
 
 
+#: The first line of an evaluation's summary.md: how a later run recognises the folder as ours.
+SUMMARY_TITLE = "# semkp evaluation"
+#: The files an evaluation writes into its output folder (overlays go to ``overlays/``).
+OUTPUT_FILES = ("results*.csv", "summary.md", "summary.json", "rotation_cdf.png", "translation_cdf.png")
+
+
+def _remove_stale_outputs(out: Path) -> None:
+    """Remove an earlier evaluation's outputs from ``out``, so a folder never mixes two runs (e.g.
+    an old results.csv beside a new wp-only summary). Only an earlier semkp evaluation's files are
+    touched — recognised by its summary.md — so ``--out`` at a folder of other files (a dataset
+    root) changes none of them."""
+    summary = out / "summary.md"
+    try:
+        ours = summary.is_file() and summary.read_text(errors="replace").startswith(SUMMARY_TITLE)
+    except OSError:
+        ours = False
+    if not ours:
+        return
+    for pattern in OUTPUT_FILES:
+        for f in out.glob(pattern):
+            if f.is_file():
+                f.unlink()
+    overlays = out / "overlays"
+    if overlays.is_dir():
+        for f in overlays.glob("*_*_*.png"):
+            f.unlink()
+
+
+def written_outputs(out: str | Path) -> list[str]:
+    """The output files an evaluation left in ``out``, sorted (what the CLI reports)."""
+    out = Path(out)
+    return sorted({f.name for pattern in OUTPUT_FILES for f in out.glob(pattern) if f.is_file()})
+
+
 def _model_info(root: Path) -> tuple[dict, Path | None]:
     for folder in ("models_eval", "models"):
         if (root / folder / "models_info.json").exists():
@@ -105,6 +139,7 @@ def evaluate(
     variants = [v for v in VARIANTS if methods is None or v[0] in methods]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    _remove_stale_outputs(out)
     ds = BopDataset(dataset, split=split or find_split(dataset), targets_only=True)
     if image_ids is not None:
         ds.instances = [i for i in ds.instances if image_ids[0] <= i.im_id <= image_ids[1]]
@@ -254,7 +289,7 @@ def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, varian
         )  # fmt: skip
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     lines = [
-        "# semkp evaluation",
+        SUMMARY_TITLE,
         "",
         f"Boxes: `{boxes}`" + (f", jittered (σ = {jitter} of the box size)" if jitter else "") + ".",
         f"Keypoint model: `{estimator.detector.path.name}`. Rotation error: geodesic, degrees;",
