@@ -918,6 +918,21 @@ fn rotation_error_deg(
     Ok(rotation::rotation_error_deg(&a, &b))
 }
 
+/// ``K`` as a float64 3×3 array if it is a valid pinhole intrinsics matrix (finite,
+/// upper-triangular, positive focal lengths, ``K[2,2] > 0``), else ``InvalidIntrinsicsError``
+/// (``InvalidInputError`` for a wrong shape or NaN). The one place K's rules live: the fits, the
+/// pipeline and the renderer all check K through it.
+#[pyfunction]
+#[allow(non_snake_case)]
+fn check_intrinsics<'py>(
+    py: Python<'py>,
+    K: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let k = matrix3(py, K, "K")?;
+    crate::camera::Intrinsics::from_matrix(&k).map_err(to_py)?;
+    Ok(matrix_to_py(py, &k))
+}
+
 /// Nearest proper rotation to a 3×3 matrix (SVD with determinant correction).
 #[pyfunction]
 fn project_to_so3<'py>(
@@ -947,6 +962,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(fit_full_perspective_batch_py, m)?)?;
     m.add_function(wrap_pyfunction!(rotation_error_deg, m)?)?;
     m.add_function(wrap_pyfunction!(project_to_so3, m)?)?;
+    m.add_function(wrap_pyfunction!(check_intrinsics, m)?)?;
     m.add("SemkpError", py.get_type::<SemkpError>())?;
     m.add("ShapeModelError", py.get_type::<ShapeModelError>())?;
     m.add("FitError", py.get_type::<FitError>())?;

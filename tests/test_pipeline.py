@@ -84,8 +84,10 @@ def test_estimate_reports_keypoints_timing_and_weights(estimator, rng):
     [
         ({"method": "dlt"}, sk.InvalidParameterError, "method must be one of"),
         ({"method": "fp", "K": None}, sk.InvalidIntrinsicsError, "needs the intrinsics"),
-        ({"K": np.eye(2)}, sk.InvalidIntrinsicsError, "3×3"),
-        ({"K": -K}, sk.InvalidIntrinsicsError, "fx, fy > 0"),
+        ({"K": np.eye(2)}, sk.InvalidIntrinsicsError, r"shape \(3, 3\)"),
+        ({"K": -K}, sk.InvalidIntrinsicsError, "upper-triangular|focal lengths must be positive|K\\[2,2\\]"),
+        # The core's rules, checked once for the call (before: a failure per object, exit 0).
+        ({"K": [[500, 0, 320], [1, 500, 240], [0, 0, 1]]}, sk.InvalidIntrinsicsError, "upper-triangular"),
         ({"weighting": "softmax"}, sk.InvalidParameterError, "weighting"),
         ({"K": K, "dist": [0.1, 0.2]}, sk.InvalidIntrinsicsError, "distortion"),
         ({"dist": [0.1, 0.0, 0.0, 0.0]}, sk.InvalidIntrinsicsError, "need the intrinsics K"),

@@ -109,7 +109,7 @@ def test_renderer_matches_lmo_boxes_for_ground_truth_poses(renderer):
 def test_bad_render_input_is_typed(renderer):
     with pytest.raises(RenderError, match="no mesh"):
         renderer.render(K, [("sphere", np.eye(3), np.array([0, 0, 300.0]))])
-    with pytest.raises(RenderError, match="K must"):
+    with pytest.raises(RenderError, match="K is not a valid intrinsics"):
         renderer.render(np.eye(2), [])
     with pytest.raises(RenderError, match="finite"):
         renderer.render(K, [("cube", np.eye(3), np.array([0, np.nan, 300.0]))])
@@ -328,7 +328,7 @@ def test_synthesis_bad_input_is_typed(tmp_path):
     # With worker processes a bad mesh is reported once, before any frame, not retried forever.
     with pytest.raises(DatasetError, match="truncated"):
         write_dataset(tmp_path / "o2", models, kp, 4, TINY, progress=False, workers=2)
-    with pytest.raises(RenderError, match="K must"):
+    with pytest.raises(RenderError, match="K is not a valid intrinsics"):
         write_dataset(tmp_path / "o3", models, kp, 1, SynthesisConfig(K=[[0, 0, 1], [0, 0, 1], [0, 0, 1]]))
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 import semkp_rs as sk
+from semkp_rs.pipeline import DIST_LENGTHS
 
 
 class UsageError(sk.SemkpError):
@@ -85,7 +86,7 @@ def predict(args: argparse.Namespace) -> int:
         )
     boxes = [_floats(b, (4,), "--box (x,y,w,h)") for b in args.box]
     K = _intrinsics(args.K)
-    dist = _floats(args.dist, (4, 5, 8), "--dist") if args.dist else None
+    dist = _floats(args.dist, DIST_LENGTHS, "--dist") if args.dist else None
     if dist is not None and K is None:
         raise UsageError("--dist needs --K")
     estimator = sk.PoseEstimator.from_files(
@@ -279,9 +280,16 @@ def _model_args(p: argparse.ArgumentParser, keypoints: bool = True) -> None:
     p.add_argument("--threads", type=int, default=None, help="ONNX Runtime threads (default: its choice)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with usage errors as one line (exit 2), as every other error of the CLI."""
+
+    def error(self, message: str):  # noqa: D102 - argparse's hook
+        self.exit(2, f"semkp: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="semkp", description="6-DoF object pose from semantic keypoints.")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="semkp", description="6-DoF object pose from semantic keypoints.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     d = sub.add_parser("demo", help="run the shipped model on bundled LM-O frames; overlays and errors vs GT")
     d.add_argument("--out", default="semkp-demo", help="output folder (default: semkp-demo)")
@@ -294,7 +302,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--box", action="append", required=True, help="x,y,w,h in pixels (repeat for more boxes)")
     p.add_argument("--object", action="append", type=int, required=True, help="object id of each box")
     p.add_argument("--K", default=None, help="intrinsics fx,fy,cx,cy (full perspective and metric t)")
-    p.add_argument("--dist", default=None, help="OpenCV distortion k1,k2,p1,p2[,k3[,k4,k5,k6]] (needs --K)")
+    p.add_argument(
+        "--dist",
+        default=None,
+        help="OpenCV distortion: 4, 5, 8, 12 or 14 values k1,k2,p1,p2[,k3,…] (needs --K)",
+    )
     p.add_argument("--method", choices=["fp", "wp", "epnp"], default=None, help="default: fp with K, else wp")
     p.add_argument("--weighting", choices=["confidence", "uniform"], default="confidence")
     _robust_flag(p)
@@ -418,6 +430,9 @@ def main(argv: list[str] | None = None) -> int:
     except (sk.SemkpError, OSError) as exc:
         print(f"semkp: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("semkp: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

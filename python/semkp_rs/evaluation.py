@@ -107,9 +107,25 @@ def written_outputs(out: str | Path) -> list[str]:
 
 
 def _model_info(root: Path) -> tuple[dict, Path | None]:
+    """``models_info.json`` (diameters, symmetries) and its folder, checked; ({}, None) if absent."""
     for folder in ("models_eval", "models"):
-        if (root / folder / "models_info.json").exists():
-            return json.loads((root / folder / "models_info.json").read_text()), root / folder
+        path = root / folder / "models_info.json"
+        if path.exists():
+            try:
+                info = json.loads(path.read_text())
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise DatasetError(f"{path}: not a readable JSON file ({e})") from None
+            if not isinstance(info, dict) or not all(isinstance(v, dict) for v in info.values()):
+                raise DatasetError(f"{path}: expected an object of objects' entries")
+            for key, entry in info.items():
+                d = entry.get("diameter")
+                if not str(key).isdigit() or not (
+                    isinstance(d, (int, float)) and not isinstance(d, bool) and np.isfinite(d) and d > 0
+                ):
+                    raise DatasetError(
+                        f"{path}: object {key!r} needs a numeric id and a diameter > 0, got {d!r}"
+                    )
+            return info, root / folder
     return {}, None
 
 

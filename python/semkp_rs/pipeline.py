@@ -13,9 +13,11 @@ import numpy as np
 
 from semkp_rs._core import (
     FitError,
+    InvalidInputError,
     InvalidIntrinsicsError,
     InvalidParameterError,
     ShapeModel,
+    check_intrinsics,
     fit_full_perspective,
     fit_weak_perspective,
 )
@@ -25,6 +27,8 @@ from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import ModelFileError
 
 METHODS = ("fp", "wp", "epnp")
+#: OpenCV's distortion vector lengths (k1,k2,p1,p2[,k3[,k4,k5,k6[,s1..s4[,τx,τy]]]]).
+DIST_LENGTHS = (4, 5, 8, 12, 14)
 WEIGHTINGS = ("confidence", "uniform")
 
 #: Smallest weight, relative to the largest confidence of the object: keeps every keypoint in the
@@ -73,10 +77,11 @@ def _is_real(x) -> bool:
 
 
 def _check_K(K) -> np.ndarray:
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise InvalidIntrinsicsError(f"K must be a finite 3×3 matrix with fx, fy > 0, got {K.tolist()}")
-    return K
+    """K by the core's rules (``check_intrinsics``), so a bad K fails the call, not each object."""
+    try:
+        return check_intrinsics(K)
+    except InvalidInputError as e:
+        raise InvalidIntrinsicsError(str(e)) from None
 
 
 def _check_dist(dist, K) -> np.ndarray | None:
@@ -85,7 +90,7 @@ def _check_dist(dist, K) -> np.ndarray | None:
     if K is None:
         raise InvalidIntrinsicsError("distortion coefficients need the intrinsics K")
     d = np.asarray(dist, dtype=np.float64).ravel()
-    if d.size not in (4, 5, 8, 12, 14) or not np.all(np.isfinite(d)):
+    if d.size not in DIST_LENGTHS or not np.all(np.isfinite(d)):
         raise InvalidIntrinsicsError(f"distortion must have 4, 5, 8, 12 or 14 finite values, got {d.size}")
     return d
 

@@ -109,11 +109,15 @@ def check_size(width, height) -> None:
 
 
 def check_intrinsics(K) -> np.ndarray:
-    """``K`` as a float64 3×3 array, or :class:`RenderError` if it is not finite with positive focals."""
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise RenderError(f"K must be a finite 3×3 matrix with positive focal lengths, got {K.tolist()}")
-    return K
+    """``K`` as a float64 3×3 array by the core's rules (``semkp_rs.check_intrinsics``), or
+    :class:`RenderError` saying why not."""
+    from semkp_rs._core import SemkpError
+    from semkp_rs._core import check_intrinsics as core_check
+
+    try:
+        return core_check(K)
+    except SemkpError as e:
+        raise RenderError(f"K is not a valid intrinsics matrix: {e}") from None
 
 
 @dataclass(frozen=True)
