@@ -202,7 +202,11 @@ impl Observations {
         // Smallest eigenvalue over largest, from trace and determinant of the 2×2 scatter.
         let disc = (0.25 * trace * trace - det).max(0.0).sqrt();
         let (big, small) = (0.5 * trace + disc, 0.5 * trace - disc);
-        if !(big > 0.0) || !(small > 1e-12 * big) || !trace.is_finite() {
+        if !trace.is_finite() {
+            // Overflow is not collinearity: say what it is.
+            return Err(FitError::IllConditioned("keypoint spread"));
+        }
+        if !(big > 0.0) || !(small > 1e-12 * big) {
             return Err(FitError::DegenerateKeypoints);
         }
         let dref = &self.d;

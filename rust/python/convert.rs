@@ -1,0 +1,155 @@
+//! numpy ↔ slices: every array argument is read, shape-checked and validated here, once.
+
+use nalgebra::{Matrix3, Vector2, Vector3};
+use numpy::ndarray::Array2;
+use numpy::{
+    IntoPyArray, PyArray2, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods,
+};
+use pyo3::prelude::*;
+
+use super::errors::{to_py, InvalidInputError, InvalidParameterError};
+use crate::{FitOptions, Prior, Robust};
+
+/// A real numeric array (or nested sequence) as float64 values in C order, with its shape.
+pub(super) fn real_array(
+    py: Python<'_>,
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    // A float64 ndarray, the common case, is copied out directly; anything else goes through numpy.
+    if let Ok(arr) = obj.cast::<PyArrayDyn<f64>>() {
+        return Ok(copy_out(arr));
+    }
+    let np = py.import("numpy")?;
+    let arr = np.call_method1("asarray", (obj,)).map_err(|e| {
+        InvalidInputError::new_err(format!("{name} is not convertible to an array: {e}"))
+    })?;
+    let arr = arr.cast_into::<numpy::PyUntypedArray>().map_err(|_| {
+        InvalidInputError::new_err(format!("{name} is not convertible to an array"))
+    })?;
+    let dtype = arr.dtype();
+    if !matches!(dtype.kind(), b'f' | b'i' | b'u') {
+        return Err(InvalidInputError::new_err(format!(
+            "{name} must be a real numeric array (float64 preferred), got dtype {}",
+            dtype.str()?
+        )));
+    }
+    let f64_arr = arr.call_method1("astype", ("float64",))?;
+    let f64_arr = f64_arr
+        .cast_into::<PyArrayDyn<f64>>()
+        .map_err(|_| InvalidInputError::new_err(format!("{name} could not be read as float64")))?;
+    Ok(copy_out(&f64_arr))
+}
+
+/// The values of a float64 array in C order (whatever its strides), and its shape.
+pub(super) fn copy_out(arr: &Bound<'_, PyArrayDyn<f64>>) -> (Vec<f64>, Vec<usize>) {
+    let ro = arr.readonly();
+    let view = ro.as_array();
+    (view.iter().copied().collect(), view.shape().to_vec())
+}
+
+pub(super) fn shape_str(shape: &[usize]) -> String {
+    let parts: Vec<String> = shape.iter().map(|s| s.to_string()).collect();
+    if parts.len() == 1 {
+        format!("({},)", parts[0])
+    } else {
+        format!("({})", parts.join(", "))
+    }
+}
+
+/// `obj` as an array whose shape matches `expected` (`None` = any size in that axis).
+pub(super) fn checked_array(
+    py: Python<'_>,
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    expected: &[Option<usize>],
+    describe: &str,
+) -> PyResult<(Vec<f64>, Vec<usize>)> {
+    let (data, shape) = real_array(py, obj, name)?;
+    let ok = shape.len() == expected.len()
+        && shape
+            .iter()
+            .zip(expected)
+            .all(|(s, e)| e.is_none_or(|e| e == *s));
+    if !ok {
+        return Err(InvalidInputError::new_err(format!(
+            "{name} must have shape {describe}, got {}",
+            shape_str(&shape)
+        )));
+    }
+    if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+        return Err(InvalidInputError::new_err(format!(
+            "{name} contains a non-finite value (NaN or inf) at flat index {i}"
+        )));
+    }
+    Ok((data, shape))
+}
+
+pub(super) fn points2(data: &[f64]) -> Vec<Vector2<f64>> {
+    data.chunks_exact(2)
+        .map(|c| Vector2::new(c[0], c[1]))
+        .collect()
+}
+
+pub(super) fn points3(data: &[f64]) -> Vec<Vector3<f64>> {
+    data.chunks_exact(3)
+        .map(|c| Vector3::new(c[0], c[1], c[2]))
+        .collect()
+}
+
+pub(super) fn matrix3(
+    py: Python<'_>,
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+) -> PyResult<Matrix3<f64>> {
+    let (d, _) = checked_array(py, obj, name, &[Some(3), Some(3)], "(3, 3)")?;
+    Ok(Matrix3::from_row_slice(&d))
+}
+
+pub(super) fn matrix_to_py<'py>(py: Python<'py>, m: &Matrix3<f64>) -> Bound<'py, PyArray2<f64>> {
+    Array2::from_shape_fn((3, 3), |(i, j)| m[(i, j)]).into_pyarray(py)
+}
+
+pub(super) fn options(
+    lam: Option<f64>,
+    max_iter: i64,
+    tol: f64,
+    robust: bool,
+    robust_scale: Option<f64>,
+) -> PyResult<FitOptions> {
+    if max_iter < 1 {
+        return Err(InvalidParameterError::new_err(format!(
+            "invalid max_iter: must be >= 1, got {max_iter}"
+        )));
+    }
+    if !robust && robust_scale.is_some() {
+        return Err(InvalidParameterError::new_err(
+            "invalid robust_scale: given with robust=False, where it has no effect",
+        ));
+    }
+    let opts = FitOptions {
+        lam: lam.map_or(Prior::Auto, Prior::Fixed),
+        robust: match (robust, robust_scale) {
+            (false, _) => Robust::Off,
+            (true, None) => Robust::Auto,
+            (true, Some(c)) => Robust::Scale(c),
+        },
+        max_iter: max_iter as usize,
+        tol,
+    };
+    opts.validate().map_err(to_py)?;
+    Ok(opts)
+}
+
+pub(super) fn optional_weights(
+    py: Python<'_>,
+    weights: Option<&Bound<'_, PyAny>>,
+    expected: &[Option<usize>],
+    describe: &str,
+) -> PyResult<Option<Vec<f64>>> {
+    match weights {
+        None => Ok(None),
+        Some(w) if w.is_none() => Ok(None),
+        Some(w) => Ok(Some(checked_array(py, w, "weights", expected, describe)?.0)),
+    }
+}

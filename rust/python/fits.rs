@@ -1,0 +1,168 @@
+//! The fit functions: single and batched, weak and full perspective.
+
+use nalgebra::Vector2;
+use pyo3::prelude::*;
+
+use super::convert::{checked_array, matrix3, optional_weights, options, points2};
+use super::errors::to_py;
+use super::results::{BatchFits, PyBatchResult, PyFullPerspectiveResult, PyWeakPerspectiveResult};
+use super::shape_model::PyShapeModel;
+use crate::batch::{fit_full_perspective_batch, fit_weak_perspective_batch};
+use crate::full_perspective::fit_full_perspective;
+use crate::weak_perspective::fit_weak_perspective;
+use crate::{FitError as CoreError, ShapeModel};
+
+fn model_shape(model: &ShapeModel) -> (usize, String) {
+    let p = model.num_keypoints();
+    (p, format!("({p}, 2) to match the shape model"))
+}
+
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+#[pyo3(name = "fit_weak_perspective")]
+#[pyo3(signature = (keypoints, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
+pub(super) fn fit_weak_perspective_py(
+    py: Python<'_>,
+    keypoints: &Bound<'_, PyAny>,
+    model: &PyShapeModel,
+    weights: Option<&Bound<'_, PyAny>>,
+    lam: Option<f64>,
+    max_iter: i64,
+    tol: f64,
+    robust: bool,
+    robust_scale: Option<f64>,
+) -> PyResult<PyWeakPerspectiveResult> {
+    let (p, describe) = model_shape(&model.inner);
+    let (kp, _) = checked_array(py, keypoints, "keypoints", &[Some(p), Some(2)], &describe)?;
+    let w = optional_weights(py, weights, &[Some(p)], &format!("({p},)"))?;
+    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
+    let pts = points2(&kp);
+    let m = &model.inner;
+    let fit = py
+        .detach(|| fit_weak_perspective(m, &pts, w.as_deref(), &opts))
+        .map_err(to_py)?;
+    Ok(PyWeakPerspectiveResult { fit })
+}
+
+#[pyfunction]
+#[pyo3(name = "fit_full_perspective")]
+#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, R0=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
+#[allow(non_snake_case, clippy::too_many_arguments)]
+pub(super) fn fit_full_perspective_py(
+    py: Python<'_>,
+    keypoints: &Bound<'_, PyAny>,
+    K: &Bound<'_, PyAny>,
+    model: &PyShapeModel,
+    weights: Option<&Bound<'_, PyAny>>,
+    lam: Option<f64>,
+    R0: Option<&Bound<'_, PyAny>>,
+    max_iter: i64,
+    tol: f64,
+    robust: bool,
+    robust_scale: Option<f64>,
+) -> PyResult<PyFullPerspectiveResult> {
+    let (p, describe) = model_shape(&model.inner);
+    let (kp, _) = checked_array(py, keypoints, "keypoints", &[Some(p), Some(2)], &describe)?;
+    let k = matrix3(py, K, "K")?;
+    let w = optional_weights(py, weights, &[Some(p)], &format!("({p},)"))?;
+    let r0 = match R0 {
+        Some(r) if !r.is_none() => Some(matrix3(py, r, "R0")?),
+        _ => None,
+    };
+    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
+    let pts = points2(&kp);
+    let m = &model.inner;
+    let fit = py
+        .detach(|| fit_full_perspective(m, &pts, &k, w.as_deref(), r0.as_ref(), &opts))
+        .map_err(to_py)?;
+    Ok(PyFullPerspectiveResult { fit })
+}
+
+/// Keypoints of all instances, flattened, and their optional weights.
+type BatchInputs = (Vec<Vector2<f64>>, Option<Vec<f64>>);
+
+fn batch_inputs(
+    py: Python<'_>,
+    keypoints: &Bound<'_, PyAny>,
+    model: &ShapeModel,
+    weights: Option<&Bound<'_, PyAny>>,
+) -> PyResult<BatchInputs> {
+    let p = model.num_keypoints();
+    let (kp, shape) = checked_array(
+        py,
+        keypoints,
+        "keypoints",
+        &[None, Some(p), Some(2)],
+        &format!("(n, {p}, 2) to match the shape model"),
+    )?;
+    let w = optional_weights(
+        py,
+        weights,
+        &[Some(shape[0]), Some(p)],
+        &format!("({}, {p}) to match keypoints", shape[0]),
+    )?;
+    Ok((points2(&kp), w))
+}
+
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+#[pyo3(name = "fit_weak_perspective_batch")]
+#[pyo3(signature = (keypoints, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
+pub(super) fn fit_weak_perspective_batch_py(
+    py: Python<'_>,
+    keypoints: &Bound<'_, PyAny>,
+    model: &PyShapeModel,
+    weights: Option<&Bound<'_, PyAny>>,
+    lam: Option<f64>,
+    max_iter: i64,
+    tol: f64,
+    robust: bool,
+    robust_scale: Option<f64>,
+) -> PyResult<PyBatchResult> {
+    let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
+    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
+    let m = &model.inner;
+    let fits = py
+        .detach(|| fit_weak_perspective_batch(m, &pts, w.as_deref(), &opts))
+        .map_err(|e| to_py_batch(e.index, e.error))?;
+    Ok(PyBatchResult {
+        fits: BatchFits::Weak(fits),
+    })
+}
+
+#[pyfunction]
+#[pyo3(name = "fit_full_perspective_batch")]
+#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
+#[allow(non_snake_case, clippy::too_many_arguments)]
+pub(super) fn fit_full_perspective_batch_py(
+    py: Python<'_>,
+    keypoints: &Bound<'_, PyAny>,
+    K: &Bound<'_, PyAny>,
+    model: &PyShapeModel,
+    weights: Option<&Bound<'_, PyAny>>,
+    lam: Option<f64>,
+    max_iter: i64,
+    tol: f64,
+    robust: bool,
+    robust_scale: Option<f64>,
+) -> PyResult<PyBatchResult> {
+    let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
+    let k = matrix3(py, K, "K")?;
+    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
+    let m = &model.inner;
+    let fits = py
+        .detach(|| fit_full_perspective_batch(m, &pts, &k, w.as_deref(), &opts))
+        .map_err(|e| to_py_batch(e.index, e.error))?;
+    Ok(PyBatchResult {
+        fits: BatchFits::Full(fits),
+    })
+}
+
+fn to_py_batch(index: usize, error: CoreError) -> PyErr {
+    let err = to_py(error);
+    Python::attach(|py| {
+        let msg = format!("instance {index}: {}", err.value(py));
+        let ty = err.get_type(py);
+        PyErr::from_type(ty, msg)
+    })
+}

@@ -1,0 +1,58 @@
+//! Rotations and intrinsics: the geodesic error, the SO(3) projection, the K validator.
+
+use numpy::PyArray2;
+use pyo3::prelude::*;
+
+use super::convert::{matrix3, matrix_to_py};
+use super::errors::{to_py, InvalidInputError};
+use crate::rotation;
+
+/// Geodesic rotation error `‖log(R1ᵀR2)‖_F / √2` in degrees.
+#[pyfunction]
+#[allow(non_snake_case)]
+pub(super) fn rotation_error_deg(
+    py: Python<'_>,
+    R1: &Bound<'_, PyAny>,
+    R2: &Bound<'_, PyAny>,
+) -> PyResult<f64> {
+    let (a, b) = (matrix3(py, R1, "R1")?, matrix3(py, R2, "R2")?);
+    for (name, r) in [("R1", &a), ("R2", &b)] {
+        if !rotation::is_rotation(r, 1e-6) {
+            return Err(InvalidInputError::new_err(format!(
+                "{name} is not a rotation matrix (orthonormal, det +1)"
+            )));
+        }
+    }
+    Ok(rotation::rotation_error_deg(&a, &b))
+}
+
+/// ``K`` as a float64 3×3 array if it is a valid pinhole intrinsics matrix (finite,
+/// upper-triangular, positive focal lengths, ``K[2,2] > 0``), else ``InvalidIntrinsicsError``
+/// (``InvalidInputError`` for a wrong shape or NaN). The one place K's rules live: the fits, the
+/// pipeline and the renderer all check K through it.
+#[pyfunction]
+#[allow(non_snake_case)]
+pub(super) fn check_intrinsics<'py>(
+    py: Python<'py>,
+    K: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let k = matrix3(py, K, "K")?;
+    crate::camera::Intrinsics::from_matrix(&k).map_err(to_py)?;
+    Ok(matrix_to_py(py, &k))
+}
+
+/// Nearest proper rotation to a 3×3 matrix (SVD with determinant correction).
+#[pyfunction]
+pub(super) fn project_to_so3<'py>(
+    py: Python<'py>,
+    m: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let m = matrix3(py, m, "m")?;
+    let r = rotation::project_to_so3(&m);
+    if !r.iter().all(|v| v.is_finite()) {
+        return Err(InvalidInputError::new_err(
+            "m is the zero matrix: it has no nearest rotation",
+        ));
+    }
+    Ok(matrix_to_py(py, &r))
+}
