@@ -37,3 +37,21 @@ def test_every_stubbed_class_member_exists_and_nothing_public_is_unstubbed():
         if not issubclass(cls, BaseException):
             public = {m for m in vars(cls) if not m.startswith("_")}
             assert public <= members, f"{name}: unstubbed {public - members}"
+
+
+def test_every_exposed_function_documents_its_arguments_returns_and_errors():
+    functions = (
+        "fit_weak_perspective",
+        "fit_full_perspective",
+        "fit_weak_perspective_batch",
+        "fit_full_perspective_batch",
+        "rotation_error_deg",
+        "project_to_so3",
+        "check_intrinsics",
+    )
+    for name in functions:
+        doc = getattr(core, name).__doc__ or ""
+        assert "Args:" in doc and "Returns:" in doc and "Raises:" in doc, name
+    for name in ("ShapeModel", "ShapeModel.from_instances"):
+        obj = core.ShapeModel if name == "ShapeModel" else core.ShapeModel.from_instances
+        assert "Args:" in (obj.__doc__ or "") and "Raises:" in (obj.__doc__ or ""), name

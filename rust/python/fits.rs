@@ -17,6 +17,30 @@ fn model_shape(model: &ShapeModel) -> (usize, String) {
     (p, format!("({p}, 2) to match the shape model"))
 }
 
+/// Weak-perspective fit (intrinsics unknown): ``keypoints ≈ scale · R[:2] @ S(coeffs) + t``.
+///
+/// Args:
+///     keypoints: (p, 2) pixels, one per model keypoint.
+///     model: the ShapeModel.
+///     weights: (p,) confidences >= 0 (default all 1); keypoints of weight 0 are ignored.
+///     lam: prior weight λ in px² (None: estimated from the residuals, reported as ``.lam``).
+///     max_iter: cap on the iterations of one start (>= 1).
+///     tol: unit-free gradient tolerance (0 runs to ``max_iter``).
+///     robust: drop keypoints no pose explains (truncated quadratic by graduated non-convexity;
+///         the kept ones are ``.inliers``); False for plain weighted least squares.
+///     robust_scale: the inlier threshold in px for a keypoint of weight 1 (None: 0.4 × the
+///         keypoints' RMS spread).
+///
+/// Returns:
+///     WeakPerspectiveResult: R (3, 3), t (2,) px, scale, coeffs, residual, status, inliers,
+///     lam, robust_scale, alternatives (the reversal of a planar or ambiguous shape).
+///
+/// Raises:
+///     InvalidInputError: an array of the wrong shape or dtype, or with NaN/inf.
+///     InvalidWeightsError: negative weights, all zero, or fewer than 4 positive.
+///     DegenerateInputError: collinear keypoints or model points, or overflow.
+///     InvalidParameterError: ``lam``, ``max_iter``, ``tol`` or ``robust_scale`` out of range.
+///     ShapeModelError: a model that cannot be used.
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 #[pyo3(name = "fit_weak_perspective")]
@@ -44,6 +68,33 @@ pub(super) fn fit_weak_perspective_py(
     Ok(PyWeakPerspectiveResult { fit })
 }
 
+/// Full-perspective fit (intrinsics known): ``X_cam = R @ S(coeffs) + t``.
+///
+/// Args:
+///     keypoints: (p, 2) pixels, one per model keypoint.
+///     K: (3, 3) pinhole intrinsics.
+///     model: the ShapeModel.
+///     R0: optional (3, 3) start rotation instead of the weak-perspective starts.
+///     weights: (p,) confidences >= 0 (default all 1); keypoints of weight 0 are ignored.
+///     lam: prior weight λ in px² (None: estimated from the residuals, reported as ``.lam``).
+///     max_iter: cap on the iterations of one start (>= 1).
+///     tol: unit-free gradient tolerance (0 runs to ``max_iter``).
+///     robust: drop keypoints no pose explains (truncated quadratic by graduated non-convexity;
+///         the kept ones are ``.inliers``); False for plain weighted least squares.
+///     robust_scale: the inlier threshold in px for a keypoint of weight 1 (None: 0.4 × the
+///         keypoints' RMS spread).
+///
+/// Returns:
+///     FullPerspectiveResult: R (3, 3), t (3,) in the model's units, coeffs, depths, residual,
+///     status, points_behind_camera, inliers, lam, robust_scale, alternatives.
+///
+/// Raises:
+///     InvalidInputError: an array of the wrong shape or dtype, or with NaN/inf.
+///     InvalidWeightsError: negative weights, all zero, or fewer than 4 positive.
+///     DegenerateInputError: collinear keypoints or model points, or overflow.
+///     InvalidParameterError: ``lam``, ``max_iter``, ``tol`` or ``robust_scale`` out of range.
+///     InvalidIntrinsicsError: K is not a valid pinhole matrix.
+///     ShapeModelError: a model that cannot be used.
 #[pyfunction]
 #[pyo3(name = "fit_full_perspective")]
 #[pyo3(signature = (keypoints, K, model, weights=None, lam=None, R0=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
@@ -104,6 +155,31 @@ fn batch_inputs(
     Ok((points2(&kp), w))
 }
 
+/// Weak-perspective fits of n instances of one model, in parallel (GIL released).
+///
+/// Args:
+///     keypoints: (n, p, 2) pixels.
+///     model: the ShapeModel.
+///     weights: (n, p) confidences >= 0 (default all 1); keypoints of weight 0 are ignored.
+///     lam: prior weight λ in px² (None: estimated from the residuals, reported as ``.lam``).
+///     max_iter: cap on the iterations of one start (>= 1).
+///     tol: unit-free gradient tolerance (0 runs to ``max_iter``).
+///     robust: drop keypoints no pose explains (truncated quadratic by graduated non-convexity;
+///         the kept ones are ``.inliers``); False for plain weighted least squares.
+///     robust_scale: the inlier threshold in px for a keypoint of weight 1 (None: 0.4 × the
+///         keypoints' RMS spread).
+///
+/// Returns:
+///     BatchResult: stacked R (n, 3, 3), t (n, 2), scale, coeffs, residual, iterations, status,
+///     converged, inliers (n, p); ``result[i]`` is instance i's WeakPerspectiveResult.
+///
+/// Raises:
+///     InvalidInputError: an array of the wrong shape or dtype, or with NaN/inf.
+///     InvalidWeightsError: negative weights, all zero, or fewer than 4 positive.
+///     DegenerateInputError: collinear keypoints or model points, or overflow.
+///     InvalidParameterError: ``lam``, ``max_iter``, ``tol`` or ``robust_scale`` out of range.
+///     ShapeModelError: a model that cannot be used.
+///     (Errors name the lowest failing instance: "instance i: ...".)
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 #[pyo3(name = "fit_weak_perspective_batch")]
@@ -130,6 +206,33 @@ pub(super) fn fit_weak_perspective_batch_py(
     })
 }
 
+/// Full-perspective fits of n instances of one model seen by one camera, in parallel.
+///
+/// Args:
+///     keypoints: (n, p, 2) pixels.
+///     K: (3, 3) pinhole intrinsics.
+///     model: the ShapeModel.
+///     weights: (n, p) confidences >= 0 (default all 1); keypoints of weight 0 are ignored.
+///     lam: prior weight λ in px² (None: estimated from the residuals, reported as ``.lam``).
+///     max_iter: cap on the iterations of one start (>= 1).
+///     tol: unit-free gradient tolerance (0 runs to ``max_iter``).
+///     robust: drop keypoints no pose explains (truncated quadratic by graduated non-convexity;
+///         the kept ones are ``.inliers``); False for plain weighted least squares.
+///     robust_scale: the inlier threshold in px for a keypoint of weight 1 (None: 0.4 × the
+///         keypoints' RMS spread).
+///
+/// Returns:
+///     BatchResult: stacked R (n, 3, 3), t (n, 3), coeffs, residual, iterations, status,
+///     converged, inliers (n, p); ``result[i]`` is instance i's FullPerspectiveResult.
+///
+/// Raises:
+///     InvalidInputError: an array of the wrong shape or dtype, or with NaN/inf.
+///     InvalidWeightsError: negative weights, all zero, or fewer than 4 positive.
+///     DegenerateInputError: collinear keypoints or model points, or overflow.
+///     InvalidParameterError: ``lam``, ``max_iter``, ``tol`` or ``robust_scale`` out of range.
+///     InvalidIntrinsicsError: K is not a valid pinhole matrix.
+///     ShapeModelError: a model that cannot be used.
+///     (Errors name the lowest failing instance: "instance i: ...".)
 #[pyfunction]
 #[pyo3(name = "fit_full_perspective_batch")]
 #[pyo3(signature = (keypoints, K, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]

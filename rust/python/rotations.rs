@@ -7,7 +7,16 @@ use super::convert::{matrix3, matrix_to_py};
 use super::errors::{to_py, InvalidInputError};
 use crate::rotation;
 
-/// Geodesic rotation error `‖log(R1ᵀR2)‖_F / √2` in degrees.
+/// Geodesic rotation error ``‖log(R1ᵀR2)‖_F / √2`` in degrees, in [0, 180].
+///
+/// Args:
+///     R1, R2: (3, 3) rotation matrices.
+///
+/// Returns:
+///     float: the angle of R1ᵀR2, degrees.
+///
+/// Raises:
+///     InvalidInputError: not 3×3, NaN/inf, or not a rotation (orthonormal, det +1).
 #[pyfunction]
 #[allow(non_snake_case)]
 pub(super) fn rotation_error_deg(
@@ -26,10 +35,18 @@ pub(super) fn rotation_error_deg(
     Ok(rotation::rotation_error_deg(&a, &b))
 }
 
-/// ``K`` as a float64 3×3 array if it is a valid pinhole intrinsics matrix (finite,
-/// upper-triangular, positive focal lengths, ``K[2,2] > 0``), else ``InvalidIntrinsicsError``
-/// (``InvalidInputError`` for a wrong shape or NaN). The one place K's rules live: the fits, the
-/// pipeline and the renderer all check K through it.
+/// ``K`` as a float64 3×3 array if it is a valid pinhole intrinsics matrix. The one place K's
+/// rules live: the fits, the pipeline and the renderer all check K through it.
+///
+/// Args:
+///     K: (3, 3) matrix: finite, upper-triangular, positive focal lengths, ``K[2,2] > 0``.
+///
+/// Returns:
+///     ndarray: K as float64.
+///
+/// Raises:
+///     InvalidInputError: not 3×3 or NaN/inf.
+///     InvalidIntrinsicsError: not a pinhole intrinsics matrix (the message says why).
 #[pyfunction]
 #[allow(non_snake_case)]
 pub(super) fn check_intrinsics<'py>(
@@ -41,7 +58,16 @@ pub(super) fn check_intrinsics<'py>(
     Ok(matrix_to_py(py, &k))
 }
 
-/// Nearest proper rotation to a 3×3 matrix (SVD with determinant correction).
+/// Nearest proper rotation to a 3×3 matrix (SVD with determinant correction), scale-free.
+///
+/// Args:
+///     m: (3, 3) matrix.
+///
+/// Returns:
+///     ndarray: (3, 3) rotation.
+///
+/// Raises:
+///     InvalidInputError: not 3×3, NaN/inf, or the zero matrix.
 #[pyfunction]
 pub(super) fn project_to_so3<'py>(
     py: Python<'py>,

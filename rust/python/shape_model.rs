@@ -8,7 +8,18 @@ use super::convert::{checked_array, points3, real_array, shape_str};
 use super::errors::{to_py, ShapeModelError};
 use crate::{Components, ShapeModel};
 
-/// A deformable shape model `S(c) = mean + Σ c_i basis[i]`.
+/// A deformable shape model ``S(c) = mean + Σ c_i basis[i]``.
+///
+/// Args:
+///     mean: (p, 3) keypoints, p >= 4, not collinear.
+///     basis: optional (k, p, 3) deformation modes.
+///     keypoint_names: optional p names.
+///     coeff_std: optional (k,) population spread of each coefficient (> 0): the prior is
+///         c_i ~ N(0, coeff_std_i²); default 1 (the modes as given are one standard deviation).
+///
+/// Raises:
+///     ShapeModelError: a malformed or degenerate mean or basis, or names of the wrong count.
+///     InvalidParameterError: a bad ``coeff_std``.
 #[pyclass(name = "ShapeModel", module = "semkp_rs._core", frozen)]
 pub struct PyShapeModel {
     pub(super) inner: ShapeModel,
@@ -56,7 +67,21 @@ impl PyShapeModel {
         Ok(Self { inner: model })
     }
 
-    /// PCA over CAD instances `(n, p, 3)`, NaN marking missing keypoints.
+    /// PCA over CAD instances, keypoints missing from any instance dropped.
+    ///
+    /// Args:
+    ///     instances: (n, p, 3), NaN marking a missing keypoint.
+    ///     n_components: the number of modes to keep (None: by ``variance``).
+    ///     variance: keep the fewest modes explaining this fraction, in (0, 1].
+    ///     keypoint_names: optional p names (the kept ones are kept).
+    ///
+    /// Returns:
+    ///     ShapeModel: normalised units (``scale`` converts back), modes one standard deviation
+    ///     long, ``explained_variance`` and ``kept_keypoints`` set.
+    ///
+    /// Raises:
+    ///     ShapeModelError: bad shape, too few common keypoints, a degenerate instance.
+    ///     InvalidParameterError: ``variance`` out of (0, 1] or too many ``n_components``.
     #[staticmethod]
     #[pyo3(signature = (instances, n_components=None, variance=0.95, keypoint_names=None))]
     fn from_instances(
