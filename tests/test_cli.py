@@ -85,6 +85,11 @@ def test_predict_writes_json_and_overlay(tmp_path, capsys):
         (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_nobbox}"], "bbox"),
         (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_nullid}"], "image_id"),
         (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_score}"], "score"),
+        (
+            ["predict", "{frame}", "--box", "239,151,98,121", "--object", "8", "--mesh", "{ply_face}"],
+            "vertex 7",
+        ),
+        (["predict", "{frame}", "--box", "239,151,98,121", "--object", "8", "--mesh", "{ply_count}"], "PLY"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
@@ -103,6 +108,15 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     for name, text in files.items():
         (tmp_path / f"{name}.json").write_text(text)
     paths = {name: tmp_path / f"{name}.json" for name in files}
+    header = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+    faces = (
+        "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n"
+    )
+    (tmp_path / "face.ply").write_text(header + faces)
+    (tmp_path / "count.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nend_header\n0\n"
+    )
+    paths.update(ply_face=tmp_path / "face.ply", ply_count=tmp_path / "count.ply")
     argv = [a.format(frame=FRAME, bad=bad, tmp=tmp_path, sample=sample_dataset(), **paths) for a in argv]
     assert main(argv) == 2
     err = capsys.readouterr().err
