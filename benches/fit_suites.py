@@ -105,7 +105,7 @@ def leave_one_out_basis(shapes: dict[str, np.ndarray], test: str, max_modes: int
     for k in range(min(max_modes, len(others) - 1), -1, -1):
         try:  # a few classes have near-duplicate models, which span fewer modes
             return sk.ShapeModel.from_instances(others, n_components=k)
-        except sk.ShapeModelError:
+        except sk.InvalidParameterError:
             continue
     raise AssertionError("unreachable: k = 0 always builds")
 
