@@ -15,7 +15,8 @@ use crate::error::{FitError, Result};
 use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmScratch};
 use crate::observations::{FitOptions, Prior, Robust};
 use crate::robust::{
-    polish_prior, refine_inliers, tightened_threshold, weighted_residuals, RobustScratch,
+    polish_prior, refine_inliers, tightened_threshold, truncated_cost, weighted_residuals,
+    RobustScratch,
 };
 use crate::rotation::{exp_so3, is_rotation, project_to_so3, rotation_error_deg, skew};
 use crate::shape::ShapeModel;
@@ -40,11 +41,9 @@ pub struct FullPerspectiveFit {
     pub residual: f64,
     /// Iterations of the winning start's full-perspective refinement, ≤ max_iter.
     pub iterations: usize,
-    /// Why the winning start stopped.
+    /// Why the winning start stopped ([`Self::converged`]: on the gradient test, with every
+    /// weighted keypoint in front of the camera).
     pub status: FitStatus,
-    /// `status == Converged`: converged on the gradient test with every weighted keypoint in front
-    /// of the camera.
-    pub converged: bool,
     /// Weighted keypoints at depth ≤ 0 (a rejected solution when non-zero).
     pub points_behind_camera: usize,
     /// Per keypoint: kept by the robust loss (see [`crate::Robust`]).
@@ -57,6 +56,13 @@ pub struct FullPerspectiveFit {
     /// within a factor of 4 of the winner's (always for planar shapes) and its rotation differs by
     /// more than [`crate::weak_perspective::DISTINCT_DEG`]; empty otherwise.
     pub alternatives: Vec<FullPerspectiveAlternative>,
+}
+
+impl FullPerspectiveFit {
+    /// `status == Converged`.
+    pub fn converged(&self) -> bool {
+        self.status.is_converged()
+    }
 }
 
 /// A second solution of a full-perspective fit (see [`FullPerspectiveFit::alternatives`]).
@@ -273,10 +279,10 @@ pub fn fit_full_perspective_with(
             }
         }
         // Its own objective (the residual it reports), and a score at one common λ for ranking.
-        let cost = robust_cost(&problem, d, eff_cur, current, c2, &mut robust.r2);
+        let cost = truncated_cost(&problem, d, eff_cur, current, c2, &mut robust.r2);
         let own_lam = problem.lam;
         problem.lam = *common_lam.get_or_insert(own_lam);
-        let score = robust_cost(&problem, d, eff_cur, current, c2, &mut robust.r2);
+        let score = truncated_cost(&problem, d, eff_cur, current, c2, &mut robust.r2);
         problem.lam = own_lam;
         let this = Scored {
             score,
@@ -354,7 +360,6 @@ pub fn fit_full_perspective_with(
         residual: cost * spread2,
         iterations,
         status,
-        converged: status.is_converged(),
         points_behind_camera: behind,
         inliers: eff[0].iter().map(|&e| e > 0.0).collect(),
         lam: if kk == 0 { 0.0 } else { lam * spread2 },
@@ -382,28 +387,6 @@ struct Scored {
     status: FitStatus,
     iterations: usize,
     lam: f64,
-}
-
-/// `½ Σ min(d_j ‖r_j‖², ĉ²) + prior`, or the plain inlier cost without a threshold.
-fn robust_cost(
-    problem: &FpProblem,
-    d: &[f64],
-    eff: &[f64],
-    st: &FpState,
-    c2: Option<f64>,
-    r2: &mut Vec<f64>,
-) -> f64 {
-    let prior = 0.5 * problem.lam * problem.model.prior_energy(&st.c);
-    let Some(c2) = c2 else {
-        return problem.cost(eff, st).unwrap_or(f64::INFINITY);
-    };
-    weighted_residuals(problem, d, st, r2);
-    0.5 * r2
-        .iter()
-        .filter(|v| !v.is_nan())
-        .map(|v| v.min(c2))
-        .sum::<f64>()
-        + prior
 }
 
 /// Push the object along the optical axis until every weighted keypoint is in front of the camera.
@@ -440,6 +423,10 @@ impl LeastSquares for FpProblem<'_> {
 
     fn lam(&self) -> f64 {
         self.lam
+    }
+
+    fn prior_cost(&self, st: &FpState) -> f64 {
+        0.5 * self.lam * self.model.prior_energy(&st.c)
     }
 
     fn set_lam(&mut self, lam: f64) {

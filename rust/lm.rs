@@ -29,6 +29,8 @@ pub(crate) trait LeastSquares {
     fn residual_sq(&self, state: &Self::State, j: usize) -> f64;
     /// The weight of the shape prior (normalised units), and a way to change it.
     fn lam(&self) -> f64;
+    /// The prior term `λ/2 Σ (c_i/σ_i)²` at `state`.
+    fn prior_cost(&self, state: &Self::State) -> f64;
     fn set_lam(&mut self, lam: f64);
     /// `out = state ⊞ step` (rotation by the exponential map, the rest additively).
     fn retract(&self, state: &Self::State, step: &[f64], out: &mut Self::State);

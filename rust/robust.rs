@@ -83,6 +83,28 @@ pub(crate) fn tightened_threshold(
     (tight < 0.8 * c2).then_some(tight)
 }
 
+/// The objective the starts are ranked and reported on: the truncated quadratic
+/// `½ Σ_j min(d_j ‖r_j‖², ĉ²) + prior` with a threshold, the plain cost on `eff` without one.
+pub(crate) fn truncated_cost<P: LeastSquares>(
+    problem: &P,
+    d: &[f64],
+    eff: &[f64],
+    st: &P::State,
+    c2: Option<f64>,
+    r2: &mut Vec<f64>,
+) -> f64 {
+    let Some(c2) = c2 else {
+        return problem.cost(eff, st).unwrap_or(f64::INFINITY);
+    };
+    weighted_residuals(problem, d, st, r2);
+    0.5 * r2
+        .iter()
+        .filter(|v| !v.is_nan())
+        .map(|v| v.min(c2))
+        .sum::<f64>()
+        + problem.prior_cost(st)
+}
+
 /// Unbiased noise variance `Σ d_j ‖r_j‖² / (2 n − params)` over the keypoints of positive weight,
 /// or `None` without a residual degree of freedom.
 pub(crate) fn mean_noise_var(r2: &[f64], params: usize) -> Option<f64> {
@@ -219,14 +241,7 @@ pub(crate) fn graduated_non_convexity<P: LeastSquares>(
         mu *= GNC_GROWTH;
     }
     // The truncated quadratic itself: binary weights, then a full solve on the inliers.
-    for (j, e) in eff.iter_mut().enumerate() {
-        *e = if d[j] > 0.0 && rs.r2[j] <= c2 {
-            d[j]
-        } else {
-            0.0
-        };
-    }
-    keep_min_inliers(d, &rs.r2, eff, &mut rs.sorted);
+    binary_inliers(d, rs, c2, eff);
     let rest = budget.saturating_sub(used);
     let out = minimize(problem, eff, st, trial, lm, rest, tol);
     GncOutcome {
@@ -255,17 +270,7 @@ pub(crate) fn refine_inliers<P: LeastSquares>(
     let mut last = None;
     for _ in 0..5 {
         weighted_residuals(problem, d, st, &mut rs.r2);
-        let mut changed = false;
-        for (j, e) in eff.iter_mut().enumerate() {
-            let w = if d[j] > 0.0 && rs.r2[j] <= c2 {
-                d[j]
-            } else {
-                0.0
-            };
-            changed |= w != *e;
-            *e = w;
-        }
-        keep_min_inliers(d, &rs.r2, eff, &mut rs.sorted);
+        let changed = binary_inliers(d, rs, c2, eff);
         if !changed || used >= budget {
             break;
         }
@@ -277,6 +282,23 @@ pub(crate) fn refine_inliers<P: LeastSquares>(
         iterations: used,
         last,
     }
+}
+
+/// The truncated quadratic's weights for the residuals in `rs.r2`: `d_j` where `d_j ‖r_j‖² ≤ c2`,
+/// else 0, with at least [`MIN_INLIERS`] kept. Returns whether any weight changed.
+fn binary_inliers(d: &[f64], rs: &mut RobustScratch, c2: f64, eff: &mut [f64]) -> bool {
+    let mut changed = false;
+    for (j, e) in eff.iter_mut().enumerate() {
+        let w = if d[j] > 0.0 && rs.r2[j] <= c2 {
+            d[j]
+        } else {
+            0.0
+        };
+        changed |= w != *e;
+        *e = w;
+    }
+    keep_min_inliers(d, &rs.r2, eff, &mut rs.sorted);
+    changed
 }
 
 /// Give back their weight to the keypoints of smallest residual until [`MIN_INLIERS`] count.

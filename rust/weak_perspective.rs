@@ -1,4 +1,5 @@
-//! Weak-perspective fit: `min ½‖(W − s R̄ S(c) − t 1ᵀ) D^½‖²_F + λ/2 ‖c‖²` (intrinsics unknown).
+//! Weak-perspective fit: `min ½‖(W − s R̄ S(c) − t 1ᵀ) D^½‖²_F + λ/2 Σ (c_i/σ_i)²` (intrinsics
+//! unknown), under the robust loss of [`crate::robust`] by default.
 //!
 //! Initialised by the convex relaxation, refined by alternating closed-form updates of (s, t) and c
 //! with a Gauss–Newton step on SO(3) for the rotation, and finished by Levenberg–Marquardt on all
@@ -15,7 +16,8 @@ use crate::observations::{
 };
 use crate::relaxation::{planar_pair, relax};
 use crate::robust::{
-    graduated_non_convexity, mean_noise_var, polish_prior, weighted_residuals, RobustScratch,
+    graduated_non_convexity, mean_noise_var, polish_prior, truncated_cost, weighted_residuals,
+    RobustScratch,
 };
 use crate::rotation::{exp_so3, skew};
 use crate::shape::{Axes, ShapeModel};
@@ -36,10 +38,8 @@ pub struct WeakPerspectiveFit {
     pub residual: f64,
     /// Iterations (alternation sweeps, Levenberg–Marquardt steps) spent on the winning start, ≤ max_iter.
     pub iterations: usize,
-    /// Why the winning start stopped.
+    /// Why the winning start stopped ([`Self::converged`] says whether it converged).
     pub status: FitStatus,
-    /// `status == Converged`.
-    pub converged: bool,
     /// Per keypoint: kept by the robust loss (all weighted keypoints when it is off); keypoints
     /// of weight 0 are never inliers.
     pub inliers: Vec<bool>,
@@ -52,6 +52,13 @@ pub struct WeakPerspectiveFit {
     /// rotation differs by more than [`DISTINCT_DEG`] — each with its residual; empty when the
     /// winner is clear.
     pub alternatives: Vec<WeakPerspectiveAlternative>,
+}
+
+impl WeakPerspectiveFit {
+    /// `status == Converged`.
+    pub fn converged(&self) -> bool {
+        self.status.is_converged()
+    }
 }
 
 /// A second solution of a weak-perspective fit (see [`WeakPerspectiveFit::alternatives`]).
@@ -175,7 +182,6 @@ pub fn fit_weak_perspective_with(
         residual: scratch.costs[0] * spread * spread,
         iterations: out.iterations,
         status: out.status,
-        converged: out.status.is_converged(),
         inliers: scratch.eff[0].iter().map(|&e| e > 0.0).collect(),
         lam: if model.num_components() == 0 {
             0.0
@@ -294,7 +300,7 @@ pub(crate) fn solve_normalised(
     let mut run_a = refine_start(
         &problem, d, obs.spread, opts, best, trial, eff_a, &mut c2, &mut bufs,
     );
-    costs[0] = problem.robust_cost(d, best, c2, &mut bufs.robust.r2);
+    costs[0] = truncated_cost(&problem, d, d, best, c2, &mut bufs.robust.r2);
     // The reversal is refined where one sweep already brings it near the first solution's cost
     // (flat shapes, noisy views), and always for planar shapes; elsewhere it is a clearly worse
     // local minimum.
@@ -302,7 +308,7 @@ pub(crate) fn solve_normalised(
     problem.alternate(eff_a, candidate, 1, bufs.ridge, bufs.rhs);
     let near_tie = planar
         || (!good_fit(run_a.0.cost, eff_sum)
-            && problem.robust_cost(d, candidate, c2, &mut bufs.robust.r2)
+            && truncated_cost(&problem, d, d, candidate, c2, &mut bufs.robust.r2)
                 < RIVAL_RATIO * costs[0] + 1e-14 * obs.weight_sum);
     *starts = 1;
     let mut run_b = run_a;
@@ -310,7 +316,7 @@ pub(crate) fn solve_normalised(
         run_b = refine_start(
             &problem, d, obs.spread, opts, candidate, trial, eff_b, &mut c2, &mut bufs,
         );
-        costs[1] = problem.robust_cost(d, candidate, c2, &mut bufs.robust.r2);
+        costs[1] = truncated_cost(&problem, d, d, candidate, c2, &mut bufs.robust.r2);
         *starts = 2;
     }
     // The automatic prior: the noise variance of each start's inliers, then a polish at it.
@@ -346,8 +352,8 @@ pub(crate) fn solve_normalised(
     // Rank the starts on one objective: the truncated cost at the first start's λ.
     if *starts == 2 {
         let common = WpProblem::new(model, &obs.w, run_a.2);
-        let a = common.robust_cost(d, best, c2, &mut bufs.robust.r2);
-        let b = common.robust_cost(d, candidate, c2, &mut bufs.robust.r2);
+        let a = truncated_cost(&common, d, d, best, c2, &mut bufs.robust.r2);
+        let b = truncated_cost(&common, d, d, candidate, c2, &mut bufs.robust.r2);
         if b < a {
             std::mem::swap(best, candidate);
             std::mem::swap(eff_a, eff_b);
@@ -364,7 +370,7 @@ pub(crate) fn solve_normalised(
     // Each start's residual: its truncated cost at its own λ.
     for (i, st) in [&*best, &*candidate].into_iter().enumerate().take(*starts) {
         let own = WpProblem::new(model, &obs.w, if i == 0 { lam } else { run_b.2 });
-        costs[i] = own.robust_cost(d, st, c2, &mut bufs.robust.r2);
+        costs[i] = truncated_cost(&own, d, d, st, c2, &mut bufs.robust.r2);
     }
     NormalisedOutcome {
         iterations: iter_a,
@@ -382,7 +388,7 @@ struct RefineBuffers<'a> {
 }
 
 /// Least squares from a start (alternation, then Levenberg–Marquardt), then the robust loss on
-/// it, the threshold `c2` set from the first start's residuals; returns (outcome, iterations).
+/// it, the threshold `c2` set on the first start; returns (outcome, iterations, final λ).
 #[allow(clippy::too_many_arguments)]
 fn refine_start(
     start: &WpProblem,
@@ -505,20 +511,6 @@ impl<'a> WpProblem<'a> {
             }
         }
         0.5 * f + self.prior(&st.c)
-    }
-
-    /// `½ Σ min(d_j ‖r_j‖², ĉ²) + prior` (the plain cost without a threshold).
-    fn robust_cost(&self, d: &[f64], st: &WpState, c2: Option<f64>, r2: &mut Vec<f64>) -> f64 {
-        let Some(c2) = c2 else {
-            return self.cost_of(d, st);
-        };
-        weighted_residuals(self, d, st, r2);
-        0.5 * r2
-            .iter()
-            .filter(|v| !v.is_nan())
-            .map(|v| v.min(c2))
-            .sum::<f64>()
-            + self.prior(&st.c)
     }
 
     /// Make the scale positive: `(s, R) ~ (−s, diag(−1, −1, 1) R)` project identically.
@@ -665,6 +657,10 @@ impl LeastSquares for WpProblem<'_> {
 
     fn lam(&self) -> f64 {
         self.lam
+    }
+
+    fn prior_cost(&self, st: &WpState) -> f64 {
+        self.prior(&st.c)
     }
 
     fn set_lam(&mut self, lam: f64) {

@@ -31,9 +31,10 @@ fn weak_perspective_is_exact_on_scaled_orthographic_data() {
             if rotation_error_deg(&fit.rotation, &r) < 0.01 {
                 exact += 1;
                 assert!(
-                    fit.converged,
+                    fit.converged(),
                     "{:?} after {} iterations",
-                    fit.status, fit.iterations
+                    fit.status,
+                    fit.iterations
                 );
                 assert!(
                     (fit.scale - s).abs() < 1e-6 * s,
@@ -75,7 +76,7 @@ fn full_perspective_is_exact_on_perspective_data() {
                 &EXACT,
             )
             .unwrap();
-            assert!(fit.converged && fit.points_behind_camera == 0);
+            assert!(fit.converged() && fit.points_behind_camera == 0);
             assert!(rotation_error_deg(&fit.rotation, &r) < 0.01, "p={p} k={k}");
             assert!((fit.translation - t).norm() < 1e-7 * t.norm());
             for (j, z) in fit.depths.iter().enumerate() {

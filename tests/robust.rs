@@ -228,17 +228,17 @@ fn every_fit_says_why_it_stopped() {
     };
     let fit = fit_full_perspective(&model, &uv, &camera(), None, None, &capped).unwrap();
     assert_eq!(fit.status, FitStatus::MaxIterations);
-    assert!(!fit.converged && fit.iterations <= 1);
+    assert!(!fit.converged() && fit.iterations <= 1);
     let wp = fit_weak_perspective(&model, &uv, None, &capped).unwrap();
     assert!(matches!(
         wp.status,
         FitStatus::MaxIterations | FitStatus::Stalled
     ));
-    assert!(!wp.converged && wp.iterations <= 1);
+    assert!(!wp.converged() && wp.iterations <= 1);
     let fine =
         fit_full_perspective(&model, &uv, &camera(), None, None, &FitOptions::default()).unwrap();
     assert_eq!(fine.status, FitStatus::Converged);
-    assert!(fine.converged && fine.iterations <= 200);
+    assert!(fine.converged() && fine.iterations <= 200);
     assert_eq!(
         FitStatus::PointsBehindCamera.as_str(),
         "points_behind_camera"
@@ -355,7 +355,10 @@ fn no_fit_spends_more_than_max_iter() {
                 "FP {} > {max_iter}",
                 fp.iterations
             );
-            assert!(!wp.converged && !fp.converged, "tol = 0 never converges");
+            assert!(
+                !wp.converged() && !fp.converged(),
+                "tol = 0 never converges"
+            );
         }
     }
 }

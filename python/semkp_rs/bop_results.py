@@ -68,17 +68,26 @@ def check_estimates(estimates: Iterable[Estimate]) -> list[Estimate]:
 def write_results(path: str | Path, estimates: Iterable[Estimate]) -> Path:
     """Check ``estimates`` and write them to ``path``, atomically (a temporary file renamed)."""
     rows = check_estimates(estimates)
-    path = Path(path)
+
+    def write(f) -> None:
+        w = csv.writer(f)
+        w.writerow(HEADER)
+        for e in rows:
+            R = " ".join(f"{v:.8f}" for v in np.asarray(e.R, dtype=np.float64).ravel())
+            t = " ".join(f"{v:.6f}" for v in np.asarray(e.t, dtype=np.float64).ravel())
+            w.writerow([e.scene_id, e.im_id, e.obj_id, f"{e.score:.4f}", R, t, f"{e.time:.4f}"])
+
+    return _write_atomically(Path(path), write)
+
+
+def _write_atomically(path: Path, write) -> Path:
+    """``write(file)`` into a temporary file beside ``path``, renamed over it once complete, so a
+    reader never sees half a file and an interrupted run leaves none."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(HEADER)
-            for e in rows:
-                R = " ".join(f"{v:.8f}" for v in np.asarray(e.R, dtype=np.float64).ravel())
-                t = " ".join(f"{v:.6f}" for v in np.asarray(e.t, dtype=np.float64).ravel())
-                w.writerow([e.scene_id, e.im_id, e.obj_id, f"{e.score:.4f}", R, t, f"{e.time:.4f}"])
+            write(f)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -186,14 +195,4 @@ def write_detections(path: str | Path, detections: Iterable[Detection]) -> Path:
     ]
     for n, r in enumerate(rows):
         _detection(n, r)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(rows, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return _write_atomically(Path(path), lambda f: json.dump(rows, f))

@@ -98,14 +98,25 @@ class KeypointDetector:
         self, image: np.ndarray, boxes, obj_ids, *, color: str
     ) -> tuple[np.ndarray, list[CropTransform]]:
         """The network's input batch (N,3,S,S) float32 for these boxes, and each crop's transform."""
+        image, boxes, _ = self.check_inputs(image, boxes, obj_ids, color=color)
+        return self._crops(image, boxes, color)
+
+    def check_inputs(self, image, boxes, obj_ids, *, color: str) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        """Everything :meth:`detect` is given, checked once: the image, the colour order, the boxes
+        (each inside the image) and the ids (known integers, one per box); else a typed error."""
         image = check_image(image)
         if color not in ("rgb", "bgr"):
             raise InvalidImageError(f"color must be 'rgb' or 'bgr', got {color!r}")
         boxes, ids = self.check_boxes_and_ids(boxes, obj_ids)
+        boxes = np.array([check_box(box, image.shape) for box in boxes]).reshape(-1, 4)
+        return image, boxes, ids
+
+    def _crops(
+        self, image: np.ndarray, boxes: np.ndarray, color: str
+    ) -> tuple[np.ndarray, list[CropTransform]]:
+        """:meth:`crops` on inputs :meth:`check_inputs` has checked."""
         size = self.info.input_size
-        transforms = [
-            CropTransform.from_box(check_box(box, image.shape), size, self.info.crop_margin) for box in boxes
-        ]
+        transforms = [CropTransform.from_box(box, size, self.info.crop_margin) for box in boxes]
         crops = np.empty((len(boxes), size, size, 3), np.uint8)
         for k, tf in enumerate(transforms):
             crops[k] = tf.warp(image)
@@ -173,16 +184,20 @@ class KeypointDetector:
 
         ``image`` is H×W×3 uint8 in the colour order ``color`` ('rgb' or 'bgr', OpenCV's imread).
         """
-        image = check_image(image)
-        boxes, ids = self.check_boxes_and_ids(boxes, obj_ids)
+        return self.detect_checked(
+            *self.check_inputs(image, boxes, obj_ids, color=color), color, return_heatmaps
+        )
+
+    def detect_checked(
+        self, image: np.ndarray, boxes: np.ndarray, ids: list[int], color: str, return_heatmaps: bool = False
+    ) -> list[Keypoints2D]:
+        """:meth:`detect` on inputs :meth:`check_inputs` has checked (no second check per call)."""
         dets: list[Keypoints2D] = []
         spent = {"crop": 0.0, "network": 0.0, "decode": 0.0}
         # Bounded chunks: the network's memory grows with its batch (≈ 3.6 MB per box at once).
         for lo in range(0, len(ids), NETWORK_CHUNK):
             t0 = time.perf_counter()
-            batch, transforms = self.crops(
-                image, boxes[lo : lo + NETWORK_CHUNK], ids[lo : lo + NETWORK_CHUNK], color=color
-            )
+            batch, transforms = self._crops(image, boxes[lo : lo + NETWORK_CHUNK], color)
             t1 = time.perf_counter()
             heat = self.heatmaps(batch)
             t2 = time.perf_counter()

@@ -205,13 +205,13 @@ class PoseEstimator:
         _check_options(method, weighting, K)
         K = _check_K(K) if K is not None else None
         dist = _check_dist(dist, K)
-        boxes, ids = self.detector.check_boxes_and_ids(boxes, obj_ids)
+        image, boxes, ids = self.detector.check_inputs(image, boxes, obj_ids, color=color)
         for i in ids:
             if i in self.detector.objects and i not in self.shape_models:
                 raise ModelFileError(f"no shape model for object {i}")
 
         poses = []
-        for det in self.detector.detect(image, boxes, ids, color=color, return_heatmaps=return_heatmaps):
+        for det in self.detector.detect_checked(image, boxes, ids, color, return_heatmaps):
             f0 = time.perf_counter()
             pose = self._fit(det.obj_id, det.keypoints, det.confidences, K, dist, method, weighting)
             timing = {**det.timing_ms, "fit": (time.perf_counter() - f0) * 1e3}

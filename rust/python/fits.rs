@@ -12,6 +12,30 @@ use crate::full_perspective::fit_full_perspective;
 use crate::weak_perspective::fit_weak_perspective;
 use crate::{FitError as CoreError, ShapeModel};
 
+/// The options every fit function documents alike (one text, so the four stay in step).
+macro_rules! options_doc {
+    () => {
+        "    lam: prior weight λ in px² (None: estimated from the residuals, reported as ``.lam``).
+    max_iter: cap on the iterations of one start (>= 1).
+    tol: unit-free gradient tolerance (0 runs to ``max_iter``).
+    robust: drop keypoints no pose explains (truncated quadratic by graduated non-convexity;
+        the kept ones are ``.inliers``); False for plain weighted least squares.
+    robust_scale: the inlier threshold in px for a keypoint of weight 1 (None: 0.4 × the
+        keypoints' RMS spread)."
+    };
+}
+
+/// The errors every fit function raises.
+macro_rules! raises_doc {
+    () => {
+        "Raises:
+    InvalidInputError: an array of the wrong shape or dtype, or with NaN/inf.
+    InvalidWeightsError: negative weights, all zero, or fewer than 4 positive.
+    DegenerateInputError: collinear keypoints or model points, or overflow.
+    InvalidParameterError: ``lam``, ``max_iter``, ``tol`` or ``robust_scale`` out of range."
+    };
+}
+
 fn model_shape(model: &ShapeModel) -> (usize, String) {
     let p = model.num_keypoints();
     (p, format!("({p}, 2) to match the shape model"))
@@ -23,23 +47,13 @@ fn model_shape(model: &ShapeModel) -> (usize, String) {
 ///     keypoints: (p, 2) pixels, one per model keypoint.
 ///     model: the ShapeModel.
 ///     weights: (p,) confidences >= 0 (default all 1); keypoints of weight 0 are ignored.
-///     lam: prior weight λ in px² (None: estimated from the residuals, reported as ``.lam``).
-///     max_iter: cap on the iterations of one start (>= 1).
-///     tol: unit-free gradient tolerance (0 runs to ``max_iter``).
-///     robust: drop keypoints no pose explains (truncated quadratic by graduated non-convexity;
-///         the kept ones are ``.inliers``); False for plain weighted least squares.
-///     robust_scale: the inlier threshold in px for a keypoint of weight 1 (None: 0.4 × the
-///         keypoints' RMS spread).
+#[doc = options_doc!()]
 ///
 /// Returns:
 ///     WeakPerspectiveResult: R (3, 3), t (2,) px, scale, coeffs, residual, status, inliers,
 ///     lam, robust_scale, alternatives (the reversal of a planar or ambiguous shape).
 ///
-/// Raises:
-///     InvalidInputError: an array of the wrong shape or dtype, or with NaN/inf.
-///     InvalidWeightsError: negative weights, all zero, or fewer than 4 positive.
-///     DegenerateInputError: collinear keypoints or model points, or overflow.
-///     InvalidParameterError: ``lam``, ``max_iter``, ``tol`` or ``robust_scale`` out of range.
+#[doc = raises_doc!()]
 ///     ShapeModelError: a model that cannot be used.
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
@@ -76,23 +90,13 @@ pub(super) fn fit_weak_perspective_py(
 ///     model: the ShapeModel.
 ///     R0: optional (3, 3) start rotation instead of the weak-perspective starts.
 ///     weights: (p,) confidences >= 0 (default all 1); keypoints of weight 0 are ignored.
-///     lam: prior weight λ in px² (None: estimated from the residuals, reported as ``.lam``).
-///     max_iter: cap on the iterations of one start (>= 1).
-///     tol: unit-free gradient tolerance (0 runs to ``max_iter``).
-///     robust: drop keypoints no pose explains (truncated quadratic by graduated non-convexity;
-///         the kept ones are ``.inliers``); False for plain weighted least squares.
-///     robust_scale: the inlier threshold in px for a keypoint of weight 1 (None: 0.4 × the
-///         keypoints' RMS spread).
+#[doc = options_doc!()]
 ///
 /// Returns:
 ///     FullPerspectiveResult: R (3, 3), t (3,) in the model's units, coeffs, depths, residual,
 ///     status, points_behind_camera, inliers, lam, robust_scale, alternatives.
 ///
-/// Raises:
-///     InvalidInputError: an array of the wrong shape or dtype, or with NaN/inf.
-///     InvalidWeightsError: negative weights, all zero, or fewer than 4 positive.
-///     DegenerateInputError: collinear keypoints or model points, or overflow.
-///     InvalidParameterError: ``lam``, ``max_iter``, ``tol`` or ``robust_scale`` out of range.
+#[doc = raises_doc!()]
 ///     InvalidIntrinsicsError: K is not a valid pinhole matrix.
 ///     ShapeModelError: a model that cannot be used.
 #[pyfunction]
@@ -161,23 +165,13 @@ fn batch_inputs(
 ///     keypoints: (n, p, 2) pixels.
 ///     model: the ShapeModel.
 ///     weights: (n, p) confidences >= 0 (default all 1); keypoints of weight 0 are ignored.
-///     lam: prior weight λ in px² (None: estimated from the residuals, reported as ``.lam``).
-///     max_iter: cap on the iterations of one start (>= 1).
-///     tol: unit-free gradient tolerance (0 runs to ``max_iter``).
-///     robust: drop keypoints no pose explains (truncated quadratic by graduated non-convexity;
-///         the kept ones are ``.inliers``); False for plain weighted least squares.
-///     robust_scale: the inlier threshold in px for a keypoint of weight 1 (None: 0.4 × the
-///         keypoints' RMS spread).
+#[doc = options_doc!()]
 ///
 /// Returns:
 ///     BatchResult: stacked R (n, 3, 3), t (n, 2), scale, coeffs, residual, iterations, status,
 ///     converged, inliers (n, p); ``result[i]`` is instance i's WeakPerspectiveResult.
 ///
-/// Raises:
-///     InvalidInputError: an array of the wrong shape or dtype, or with NaN/inf.
-///     InvalidWeightsError: negative weights, all zero, or fewer than 4 positive.
-///     DegenerateInputError: collinear keypoints or model points, or overflow.
-///     InvalidParameterError: ``lam``, ``max_iter``, ``tol`` or ``robust_scale`` out of range.
+#[doc = raises_doc!()]
 ///     ShapeModelError: a model that cannot be used.
 ///     (Errors name the lowest failing instance: "instance i: ...".)
 #[pyfunction]
@@ -213,23 +207,13 @@ pub(super) fn fit_weak_perspective_batch_py(
 ///     K: (3, 3) pinhole intrinsics.
 ///     model: the ShapeModel.
 ///     weights: (n, p) confidences >= 0 (default all 1); keypoints of weight 0 are ignored.
-///     lam: prior weight λ in px² (None: estimated from the residuals, reported as ``.lam``).
-///     max_iter: cap on the iterations of one start (>= 1).
-///     tol: unit-free gradient tolerance (0 runs to ``max_iter``).
-///     robust: drop keypoints no pose explains (truncated quadratic by graduated non-convexity;
-///         the kept ones are ``.inliers``); False for plain weighted least squares.
-///     robust_scale: the inlier threshold in px for a keypoint of weight 1 (None: 0.4 × the
-///         keypoints' RMS spread).
+#[doc = options_doc!()]
 ///
 /// Returns:
 ///     BatchResult: stacked R (n, 3, 3), t (n, 3), coeffs, residual, iterations, status,
 ///     converged, inliers (n, p); ``result[i]`` is instance i's FullPerspectiveResult.
 ///
-/// Raises:
-///     InvalidInputError: an array of the wrong shape or dtype, or with NaN/inf.
-///     InvalidWeightsError: negative weights, all zero, or fewer than 4 positive.
-///     DegenerateInputError: collinear keypoints or model points, or overflow.
-///     InvalidParameterError: ``lam``, ``max_iter``, ``tol`` or ``robust_scale`` out of range.
+#[doc = raises_doc!()]
 ///     InvalidIntrinsicsError: K is not a valid pinhole matrix.
 ///     ShapeModelError: a model that cannot be used.
 ///     (Errors name the lowest failing instance: "instance i: ...".)

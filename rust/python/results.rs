@@ -4,180 +4,159 @@ use nalgebra::Matrix3;
 use numpy::ndarray::{Array, Array1, IxDyn};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayDyn};
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
 use super::convert::matrix_to_py;
 use crate::full_perspective::FullPerspectiveFit;
 use crate::weak_perspective::WeakPerspectiveFit;
 
-/// Weak-perspective pose: `keypoints ≈ scale * R[:2] @ S(coeffs) + t`.
-#[pyclass(name = "WeakPerspectiveResult", module = "semkp_rs._core", frozen)]
-pub struct PyWeakPerspectiveResult {
-    pub(super) fit: WeakPerspectiveFit,
+/// A single-fit result class: the getters both kinds of fit share, written once, plus `$extra`.
+macro_rules! pose_result {
+    ($(#[$meta:meta])* $class:ident, $name:literal, $fit:ty, { $($extra:tt)* }) => {
+        $(#[$meta])*
+        #[pyclass(name = $name, module = "semkp_rs._core", frozen)]
+        pub struct $class {
+            pub(super) fit: $fit,
+        }
+
+        #[pymethods]
+        impl $class {
+            #[getter(R)]
+            fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+                matrix_to_py(py, &self.fit.rotation)
+            }
+            #[getter]
+            fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+                self.fit.translation.as_slice().to_vec().into_pyarray(py)
+            }
+            #[getter]
+            fn coeffs<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+                self.fit.coeffs.clone().into_pyarray(py)
+            }
+            #[getter]
+            fn residual(&self) -> f64 {
+                self.fit.residual
+            }
+            #[getter]
+            fn iterations(&self) -> usize {
+                self.fit.iterations
+            }
+            #[getter]
+            fn converged(&self) -> bool {
+                self.fit.converged()
+            }
+            /// Why the fit stopped: "converged", "max_iterations", "stalled", "no_descent" or
+            /// "points_behind_camera".
+            #[getter]
+            fn status(&self) -> &'static str {
+                self.fit.status.as_str()
+            }
+            /// Per keypoint, (p,) bool: kept by the robust loss (every weighted keypoint when it
+            /// is off).
+            #[getter]
+            fn inliers<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+                self.fit.inliers.clone().into_pyarray(py)
+            }
+            /// The prior weight λ (px²) the fit ended with: the estimated noise variance when
+            /// lam=None.
+            #[getter]
+            fn lam(&self) -> f64 {
+                self.fit.lam
+            }
+            /// The inlier threshold in px (for a keypoint of weight 1); None with robust=False.
+            #[getter]
+            fn robust_scale(&self) -> Option<f64> {
+                self.fit.robust_scale
+            }
+            $($extra)*
+        }
+    };
 }
 
-#[pymethods]
-impl PyWeakPerspectiveResult {
-    #[getter(R)]
-    fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        matrix_to_py(py, &self.fit.rotation)
+/// One alternative solution as the dict ``alternatives`` lists (``scale`` for weak perspective).
+fn alternative_dict<'py>(
+    py: Python<'py>,
+    rotation: &Matrix3<f64>,
+    translation: &[f64],
+    scale: Option<f64>,
+    coeffs: &[f64],
+    residual: f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("R", matrix_to_py(py, rotation))?;
+    d.set_item("t", translation.to_vec().into_pyarray(py))?;
+    if let Some(s) = scale {
+        d.set_item("scale", s)?;
     }
-    #[getter]
-    fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        vec![self.fit.translation.x, self.fit.translation.y].into_pyarray(py)
-    }
-    #[getter]
-    fn scale(&self) -> f64 {
-        self.fit.scale
-    }
-    #[getter]
-    fn coeffs<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.fit.coeffs.clone().into_pyarray(py)
-    }
-    #[getter]
-    fn residual(&self) -> f64 {
-        self.fit.residual
-    }
-    #[getter]
-    fn iterations(&self) -> usize {
-        self.fit.iterations
-    }
-    #[getter]
-    fn converged(&self) -> bool {
-        self.fit.converged
-    }
-    /// Why the fit stopped: "converged", "max_iterations", "stalled", "no_descent" or
-    /// "points_behind_camera".
-    #[getter]
-    fn status(&self) -> &'static str {
-        self.fit.status.as_str()
-    }
-    /// Per keypoint, (p,) bool: kept by the robust loss (every weighted keypoint when it is off).
-    #[getter]
-    fn inliers<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
-        self.fit.inliers.clone().into_pyarray(py)
-    }
-    /// The prior weight λ (px²) the fit ended with: the estimated noise variance when lam=None.
-    #[getter]
-    fn lam(&self) -> f64 {
-        self.fit.lam
-    }
-    /// The inlier threshold in px (for a keypoint of weight 1); None with robust=False.
-    #[getter]
-    fn robust_scale(&self) -> Option<f64> {
-        self.fit.robust_scale
-    }
-    /// Other solutions worth knowing (the depth reversal of a planar or ambiguous shape), the
-    /// best first: dicts with R, t, scale, coeffs and residual (comparable to ``residual``).
-    #[getter]
-    fn alternatives<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, pyo3::types::PyDict>>> {
-        self.fit
-            .alternatives
-            .iter()
-            .map(|a| {
-                let d = pyo3::types::PyDict::new(py);
-                d.set_item("R", matrix_to_py(py, &a.rotation))?;
-                d.set_item("t", vec![a.translation.x, a.translation.y].into_pyarray(py))?;
-                d.set_item("scale", a.scale)?;
-                d.set_item("coeffs", a.coeffs.clone().into_pyarray(py))?;
-                d.set_item("residual", a.residual)?;
-                Ok(d)
-            })
-            .collect()
-    }
-    fn __repr__(&self) -> String {
-        format!(
-            "WeakPerspectiveResult(scale={:.6}, residual={:.6}, iterations={}, status={})",
-            self.fit.scale, self.fit.residual, self.fit.iterations, self.fit.status
-        )
-    }
+    d.set_item("coeffs", coeffs.to_vec().into_pyarray(py))?;
+    d.set_item("residual", residual)?;
+    Ok(d)
 }
 
-/// Full-perspective pose: `X_cam = R @ S(coeffs) + t`.
-#[pyclass(name = "FullPerspectiveResult", module = "semkp_rs._core", frozen)]
-pub struct PyFullPerspectiveResult {
-    pub(super) fit: FullPerspectiveFit,
-}
+pose_result!(
+    /// Weak-perspective pose: `keypoints ≈ scale * R[:2] @ S(coeffs) + t`.
+    PyWeakPerspectiveResult, "WeakPerspectiveResult", WeakPerspectiveFit, {
+        #[getter]
+        fn scale(&self) -> f64 {
+            self.fit.scale
+        }
+        /// Other solutions worth knowing (the depth reversal of a planar or ambiguous shape,
+        /// within 4× of the winner's residual and more than 1° from it): dicts with R, t, scale,
+        /// coeffs and residual (comparable to ``residual``).
+        #[getter]
+        fn alternatives<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+            self.fit
+                .alternatives
+                .iter()
+                .map(|a| {
+                    let t = a.translation.as_slice();
+                    alternative_dict(py, &a.rotation, t, Some(a.scale), &a.coeffs, a.residual)
+                })
+                .collect()
+        }
+        fn __repr__(&self) -> String {
+            format!(
+                "WeakPerspectiveResult(scale={:.6}, residual={:.6}, iterations={}, status={})",
+                self.fit.scale, self.fit.residual, self.fit.iterations, self.fit.status
+            )
+        }
+    }
+);
 
-#[pymethods]
-impl PyFullPerspectiveResult {
-    #[getter(R)]
-    fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        matrix_to_py(py, &self.fit.rotation)
+pose_result!(
+    /// Full-perspective pose: `X_cam = R @ S(coeffs) + t`.
+    PyFullPerspectiveResult, "FullPerspectiveResult", FullPerspectiveFit, {
+        #[getter]
+        fn depths<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+            self.fit.depths.clone().into_pyarray(py)
+        }
+        #[getter]
+        fn points_behind_camera(&self) -> usize {
+            self.fit.points_behind_camera
+        }
+        /// The other refined solution (the planar or depth-reversal ambiguity) when its residual
+        /// is within 4× of the winner's (always for planar shapes) and it is more than 1° from
+        /// it: dicts with R, t, coeffs and residual.
+        #[getter]
+        fn alternatives<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+            self.fit
+                .alternatives
+                .iter()
+                .map(|a| {
+                    let t = a.translation.as_slice();
+                    alternative_dict(py, &a.rotation, t, None, &a.coeffs, a.residual)
+                })
+                .collect()
+        }
+        fn __repr__(&self) -> String {
+            let t = self.fit.translation;
+            format!(
+                "FullPerspectiveResult(t=[{:.6}, {:.6}, {:.6}], residual={:.6}, iterations={}, status={})",
+                t.x, t.y, t.z, self.fit.residual, self.fit.iterations, self.fit.status
+            )
+        }
     }
-    #[getter]
-    fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.fit.translation.as_slice().to_vec().into_pyarray(py)
-    }
-    #[getter]
-    fn coeffs<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.fit.coeffs.clone().into_pyarray(py)
-    }
-    #[getter]
-    fn depths<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        self.fit.depths.clone().into_pyarray(py)
-    }
-    #[getter]
-    fn residual(&self) -> f64 {
-        self.fit.residual
-    }
-    #[getter]
-    fn iterations(&self) -> usize {
-        self.fit.iterations
-    }
-    #[getter]
-    fn converged(&self) -> bool {
-        self.fit.converged
-    }
-    /// Why the fit stopped: "converged", "max_iterations", "stalled", "no_descent" or
-    /// "points_behind_camera".
-    #[getter]
-    fn status(&self) -> &'static str {
-        self.fit.status.as_str()
-    }
-    /// Per keypoint, (p,) bool: kept by the robust loss (every weighted keypoint when it is off).
-    #[getter]
-    fn inliers<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
-        self.fit.inliers.clone().into_pyarray(py)
-    }
-    /// The prior weight λ (px²) the fit ended with: the estimated noise variance when lam=None.
-    #[getter]
-    fn lam(&self) -> f64 {
-        self.fit.lam
-    }
-    /// The inlier threshold in px (for a keypoint of weight 1); None with robust=False.
-    #[getter]
-    fn robust_scale(&self) -> Option<f64> {
-        self.fit.robust_scale
-    }
-    /// The other refined solution (the planar or depth-reversal ambiguity) when its residual is
-    /// within 4× of the winner's: dicts with R, t, coeffs and residual.
-    #[getter]
-    fn alternatives<'py>(&self, py: Python<'py>) -> PyResult<Vec<Bound<'py, pyo3::types::PyDict>>> {
-        self.fit
-            .alternatives
-            .iter()
-            .map(|a| {
-                let d = pyo3::types::PyDict::new(py);
-                d.set_item("R", matrix_to_py(py, &a.rotation))?;
-                d.set_item("t", a.translation.as_slice().to_vec().into_pyarray(py))?;
-                d.set_item("coeffs", a.coeffs.clone().into_pyarray(py))?;
-                d.set_item("residual", a.residual)?;
-                Ok(d)
-            })
-            .collect()
-    }
-    #[getter]
-    fn points_behind_camera(&self) -> usize {
-        self.fit.points_behind_camera
-    }
-    fn __repr__(&self) -> String {
-        let t = self.fit.translation;
-        format!(
-            "FullPerspectiveResult(t=[{:.6}, {:.6}, {:.6}], residual={:.6}, iterations={}, status={})",
-            t.x, t.y, t.z, self.fit.residual, self.fit.iterations, self.fit.status
-        )
-    }
-}
+);
 
 /// The fields both kinds of fit share, so a batch's stacked arrays are built one way.
 trait PoseFit {
@@ -210,7 +189,7 @@ macro_rules! impl_pose_fit {
                 self.iterations
             }
             fn converged(&self) -> bool {
-                self.converged
+                self.converged()
             }
             fn status(&self) -> crate::FitStatus {
                 self.status
