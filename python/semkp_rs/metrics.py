@@ -1,6 +1,9 @@
-"""Pose error metrics: geodesic rotation error, translation error, ADD(-S), 2D projection error."""
+"""Pose error metrics (geodesic rotation error, translation error, ADD(-S), 2D projection error) and
+the detector's (average precision and recall at an IoU)."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -8,8 +11,10 @@ from semkp_rs._core import rotation_error_deg
 from semkp_rs.camera import project
 
 __all__ = [
+    "DetectionScore",
     "acc_pi_over_6",
     "add_error",
+    "detection_ap",
     "adds_error",
     "projection_error",
     "rotation_error_deg",
@@ -57,3 +62,76 @@ def acc_pi_over_6(rotation_errors_deg) -> float:
     """Fraction of rotation errors below π/6 (30°), the viewpoint accuracy of PASCAL3D+ papers."""
     e = np.asarray(rotation_errors_deg, float)
     return float(np.mean(e < 30.0)) if e.size else float("nan")
+
+
+#: Points of the interpolated precision–recall curve (COCO's 101: recall 0, 0.01, …, 1).
+AP_RECALL_POINTS = np.linspace(0.0, 1.0, 101)
+
+
+@dataclass(frozen=True)
+class DetectionScore:
+    """Average precision of one class at one IoU, and recall/precision at an operating score."""
+
+    ap: float
+    recall: float  # at the operating threshold
+    precision: float  # at the operating threshold
+    num_gt: int
+    num_detections: int
+
+
+def detection_ap(
+    detections: list[tuple[object, float, np.ndarray]],
+    ground_truth: dict[object, list[tuple[np.ndarray, bool]]],
+    iou_threshold: float = 0.5,
+    operating_score: float = 0.0,
+) -> DetectionScore:
+    """COCO-style (101-point interpolated) average precision of one class.
+
+    ``detections`` are ``(image key, score, [x, y, w, h])``; ``ground_truth`` maps each image key to
+    its ``(box, ignore)`` pairs. Detections are matched greedily, best score first, to the unmatched
+    box of highest IoU ≥ ``iou_threshold``; one that matches an ``ignore`` box (e.g. an instance
+    under 10 % visible) counts neither way, as in BOP and COCO's crowd regions.
+    """
+    from semkp_rs.object_detector import box_iou
+
+    num_gt = sum(not ign for boxes in ground_truth.values() for _, ign in boxes)
+    used = {k: np.zeros(len(v), bool) for k, v in ground_truth.items()}
+    order = sorted(range(len(detections)), key=lambda i: -detections[i][1])
+    tp, scores = [], []
+    for i in order:
+        key, score, box = detections[i]
+        gts = ground_truth.get(key, [])
+        if not gts:
+            tp.append(False)
+            scores.append(score)
+            continue
+        ious = box_iou(np.asarray(box, float), np.array([b for b, _ in gts]))
+        ignore = np.array([ign for _, ign in gts])
+        # A real box first (unmatched, best IoU); an ignore box only when no real one matches.
+        cand = np.where(~used[key] & ~ignore & (ious >= iou_threshold), ious, -1.0)
+        j = int(np.argmax(cand))
+        if cand[j] >= 0:
+            used[key][j] = True
+            tp.append(True)
+            scores.append(score)
+        elif np.any(ignore & (ious >= iou_threshold)):
+            continue
+        else:
+            tp.append(False)
+            scores.append(score)
+    tp_a = np.array(tp, bool)
+    scores_a = np.array(scores, float)
+    if num_gt == 0:
+        return DetectionScore(float("nan"), float("nan"), float("nan"), 0, len(tp_a))
+    ctp = np.cumsum(tp_a)
+    recall = ctp / num_gt
+    precision = ctp / np.arange(1, len(tp_a) + 1)
+    # Precision envelope (monotone from the right), sampled at the recall points.
+    envelope = np.maximum.accumulate(precision[::-1])[::-1] if len(precision) else precision
+    idx = np.searchsorted(recall, AP_RECALL_POINTS, side="left")
+    ap = float(np.mean([envelope[i] if i < len(envelope) else 0.0 for i in idx]))
+    at = scores_a >= operating_score
+    n_at = int(at.sum())
+    rec = float(tp_a[at].sum() / num_gt)
+    prec = float(tp_a[at].sum() / n_at) if n_at else float("nan")
+    return DetectionScore(ap, rec, prec, num_gt, len(tp_a))

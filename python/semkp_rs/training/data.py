@@ -80,20 +80,7 @@ class CropSampler:
     def _photometric(self, crop: np.ndarray, aug: Augmentation, rng: np.random.Generator) -> np.ndarray:
         if aug.occluder_prob and rng.random() < aug.occluder_prob:
             crop = self._occlude(crop, rng)
-        if aug.colour or aug.hue_deg:
-            hsv = cv2.cvtColor(crop, cv2.COLOR_RGB2HSV).astype(np.float32)
-            hsv[..., 0] = (hsv[..., 0] + rng.uniform(-aug.hue_deg, aug.hue_deg) / 2.0) % 180.0
-            hsv[..., 1] *= rng.uniform(1 - aug.colour, 1 + aug.colour)
-            img = cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB).astype(np.float32)
-            img = (img - img.mean()) * rng.uniform(1 - aug.colour, 1 + aug.colour) + img.mean()
-            img *= rng.uniform(1 - aug.colour, 1 + aug.colour)
-            crop = np.clip(img, 0, 255).astype(np.uint8)
-        if aug.blur_prob and rng.random() < aug.blur_prob:
-            crop = cv2.GaussianBlur(crop, (5, 5), rng.uniform(0.3, 1.5))
-        if aug.noise_prob and rng.random() < aug.noise_prob:
-            noise = rng.normal(0.0, rng.uniform(0, aug.noise_sigma), size=crop.shape)
-            crop = np.clip(crop + noise, 0, 255).astype(np.uint8)
-        return crop
+        return jitter_photometric(crop, aug, rng)
 
     def _occlude(self, crop: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Paste a patch cut from another training image (real clutter), 15–45 % of the crop side."""
@@ -106,3 +93,25 @@ class CropSampler:
         out = crop.copy()
         out[y1 : y1 + ph, x1 : x1 + pw] = src[y0 : y0 + ph, x0 : x0 + pw]
         return out
+
+
+def jitter_photometric(img: np.ndarray, aug, rng: np.random.Generator) -> np.ndarray:
+    """Colour (hue, saturation, contrast, brightness), blur and noise jitter of a uint8 RGB image.
+
+    ``aug`` is any augmentation with ``colour``, ``hue_deg``, ``blur_prob``, ``noise_prob`` and
+    ``noise_sigma`` (keypoint crops and detector frames share it).
+    """
+    if aug.colour or aug.hue_deg:
+        hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV).astype(np.float32)
+        hsv[..., 0] = (hsv[..., 0] + rng.uniform(-aug.hue_deg, aug.hue_deg) / 2.0) % 180.0
+        hsv[..., 1] *= rng.uniform(1 - aug.colour, 1 + aug.colour)
+        out = cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB).astype(np.float32)
+        out = (out - out.mean()) * rng.uniform(1 - aug.colour, 1 + aug.colour) + out.mean()
+        out *= rng.uniform(1 - aug.colour, 1 + aug.colour)
+        img = np.clip(out, 0, 255).astype(np.uint8)
+    if aug.blur_prob and rng.random() < aug.blur_prob:
+        img = cv2.GaussianBlur(img, (5, 5), rng.uniform(0.3, 1.5))
+    if aug.noise_prob and rng.random() < aug.noise_prob:
+        noise = rng.normal(0.0, rng.uniform(0, aug.noise_sigma), size=img.shape)
+        img = np.clip(img + noise, 0, 255).astype(np.uint8)
+    return img

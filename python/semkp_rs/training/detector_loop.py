@@ -1,0 +1,340 @@
+"""Detector training: focal loss on centre heatmaps, L1 on log sizes and offsets (CenterNet), AdamW,
+periodic AP on held-out frames, checkpoints, resume; and the ONNX export with its metadata."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from semkp_rs._core import InvalidParameterError
+from semkp_rs.datasets.bop import BopDataset, find_split
+from semkp_rs.errors import DatasetError, ModelFileError
+from semkp_rs.metrics import detection_ap
+from semkp_rs.model_info import METADATA_KEY
+from semkp_rs.object_detector import DetectorClass, DetectorModelInfo, decode_detections, letterbox
+from semkp_rs.training.detector_data import MIN_VISIB_POSITIVE, DetectorAugmentation, FrameSampler
+from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig, load_pretrained_encoder
+
+OPSET = 18
+#: Encoder blocks kept frozen (with the stem and their batch statistics): the stride-2/4 layers
+#: cost half the backward pass, and their ImageNet edge filters need no tuning.
+FROZEN_BLOCKS = 3
+#: Score above which a detection is kept for AP (the operating threshold is separate).
+AP_SCORE_FLOOR = 0.05
+
+
+@dataclass
+class DetectorTrainConfig:
+    """One detector run. ``datasets`` are BOP folders sampled per frame in the proportions ``mix``
+    (default: their frame counts); ``image_ids`` optionally restricts each to ``"lo:hi"`` ids (e.g.
+    the real frames' training range). Validation frames come from ``val_dataset`` restricted to
+    ``val_image_ids`` and are never trained on when they are disjoint from the training ids."""
+
+    datasets: list[str]
+    out: str
+    image_ids: list[str | None] | None = None
+    mix: list[float] | None = None
+    val_dataset: str | None = None
+    val_image_ids: str | None = None
+    width: int = 320
+    height: int = 240
+    decoder_channels: int = 64
+    pretrained: bool = True  # ImageNet EfficientNet-Lite0 encoder (the efficientnet-lite0 wheel)
+    steps: int = 5000
+    batch_size: int = 16
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 200
+    size_weight: float = 1.0
+    offset_weight: float = 1.0
+    val_every: int = 500
+    score_threshold: float = 0.3
+    seed: int = 0
+    threads: int | None = None
+    device: str | None = None
+    augmentation: dict = field(default_factory=lambda: asdict(DetectorAugmentation()))
+
+
+def parse_id_range(text: str | None) -> set[int] | None:
+    """``"lo:hi"`` (inclusive) → the set of ids; ``None`` → no restriction."""
+    if text is None:
+        return None
+    try:
+        lo, hi = (int(v) for v in str(text).split(":"))
+    except ValueError:
+        raise InvalidParameterError(f"an id range must be 'lo:hi' with integers, got {text!r}") from None
+    if lo > hi or lo < 0:
+        raise InvalidParameterError(f"an id range must have 0 ≤ lo ≤ hi, got {text!r}")
+    return set(range(lo, hi + 1))
+
+
+def _lr_at(step: int, cfg: DetectorTrainConfig) -> float:
+    """Linear warm-up, then cosine decay to 1 % of the peak."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    frac = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
+
+
+def focal_loss(logits: torch.Tensor, target: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """CenterNet's penalty-reduced focal loss (α = 2, β = 4), summed and divided by the peaks."""
+    pos = target >= 1.0
+    log_p = F.logsigmoid(logits)
+    log_1mp = F.logsigmoid(-logits)
+    p = torch.sigmoid(logits)
+    pos_loss = ((1 - p) ** 2 * log_p)[pos].sum()
+    neg_loss = ((1 - target) ** 4 * p**2 * log_1mp * keep)[~pos].sum()
+    return -(pos_loss + neg_loss) / pos.sum().clamp(min=1)
+
+
+def detector_loss(outputs, batch, cfg: DetectorTrainConfig) -> tuple[torch.Tensor, dict]:
+    logits, size, offset = outputs
+    heat, size_t, offset_t, mask, keep = batch
+    lh = focal_loss(logits, heat, keep)
+    m = mask[:, None]
+    n = mask.sum().clamp(min=1)
+    ls = (torch.abs(size - size_t) * m).sum() / (2 * n)
+    lo = (torch.abs(offset - offset_t) * m).sum() / (2 * n)
+    total = lh + cfg.size_weight * ls + cfg.offset_weight * lo
+    return total, {"heatmap": lh.item(), "size": ls.item(), "offset": lo.item()}
+
+
+def _load(root: str) -> BopDataset:
+    # Every instance, however occluded: the barely visible ones become ignore regions.
+    return BopDataset(root, split=find_split(root), min_visib=0.0)
+
+
+def model_info_for(datasets: list[BopDataset], cfg: DetectorTrainConfig) -> DetectorModelInfo:
+    """The detector's classes: the union of the datasets' objects, in id order."""
+    names: dict[int, str] = {}
+    for ds in datasets:
+        for o in ds.object_ids:
+            names.setdefault(o, ds.object_name(o))
+    classes = tuple(DetectorClass(o, n) for o, n in sorted(names.items()))
+    info = DetectorModelInfo(cfg.width, cfg.height, classes, score_threshold=cfg.score_threshold)
+    info.check()
+    return info
+
+
+@torch.no_grad()
+def evaluate_frames(model: CenterNetDetector, sampler: FrameSampler, device, batch_size: int = 16) -> dict:
+    """AP@0.5 per class and its mean over ``sampler``'s frames (letterboxed, un-augmented)."""
+    info = sampler.info
+    model.eval()
+    dets: dict[int, list] = {c.id: [] for c in info.classes}
+    gts: dict[int, dict] = {c.id: {} for c in info.classes}
+    rng = np.random.default_rng(0)
+    none = DetectorAugmentation.none()
+    for b0 in range(0, len(sampler), batch_size):
+        idx = list(range(b0, min(len(sampler), b0 + batch_size)))
+        frames = [sampler.sample(i, none, rng)[0] for i in idx]
+        x = torch.from_numpy(info.normalise(np.stack(frames))).to(device)
+        heat, size, offset = (t.float().cpu().numpy() for t in model(x))
+        for j, i in enumerate(idx):
+            insts = sampler.frames[i]
+            shape = BopDataset.load_rgb(insts[0].image_path).shape[:2]
+            matrix = letterbox(shape, (info.height, info.width))
+            found = decode_detections(
+                heat[j], size[j], offset[j], matrix, shape, info.object_ids, AP_SCORE_FLOOR
+            )
+            for d in found:
+                dets[d.obj_id].append((i, d.score, d.box))
+            for inst in insts:
+                gts[inst.obj_id].setdefault(i, []).append(
+                    (inst.bbox_visib, inst.visib_fract < MIN_VISIB_POSITIVE)
+                )
+    model.train()
+    per_class = {}
+    for c in info.classes:
+        s = detection_ap(dets[c.id], gts[c.id], 0.5, info.score_threshold)
+        per_class[c.name] = asdict(s)
+    aps = [v["ap"] for v in per_class.values() if v["num_gt"]]
+    return {"map50": float(np.mean(aps)) if aps else float("nan"), "classes": per_class}
+
+
+def save_checkpoint(path: Path, model, optimizer, step, cfg, info, rng, history) -> None:
+    state = {
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "step": step,
+        "train_config": json.dumps(asdict(cfg)),
+        "model_config": json.dumps(model.config.to_dict()),
+        "detector_info": info.to_json(),
+        "rng": json.dumps(rng.bit_generator.state),
+        "torch_rng": torch.get_rng_state(),
+        "history": json.dumps(history),
+    }
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """A detector checkpoint as plain data (``weights_only=True``, no pickle)."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ModelFileError(f"checkpoint not found: {path}") from None
+    except Exception as e:
+        raise ModelFileError(f"{path} is not a semkp checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict) or not {"model", "model_config", "detector_info"} <= set(state):
+        raise ModelFileError(f"{path} is not a semkp detector checkpoint")
+    for key in ("train_config", "model_config", "rng", "history"):
+        state[key] = json.loads(state[key])
+    state["detector_info"] = DetectorModelInfo.from_json(state["detector_info"])
+    return state
+
+
+def model_from_checkpoint(state: dict) -> CenterNetDetector:
+    model = CenterNetDetector(DetectorConfig(**state["model_config"]))
+    model.load_state_dict(state["model"])
+    return model.eval()
+
+
+def _freeze_stem(model: CenterNetDetector) -> list[torch.nn.Module]:
+    enc = model.encoder
+    frozen = [enc._conv_stem, enc._bn0, *enc._blocks[:FROZEN_BLOCKS]]
+    for m in frozen:
+        for p in m.parameters():
+            p.requires_grad_(False)
+    return frozen
+
+
+def train_detector(cfg: DetectorTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
+    """Train (or resume) and return the last validation result; writes ``last.pt``, ``history.json``."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = torch.device(cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    if not cfg.datasets:
+        raise DatasetError("detector training needs at least one dataset")
+    id_ranges = list(cfg.image_ids) if cfg.image_ids is not None else [None] * len(cfg.datasets)
+    if len(id_ranges) != len(cfg.datasets):
+        raise InvalidParameterError(f"image_ids needs one entry per dataset ({len(cfg.datasets)})")
+    datasets = [_load(r) for r in cfg.datasets]
+    val_ds = _load(cfg.val_dataset) if cfg.val_dataset else None
+    info = model_info_for(datasets + ([val_ds] if val_ds else []), cfg)
+    samplers = [FrameSampler(ds, info, parse_id_range(ids)) for ds, ids in zip(datasets, id_ranges)]
+    mix = np.array(cfg.mix if cfg.mix is not None else [len(s) for s in samplers], np.float64)
+    if len(mix) != len(samplers) or mix.min() < 0:
+        raise InvalidParameterError(f"mix needs one non-negative weight per dataset, got {cfg.mix}")
+    mix = np.where([len(s) > 0 for s in samplers], mix, 0.0)
+    if mix.sum() <= 0:
+        raise DatasetError("no training frames (every dataset is empty or has mix weight 0)")
+    mix /= mix.sum()
+    val_sampler = FrameSampler(val_ds, info, parse_id_range(cfg.val_image_ids)) if val_ds else None
+    aug = DetectorAugmentation(**cfg.augmentation)
+
+    model = CenterNetDetector(DetectorConfig(info.num_classes, cfg.width, cfg.height, cfg.decoder_channels))
+    if cfg.pretrained and not resume:
+        load_pretrained_encoder(model)
+    frozen = _freeze_stem(model)
+    model = model.to(device).to(memory_format=torch.channels_last)
+    optimizer = torch.optim.AdamW(
+        [p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay
+    )
+    step, history = 0, []
+    if resume:
+        state = load_checkpoint(resume)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        step, history = state["step"], state["history"]
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+    with open(out / "train_config.json", "w") as f:
+        json.dump(asdict(cfg), f, indent=2)
+
+    def set_train():
+        model.train()
+        for m in frozen:  # frozen layers keep their ImageNet batch statistics
+            m.eval()
+
+    set_train()
+    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc="train detector", unit="step")
+    t0, seen, last_val = time.perf_counter(), 0, None
+    while step < cfg.steps:
+        sources = rng.choice(len(samplers), size=cfg.batch_size, p=mix)
+        samples = [samplers[k].sample(int(rng.integers(len(samplers[k]))), aug, rng) for k in sources]
+        x = torch.from_numpy(info.normalise(np.stack([s[0] for s in samples]))).to(device)
+        batch = [torch.from_numpy(np.stack([s[i] for s in samples])).to(device) for i in range(1, 6)]
+        for g in optimizer.param_groups:
+            g["lr"] = _lr_at(step, cfg)
+        outputs = model.forward_logits(x.contiguous(memory_format=torch.channels_last))
+        loss, parts = detector_loss(outputs, batch, cfg)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        step += 1
+        seen += cfg.batch_size
+        rate = seen / (time.perf_counter() - t0)
+        bar.set_postfix(loss=f"{loss.item():.3f}", img_s=f"{rate:.1f}")
+        bar.update(1)
+        if step % cfg.val_every == 0 or step == cfg.steps:
+            entry = {"step": step, "loss": loss.item(), **parts, "images_per_s": rate,
+                     "time_s": time.perf_counter() - t0}  # fmt: skip
+            if val_sampler is not None and len(val_sampler):
+                last_val = evaluate_frames(model, val_sampler, device)
+                set_train()
+                entry["val"] = last_val
+                bar.write(f"step {step}: val mAP@0.5 {last_val['map50']:.3f}")
+            history.append(entry)
+            save_checkpoint(out / "last.pt", model, optimizer, step, cfg, info, rng, history)
+            with open(out / "history.json", "w") as f:
+                json.dump(history, f, indent=2)
+    bar.close()
+    return {"history": history, "val": last_val, "info": info}
+
+
+class _Exported(torch.nn.Module):
+    """Sigmoid heatmaps, sizes and offsets: the three outputs the ONNX file promises."""
+
+    def __init__(self, model: CenterNetDetector):
+        super().__init__()
+        self.model = model
+
+    def forward(self, image):
+        return self.model(image)
+
+
+def export_detector(checkpoint: str | Path, out: str | Path, score_threshold: float | None = None) -> float:
+    """Checkpoint → self-describing ONNX (dynamic batch); returns max |ORT − PyTorch| on heatmaps."""
+    state = load_checkpoint(checkpoint)
+    model = model_from_checkpoint(state).float()
+    info: DetectorModelInfo = state["detector_info"]
+    if score_threshold is not None:
+        info = replace(info, score_threshold=score_threshold)
+        info.check()
+    wrapped = _Exported(model).eval()
+    example = torch.randn(2, 3, info.height, info.width, generator=torch.Generator().manual_seed(0))
+    program = torch.onnx.export(
+        wrapped, (example,), dynamo=True, opset_version=OPSET, input_names=["image"],
+        output_names=["heatmaps", "sizes", "offsets"],
+        dynamic_shapes={"image": {0: torch.export.Dim("batch")}}, external_data=False, verbose=False,
+    )  # fmt: skip
+    proto = program.model_proto
+    entry = proto.metadata_props.add()
+    entry.key, entry.value = METADATA_KEY, info.to_json()
+    proto.doc_string = "semkp CenterNet object detector (EfficientNet-Lite0 encoder)"
+    onnx.checker.check_model(proto)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save_model(proto, str(out))
+    probe = torch.randn(1, 3, info.height, info.width, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        expected = wrapped(probe)[0].numpy()
+    session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    got = session.run(None, {"image": probe.numpy()})[0]
+    return float(np.abs(got - expected).max())
