@@ -51,6 +51,7 @@ from semkp_rs.errors import (
 )
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo, ObjectChannels
+from semkp_rs.object_detector import Detection, DetectorModelInfo, ObjectDetector, default_detector_path
 from semkp_rs.pipeline import ObjectPose, PoseEstimator
 
 __all__ = [
@@ -60,6 +61,8 @@ __all__ = [
     "CropTransform",
     "DatasetError",
     "DegenerateInputError",
+    "Detection",
+    "DetectorModelInfo",
     "FitError",
     "FullPerspectiveResult",
     "InvalidBoxError",
@@ -73,6 +76,7 @@ __all__ = [
     "Keypoints2D",
     "ModelFileError",
     "ObjectChannels",
+    "ObjectDetector",
     "ObjectPose",
     "PoseEstimator",
     "RenderError",
@@ -83,6 +87,7 @@ __all__ = [
     "WeakPerspectiveResult",
     "check_intrinsics",
     "decode_heatmaps",
+    "default_detector_path",
     "default_model_path",
     "fit_full_perspective",
     "fit_full_perspective_batch",

@@ -137,6 +137,7 @@ class Detection:
     obj_id: int
     bbox: np.ndarray  # (4,)
     score: float
+    time: float = -1.0  # s, the detector's time for the whole image; -1 if unknown
 
 
 def _detection(n: int, d) -> Detection:
@@ -162,7 +163,10 @@ def _detection(n: int, d) -> Detection:
     score = d.get("score", 1.0)
     if not isinstance(score, (int, float)) or isinstance(score, bool) or not math.isfinite(score):
         raise DatasetError(f"{where}: score must be a finite number, got {score!r}")
-    return Detection(ids[0], ids[1], ids[2], np.asarray(bbox, dtype=np.float64), float(score))
+    time = d.get("time", -1.0)
+    if not isinstance(time, (int, float)) or isinstance(time, bool) or not math.isfinite(time):
+        raise DatasetError(f"{where}: time must be a finite number of seconds, got {time!r}")
+    return Detection(ids[0], ids[1], ids[2], np.asarray(bbox, dtype=np.float64), float(score), float(time))
 
 
 def read_detections(path: str | Path) -> list[Detection]:
@@ -190,6 +194,7 @@ def write_detections(path: str | Path, detections: Iterable[Detection]) -> Path:
             "category_id": int(d.obj_id),
             "bbox": [float(v) for v in d.bbox],
             "score": float(d.score),
+            "time": float(d.time),
         }
         for d in detections
     ]

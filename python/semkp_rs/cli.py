@@ -61,10 +61,21 @@ def demo(args: argparse.Namespace) -> int:
     """The shipped network and fits on the bundled LM-O frames: overlays, poses, errors against GT."""
     from semkp_rs.evaluation import evaluate
 
-    estimator = sk.PoseEstimator.from_files(args.model, threads=args.threads)
+    estimator = sk.PoseEstimator.from_files(args.model, threads=args.threads, object_detector=args.detector)
     summary = evaluate(sample_dataset(), args.out, estimator, overlays=args.overlays)
+    print("With the ground-truth visible boxes:")
     _print_table(summary)
     print(f"overlays, results.csv, summary.md and error CDFs written to {args.out}/")
+    if estimator.object_detector is None:
+        return 0
+    # The image-only path: the object detector finds the boxes.
+    detected = Path(args.out) / "detected"
+    summary = evaluate(sample_dataset(), detected, estimator, boxes="detect", overlays=args.overlays)
+    print("\nImage only (boxes from the object detector):")
+    _print_table(summary)
+    row = summary["detection"]["objects"]["all"]
+    print(f"detection: mean AP@0.5 {100 * row['ap50']:.1f} %, recall {100 * row['recall']:.1f} %")
+    print(f"the same files, detections.json and whole-image overlays written to {detected}/")
     return 0
 
 
@@ -72,7 +83,7 @@ def predict(args: argparse.Namespace) -> int:
     """Pose of the objects in the given boxes of one image: JSON on stdout and in --out, overlay PNGs."""
     import cv2
 
-    from semkp_rs.viz import draw_mesh, overlay, save_png
+    from semkp_rs.viz import draw_boxes, draw_mesh, overlay, save_png
 
     path = Path(args.image)
     if not path.is_file():
@@ -80,21 +91,25 @@ def predict(args: argparse.Namespace) -> int:
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
         raise UsageError(f"cannot read image {path} (not an image file?)")
-    if len(args.box) != len(args.object):
-        raise UsageError(
-            f"give one --object per --box (got {len(args.box)} boxes, {len(args.object)} objects)"
-        )
-    boxes = [_floats(b, (4,), "--box (x,y,w,h)") for b in args.box]
+    n_box, n_obj = len(args.box or []), len(args.object or [])
+    if n_box != n_obj:
+        raise UsageError(f"give one --object per --box (got {n_box} boxes, {n_obj} objects)")
+    boxes = [_floats(b, (4,), "--box (x,y,w,h)") for b in args.box] if n_box else None
     K = _intrinsics(args.K)
     dist = _floats(args.dist, DIST_LENGTHS, "--dist") if args.dist else None
     if dist is not None and K is None:
         raise UsageError("--dist needs --K")
+    if args.score_threshold is not None and boxes is not None:
+        raise UsageError("--score-threshold applies to detection, i.e. without --box")
     estimator = sk.PoseEstimator.from_files(
-        args.model, args.keypoints, threads=args.threads, robust=args.robust
+        args.model, args.keypoints, threads=args.threads, object_detector=args.detector, robust=args.robust
     )
+    if boxes is None and estimator.object_detector is None:
+        raise UsageError("without --box, predict needs an object detector: give --detector")
     poses = estimator.estimate(
-        bgr, boxes, args.object, color="bgr", K=K, dist=dist, method=args.method, weighting=args.weighting,
-        return_heatmaps=True,
+        bgr, boxes, args.object if boxes is not None else None, color="bgr", K=K, dist=dist,
+        method=args.method, weighting=args.weighting, return_heatmaps=True,
+        score_threshold=args.score_threshold,
     )  # fmt: skip
     out = Path(args.out)
     records = []
@@ -104,12 +119,18 @@ def predict(args: argparse.Namespace) -> int:
         from semkp_rs.mesh import read_ply
 
         mesh = read_ply(args.mesh)
-    for k, (box, pose) in enumerate(zip(boxes, poses)):
+    written = []
+    if boxes is None:
+        labels = [f"{estimator.detector.objects[p.obj_id].name} {p.score:.2f}" for p in poses]
+        save_png(out / f"{path.stem}_boxes.png", draw_boxes(rgb, [p.box for p in poses], labels))
+        written.append(f"{path.stem}_boxes.png")
+    for k, pose in enumerate(poses):
         records.append(
             {
                 "object": pose.obj_id,
                 "name": estimator.detector.objects[pose.obj_id].name,
-                "box": box.tolist(),
+                "box": pose.box.tolist(),
+                "score": pose.score,
                 "method": pose.method,
                 "R": None if pose.R is None else pose.R.tolist(),
                 "t": None if pose.t is None else pose.t.tolist(),
@@ -129,16 +150,19 @@ def predict(args: argparse.Namespace) -> int:
         if mesh is not None and pose.R is not None and pose.t is not None:
             meshes.append((f"{pose.method} pose", draw_mesh(rgb, *mesh, pose.R, pose.t, K)))
         panel = overlay(
-            rgb, box, pose.keypoints, pose.confidences, pose.heatmaps, meshes=meshes,
+            rgb, pose.box, pose.keypoints, pose.confidences, pose.heatmaps, meshes=meshes,
             title=records[-1]["name"], margin=estimator.detector.info.crop_margin,
         )  # fmt: skip
         save_png(out / f"{path.stem}_{k}_{pose.obj_id}.png", panel)
+        written.append(f"{path.stem}_{k}_{pose.obj_id}.png")
     text = json.dumps(
         {"image": str(path), "K": None if K is None else K.tolist(), "objects": records}, indent=2
     )
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{path.stem}.json").write_text(text)
     print(text)
+    if boxes is None and not poses:
+        print(f"semkp: no object found in {path}", file=sys.stderr)
     return 0
 
 
@@ -147,14 +171,20 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     from semkp_rs.evaluation import evaluate, written_outputs
 
     ids = _id_range(args.image_ids, "--image-ids")
+    if args.detector and args.boxes != "detect":
+        raise UsageError("--detector applies to --boxes detect")
     estimator = sk.PoseEstimator.from_files(
-        args.model, args.keypoints, threads=args.threads, robust=args.robust
-    )
+        args.model, args.keypoints, threads=args.threads, robust=args.robust,
+        object_detector=args.detector if args.boxes == "detect" else None,
+    )  # fmt: skip
     summary = evaluate(
         args.dataset, args.out, estimator, boxes=args.boxes, jitter=args.jitter, split=args.split,
         image_ids=ids, overlays=args.overlays, methods=tuple(args.method) if args.method else None,
     )  # fmt: skip
     _print_table(summary, ("fp", "epnp", "fp-uniform", "wp"))
+    if "detection" in summary:
+        row = summary["detection"]["objects"]["all"]
+        print(f"detection: mean AP@0.5 {100 * row['ap50']:.1f} %, recall {100 * row['recall']:.1f} %")
     print(f"{', '.join(written_outputs(args.out))} written to {args.out}/")
     return 0
 
@@ -273,11 +303,59 @@ def export(args: argparse.Namespace) -> int:
     return 0
 
 
+def train_detector(args: argparse.Namespace) -> int:
+    """Train the object detector on BOP-format datasets (needs the ``train`` extra)."""
+    loop = _training_module("detector_loop", "detector training")
+    n = len(args.dataset)
+    mix = [float(w) for w in _floats(args.mix, (n,), "--mix")] if args.mix is not None else None
+    ranges = args.image_ids
+    if ranges is not None and len(ranges) != n:
+        raise UsageError(f"give one --image-ids per --dataset (got {len(ranges)} for {n}); 'all' for none")
+    if ranges is not None:
+        ranges = [None if r == "all" else r for r in ranges]
+        for r in ranges:
+            loop.parse_id_range(r)  # InvalidParameterError names a bad range before any loading
+    if args.val_image_ids is not None:
+        loop.parse_id_range(args.val_image_ids)
+    cfg = loop.DetectorTrainConfig(
+        datasets=args.dataset, out=args.out, image_ids=ranges, mix=mix, val_dataset=args.val_dataset,
+        val_image_ids=args.val_image_ids, width=args.width, height=args.height, pretrained=args.pretrained,
+        steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every, seed=args.seed,
+        threads=args.threads, device=args.device,
+    )  # fmt: skip
+    result = loop.train_detector(cfg, resume=args.resume)
+    if result["val"]:
+        print(f"validation mean AP@0.5 {100 * result['val']['map50']:.1f} %")
+    return 0
+
+
+def export_detector(args: argparse.Namespace) -> int:
+    """Export a detector checkpoint to a self-describing ONNX file (needs the ``train`` extra)."""
+    loop = _training_module("detector_loop", "export")
+    if not Path(args.checkpoint).is_file():
+        raise UsageError(f"checkpoint not found: {args.checkpoint}")
+    diff = loop.export_detector(args.checkpoint, args.out, score_threshold=args.score_threshold)
+    print(f"wrote {args.out} (max |ONNX Runtime − PyTorch| on heatmaps: {diff:.2e})")
+    return 0
+
+
 def _model_args(p: argparse.ArgumentParser, keypoints: bool = True) -> None:
     p.add_argument("--model", default=None, help="keypoint network .onnx (default: the shipped LM-O model)")
     if keypoints:
         p.add_argument("--keypoints", default=None, help="kpts3d.json of the objects (default: LM-O's)")
     p.add_argument("--threads", type=int, default=None, help="ONNX Runtime threads (default: its choice)")
+
+
+def _detector_args(p: argparse.ArgumentParser, threshold: bool = False) -> None:
+    p.add_argument(
+        "--detector",
+        default=None,
+        help="object detector .onnx (default with the shipped model: the shipped one)",
+    )
+    if threshold:
+        p.add_argument(
+            "--score-threshold", type=float, default=None, help="detection score (default: the detector's)"
+        )
 
 
 class _Parser(argparse.ArgumentParser):
@@ -295,12 +373,18 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="semkp-demo", help="output folder (default: semkp-demo)")
     d.add_argument("--overlays", type=int, default=22, help="overlay PNGs to write (default: all 22)")
     _model_args(d, keypoints=False)
+    _detector_args(d)
     d.set_defaults(func=demo)
 
-    p = sub.add_parser("predict", help="pose of boxed objects in one image: JSON and overlay PNGs")
+    p = sub.add_parser(
+        "predict", help="pose of the objects in one image (detected, or in given boxes): JSON and PNGs"
+    )
     p.add_argument("image", help="image file (any format OpenCV reads)")
-    p.add_argument("--box", action="append", required=True, help="x,y,w,h in pixels (repeat for more boxes)")
-    p.add_argument("--object", action="append", type=int, required=True, help="object id of each box")
+    p.add_argument(
+        "--box", action="append", help="x,y,w,h in pixels (repeat for more boxes; default: detect them)"
+    )
+    p.add_argument("--object", action="append", type=int, help="object id of each --box")
+    _detector_args(p, threshold=True)
     p.add_argument("--K", default=None, help="intrinsics fx,fy,cx,cy (full perspective and metric t)")
     p.add_argument(
         "--dist",
@@ -321,8 +405,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--boxes",
         default="visib",
-        help="visib (GT visible-part boxes, default), obj (GT full boxes) or a JSON file",
+        help="visib (GT visible-part boxes, default), obj (GT full boxes), detect (the object "
+        "detector's, scored by AP too) or a BOP detections JSON file",
     )
+    _detector_args(e)
     e.add_argument("--jitter", type=float, default=0.0, help="box noise σ as a fraction of the box size")
     _robust_flag(e)
     e.add_argument("--split", default=None, help="split folder (default: the dataset's only one)")
@@ -420,6 +506,47 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("checkpoint", help="a last.pt written by semkp train")
     x.add_argument("out", help="the .onnx file to write")
     x.set_defaults(func=export)
+
+    td = sub.add_parser(
+        "train-detector", help="train the object detector on BOP datasets (needs semkp[train])"
+    )
+    td.add_argument(
+        "--dataset",
+        action="append",
+        required=True,
+        help="BOP dataset folder (repeat to mix renders and real frames)",
+    )
+    td.add_argument(
+        "--image-ids", action="append", default=None,
+        help="image ids lo:hi of each --dataset to train on, or 'all' (one per --dataset; default: all)",
+    )  # fmt: skip
+    td.add_argument("--mix", default=None, help="sampling weight of each --dataset (default: by frames)")
+    td.add_argument("--val-dataset", default=None, help="dataset whose frames validate (AP@0.5)")
+    td.add_argument("--val-image-ids", default=None, help="image ids lo:hi of --val-dataset")
+    td.add_argument("--out", required=True, help="folder for checkpoints (last.pt) and history.json")
+    td.add_argument("--width", type=int, default=320, help="network input width (default 320)")
+    td.add_argument("--height", type=int, default=240, help="network input height (default 240)")
+    td.add_argument(
+        "--no-pretrained", dest="pretrained", action="store_false",
+        help="start the encoder from random weights, not ImageNet's",
+    )  # fmt: skip
+    td.add_argument("--steps", type=int, default=4800, help="optimiser steps (default 4800)")
+    td.add_argument("--batch-size", type=int, default=16)
+    td.add_argument("--lr", type=float, default=1e-3, help="peak AdamW learning rate (cosine decay)")
+    td.add_argument("--val-every", type=int, default=400, help="validate and checkpoint every N steps")
+    td.add_argument("--seed", type=int, default=0)
+    td.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    td.add_argument("--device", default=None, help="cpu, cuda, … (default: CUDA when present)")
+    td.add_argument("--resume", default=None, help="checkpoint to resume from")
+    td.set_defaults(func=train_detector)
+
+    xd = sub.add_parser("export-detector", help="export a detector checkpoint to ONNX (needs semkp[train])")
+    xd.add_argument("checkpoint", help="a last.pt written by semkp train-detector")
+    xd.add_argument("out", help="the .onnx file to write")
+    xd.add_argument(
+        "--score-threshold", type=float, default=None, help="operating detection score stored in the file"
+    )
+    xd.set_defaults(func=export_detector)
     return parser
 
 

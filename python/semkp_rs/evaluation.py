@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -13,13 +13,14 @@ from tqdm import tqdm
 
 from semkp_rs import metrics
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.bop_results import Estimate, read_detections, write_results
+from semkp_rs.bop_results import Detection as BopDetection
+from semkp_rs.bop_results import Estimate, read_detections, write_detections, write_results
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, load_keypoints
 from semkp_rs.errors import DatasetError
 from semkp_rs.mesh import read_ply
 from semkp_rs.pipeline import ObjectPose, PoseEstimator
 from semkp_rs.symmetry import symmetric_rotation_error_deg, symmetric_translation_error
-from semkp_rs.viz import draw_mesh, line_plot, overlay, save_png
+from semkp_rs.viz import draw_boxes, draw_mesh, line_plot, overlay, save_png
 
 #: (label, method, weighting): the rows of the paper's Tables I and II.
 VARIANTS = (
@@ -46,36 +47,108 @@ class InstanceResult:
     time_s: float
 
 
-def _boxes(ds: BopDataset, source: str, jitter: float, seed: int) -> dict[tuple[int, int, int], np.ndarray]:
-    """Boxes per (scene, image, gt index): ``visib``, ``obj`` or a JSON file of BOP-style detections."""
+#: ``--boxes`` values that are not a detections file.
+BOX_SOURCES = ("visib", "obj", "detect")
+#: Lowest detector score kept for the detection AP (the poses use the detector's own threshold).
+AP_SCORE_FLOOR = 0.05
+#: Instances less visible than this are ignored by the detection AP (BOP'19 scores only ≥ 10 %).
+MIN_VISIB_SCORED = 0.1
+
+
+def _boxes(
+    ds: BopDataset, source: str, jitter: float, seed: int, detections: list[BopDetection] | None = None
+) -> dict[tuple[int, int, int], tuple[np.ndarray, float | None]]:
+    """Box and detection score per (scene, image, gt index): ``visib``, ``obj`` (score None), or
+    the best-scoring detection of the instance's object in its image — from ``detections``
+    (``detect``) or a JSON file of BOP-style detections. LM-O has each object at most once per image."""
     rng = np.random.default_rng(seed)
     out = {}
     if source in ("visib", "obj"):
         for i in ds.instances:
             out[(i.scene_id, i.im_id, i.gt_index)] = (
-                i.bbox_visib if source == "visib" else i.bbox_obj
-            ).copy()
+                (i.bbox_visib if source == "visib" else i.bbox_obj).copy(),
+                None,
+            )
     else:
-        # The best-scoring box per object of each image.
         best: dict[tuple[int, int, int], tuple[float, np.ndarray]] = {}
-        for d in read_detections(source):
+        for d in detections if detections is not None else read_detections(source):
             key = (d.scene_id, d.im_id, d.obj_id)
             if key not in best or d.score > best[key][0]:
                 best[key] = (d.score, d.bbox)
         for i in ds.instances:
             if (i.scene_id, i.im_id, i.obj_id) in best:
-                out[(i.scene_id, i.im_id, i.gt_index)] = best[(i.scene_id, i.im_id, i.obj_id)][1].copy()
+                score, bbox = best[(i.scene_id, i.im_id, i.obj_id)]
+                out[(i.scene_id, i.im_id, i.gt_index)] = (bbox.copy(), score)
     if jitter:
-        for b in out.values():
+        for b, _ in out.values():
             b[:2] += rng.normal(0, jitter, 2) * b[2:]
             b[2:] *= np.exp(rng.normal(0, jitter, 2))
     return out
 
 
+def _detect(
+    ds: BopDataset, estimator: PoseEstimator, images: list[tuple[int, int]], progress: bool
+) -> tuple[list[BopDetection], list[BopDetection]]:
+    """Run the object detector on each image: every detection above :data:`AP_SCORE_FLOOR` (for
+    AP) and those above the detector's operating threshold (for the poses)."""
+    detector = estimator.object_detector
+    if detector is None:
+        raise InvalidParameterError("--boxes detect needs an object detector (none is loaded)")
+    path_of = {(i.scene_id, i.im_id): i.image_path for i in ds.instances}
+    floor = min(AP_SCORE_FLOOR, detector.info.score_threshold)
+    every, kept = [], []
+    for key in tqdm(images, desc="detect", unit="image", disable=not progress):
+        image = ds.load_rgb(path_of[key])
+        t0 = time.perf_counter()
+        found = detector.detect(image, score_threshold=floor)
+        dt = time.perf_counter() - t0
+        for d in found:
+            det = BopDetection(key[0], key[1], d.obj_id, d.box, d.score, dt)
+            every.append(det)
+            if d.score >= detector.info.score_threshold:
+                kept.append(det)
+    return every, kept
+
+
+def detection_scores(
+    gt: BopDataset, detections: list[BopDetection], images: set[tuple[int, int]], threshold: float
+) -> dict:
+    """Per object AP@0.5 against ``bbox_visib`` (instances under :data:`MIN_VISIB_SCORED` visible
+    are ignored), recall and precision at ``threshold``; and their means over the objects."""
+    objects = sorted({i.obj_id for i in gt.instances} | {d.obj_id for d in detections})
+    table = {}
+    for o in objects:
+        truth: dict = {k: [] for k in images}
+        for i in gt.instances:
+            if i.obj_id == o and (i.scene_id, i.im_id) in images:
+                truth[(i.scene_id, i.im_id)].append((i.bbox_visib, i.visib_fract < MIN_VISIB_SCORED))
+        dets = [((d.scene_id, d.im_id), d.score, d.bbox) for d in detections if d.obj_id == o]
+        s = metrics.detection_ap(dets, truth, 0.5, threshold)
+        if s.num_gt:
+            table[gt.object_name(o)] = {
+                "ap50": s.ap, "recall": s.recall, "precision": s.precision, "n": s.num_gt,
+            }  # fmt: skip
+    rows = list(table.values())
+    table["all"] = {
+        "ap50": float(np.mean([r["ap50"] for r in rows])) if rows else float("nan"),
+        "recall": float(np.mean([r["recall"] for r in rows])) if rows else float("nan"),
+        "precision": float(np.nanmean([r["precision"] for r in rows])) if rows else float("nan"),
+        "n": int(sum(r["n"] for r in rows)),
+    }
+    return {"threshold": threshold, "objects": table}
+
+
 #: The first line of an evaluation's summary.md: how a later run recognises the folder as ours.
 SUMMARY_TITLE = "# semkp evaluation"
 #: The files an evaluation writes into its output folder (overlays go to ``overlays/``).
-OUTPUT_FILES = ("results*.csv", "summary.md", "summary.json", "rotation_cdf.png", "translation_cdf.png")
+OUTPUT_FILES = (
+    "results*.csv",
+    "summary.md",
+    "summary.json",
+    "rotation_cdf.png",
+    "translation_cdf.png",
+    "detections.json",
+)
 
 
 def _remove_stale_outputs(out: Path) -> None:
@@ -145,7 +218,11 @@ def evaluate(
     """Run every BOP'19 target of ``dataset`` (optionally image ids in ``[lo, hi]``) through the
     network once and every fit variant (or the ``methods`` among ``VARIANTS``' labels); write
     ``results.csv`` (``fp``), ``results_<variant>.csv``, ``summary.md``, ``summary.json``,
-    ``rotation_cdf.png``, ``translation_cdf.png`` and overlays."""
+    ``rotation_cdf.png``, ``translation_cdf.png`` and overlays.
+
+    ``boxes``: ``visib`` / ``obj`` (ground truth), ``detect`` (the estimator's object detector,
+    whose AP is scored too and whose boxes go to ``detections.json``) or a BOP detections file. A
+    target that no box was found for counts as a failure of every variant."""
     labels = [v[0] for v in VARIANTS]
     if not (isinstance(jitter, (int, float)) and np.isfinite(jitter) and jitter >= 0):
         raise InvalidParameterError(f"invalid jitter: must be a finite fraction >= 0, got {jitter!r}")
@@ -165,60 +242,112 @@ def evaluate(
     points_3d, _ = load_keypoints(ds.root / "kpts3d.json")
     info, mesh_dir = _model_info(ds.root)
     meshes = {}
-    box_of = _boxes(ds, boxes, jitter, seed)
+    images = sorted({(i.scene_id, i.im_id) for i in known})
+    detections, detection_summary, detect_s = None, None, {}
+    if boxes == "detect":
+        every, detections = _detect(ds, estimator, images, progress)
+        detect_s = {(d.scene_id, d.im_id): d.time for d in every}
+        # Detection AP against every annotated instance of these images, not only the targets.
+        everything = BopDataset(ds.root, split=ds.split, min_visib=0.0)
+        detection_summary = detection_scores(
+            everything, every, set(images), estimator.object_detector.info.score_threshold
+        )
+        write_detections(out / "detections.json", every)
+    box_of = _boxes(ds, boxes, jitter, seed, detections)
     results: list[InstanceResult] = []
     stage_ms: dict[str, list[float]] = {}
     by_image: dict[tuple[int, int], list[BopInstance]] = {}
     for i in known:
-        if (i.scene_id, i.im_id, i.gt_index) in box_of:
-            by_image.setdefault((i.scene_id, i.im_id), []).append(i)
-    if not by_image:
+        by_image.setdefault((i.scene_id, i.im_id), []).append(i)
+    if boxes != "detect" and not any((i.scene_id, i.im_id, i.gt_index) in box_of for i in known):
         raise DatasetError(f"no target instance of {dataset} has a box in {boxes!r}")
-    n_overlays = 0
-    for (_, _), insts in tqdm(sorted(by_image.items()), desc="evaluate", unit="image", disable=not progress):
+    n_overlays = n_scenes = 0
+    for (scene_id, im_id), insts in tqdm(
+        sorted(by_image.items()), desc="evaluate", unit="image", disable=not progress
+    ):
         image = ds.load_rgb(insts[0].image_path)
         K = insts[0].K
-        bxs = [box_of[(i.scene_id, i.im_id, i.gt_index)] for i in insts]
-        ids = [i.obj_id for i in insts]
+        boxed = [i for i in insts if (i.scene_id, i.im_id, i.gt_index) in box_of]
+        # An instance without a box (not detected) is a failure of every variant, not left out.
+        for inst in (i for i in insts if (i.scene_id, i.im_id, i.gt_index) not in box_of):
+            diameter, symmetric = _facts(inst, ds, info, points_3d)
+            for label, method, _ in variants:
+                pose = _missed(inst.obj_id, method, estimator.detector.objects[inst.obj_id].num_keypoints)
+                results.append(_score(inst, label, pose, None, K, diameter, symmetric, [], 0.0))
+        scene_poses: list[tuple[ObjectPose, tuple]] = []
+        if boxes == "detect" and n_scenes < overlays:
+            found = [d for d in detections if (d.scene_id, d.im_id) == (scene_id, im_id)]
+            n_scenes += 1
+        else:
+            found = None
+        if not boxed and found is None:
+            continue
+        bxs = [box_of[(i.scene_id, i.im_id, i.gt_index)][0] for i in boxed]
+        ids = [i.obj_id for i in boxed]
         dets = estimator.detector.detect(image, bxs, ids, color="rgb", return_heatmaps=n_overlays < overlays)
-        for key, ms in dets[0].timing_ms.items():
+        for key, ms in (dets[0].timing_ms if dets else {}).items():
             stage_ms.setdefault(key, []).append(ms)
-        for inst, det in zip(insts, dets):
-            detect_s = sum(det.timing_ms.values()) / 1e3
+        if (scene_id, im_id) in detect_s:
+            stage_ms.setdefault("detect (per image)", []).append(detect_s[(scene_id, im_id)] * 1e3)
+        for inst, det in zip(boxed, dets):
+            detect_time = sum(det.timing_ms.values()) / 1e3
+            box, score = box_of[(inst.scene_id, inst.im_id, inst.gt_index)]
             if inst.obj_id not in meshes and mesh_dir is not None:
                 meshes[inst.obj_id] = read_ply(mesh_dir / f"obj_{inst.obj_id:06d}.ply")
             verts = meshes.get(inst.obj_id, (points_3d[inst.obj_id], None))[0]
-            oinfo = info.get(str(inst.obj_id), {})
-            diameter = float(oinfo.get("diameter", np.ptp(points_3d[inst.obj_id], axis=0).max()))
-            symmetric = bool(oinfo.get("symmetries_discrete") or oinfo.get("symmetries_continuous")) or (
-                inst.obj_id in LMO_SYMMETRIC and ds.root.name.lower().startswith("lm")
-            )
+            diameter, symmetric = _facts(inst, ds, info, points_3d)
             per_variant = {}
             for label, method, weighting in variants:
                 f0 = time.perf_counter()
                 pose = estimator.fit(
                     inst.obj_id, det.keypoints, det.confidences, K=K, method=method, weighting=weighting
                 )
+                pose = replace(pose, box=box, score=score)
                 fit_s = time.perf_counter() - f0
                 if label == variants[0][0]:
                     stage_ms.setdefault("fit", []).append(fit_s * 1e3)
                 per_variant[label] = pose
+                if label == variants[0][0] and inst.obj_id in meshes:
+                    scene_poses.append((pose, meshes[inst.obj_id]))
                 syms = ds.symmetries.get(inst.obj_id, [])
                 results.append(
-                    _score(inst, label, pose, verts, K, diameter, symmetric, syms, fit_s + detect_s)
+                    _score(inst, label, pose, verts, K, diameter, symmetric, syms, fit_s + detect_time)
                 )
             if n_overlays < overlays and mesh_dir is not None:
-                box = box_of[(inst.scene_id, inst.im_id, inst.gt_index)]
                 margin = estimator.detector.info.crop_margin
                 name = estimator.detector.objects[inst.obj_id].name
                 _write_overlay(
                     out, ds, inst, box, margin, det, name, per_variant, meshes[inst.obj_id], image, K
                 )
                 n_overlays += 1
+        if found is not None:
+            _write_scene_overlay(out, (scene_id, im_id), image, K, found, insts, scene_poses, estimator)
     names = {o: c.name for o, c in estimator.detector.objects.items()}
     summary = _summarise(results, names, stage_ms, variants)
-    _write_outputs(out, results, summary, boxes, jitter, estimator, variants)
+    if detection_summary is not None:
+        summary["detection"] = detection_summary
+    _write_outputs(out, results, summary, boxes, jitter, estimator, variants, detect_s)
     return summary
+
+
+def _facts(inst: BopInstance, ds: BopDataset, info: dict, points_3d) -> tuple[float, bool]:
+    """The object's diameter (models_info, else its keypoints' extent) and whether it is symmetric."""
+    oinfo = info.get(str(inst.obj_id), {})
+    diameter = float(oinfo.get("diameter", np.ptp(points_3d[inst.obj_id], axis=0).max()))
+    symmetric = bool(oinfo.get("symmetries_discrete") or oinfo.get("symmetries_continuous")) or (
+        inst.obj_id in LMO_SYMMETRIC and ds.root.name.lower().startswith("lm")
+    )
+    return diameter, symmetric
+
+
+def _missed(obj_id: int, method: str, num_keypoints: int) -> ObjectPose:
+    """The result of an instance that no box was found for."""
+    empty = np.zeros((num_keypoints, 2))
+    return ObjectPose(
+        obj_id=obj_id, method=method, R=None, t=None, scale=None, translation_2d=None, keypoints=empty,
+        confidences=np.zeros(num_keypoints), weights=np.zeros(num_keypoints), residual=float("inf"),
+        converged=False, status="failed", failure="not detected",
+    )  # fmt: skip
 
 
 def _score(inst, label, pose: ObjectPose, verts, K, diameter, symmetric, syms, time_s) -> InstanceResult:
@@ -281,14 +410,15 @@ def _fmt(v, pct=False) -> str:
     return f"{100 * v:.1f}" if pct else f"{v:.2f}"
 
 
-def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, variants) -> None:
+def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, variants, detect_s) -> None:
     for label, _, _ in variants:
         if label == "wp":
             continue  # no metric translation: nothing to write in the BOP format
         name = "results.csv" if label == "fp" else f"results_{label}.csv"
         rows = [r for r in results if r.variant == label and r.pose.R is not None]
-        # BOP scores one running time per image: the image's whole time, shared by its estimates.
-        image_time: dict[tuple[int, int], float] = {}
+        # BOP scores one running time per image: the image's whole time (detection included),
+        # shared by its estimates. The score is the detector's when it found the box.
+        image_time: dict[tuple[int, int], float] = dict(detect_s)
         for r in results:
             if r.variant == label:
                 key = (r.inst.scene_id, r.inst.im_id)
@@ -297,7 +427,8 @@ def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, varian
             out / name,
             (
                 Estimate(
-                    r.inst.scene_id, r.inst.im_id, r.inst.obj_id, float(np.mean(r.pose.confidences)),
+                    r.inst.scene_id, r.inst.im_id, r.inst.obj_id,
+                    float(np.mean(r.pose.confidences)) if r.pose.score is None else r.pose.score,
                     r.pose.R, r.pose.t, image_time[(r.inst.scene_id, r.inst.im_id)],
                 )
                 for r in rows
@@ -326,6 +457,23 @@ def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, varian
                 f"| {_fmt(row['acc_pi_6'], True)} |"
             )
         lines.append("")
+    if "detection" in summary:
+        det = summary["detection"]
+        lines += [
+            "## detection",
+            "",
+            f"Against `bbox_visib`; instances under {MIN_VISIB_SCORED:.0%} visible are ignored. "
+            f"Recall and precision at the operating score {det['threshold']:.2f}.",
+            "",
+            "| object | n | AP@0.5 | recall | precision |",
+            "|---|---|---|---|---|",
+        ]
+        for obj, row in det["objects"].items():
+            lines.append(
+                f"| {obj} | {row['n']} | {_fmt(row['ap50'], True)} | {_fmt(row['recall'], True)} "
+                f"| {_fmt(row['precision'], True)} |"
+            )
+        lines.append("")
     lines += ["## time per object (ms, mean)", "", "| " + " | ".join(summary["stage_ms"]) + " |"]
     lines += [
         "|" + "---|" * len(summary["stage_ms"]),
@@ -348,6 +496,19 @@ def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, varian
         out / "translation_cdf.png",
         line_plot(curves_t, "translation error (mm)", "fraction of instances", x_max=200),
     )
+
+
+def _write_scene_overlay(out, key, image, K, found, insts, scene_poses, estimator) -> None:
+    """The whole image: every detection kept for the poses (green, with its score), the ground-truth
+    visible boxes of the targets (blue), and each object's mesh under its ``fp`` pose."""
+    drawn = image
+    for pose, (verts, faces) in scene_poses:
+        if pose.R is not None and pose.t is not None:
+            drawn = draw_mesh(drawn, verts, faces, pose.R, pose.t, K)
+    names = estimator.detector.objects
+    labels = [f"{names[d.obj_id].name if d.obj_id in names else d.obj_id} {d.score:.2f}" for d in found]
+    panel = draw_boxes(drawn, [d.bbox for d in found], labels, gt_boxes=[i.bbox_visib for i in insts])
+    save_png(out / "overlays" / f"scene_{key[0]:06d}_{key[1]:06d}.png", panel)
 
 
 def _write_overlay(out, ds, inst, box, margin, det, det_name, poses, mesh, image, K) -> None:

@@ -25,6 +25,7 @@ from semkp_rs.camera import project
 from semkp_rs.datasets.bop import load_keypoints
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import ModelFileError
+from semkp_rs.object_detector import ObjectDetector, default_detector_path
 
 METHODS = ("fp", "wp", "epnp")
 #: OpenCV's distortion vector lengths (k1,k2,p1,p2[,k3[,k4,k5,k6[,s1..s4[,τx,τy]]]]).
@@ -69,6 +70,10 @@ class ObjectPose:
     timing_ms: dict[str, float] = field(default_factory=dict)
     failure: str | None = None
     heatmaps: np.ndarray | None = None  # (p,h,w), when asked for
+    #: The box the keypoints were found in ([x, y, w, h], image pixels), given or detected.
+    box: np.ndarray | None = None
+    #: The object detector's score of that box; None when the caller gave the box.
+    score: float | None = None
 
 
 def _is_real(x) -> bool:
@@ -129,6 +134,9 @@ class PoseEstimator:
     of that object, in order. ``lam`` (None: estimated, see ``fit_full_perspective``), ``robust``
     and ``robust_scale`` are passed to the fits; the robust loss is on by default, decided on
     LM-O's held-out frames (docs/evaluation.md).
+
+    ``object_detector`` finds the boxes when :meth:`estimate` is given none; each of its classes
+    must be an object of the keypoint model, under the same name.
     """
 
     def __init__(
@@ -138,6 +146,7 @@ class PoseEstimator:
         lam: float | None = None,
         robust: bool = True,
         robust_scale: float | None = None,
+        object_detector: ObjectDetector | None = None,
     ):
         for obj_id, model in shape_models.items():
             if obj_id not in detector.objects:
@@ -149,7 +158,17 @@ class PoseEstimator:
                     f"object {obj_id}: shape model has {model.num_keypoints} keypoints, "
                     f"the network {detector.objects[obj_id].num_keypoints}"
                 )
+        if object_detector is not None:
+            for c in object_detector.info.classes:
+                known = detector.objects.get(c.id)
+                if known is None or known.name != c.name:
+                    have = ", ".join(f"{o} {k.name}" for o, k in sorted(detector.objects.items()))
+                    raise ModelFileError(
+                        f"the object detector's class {c.id} ({c.name}) is not an object of the "
+                        f"keypoint model (which has {have})"
+                    )
         self.detector = detector
+        self.object_detector = object_detector
         self.shape_models = dict(shape_models)
         # Checked once here, so a bad value is an error, not a failure of every object.
         if lam is not None and not (_is_real(lam) and np.isfinite(lam) and lam >= 0):
@@ -170,23 +189,29 @@ class PoseEstimator:
         model: str | Path | None = None,
         keypoints: str | Path | None = None,
         threads: int | None = None,
+        object_detector: str | Path | None = None,
         **fit_options,
     ) -> PoseEstimator:
-        """A keypoint network (``.onnx``) and rigid shape models from a ``kpts3d.json`` file.
+        """A keypoint network (``.onnx``), rigid shape models from a ``kpts3d.json`` file and
+        optionally an object detector (``.onnx``).
 
-        Defaults: the shipped LM-O network and LM-O's keypoints. ``fit_options``: ``lam``,
-        ``robust``, ``robust_scale`` (see the class).
+        Defaults: the shipped LM-O network and LM-O's keypoints; with the shipped network, also the
+        shipped LM-O detector (another network gets a detector only when one is named).
+        ``fit_options``: ``lam``, ``robust``, ``robust_scale`` (see the class).
         """
         detector = KeypointDetector(model, threads=threads)
         points, _ = load_keypoints(Path(keypoints) if keypoints else default_keypoints_path())
         models = {o: ShapeModel(p) for o, p in points.items() if o in detector.objects}
-        return cls(detector, models, **fit_options)
+        if object_detector is None and model is None and default_detector_path().is_file():
+            object_detector = default_detector_path()
+        boxes = ObjectDetector(object_detector, threads=threads) if object_detector is not None else None
+        return cls(detector, models, object_detector=boxes, **fit_options)
 
     def estimate(
         self,
         image: np.ndarray,
-        boxes,
-        obj_ids,
+        boxes=None,
+        obj_ids=None,
         *,
         color: str,
         K=None,
@@ -194,29 +219,59 @@ class PoseEstimator:
         method: str | None = None,
         weighting: str = "confidence",
         return_heatmaps: bool = False,
+        score_threshold: float | None = None,
     ) -> list[ObjectPose]:
-        """Poses of the objects in ``boxes`` ([x, y, w, h] each) of one image.
+        """Poses of the objects in ``boxes`` ([x, y, w, h] each, with their ``obj_ids``) of one
+        image; with neither, of every object the object detector finds (best score first).
 
         ``method`` defaults to ``fp`` when ``K`` is given, else ``wp``. ``dist``: OpenCV distortion
         coefficients; the keypoints are undistorted before the fit. ``weighting='uniform'`` gives
-        every keypoint weight 1 (the paper's ablation).
+        every keypoint weight 1 (the paper's ablation). ``score_threshold``: the detector's
+        operating score (default: the detector model's own).
+
+        Timing: ``timing_ms`` holds each object's stages and their ``total``; with detection,
+        also ``detect``, the whole image's detector time (the same on every pose of the image,
+        not in ``total``).
         """
         method = method or ("fp" if K is not None else "wp")
         _check_options(method, weighting, K)
         K = _check_K(K) if K is not None else None
         dist = _check_dist(dist, K)
+        scores: list[float | None] | None = None
+        detect_ms = None
+        if boxes is None and obj_ids is None:
+            if self.object_detector is None:
+                raise InvalidParameterError(
+                    "no boxes given and this estimator has no object detector: pass boxes and "
+                    "obj_ids, or build it with an object detector"
+                )
+            d0 = time.perf_counter()
+            found = self.object_detector.detect(image, color=color, score_threshold=score_threshold)
+            detect_ms = (time.perf_counter() - d0) * 1e3
+            if not found:
+                return []
+            boxes = [d.box for d in found]
+            obj_ids = [d.obj_id for d in found]
+            scores = [d.score for d in found]
+        elif boxes is None or obj_ids is None:
+            raise InvalidParameterError("give both boxes and obj_ids, or neither (to detect the objects)")
         image, boxes, ids = self.detector.check_inputs(image, boxes, obj_ids, color=color)
+        if scores is None:
+            scores = [None] * len(ids)
         for i in ids:
             if i in self.detector.objects and i not in self.shape_models:
                 raise ModelFileError(f"no shape model for object {i}")
 
         poses = []
-        for det in self.detector.detect_checked(image, boxes, ids, color, return_heatmaps):
+        dets = self.detector.detect_checked(image, boxes, ids, color, return_heatmaps)
+        for det, box, score in zip(dets, boxes, scores):
             f0 = time.perf_counter()
             pose = self._fit(det.obj_id, det.keypoints, det.confidences, K, dist, method, weighting)
             timing = {**det.timing_ms, "fit": (time.perf_counter() - f0) * 1e3}
             timing["total"] = sum(timing.values())
-            poses.append(replace(pose, timing_ms=timing, heatmaps=det.heatmaps))
+            if detect_ms is not None:
+                timing["detect"] = detect_ms
+            poses.append(replace(pose, timing_ms=timing, heatmaps=det.heatmaps, box=box, score=score))
         return poses
 
     def fit(

@@ -31,6 +31,26 @@ def draw_mesh(image: np.ndarray, verts, faces, R, t, K, colour=_GREEN) -> np.nda
     return out
 
 
+def draw_boxes(image: np.ndarray, boxes, labels, gt_boxes=()) -> np.ndarray:
+    """Boxes ``[x, y, w, h]`` with their labels (e.g. "driller 0.93") on a copy of ``image``;
+    ``gt_boxes`` in blue beside them."""
+    out = image.copy()
+    for box in gt_boxes:
+        x, y, w, h = np.asarray(box, float)
+        cv2.rectangle(out, (round(x), round(y)), (round(x + w) - 1, round(y + h) - 1), _BLUE, 1, cv2.LINE_AA)
+    for box, text in zip(boxes, labels):
+        x, y, w, h = np.asarray(box, float)
+        p0, p1 = (round(x), round(y)), (round(x + w) - 1, round(y + h) - 1)
+        cv2.rectangle(out, p0, p1, _GREEN, 2, cv2.LINE_AA)
+        (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)
+        top = max(p0[1] - th - 4, 0)
+        cv2.rectangle(out, (p0[0], top), (p0[0] + tw + 4, top + th + 4), _GREEN, -1)
+        cv2.putText(
+            out, text, (p0[0] + 2, top + th + 1), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA
+        )
+    return out
+
+
 def _label(panel: np.ndarray, text: str) -> np.ndarray:
     cv2.rectangle(panel, (0, 0), (PANEL, 18), (0, 0, 0), -1)
     cv2.putText(panel, text, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1, cv2.LINE_AA)

@@ -50,14 +50,14 @@ class DetectorTrainConfig:
     height: int = 240
     decoder_channels: int = 64
     pretrained: bool = True  # ImageNet EfficientNet-Lite0 encoder (the efficientnet-lite0 wheel)
-    steps: int = 5000
+    steps: int = 4800
     batch_size: int = 16
-    lr: float = 2e-3
+    lr: float = 1e-3
     weight_decay: float = 1e-4
     warmup_steps: int = 200
     size_weight: float = 1.0
     offset_weight: float = 1.0
-    val_every: int = 500
+    val_every: int = 400
     score_threshold: float = 0.3
     seed: int = 0
     threads: int | None = None
