@@ -15,7 +15,7 @@ from semkp_rs import metrics
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.bop_results import Detection as BopDetection
 from semkp_rs.bop_results import Estimate, read_detections, write_detections, write_results
-from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, load_keypoints
+from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, BopInstance, find_split, load_keypoints
 from semkp_rs.errors import DatasetError
 from semkp_rs.mesh import read_ply
 from semkp_rs.pipeline import ObjectPose, PoseEstimator
@@ -49,10 +49,6 @@ class InstanceResult:
 
 #: ``--boxes`` values that are not a detections file.
 BOX_SOURCES = ("visib", "obj", "detect")
-#: Lowest detector score kept for the detection AP (the poses use the detector's own threshold).
-AP_SCORE_FLOOR = 0.05
-#: Instances less visible than this are ignored by the detection AP (BOP'19 scores only ≥ 10 %).
-MIN_VISIB_SCORED = 0.1
 
 
 def _boxes(
@@ -89,13 +85,14 @@ def _boxes(
 def _detect(
     ds: BopDataset, estimator: PoseEstimator, images: list[tuple[int, int]], progress: bool
 ) -> tuple[list[BopDetection], list[BopDetection]]:
-    """Run the object detector on each image: every detection above :data:`AP_SCORE_FLOOR` (for
-    AP) and those above the detector's operating threshold (for the poses)."""
+    """Run the object detector on each image: every detection above the AP floor
+    (:data:`semkp_rs.metrics.AP_SCORE_FLOOR`) and those above the detector's operating threshold
+    (for the poses)."""
     detector = estimator.object_detector
     if detector is None:
         raise InvalidParameterError("--boxes detect needs an object detector (none is loaded)")
     path_of = {(i.scene_id, i.im_id): i.image_path for i in ds.instances}
-    floor = min(AP_SCORE_FLOOR, detector.info.score_threshold)
+    floor = min(metrics.AP_SCORE_FLOOR, detector.info.score_threshold)
     every, kept = [], []
     for key in tqdm(images, desc="detect", unit="image", disable=not progress):
         image = ds.load_rgb(path_of[key])
@@ -113,7 +110,7 @@ def _detect(
 def detection_scores(
     gt: BopDataset, detections: list[BopDetection], images: set[tuple[int, int]], threshold: float
 ) -> dict:
-    """Per object AP@0.5 against ``bbox_visib`` (instances under :data:`MIN_VISIB_SCORED` visible
+    """Per object AP@0.5 against ``bbox_visib`` (instances under :data:`BOP_MIN_VISIB` visible
     are ignored), recall and precision at ``threshold``; and their means over the objects."""
     objects = sorted({i.obj_id for i in gt.instances} | {d.obj_id for d in detections})
     table = {}
@@ -121,7 +118,7 @@ def detection_scores(
         truth: dict = {k: [] for k in images}
         for i in gt.instances:
             if i.obj_id == o and (i.scene_id, i.im_id) in images:
-                truth[(i.scene_id, i.im_id)].append((i.bbox_visib, i.visib_fract < MIN_VISIB_SCORED))
+                truth[(i.scene_id, i.im_id)].append((i.bbox_visib, i.visib_fract < BOP_MIN_VISIB))
         dets = [((d.scene_id, d.im_id), d.score, d.bbox) for d in detections if d.obj_id == o]
         s = metrics.detection_ap(dets, truth, 0.5, threshold)
         if s.num_gt:
@@ -462,7 +459,7 @@ def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, varian
         lines += [
             "## detection",
             "",
-            f"Against `bbox_visib`; instances under {MIN_VISIB_SCORED:.0%} visible are ignored. "
+            f"Against `bbox_visib`; instances under {BOP_MIN_VISIB:.0%} visible are ignored. "
             f"Recall and precision at the operating score {det['threshold']:.2f}.",
             "",
             "| object | n | AP@0.5 | recall | precision |",

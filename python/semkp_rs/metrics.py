@@ -64,6 +64,9 @@ def acc_pi_over_6(rotation_errors_deg) -> float:
     return float(np.mean(e < 30.0)) if e.size else float("nan")
 
 
+#: Lowest detector score kept when scoring AP: below it a detection changes AP by almost nothing
+#: (the operating threshold, for the poses, is the detector model's own).
+AP_SCORE_FLOOR = 0.05
 #: Points of the interpolated precision–recall curve (COCO's 101: recall 0, 0.01, …, 1).
 AP_RECALL_POINTS = np.linspace(0.0, 1.0, 101)
 

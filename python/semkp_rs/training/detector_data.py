@@ -11,13 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from semkp_rs.datasets.bop import BopDataset, BopInstance
+from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, BopInstance
 from semkp_rs.object_detector import STRIDE, DetectorModelInfo, letterbox, warp_image
 from semkp_rs.training.data import jitter_photometric
 
-#: Instances less visible than this are neither positives nor negatives (BOP'19 scores only
-#: instances with at least 10 % visible); their box regions are left out of the heatmap loss.
-MIN_VISIB_POSITIVE = 0.1
 #: A box cut by the augmented frame's border stays a positive if this share of it remains.
 MIN_KEPT_AREA = 0.4
 #: Boxes narrower than this (input pixels) after augmentation are ignored, not taught.
@@ -109,6 +106,8 @@ class FrameSampler:
         frame = jitter_photometric(frame, aug, rng)
 
         boxes, classes, ignore = [], [], []
+        # Instances under BOP_MIN_VISIB visible are neither positives nor negatives: their boxes
+        # are left out of the heatmap loss.
         for inst in insts:
             box = transform_box(inst.bbox_visib, matrix)
             kept = clip_box(box, info.width, info.height)
@@ -117,7 +116,7 @@ class FrameSampler:
             if cls is None:
                 continue
             positive = (
-                inst.visib_fract >= MIN_VISIB_POSITIVE
+                inst.visib_fract >= BOP_MIN_VISIB
                 and kept[2] * kept[3] >= MIN_KEPT_AREA * area
                 and min(kept[2], kept[3]) >= MIN_BOX_SIDE
             )

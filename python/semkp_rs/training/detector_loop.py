@@ -17,20 +17,18 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.datasets.bop import BopDataset, find_split
+from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, find_split
 from semkp_rs.errors import DatasetError, ModelFileError
-from semkp_rs.metrics import detection_ap
+from semkp_rs.metrics import AP_SCORE_FLOOR, detection_ap
 from semkp_rs.model_info import METADATA_KEY
 from semkp_rs.object_detector import DetectorClass, DetectorModelInfo, decode_detections, letterbox
-from semkp_rs.training.detector_data import MIN_VISIB_POSITIVE, DetectorAugmentation, FrameSampler
+from semkp_rs.training.detector_data import DetectorAugmentation, FrameSampler
 from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig, load_pretrained_encoder
 
 OPSET = 18
 #: Encoder blocks kept frozen (with the stem and their batch statistics): the stride-2/4 layers
 #: cost half the backward pass, and their ImageNet edge filters need no tuning.
 FROZEN_BLOCKS = 3
-#: Score above which a detection is kept for AP (the operating threshold is separate).
-AP_SCORE_FLOOR = 0.05
 
 
 @dataclass
@@ -150,9 +148,7 @@ def evaluate_frames(model: CenterNetDetector, sampler: FrameSampler, device, bat
             for d in found:
                 dets[d.obj_id].append((i, d.score, d.box))
             for inst in insts:
-                gts[inst.obj_id].setdefault(i, []).append(
-                    (inst.bbox_visib, inst.visib_fract < MIN_VISIB_POSITIVE)
-                )
+                gts[inst.obj_id].setdefault(i, []).append((inst.bbox_visib, inst.visib_fract < BOP_MIN_VISIB))
     model.train()
     per_class = {}
     for c in info.classes:
