@@ -41,11 +41,13 @@ def test_detector_box_file_gives_the_same_poses_as_the_same_boxes(estimator, tmp
     assert from_file["variants"]["fp"]["all"]["n"] == len(frame) == 8
     a, b = _rows(tmp_path / "file" / "results.csv"), _rows(tmp_path / "visib" / "results.csv")
     assert a.keys() == b.keys() and all(a[k]["R"] == b[k]["R"] and a[k]["t"] == b[k]["t"] for k in a)
-    # Only frames with a detection are scored.
+    # A target without a detection is a failure, not left out (it would flatter the score).
     only_one = [d for d in dets if d["category_id"] == 8]
     (tmp_path / "one.json").write_text(json.dumps(only_one))
     one = evaluate(sample_dataset(), tmp_path / "one", estimator, boxes=str(tmp_path / "one.json"), **opts)
-    assert one["variants"]["fp"]["all"]["n"] == 1
+    row = one["variants"]["fp"]["all"]
+    assert row["n"] == 8 and row["failed"] == 7 and one["variants"]["fp"]["driller"]["failed"] == 0
+    assert len(_rows(tmp_path / "one" / "results.csv")) == 1
 
 
 def test_box_jitter_is_seeded_and_moves_the_poses(estimator, tmp_path):
@@ -79,12 +81,11 @@ def test_scores_are_the_mean_confidences_and_times_positive(estimator, tmp_path)
 
 def test_a_failed_fit_counts_as_a_miss_not_as_a_missing_column():
     from semkp_rs.evaluation import InstanceResult, _row
-    from semkp_rs.pipeline import ObjectPose
+    from semkp_rs.poses import Method, MetricPose, ObjectPose
 
     def result(R, rot, trans, add):
-        pose = ObjectPose(
-            8, "fp", R, None if R is None else np.zeros(3), None, None, *([np.zeros(3)] * 3), 1.0, True
-        )
+        metric = None if R is None else MetricPose(R, np.zeros(3))
+        pose = ObjectPose(8, Method.FP, metric, *([np.zeros(3)] * 3), 1.0)
         return InstanceResult(None, "fp", pose, rot, trans, add, add, 100.0, False, 0.01)
 
     nan = float("nan")

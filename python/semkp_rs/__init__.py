@@ -52,7 +52,8 @@ from semkp_rs.errors import (
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo, ObjectChannels
 from semkp_rs.object_detector import Detection, DetectorModelInfo, ObjectDetector, default_detector_path
-from semkp_rs.pipeline import ObjectPose, PoseEstimator
+from semkp_rs.pipeline import PoseEstimator
+from semkp_rs.poses import Method, MetricPose, ObjectPose, WeakPerspectivePose, Weighting
 
 __all__ = [
     "BatchResult",
@@ -73,6 +74,8 @@ __all__ = [
     "InvalidWeightsError",
     "KeypointDetector",
     "KeypointModelInfo",
+    "Method",
+    "MetricPose",
     "Keypoints2D",
     "ModelFileError",
     "ObjectChannels",
@@ -84,7 +87,9 @@ __all__ = [
     "ShapeModel",
     "ShapeModelError",
     "UnknownObjectError",
+    "WeakPerspectivePose",
     "WeakPerspectiveResult",
+    "Weighting",
     "check_intrinsics",
     "decode_heatmaps",
     "default_detector_path",

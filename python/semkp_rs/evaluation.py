@@ -15,11 +15,13 @@ from semkp_rs import metrics
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.bop_results import Detection as BopDetection
 from semkp_rs.bop_results import Estimate, read_detections, write_detections, write_results
-from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, BopInstance, find_split, load_keypoints
+from semkp_rs.camera import project
+from semkp_rs.datasets.bop import BOP_MIN_VISIB, LMO_SYMMETRIC, BopDataset, BopInstance, find_split
 from semkp_rs.errors import DatasetError
 from semkp_rs.mesh import read_ply
-from semkp_rs.pipeline import ObjectPose, PoseEstimator
-from semkp_rs.symmetry import symmetric_rotation_error_deg, symmetric_translation_error
+from semkp_rs.pipeline import PoseEstimator
+from semkp_rs.poses import ObjectPose, parse_method
+from semkp_rs.symmetry import canonical_keypoints, symmetric_rotation_error_deg, symmetric_translation_error
 from semkp_rs.viz import draw_boxes, draw_mesh, line_plot, overlay, save_png
 
 #: (label, method, weighting): the rows of the paper's Tables I and II.
@@ -29,8 +31,6 @@ VARIANTS = (
     ("epnp", "epnp", "confidence"),
     ("fp-uniform", "fp", "uniform"),
 )
-#: Objects scored with ADD-S (LM-O's symmetric eggbox and glue) unless models_info says otherwise.
-LMO_SYMMETRIC = (10, 11)
 
 
 @dataclass
@@ -52,7 +52,11 @@ BOX_SOURCES = ("visib", "obj", "detect")
 
 
 def _boxes(
-    ds: BopDataset, source: str, jitter: float, seed: int, detections: list[BopDetection] | None = None
+    instances: list[BopInstance],
+    source: str,
+    jitter: float,
+    seed: int,
+    detections: list[BopDetection] | None = None,
 ) -> dict[tuple[int, int, int], tuple[np.ndarray, float | None]]:
     """Box and detection score per (scene, image, gt index): ``visib``, ``obj`` (score None), or
     the best-scoring detection of the instance's object in its image — from ``detections``
@@ -60,7 +64,7 @@ def _boxes(
     rng = np.random.default_rng(seed)
     out = {}
     if source in ("visib", "obj"):
-        for i in ds.instances:
+        for i in instances:
             out[(i.scene_id, i.im_id, i.gt_index)] = (
                 (i.bbox_visib if source == "visib" else i.bbox_obj).copy(),
                 None,
@@ -71,7 +75,7 @@ def _boxes(
             key = (d.scene_id, d.im_id, d.obj_id)
             if key not in best or d.score > best[key][0]:
                 best[key] = (d.score, d.bbox)
-        for i in ds.instances:
+        for i in instances:
             if (i.scene_id, i.im_id, i.obj_id) in best:
                 score, bbox = best[(i.scene_id, i.im_id, i.obj_id)]
                 out[(i.scene_id, i.im_id, i.gt_index)] = (bbox.copy(), score)
@@ -83,7 +87,7 @@ def _boxes(
 
 
 def _detect(
-    ds: BopDataset, estimator: PoseEstimator, images: list[tuple[int, int]], progress: bool
+    instances: list[BopInstance], estimator: PoseEstimator, images: list[tuple[int, int]], progress: bool
 ) -> tuple[list[BopDetection], list[BopDetection]]:
     """Run the object detector on each image: every detection above the AP floor
     (:data:`semkp_rs.metrics.AP_SCORE_FLOOR`) and those above the detector's operating threshold
@@ -91,11 +95,11 @@ def _detect(
     detector = estimator.object_detector
     if detector is None:
         raise InvalidParameterError("--boxes detect needs an object detector (none is loaded)")
-    path_of = {(i.scene_id, i.im_id): i.image_path for i in ds.instances}
+    path_of = {(i.scene_id, i.im_id): i.image_path for i in instances}
     floor = min(metrics.AP_SCORE_FLOOR, detector.info.score_threshold)
     every, kept = [], []
     for key in tqdm(images, desc="detect", unit="image", disable=not progress):
-        image = ds.load_rgb(path_of[key])
+        image = BopDataset.load_rgb(path_of[key])
         t0 = time.perf_counter()
         found = detector.detect(image, score_threshold=floor)
         dt = time.perf_counter() - t0
@@ -231,18 +235,18 @@ def evaluate(
     out.mkdir(parents=True, exist_ok=True)
     _remove_stale_outputs(out)
     ds = BopDataset(dataset, split=split or find_split(dataset), targets_only=True)
-    if image_ids is not None:
-        ds.instances = [i for i in ds.instances if image_ids[0] <= i.im_id <= image_ids[1]]
-    known = [i for i in ds.instances if i.obj_id in estimator.shape_models]
+    targets = [
+        i for i in ds.instances if image_ids is None or image_ids[0] <= i.im_id <= image_ids[1]
+    ]  # fmt: skip
+    known = [i for i in targets if i.obj_id in estimator.objects]
     if not known:
         raise DatasetError(f"no target instance of {dataset} is an object of this model")
-    points_3d, _ = load_keypoints(ds.root / "kpts3d.json")
     info, mesh_dir = _model_info(ds.root)
     meshes = {}
     images = sorted({(i.scene_id, i.im_id) for i in known})
     detections, detection_summary, detect_s = None, None, {}
     if boxes == "detect":
-        every, detections = _detect(ds, estimator, images, progress)
+        every, detections = _detect(known, estimator, images, progress)
         detect_s = {(d.scene_id, d.im_id): d.time for d in every}
         # Detection AP against every annotated instance of these images, not only the targets.
         everything = BopDataset(ds.root, split=ds.split, min_visib=0.0)
@@ -250,72 +254,66 @@ def evaluate(
             everything, every, set(images), estimator.object_detector.info.score_threshold
         )
         write_detections(out / "detections.json", every)
-    box_of = _boxes(ds, boxes, jitter, seed, detections)
+    box_of = _boxes(known, boxes, jitter, seed, detections)
+    if boxes != "detect" and not any((i.scene_id, i.im_id, i.gt_index) in box_of for i in known):
+        raise DatasetError(f"no target instance of {dataset} has a box in {boxes!r}")
     results: list[InstanceResult] = []
     stage_ms: dict[str, list[float]] = {}
     by_image: dict[tuple[int, int], list[BopInstance]] = {}
     for i in known:
         by_image.setdefault((i.scene_id, i.im_id), []).append(i)
-    if boxes != "detect" and not any((i.scene_id, i.im_id, i.gt_index) in box_of for i in known):
-        raise DatasetError(f"no target instance of {dataset} has a box in {boxes!r}")
+    specs = [(method, weighting) for _, method, weighting in variants]
     n_overlays = n_scenes = 0
     for (scene_id, im_id), insts in tqdm(
         sorted(by_image.items()), desc="evaluate", unit="image", disable=not progress
     ):
         image = ds.load_rgb(insts[0].image_path)
         K = insts[0].K
+        facts = {i.obj_id: _facts(i.obj_id, ds, info, estimator) for i in insts}
         boxed = [i for i in insts if (i.scene_id, i.im_id, i.gt_index) in box_of]
         # An instance without a box (not detected) is a failure of every variant, not left out.
         for inst in (i for i in insts if (i.scene_id, i.im_id, i.gt_index) not in box_of):
-            diameter, symmetric = _facts(inst, ds, info, points_3d)
             for label, method, _ in variants:
-                pose = _missed(inst.obj_id, method, estimator.detector.objects[inst.obj_id].num_keypoints)
-                results.append(_score(inst, label, pose, None, K, diameter, symmetric, [], 0.0))
-        scene_poses: list[tuple[ObjectPose, tuple]] = []
+                pose = _missed(inst.obj_id, method, estimator.objects[inst.obj_id].num_keypoints)
+                results.append(_score(inst, label, pose, None, K, *facts[inst.obj_id], [], 0.0))
+        found = None
         if boxes == "detect" and n_scenes < overlays:
             found = [d for d in detections if (d.scene_id, d.im_id) == (scene_id, im_id)]
             n_scenes += 1
-        else:
-            found = None
         if not boxed and found is None:
             continue
-        bxs = [box_of[(i.scene_id, i.im_id, i.gt_index)][0] for i in boxed]
-        ids = [i.obj_id for i in boxed]
-        dets = estimator.detector.detect(image, bxs, ids, color="rgb", return_heatmaps=n_overlays < overlays)
-        for key, ms in (dets[0].timing_ms if dets else {}).items():
-            stage_ms.setdefault(key, []).append(ms)
+        poses_by_variant = estimator.estimate_variants(
+            image, [box_of[(i.scene_id, i.im_id, i.gt_index)][0] for i in boxed], [i.obj_id for i in boxed],
+            color="rgb", K=K, variants=specs, return_heatmaps=n_overlays < overlays,
+        ) if boxed else [[] for _ in variants]  # fmt: skip
         if (scene_id, im_id) in detect_s:
             stage_ms.setdefault("detect (per image)", []).append(detect_s[(scene_id, im_id)] * 1e3)
-        for inst, det in zip(boxed, dets):
-            detect_time = sum(det.timing_ms.values()) / 1e3
-            box, score = box_of[(inst.scene_id, inst.im_id, inst.gt_index)]
+        scene_poses = []
+        for k, inst in enumerate(boxed):
+            score = box_of[(inst.scene_id, inst.im_id, inst.gt_index)][1]
             if inst.obj_id not in meshes and mesh_dir is not None:
                 meshes[inst.obj_id] = read_ply(mesh_dir / f"obj_{inst.obj_id:06d}.ply")
-            verts = meshes.get(inst.obj_id, (points_3d[inst.obj_id], None))[0]
-            diameter, symmetric = _facts(inst, ds, info, points_3d)
+            verts = (
+                meshes[inst.obj_id][0]
+                if inst.obj_id in meshes
+                else estimator.objects[inst.obj_id].keypoints_3d
+            )
+            syms = ds.symmetries.get(inst.obj_id, [])
             per_variant = {}
-            for label, method, weighting in variants:
-                f0 = time.perf_counter()
-                pose = estimator.fit(
-                    inst.obj_id, det.keypoints, det.confidences, K=K, method=method, weighting=weighting
-                )
-                pose = replace(pose, box=box, score=score)
-                fit_s = time.perf_counter() - f0
-                if label == variants[0][0]:
-                    stage_ms.setdefault("fit", []).append(fit_s * 1e3)
+            for (label, _, _), poses in zip(variants, poses_by_variant):
+                pose = replace(poses[k], score=score)
                 per_variant[label] = pose
-                if label == variants[0][0] and inst.obj_id in meshes:
-                    scene_poses.append((pose, meshes[inst.obj_id]))
-                syms = ds.symmetries.get(inst.obj_id, [])
-                results.append(
-                    _score(inst, label, pose, verts, K, diameter, symmetric, syms, fit_s + detect_time)
-                )
+                time_s = pose.timing_ms["total"] / 1e3
+                results.append(_score(inst, label, pose, verts, K, *facts[inst.obj_id], syms, time_s))
+            first = per_variant[variants[0][0]]
+            for stage, ms in first.timing_ms.items():
+                if stage != "total":
+                    stage_ms.setdefault(stage, []).append(ms)
+            if inst.obj_id in meshes:
+                scene_poses.append((first, meshes[inst.obj_id]))
             if n_overlays < overlays and mesh_dir is not None:
-                margin = estimator.detector.info.crop_margin
-                name = estimator.detector.objects[inst.obj_id].name
-                _write_overlay(
-                    out, ds, inst, box, margin, det, name, per_variant, meshes[inst.obj_id], image, K
-                )
+                # Heatmaps ride on the first variant's poses.
+                _write_overlay(out, inst, estimator, per_variant, first, meshes[inst.obj_id], image, K, syms)
                 n_overlays += 1
         if found is not None:
             _write_scene_overlay(out, (scene_id, im_id), image, K, found, insts, scene_poses, estimator)
@@ -327,12 +325,14 @@ def evaluate(
     return summary
 
 
-def _facts(inst: BopInstance, ds: BopDataset, info: dict, points_3d) -> tuple[float, bool]:
-    """The object's diameter (models_info, else its keypoints' extent) and whether it is symmetric."""
-    oinfo = info.get(str(inst.obj_id), {})
-    diameter = float(oinfo.get("diameter", np.ptp(points_3d[inst.obj_id], axis=0).max()))
+def _facts(obj_id: int, ds: BopDataset, info: dict, estimator: PoseEstimator) -> tuple[float, bool]:
+    """The object's diameter (models_info, else its keypoints' extent) and whether it is symmetric
+    (models_info's symmetries, else the dataset's constants)."""
+    oinfo = info.get(str(obj_id), {})
+    points = estimator.objects[obj_id].keypoints_3d
+    diameter = float(oinfo.get("diameter", np.ptp(points, axis=0).max()))
     symmetric = bool(oinfo.get("symmetries_discrete") or oinfo.get("symmetries_continuous")) or (
-        inst.obj_id in LMO_SYMMETRIC and ds.root.name.lower().startswith("lm")
+        obj_id in LMO_SYMMETRIC and ds.root.name.lower().startswith("lm")
     )
     return diameter, symmetric
 
@@ -341,9 +341,9 @@ def _missed(obj_id: int, method: str, num_keypoints: int) -> ObjectPose:
     """The result of an instance that no box was found for."""
     empty = np.zeros((num_keypoints, 2))
     return ObjectPose(
-        obj_id=obj_id, method=method, R=None, t=None, scale=None, translation_2d=None, keypoints=empty,
+        obj_id=obj_id, method=parse_method(method), pose=None, keypoints=empty,
         confidences=np.zeros(num_keypoints), weights=np.zeros(num_keypoints), residual=float("inf"),
-        converged=False, status="failed", failure="not detected",
+        status="failed", failure="not detected",
     )  # fmt: skip
 
 
@@ -508,21 +508,22 @@ def _write_scene_overlay(out, key, image, K, found, insts, scene_poses, estimato
     save_png(out / "overlays" / f"scene_{key[0]:06d}_{key[1]:06d}.png", panel)
 
 
-def _write_overlay(out, ds, inst, box, margin, det, det_name, poses, mesh, image, K) -> None:
+def _write_overlay(out, inst, estimator, poses, first: ObjectPose, mesh, image, K, syms) -> None:
+    """One instance: its crop with heatmaps and keypoints (the ground truth's too: the estimator's
+    own 3D keypoints under the annotated pose), and the mesh under the ``wp`` and ``fp`` poses."""
     verts, faces = mesh
+    entry = estimator.objects[inst.obj_id]
     drawn = []
     for label in ("wp", "fp"):
         pose = poses.get(label)
         if pose is None or pose.R is None:
             continue
-        t = pose.t
-        if t is None:  # weak perspective: the model origin on the ray through t̄, at depth f / scale
-            z = 0.5 * (K[0, 0] + K[1, 1]) / pose.scale
-            t = z * np.linalg.solve(K, np.array([*pose.translation_2d, 1.0]))
+        cam = pose.camera_pose(K)
         err = metrics.rotation_error_deg(pose.R, inst.R)
-        drawn.append((f"{label}: rot. error {err:.1f} deg", draw_mesh(image, verts, faces, pose.R, t, K)))
+        drawn.append((f"{label}: rot. error {err:.1f} deg", draw_mesh(image, verts, faces, cam.R, cam.t, K)))
+    gt = project(canonical_keypoints(entry.keypoints_3d, inst.R, inst.t, syms), inst.R, inst.t, K)
     panel = overlay(
-        image, box, det.keypoints, det.confidences, det.heatmaps, gt_keypoints=ds.keypoints_2d(inst),
-        meshes=drawn, title=det_name, margin=margin,
+        image, first.box, first.keypoints, first.confidences, first.heatmaps, gt_keypoints=gt,
+        meshes=drawn, title=entry.name, margin=estimator.detector.info.crop_margin,
     )  # fmt: skip
     save_png(out / "overlays" / f"{inst.scene_id:06d}_{inst.im_id:06d}_{inst.obj_id:02d}.png", panel)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numbers
 import time
-from dataclasses import dataclass, field, replace
+from collections.abc import Sequence
+from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 
@@ -24,13 +25,24 @@ from semkp_rs._core import (
 from semkp_rs.camera import project
 from semkp_rs.datasets.bop import load_keypoints
 from semkp_rs.detector import KeypointDetector
-from semkp_rs.errors import ModelFileError
+from semkp_rs.errors import InvalidBoxError, ModelFileError, UnknownObjectError
 from semkp_rs.object_detector import ObjectDetector, default_detector_path
+from semkp_rs.poses import (
+    Method,
+    MetricPose,
+    ObjectPose,
+    WeakPerspectivePose,
+    Weighting,
+    parse_method,
+    parse_weighting,
+    ray_rotation,
+)
+from semkp_rs.registry import build_registry
 
-METHODS = ("fp", "wp", "epnp")
+__all__ = ["DIST_LENGTHS", "WEIGHT_FLOOR", "ObjectPose", "PoseEstimator", "ray_rotation"]
+
 #: OpenCV's distortion vector lengths (k1,k2,p1,p2[,k3[,k4,k5,k6[,s1..s4[,τx,τy]]]]).
 DIST_LENGTHS = (4, 5, 8, 12, 14)
-WEIGHTINGS = ("confidence", "uniform")
 
 #: Smallest weight, relative to the largest confidence of the object: keeps every keypoint in the
 #: fit (the fit needs ≥ 4 positive weights) while letting confident ones dominate.
@@ -40,40 +52,6 @@ WEIGHT_FLOOR = 1e-3
 def default_keypoints_path() -> Path:
     """The LM-O objects' semantic 3D keypoints (mm) shipped beside the default network."""
     return Path(str(resources.files("semkp_rs") / "assets" / "lmo_sample" / "kpts3d.json"))
-
-
-@dataclass(frozen=True)
-class ObjectPose:
-    """The pose of one box.
-
-    ``R`` maps model to camera. With K (``fp``, ``epnp``): ``t`` is metric, in the 3D keypoints'
-    units. ``wp``: ``scale`` and ``translation_2d`` (px) describe the weak-perspective projection;
-    ``t`` is None. A failed fit leaves ``R`` None and says why in ``failure``.
-    """
-
-    obj_id: int
-    method: str
-    R: np.ndarray | None
-    t: np.ndarray | None
-    scale: float | None
-    translation_2d: np.ndarray | None
-    keypoints: np.ndarray
-    confidences: np.ndarray
-    weights: np.ndarray
-    residual: float
-    converged: bool
-    #: Why the fit stopped ("converged", "max_iterations", "stalled", "no_descent",
-    #: "points_behind_camera"; "failed" with ``failure`` set; "epnp" for the OpenCV baseline).
-    status: str = "converged"
-    #: Per keypoint: kept by the robust loss (all True with it off, or for ``epnp``).
-    inliers: np.ndarray | None = None
-    timing_ms: dict[str, float] = field(default_factory=dict)
-    failure: str | None = None
-    heatmaps: np.ndarray | None = None  # (p,h,w), when asked for
-    #: The box the keypoints were found in ([x, y, w, h], image pixels), given or detected.
-    box: np.ndarray | None = None
-    #: The object detector's score of that box; None when the caller gave the box.
-    score: float | None = None
 
 
 def _is_real(x) -> bool:
@@ -100,29 +78,11 @@ def _check_dist(dist, K) -> np.ndarray | None:
     return d
 
 
-def _check_options(method: str, weighting: str, K) -> None:
-    if method not in METHODS:
-        raise InvalidParameterError(f"method must be one of {METHODS}, got {method!r}")
-    if weighting not in WEIGHTINGS:
-        raise InvalidParameterError(f"weighting must be one of {WEIGHTINGS}, got {weighting!r}")
-    if K is None and method != "wp":
-        raise InvalidIntrinsicsError(f"method '{method}' needs the intrinsics K")
-
-
-def ray_rotation(u: float, v: float, K: np.ndarray) -> np.ndarray:
-    """The rotation taking the optical axis to the viewing ray through pixel (u, v).
-
-    Weak perspective sees an off-centre object along its ray, not along the optical axis; this
-    turns its rotation into the camera frame when K is known.
-    """
-    d = np.linalg.solve(K, np.array([u, v, 1.0]))
-    d /= np.linalg.norm(d)
-    axis = np.cross([0.0, 0.0, 1.0], d)
-    s = np.linalg.norm(axis)
-    if s < 1e-12:
-        return np.eye(3)
-    rvec = axis / s * np.arctan2(s, d[2])
-    return cv2.Rodrigues(rvec)[0]
+def _check_options(method, weighting, K) -> tuple[Method, Weighting]:
+    m, w = parse_method(method), parse_weighting(weighting)
+    if K is None and m.needs_intrinsics:
+        raise InvalidIntrinsicsError(f"method '{m.value}' needs the intrinsics K")
+    return m, w
 
 
 class PoseEstimator:
@@ -130,10 +90,13 @@ class PoseEstimator:
     shape fit (``fp``: full perspective from weak-perspective starts; ``wp``; or the ``epnp``
     baseline: unweighted keypoints into OpenCV's EPnP).
 
-    ``shape_models`` maps object ids to shape models whose keypoints are the network's channels
-    of that object, in order. ``lam`` (None: estimated, see ``fit_full_perspective``), ``robust``
-    and ``robust_scale`` are passed to the fits; the robust loss is on by default, decided on
-    LM-O's held-out frames (docs/evaluation.md).
+    ``shape_models`` maps object ids to shape models of the network's objects; their keypoints
+    are matched to the network's channels by name (``ShapeModel.keypoint_names``; a model without
+    names is taken in channel order), see :mod:`semkp_rs.registry`.
+
+    ``lam`` (None: estimated, see ``fit_full_perspective``), ``robust`` and ``robust_scale`` are
+    passed to the fits; the robust loss is on by default, decided on LM-O's held-out frames
+    (docs/evaluation.md).
 
     ``object_detector`` finds the boxes when :meth:`estimate` is given none; each of its classes
     must be an object of the keypoint model, under the same name.
@@ -148,16 +111,7 @@ class PoseEstimator:
         robust_scale: float | None = None,
         object_detector: ObjectDetector | None = None,
     ):
-        for obj_id, model in shape_models.items():
-            if obj_id not in detector.objects:
-                raise ModelFileError(
-                    f"shape model for object {obj_id}, which the keypoint model does not know"
-                )
-            if model.num_keypoints != detector.objects[obj_id].num_keypoints:
-                raise ModelFileError(
-                    f"object {obj_id}: shape model has {model.num_keypoints} keypoints, "
-                    f"the network {detector.objects[obj_id].num_keypoints}"
-                )
+        registry = build_registry(detector.info, shape_models)
         if object_detector is not None:
             for c in object_detector.info.classes:
                 known = detector.objects.get(c.id)
@@ -169,7 +123,10 @@ class PoseEstimator:
                     )
         self.detector = detector
         self.object_detector = object_detector
-        self.shape_models = dict(shape_models)
+        #: The objects this estimator can pose: network channels and shape model, matched by name.
+        self.objects = registry
+        #: Each object's shape model, its keypoints in the network's channel order.
+        self.shape_models = {o: e.shape_model for o, e in registry.items()}
         # Checked once here, so a bad value is an error, not a failure of every object.
         if lam is not None and not (_is_real(lam) and np.isfinite(lam) and lam >= 0):
             raise InvalidParameterError(f"invalid lam: must be None or a finite number >= 0, got {lam!r}")
@@ -200,8 +157,10 @@ class PoseEstimator:
         ``fit_options``: ``lam``, ``robust``, ``robust_scale`` (see the class).
         """
         detector = KeypointDetector(model, threads=threads)
-        points, _ = load_keypoints(Path(keypoints) if keypoints else default_keypoints_path())
-        models = {o: ShapeModel(p) for o, p in points.items() if o in detector.objects}
+        points, names = load_keypoints(Path(keypoints) if keypoints else default_keypoints_path())
+        models = {
+            o: ShapeModel(p, keypoint_names=names[o]) for o, p in points.items() if o in detector.objects
+        }
         if object_detector is None and model is None and default_detector_path().is_file():
             object_detector = default_detector_path()
         boxes = ObjectDetector(object_detector, threads=threads) if object_detector is not None else None
@@ -234,7 +193,31 @@ class PoseEstimator:
         not in ``total``).
         """
         method = method or ("fp" if K is not None else "wp")
-        _check_options(method, weighting, K)
+        return self.estimate_variants(
+            image, boxes, obj_ids, color=color, K=K, dist=dist, variants=[(method, weighting)],
+            return_heatmaps=return_heatmaps, score_threshold=score_threshold,
+        )[0]  # fmt: skip
+
+    def estimate_variants(
+        self,
+        image: np.ndarray,
+        boxes=None,
+        obj_ids=None,
+        *,
+        color: str,
+        variants: Sequence[tuple[str, str]],
+        K=None,
+        dist=None,
+        return_heatmaps: bool = False,
+        score_threshold: float | None = None,
+    ) -> list[list[ObjectPose]]:
+        """:meth:`estimate` for several fits of the same keypoints: one detection and network pass,
+        then per ``(method, weighting)`` of ``variants`` the poses of every box (evaluation
+        compares the paper's fits this way). Heatmaps, when asked for, ride on the first
+        variant's poses."""
+        if not variants:
+            raise InvalidParameterError("variants must name at least one (method, weighting)")
+        variants = [_check_options(method, weighting, K) for method, weighting in variants]
         K = _check_K(K) if K is not None else None
         dist = _check_dist(dist, K)
         scores: list[float | None] | None = None
@@ -248,31 +231,40 @@ class PoseEstimator:
             d0 = time.perf_counter()
             found = self.object_detector.detect(image, color=color, score_threshold=score_threshold)
             detect_ms = (time.perf_counter() - d0) * 1e3
+            found = [d for d in found if d.obj_id in self.objects]  # objects it can pose
             if not found:
-                return []
+                return [[] for _ in variants]
             boxes = [d.box for d in found]
             obj_ids = [d.obj_id for d in found]
             scores = [d.score for d in found]
-        elif boxes is None or obj_ids is None:
-            raise InvalidParameterError("give both boxes and obj_ids, or neither (to detect the objects)")
+        elif boxes is None:
+            raise InvalidBoxError(
+                "boxes must have shape (N, 4), got None beside obj_ids: give both, or neither to detect"
+            )
+        elif obj_ids is None:
+            raise UnknownObjectError("obj_ids is None beside boxes: give both, or neither to detect")
         image, boxes, ids = self.detector.check_inputs(image, boxes, obj_ids, color=color)
         if scores is None:
             scores = [None] * len(ids)
         for i in ids:
-            if i in self.detector.objects and i not in self.shape_models:
+            if i not in self.objects:
                 raise ModelFileError(f"no shape model for object {i}")
 
-        poses = []
         dets = self.detector.detect_checked(image, boxes, ids, color, return_heatmaps)
-        for det, box, score in zip(dets, boxes, scores):
-            f0 = time.perf_counter()
-            pose = self._fit(det.obj_id, det.keypoints, det.confidences, K, dist, method, weighting)
-            timing = {**det.timing_ms, "fit": (time.perf_counter() - f0) * 1e3}
-            timing["total"] = sum(timing.values())
-            if detect_ms is not None:
-                timing["detect"] = detect_ms
-            poses.append(replace(pose, timing_ms=timing, heatmaps=det.heatmaps, box=box, score=score))
-        return poses
+        out: list[list[ObjectPose]] = []
+        for v, (method, weighting) in enumerate(variants):
+            poses = []
+            for det, box, score in zip(dets, boxes, scores):
+                f0 = time.perf_counter()
+                pose = self._fit(det.obj_id, det.keypoints, det.confidences, K, dist, method, weighting)
+                timing = {**det.timing_ms, "fit": (time.perf_counter() - f0) * 1e3}
+                timing["total"] = sum(timing.values())
+                if detect_ms is not None:
+                    timing["detect"] = detect_ms
+                heat = det.heatmaps if v == 0 else None
+                poses.append(replace(pose, timing_ms=timing, heatmaps=heat, box=box, score=score))
+            out.append(poses)
+        return out
 
     def fit(
         self,
@@ -289,14 +281,16 @@ class PoseEstimator:
 
         A failed fit is reported in ``failure``, not raised.
         """
-        _check_options(method, weighting, K)
+        method, weighting = _check_options(method, weighting, K)
         K = _check_K(K) if K is not None else None
         return self._fit(obj_id, keypoints, confidences, K, _check_dist(dist, K), method, weighting)
 
-    def _fit(self, obj_id, keypoints, confidences, K, dist, method, weighting) -> ObjectPose:
+    def _fit(
+        self, obj_id, keypoints, confidences, K, dist, method: Method, weighting: Weighting
+    ) -> ObjectPose:
         """:meth:`fit` on validated options (``K``, ``dist``: arrays or None)."""
         model = self.shape_models[obj_id]
-        if weighting == "uniform" or method == "epnp":
+        if weighting is Weighting.UNIFORM or method is Method.EPNP:
             weights = np.ones(len(confidences))
         else:
             weights = np.maximum(confidences, WEIGHT_FLOOR * max(float(confidences.max()), 1e-12))
@@ -304,52 +298,38 @@ class PoseEstimator:
         if dist is not None:
             pts = cv2.undistortPoints(keypoints.reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
         common = dict(
-            obj_id=obj_id, method=method, keypoints=keypoints, confidences=confidences, weights=weights
+            obj_id=obj_id, method=method, keypoints=keypoints, confidences=confidences, weights=weights, K=K
         )
         try:
-            if method == "fp":
+            if method is Method.FP:
                 r = fit_full_perspective(pts, K, model, weights=weights, **self.fit_options)
                 return ObjectPose(
-                    R=r.R,
-                    t=r.t,
-                    scale=None,
-                    translation_2d=None,
+                    pose=MetricPose(r.R, r.t),
                     residual=r.residual,
-                    converged=r.converged,
                     status=r.status,
                     inliers=r.inliers,
                     **common,
                 )
-            if method == "wp":
+            if method is Method.WP:
                 r = fit_weak_perspective(pts, model, weights=weights, **self.fit_options)
-                R = ray_rotation(r.t[0], r.t[1], K) @ r.R if K is not None else r.R
                 return ObjectPose(
-                    R=R,
-                    t=None,
-                    scale=r.scale,
-                    translation_2d=r.t,
-                    residual=r.residual,
-                    converged=r.converged,
-                    status=r.status,
-                    inliers=r.inliers,
-                    **common,
-                )
+                    pose=WeakPerspectivePose(r.R, r.scale, r.t), residual=r.residual, status=r.status,
+                    inliers=r.inliers, **common,
+                )  # fmt: skip
             ok, rvec, tvec = cv2.solvePnP(model.mean, pts, K, None, flags=cv2.SOLVEPNP_EPNP)
+            if not ok:
+                raise FitError("OpenCV's EPnP found no pose")
             R = cv2.Rodrigues(rvec)[0]
             res = 0.5 * float(((project(model.mean, R, tvec.ravel(), K) - pts) ** 2).sum())
             return ObjectPose(
-                R=R,
-                t=tvec.ravel(),
-                scale=None,
-                translation_2d=None,
-                residual=res,
-                converged=bool(ok),
-                status="epnp",
-                inliers=np.ones(len(pts), dtype=bool),
-                **common,
-            )
+                pose=MetricPose(R, tvec.ravel()), residual=res, status="epnp",
+                inliers=np.ones(len(pts), dtype=bool), **common,
+            )  # fmt: skip
         except (FitError, cv2.error) as e:
             return ObjectPose(
-                R=None, t=None, scale=None, translation_2d=None, residual=float("inf"), converged=False,
-                status="failed", failure=f"{type(e).__name__}: {e}", **common,
-            )  # fmt: skip
+                pose=None,
+                residual=float("inf"),
+                status="failed",
+                failure=f"{type(e).__name__}: {e}",
+                **common,
+            )

@@ -26,6 +26,8 @@ LINEMOD_NAMES = {
     9: "duck", 10: "eggbox", 11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone",
 }  # fmt: skip
 
+#: LM-O's symmetric objects (eggbox, glue): scored with ADD-S unless models_info says otherwise.
+LMO_SYMMETRIC = (10, 11)
 #: BOP'19 scores only instances at least this visible (``visib_fract``); less visible ones are
 #: neither found nor missed (detection AP ignores them, detector training leaves them untaught).
 BOP_MIN_VISIB = 0.1

@@ -1,0 +1,166 @@
+"""What a pose estimate is: the fit method and weighting (enums), the two kinds of pose the fits
+give — metric (with K) or weak-perspective (without) — and :class:`ObjectPose`, which holds one
+of them with the keypoints it came from.
+
+:meth:`WeakPerspectivePose.to_camera` is the one place that turns a weak-perspective fit into a
+camera-frame pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import cv2
+import numpy as np
+
+from semkp_rs._core import InvalidIntrinsicsError, InvalidParameterError
+
+
+class Method(str, Enum):
+    """The fit: full perspective (needs K), weak perspective, or OpenCV's EPnP baseline (needs K).
+
+    A ``str`` enum: ``Method.FP == "fp"``, and the API accepts either."""
+
+    FP = "fp"
+    WP = "wp"
+    EPNP = "epnp"
+
+    @property
+    def needs_intrinsics(self) -> bool:
+        return self is not Method.WP
+
+
+class Weighting(str, Enum):
+    """Keypoint weights: the heatmap confidences (the paper's), or all 1 (its ablation)."""
+
+    CONFIDENCE = "confidence"
+    UNIFORM = "uniform"
+
+
+def parse_method(value) -> Method:
+    try:
+        return Method(value)
+    except ValueError:
+        raise InvalidParameterError(
+            f"method must be one of {[m.value for m in Method]}, got {value!r}"
+        ) from None
+
+
+def parse_weighting(value) -> Weighting:
+    try:
+        return Weighting(value)
+    except ValueError:
+        raise InvalidParameterError(
+            f"weighting must be one of {[w.value for w in Weighting]}, got {value!r}"
+        ) from None
+
+
+def ray_rotation(u: float, v: float, K: np.ndarray) -> np.ndarray:
+    """The rotation taking the optical axis to the viewing ray through pixel (u, v).
+
+    Weak perspective sees an off-centre object along its ray, not along the optical axis; this
+    turns its rotation into the camera frame when K is known.
+    """
+    d = np.linalg.solve(K, np.array([u, v, 1.0]))
+    d /= np.linalg.norm(d)
+    axis = np.cross([0.0, 0.0, 1.0], d)
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return np.eye(3)
+    rvec = axis / s * np.arctan2(s, d[2])
+    return cv2.Rodrigues(rvec)[0]
+
+
+@dataclass(frozen=True)
+class MetricPose:
+    """``X_cam = R X + t``; ``t`` in the 3D keypoints' units (LM-O: mm)."""
+
+    R: np.ndarray
+    t: np.ndarray
+
+
+@dataclass(frozen=True)
+class WeakPerspectivePose:
+    """``u = scale · (R X)[:2] + translation_2d``: rotation, px per model unit, and the image point
+    (px) the model origin projects to. No K is needed to fit it; with K it gives a camera pose."""
+
+    R: np.ndarray
+    scale: float
+    translation_2d: np.ndarray
+
+    def to_camera(self, K: np.ndarray) -> MetricPose:
+        """The camera-frame pose: the rotation turned onto the ray through ``translation_2d``, and
+        the origin on that ray at the depth where a unit spans ``scale`` px (depth = f̄ / scale)."""
+        K = np.asarray(K, dtype=np.float64)
+        u, v = self.translation_2d
+        depth = 0.5 * (K[0, 0] + K[1, 1]) / self.scale
+        return MetricPose(ray_rotation(u, v, K) @ self.R, depth * np.linalg.solve(K, np.array([u, v, 1.0])))
+
+
+@dataclass(frozen=True)
+class ObjectPose:
+    """The pose of one box: ``pose`` is a :class:`MetricPose` (``fp``, ``epnp``), a
+    :class:`WeakPerspectivePose` (``wp``), or None when the fit failed (``failure`` says why).
+
+    ``R``, ``t``, ``scale`` and ``translation_2d`` read the pose: ``R`` is camera-frame whenever
+    ``K`` was known (a ``wp`` fit's rotation turned onto its ray), ``t`` exists for metric poses
+    only."""
+
+    obj_id: int
+    method: Method
+    pose: MetricPose | WeakPerspectivePose | None
+    keypoints: np.ndarray  # (p,2) image pixels
+    confidences: np.ndarray  # (p,)
+    weights: np.ndarray  # (p,) as given to the fit
+    residual: float
+    #: Why the fit stopped ("converged", "max_iterations", "stalled", "no_descent",
+    #: "points_behind_camera"; "epnp" for the OpenCV baseline; "failed" with ``failure`` set).
+    status: str = "converged"
+    #: Per keypoint: kept by the robust loss (all True with it off, or for ``epnp``).
+    inliers: np.ndarray | None = None
+    timing_ms: dict[str, float] = field(default_factory=dict)
+    failure: str | None = None
+    heatmaps: np.ndarray | None = None  # (p,h,w), when asked for
+    #: The box the keypoints were found in ([x, y, w, h], image pixels), given or detected.
+    box: np.ndarray | None = None
+    #: The object detector's score of that box; None when the caller gave the box.
+    score: float | None = None
+    #: The intrinsics of the fit, when known.
+    K: np.ndarray | None = None
+
+    @property
+    def converged(self) -> bool:
+        return self.status in ("converged", "epnp")
+
+    @property
+    def R(self) -> np.ndarray | None:
+        if self.pose is None:
+            return None
+        if isinstance(self.pose, WeakPerspectivePose) and self.K is not None:
+            return self.pose.to_camera(self.K).R
+        return self.pose.R
+
+    @property
+    def t(self) -> np.ndarray | None:
+        return self.pose.t if isinstance(self.pose, MetricPose) else None
+
+    @property
+    def scale(self) -> float | None:
+        return self.pose.scale if isinstance(self.pose, WeakPerspectivePose) else None
+
+    @property
+    def translation_2d(self) -> np.ndarray | None:
+        return self.pose.translation_2d if isinstance(self.pose, WeakPerspectivePose) else None
+
+    def camera_pose(self, K: np.ndarray | None = None) -> MetricPose | None:
+        """The camera-frame pose (for drawing): the metric pose itself, or the weak-perspective
+        pose placed with ``K`` (default: the fit's own). None when the fit failed."""
+        if self.pose is None:
+            return None
+        if isinstance(self.pose, MetricPose):
+            return self.pose
+        K = self.K if K is None else K
+        if K is None:
+            raise InvalidIntrinsicsError("a weak-perspective pose needs K to become a camera pose")
+        return self.pose.to_camera(K)
