@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+import semkp_rs as sk
 from semkp_rs.cli import main, sample_dataset
 
 FRAME = sample_dataset() / "test" / "000002" / "rgb" / "000750.png"
@@ -54,45 +55,95 @@ def test_predict_writes_json_and_overlay(tmp_path, capsys):
     assert png.shape == (256, 3 * 256, 3)
 
 
-@pytest.mark.parametrize(
-    "argv, message",
-    [
-        (["predict", "missing.png", "--box", "1,1,10,10", "--object", "8"], "image not found"),
-        (["predict", "{bad}", "--box", "1,1,10,10", "--object", "8"], "cannot read image"),
-        (["predict", "{frame}", "--box", "900,1,10,10", "--object", "8"], "outside"),
-        (["predict", "{frame}", "--box", "1,1,10", "--object", "8"], "x,y,w,h"),
-        (["predict", "{frame}", "--box", "1,1,10,10", "--object", "3"], "object id 3"),
-        (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--K", "1,2,3"], "--K"),
-        (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--K=-5,5,1,1"], "positive focal"),
-        (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--model", "nope.onnx"], "not found"),
-        (["evaluate", "--dataset", "nowhere", "--out", "{tmp}"], "does not exist"),
-        (
-            ["render", "--out", "{tmp}/r", "--models", "{tmp}", "--keypoints", "{tmp}/no.json"],
-            "missing dataset file",
-        ),
-        (["render", "--out", "{tmp}/r", "--like", "nowhere"], "does not exist"),
-        (["render", "--out", "{tmp}/r", "--like", "{sample}", "--size", "0x5"], "--size"),
-        (["render", "--out", "{tmp}/r", "--like", "{sample}", "--elevation", "0:40"], "--views upper"),
-        (["render", "--out", "{tmp}/r", "--like", "{sample}", "--frames", "0"], "frames must be"),
-        (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--mix", "1,2"], "--mix"),
-        (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--threads", "0"], "threads"),
-        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--split", "../.."], "folder name"),
-        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--jitter", "-1"], "jitter"),
-        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--image-ids", "10:5"], "lo <= hi"),
-        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_empty}"], "has a box"),
-        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_dict}"], "JSON list"),
-        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_str}"], "detection 0"),
-        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_nobbox}"], "bbox"),
-        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_nullid}"], "image_id"),
-        (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_score}"], "score"),
-        (
-            ["predict", "{frame}", "--box", "239,151,98,121", "--object", "8", "--mesh", "{ply_face}"],
-            "vertex 7",
-        ),
-        (["predict", "{frame}", "--box", "239,151,98,121", "--object", "8", "--mesh", "{ply_count}"], "PLY"),
-    ],
-)
+#: Every class of bad command-line input, with a word its one-line error must contain.
+BAD_INPUT_CASES = [
+    (["predict", "missing.png", "--box", "1,1,10,10", "--object", "8"], "image not found"),
+    (["predict", "{bad}", "--box", "1,1,10,10", "--object", "8"], "cannot read image"),
+    (["predict", "{frame}", "--box", "900,1,10,10", "--object", "8"], "outside"),
+    (["predict", "{frame}", "--box", "1,1,10", "--object", "8"], "x,y,w,h"),
+    (["predict", "{frame}", "--box", "1,1,10,10", "--object", "3"], "object id 3"),
+    (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--K", "1,2,3"], "--K"),
+    (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--K=-5,5,1,1"], "positive focal"),
+    (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--model", "nope.onnx"], "not found"),
+    (["evaluate", "--dataset", "nowhere", "--out", "{tmp}"], "does not exist"),
+    (
+        ["render", "--out", "{tmp}/r", "--models", "{tmp}", "--keypoints", "{tmp}/no.json"],
+        "missing dataset file",
+    ),
+    (["render", "--out", "{tmp}/r", "--like", "nowhere"], "does not exist"),
+    (["render", "--out", "{tmp}/r", "--like", "{sample}", "--size", "0x5"], "--size"),
+    (["render", "--out", "{tmp}/r", "--like", "{sample}", "--elevation", "0:40"], "--views upper"),
+    (["render", "--out", "{tmp}/r", "--like", "{sample}", "--frames", "0"], "frames must be"),
+    (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--mix", "1,2"], "--mix"),
+    (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--threads", "0"], "threads"),
+    (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--split", "../.."], "folder name"),
+    (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--jitter", "-1"], "jitter"),
+    (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--image-ids", "10:5"], "lo <= hi"),
+    (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_empty}"], "has a box"),
+    (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_dict}"], "JSON list"),
+    (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_str}"], "detection 0"),
+    (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_nobbox}"], "bbox"),
+    (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_nullid}"], "image_id"),
+    (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--boxes", "{boxes_score}"], "score"),
+    (
+        ["predict", "{frame}", "--box", "239,151,98,121", "--object", "8", "--mesh", "{ply_face}"],
+        "vertex 7",
+    ),
+    (["predict", "{frame}", "--box", "239,151,98,121", "--object", "8", "--mesh", "{ply_count}"], "PLY"),
+    (["predict", "{frame}", "--box", "1,1,10,10"], "one --object per --box"),
+    (["predict", "{frame}", "--detector", "{keypoint_model}"], "semkp detector metadata"),
+    (["predict", "{frame}", "--detector", "nope.onnx"], "detector model not found"),
+    (["predict", "{frame}", "--score-threshold", "2"], "score_threshold"),
+    (
+        ["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--score-threshold", "0.5"],
+        "without --box",
+    ),
+    (["evaluate", "--dataset", "{sample}", "--out", "{tmp}/e", "--detector", "x.onnx"], "--boxes detect"),
+    (
+        [
+            "train-detector",
+            "--dataset",
+            "{sample}",
+            "--out",
+            "{tmp}/t",
+            "--image-ids",
+            "0:1",
+            "--image-ids",
+            "2:3",
+        ],
+        "one --image-ids",
+    ),
+    (["train-detector", "--dataset", "{sample}", "--out", "{tmp}/t", "--image-ids", "5-9"], "lo:hi"),
+    (["export-detector", "{tmp}/missing.pt", "{tmp}/d.onnx"], "checkpoint not found"),
+]
+
+
+@pytest.mark.parametrize("argv, message", BAD_INPUT_CASES)
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    assert main(_bad_input_argv(tmp_path, argv)) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("semkp: error:") and message in err and len(err.strip().splitlines()) == 1
+
+
+def test_every_bad_input_class_in_a_subprocess(tmp_path):
+    """The console command itself, for every case above: exit 2, one line, no traceback."""
+    procs = []
+    for k, (argv, message) in enumerate(BAD_INPUT_CASES):
+        folder = tmp_path / str(k)
+        folder.mkdir()
+        cmd = [sys.executable, "-m", "semkp_rs.cli", *_bad_input_argv(folder, argv)]
+        procs.append(
+            (message, subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        )
+        if len(procs) % 4 == 0:  # a few at a time: the machine has 2 cores
+            procs[-4][1].wait()
+    for message, proc in procs:
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 2 and "Traceback" not in err, (message, err)
+        assert err.startswith("semkp: error:") and message in err and len(err.strip().splitlines()) == 1
+
+
+def _bad_input_argv(tmp_path, argv):
     bad = tmp_path / "bad.png"
     bad.write_bytes(b"not a png")
     files = {
@@ -117,10 +168,8 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
         "ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nend_header\n0\n"
     )
     paths.update(ply_face=tmp_path / "face.ply", ply_count=tmp_path / "count.ply")
-    argv = [a.format(frame=FRAME, bad=bad, tmp=tmp_path, sample=sample_dataset(), **paths) for a in argv]
-    assert main(argv) == 2
-    err = capsys.readouterr().err
-    assert err.startswith("semkp: error:") and message in err and len(err.strip().splitlines()) == 1
+    paths["keypoint_model"] = sk.default_model_path()
+    return [a.format(frame=FRAME, bad=bad, tmp=tmp_path, sample=sample_dataset(), **paths) for a in argv]
 
 
 def test_console_errors_carry_no_traceback():
@@ -148,3 +197,18 @@ def test_training_commands_without_torch_say_what_to_install(monkeypatch, capsys
     err = capsys.readouterr().err.splitlines()
     assert [line.split(" needs")[0] for line in err] == ["semkp: error: training", "semkp: error: export"]
     assert all("pip install 'semkp[train]'" in line for line in err)
+
+
+def test_ctrl_c_exits_130_with_one_line():
+    import signal
+    import time
+
+    cmd = [sys.executable, "-m", "semkp_rs.cli", "evaluate", "--dataset", str(sample_dataset())]
+    with __import__("tempfile").TemporaryDirectory() as out:
+        proc = subprocess.Popen(
+            [*cmd, "--out", out, "--threads", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        time.sleep(4.0)  # past the imports, inside the evaluation
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in err and "interrupted" in err

@@ -112,3 +112,32 @@ def test_a_second_run_leaves_no_stale_outputs_and_says_what_it_wrote(estimator, 
     assert not list(tmp_path.glob("results*.csv")), "a wp-only run writes no results file"
     assert "results.csv" not in printed and "summary.md" in printed
     assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+def test_summary_files_round_trip_and_malformed_ones_are_named(estimator, tmp_path):
+    from semkp_rs.errors import DatasetError
+    from semkp_rs.evaluation import read_summary, write_summary
+
+    summary = evaluate(
+        sample_dataset(),
+        tmp_path,
+        estimator,
+        image_ids=(801, 801),
+        overlays=0,
+        progress=False,
+        methods=("fp",),
+    )
+    assert read_summary(tmp_path / "summary.json") == json.loads(json.dumps(summary))
+    bad_row = json.loads(json.dumps(summary))
+    del bad_row["variants"]["fp"]["all"]["n"]
+    bad_number = json.loads(json.dumps(summary))
+    bad_number["variants"]["fp"]["all"]["rot_median"] = "3"
+    for bad, match in ((bad_row, "exactly the keys"), (bad_number, "must be a number"), ([], "variants")):
+        with pytest.raises(DatasetError, match=match):
+            write_summary(tmp_path / "x.json", bad)
+        (tmp_path / "y.json").write_text(json.dumps(bad))
+        with pytest.raises(DatasetError, match=match):
+            read_summary(tmp_path / "y.json")
+    assert not (tmp_path / "x.json").exists()
+    with pytest.raises(DatasetError, match="cannot read"):
+        read_summary(tmp_path / "missing.json")

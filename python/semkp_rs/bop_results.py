@@ -77,10 +77,10 @@ def write_results(path: str | Path, estimates: Iterable[Estimate]) -> Path:
             t = " ".join(f"{v:.6f}" for v in np.asarray(e.t, dtype=np.float64).ravel())
             w.writerow([e.scene_id, e.im_id, e.obj_id, f"{e.score:.4f}", R, t, f"{e.time:.4f}"])
 
-    return _write_atomically(Path(path), write)
+    return write_atomically(Path(path), write)
 
 
-def _write_atomically(path: Path, write) -> Path:
+def write_atomically(path: Path, write) -> Path:
     """``write(file)`` into a temporary file beside ``path``, renamed over it once complete, so a
     reader never sees half a file and an interrupted run leaves none."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -200,4 +200,4 @@ def write_detections(path: str | Path, detections: Iterable[Detection]) -> Path:
     ]
     for n, r in enumerate(rows):
         _detection(n, r)
-    return _write_atomically(Path(path), lambda f: json.dump(rows, f))
+    return write_atomically(Path(path), lambda f: json.dump(rows, f))

@@ -14,7 +14,7 @@ from tqdm import tqdm
 from semkp_rs import metrics
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.bop_results import Detection as BopDetection
-from semkp_rs.bop_results import Estimate, read_detections, write_detections, write_results
+from semkp_rs.bop_results import Estimate, read_detections, write_atomically, write_detections, write_results
 from semkp_rs.camera import project
 from semkp_rs.datasets.bop import BOP_MIN_VISIB, LMO_SYMMETRIC, BopDataset, BopInstance, find_split
 from semkp_rs.errors import DatasetError
@@ -325,6 +325,67 @@ def evaluate(
     return summary
 
 
+#: The keys of one row of ``summary.json`` (one object, or "all", of one fit variant).
+SUMMARY_ROW_KEYS = (
+    "n", "failed", "rot_mean", "rot_median", "trans_mean", "trans_median", "add_01d", "proj_5px", "acc_pi_6",
+)  # fmt: skip
+
+
+def check_summary(summary, where: str = "summary") -> dict:
+    """``summary`` if it is an evaluation summary (variants → objects → rows of
+    :data:`SUMMARY_ROW_KEYS`, stage times, optional detection table), else :class:`DatasetError`."""
+
+    def number(v, what, optional=False):
+        if v is None and optional:
+            return
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise DatasetError(f"{where}: {what} must be a number, got {v!r}")
+
+    if not isinstance(summary, dict) or not isinstance(summary.get("variants"), dict):
+        raise DatasetError(f"{where}: an evaluation summary is an object with 'variants'")
+    for label, table in summary["variants"].items():
+        if not isinstance(table, dict) or "all" not in table:
+            raise DatasetError(f"{where}: variant {label!r} needs a table of objects with 'all'")
+        for obj, row in table.items():
+            if not isinstance(row, dict) or set(row) != set(SUMMARY_ROW_KEYS):
+                raise DatasetError(f"{where}: {label}/{obj} must have exactly the keys {SUMMARY_ROW_KEYS}")
+            for k in SUMMARY_ROW_KEYS:
+                number(
+                    row[k], f"{label}/{obj}/{k}", optional=k not in ("n", "failed", "rot_mean", "rot_median")
+                )
+    stages = summary.get("stage_ms", {})
+    if not isinstance(stages, dict):
+        raise DatasetError(f"{where}: stage_ms must map stages to milliseconds")
+    for k, v in stages.items():
+        number(v, f"stage_ms/{k}")
+    det = summary.get("detection")
+    if det is not None:
+        if not isinstance(det, dict) or not isinstance(det.get("objects"), dict):
+            raise DatasetError(f"{where}: detection must hold a table of objects")
+        number(det.get("threshold"), "detection/threshold")
+        for obj, row in det["objects"].items():
+            for k in ("ap50", "recall", "precision", "n"):
+                number(row.get(k) if isinstance(row, dict) else None, f"detection/{obj}/{k}")
+    return summary
+
+
+def write_summary(path: str | Path, summary: dict) -> Path:
+    """Write a checked summary as JSON, atomically (NaN, e.g. a precision without detections, is
+    written as JSON's ``NaN``, which :func:`read_summary` reads back)."""
+    check_summary(summary, str(path))
+    return write_atomically(Path(path), lambda f: json.dump(summary, f, indent=2))
+
+
+def read_summary(path: str | Path) -> dict:
+    """The summary an evaluation wrote; :class:`DatasetError` on a missing or malformed file."""
+    path = Path(path)
+    try:
+        summary = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DatasetError(f"cannot read summary {path}: {e}") from None
+    return check_summary(summary, str(path))
+
+
 def _facts(obj_id: int, ds: BopDataset, info: dict, estimator: PoseEstimator) -> tuple[float, bool]:
     """The object's diameter (models_info, else its keypoints' extent) and whether it is symmetric
     (models_info's symmetries, else the dataset's constants)."""
@@ -431,7 +492,7 @@ def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, varian
                 for r in rows
             ),
         )  # fmt: skip
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_summary(out / "summary.json", summary)
     lines = [
         SUMMARY_TITLE,
         "",
