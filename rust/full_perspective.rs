@@ -29,6 +29,7 @@ use crate::weak_perspective::{
 
 /// Result of a full-perspective fit, in the model's units (translation) and pixels (residual).
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
 pub struct FullPerspectiveFit {
     pub rotation: Matrix3<f64>,
     /// `X_cam = R X + t`, in the shape model's units.
@@ -67,6 +68,7 @@ impl FullPerspectiveFit {
 
 /// A second solution of a full-perspective fit (see [`FullPerspectiveFit::alternatives`]).
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
 pub struct FullPerspectiveAlternative {
     pub rotation: Matrix3<f64>,
     pub translation: Vector3<f64>,

@@ -15,6 +15,7 @@ pub enum Components {
 
 /// A mean shape of `p` 3D keypoints plus `k` deformation modes, all `p` points long.
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
 pub struct ShapeModel {
     mean: Vec<Vector3<f64>>,
     /// Mode-major: mode `i`, point `j` at `basis[i * p + j]`.

@@ -4,6 +4,7 @@ use std::fmt;
 
 /// The reason a fit's winning start stopped iterating.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
 pub enum FitStatus {
     /// The gradient test passed: no parameter direction explains more than `tol` of the residual.
     Converged,

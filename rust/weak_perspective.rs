@@ -25,6 +25,7 @@ use crate::status::FitStatus;
 
 /// Result of a weak-perspective fit, in the caller's pixel units.
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
 pub struct WeakPerspectiveFit {
     /// Full 3×3 proper rotation; its first two rows are R̄.
     pub rotation: Matrix3<f64>,
@@ -63,6 +64,7 @@ impl WeakPerspectiveFit {
 
 /// A second solution of a weak-perspective fit (see [`WeakPerspectiveFit::alternatives`]).
 #[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
 pub struct WeakPerspectiveAlternative {
     pub rotation: Matrix3<f64>,
     pub translation: Vector2<f64>,

@@ -102,3 +102,70 @@ def test_many_boxes_run_in_bounded_chunks_with_the_same_keypoints(estimator):
     for a, b in zip([many[0], many[NETWORK_CHUNK], many[n - 1]], one):
         np.testing.assert_allclose(a.keypoints, b.keypoints, atol=1e-3)
     assert estimator.detector.detect(image, [], [], color="rgb") == []
+
+
+def _fit_in_worker(args):
+    model, uv = args
+    return sk.fit_weak_perspective(uv, model)
+
+
+def test_shape_models_and_results_pickle_and_cross_a_spawn_pool(rng):
+    import pickle
+
+    X = rng.normal(size=(8, 3)) * 30
+    model = sk.ShapeModel.from_instances(
+        X + rng.normal(size=(6, 8, 3)), n_components=2, keypoint_names=list("abcdefgh")
+    )
+    again = pickle.loads(pickle.dumps(model))
+    for name in (
+        "mean",
+        "basis",
+        "explained_variance",
+        "coeff_std",
+        "kept_keypoints",
+        "keypoint_names",
+        "scale",
+    ):
+        assert np.array_equal(getattr(again, name), getattr(model, name)), name
+    R = sk.project_to_so3(rng.normal(size=(3, 3)))
+    uv = (model.mean @ R.T)[:, :2] * 4 + 200
+    wp = sk.fit_weak_perspective(uv, model)
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    fp = sk.fit_full_perspective((model.mean @ R.T + [0, 0, 30])[:, :2] / 30 * 500 + [320, 240], K, model)
+    batch = sk.fit_weak_perspective_batch(np.stack([uv, uv]), model)
+    for result in (wp, fp, batch):
+        copy = pickle.loads(pickle.dumps(result))
+        assert type(copy) is type(result) and np.array_equal(copy.R, result.R)
+        assert (
+            np.array_equal(copy.status, result.status)
+            if isinstance(result, sk.BatchResult)
+            else copy.status == result.status
+        )
+    with mp.get_context("spawn").Pool(1) as pool:
+        (remote,) = pool.map(_fit_in_worker, [(model, uv)])
+    assert np.array_equal(remote.R, wp.R) and remote.residual == wp.residual
+    with pytest.raises(sk.InvalidInputError, match="not a pickled"):
+        sk._core._unpickle("ShapeModel", b"\x00")
+
+
+@pytest.mark.parametrize(
+    "option, match",
+    [
+        ({"lam": "1"}, "lam: must be a number"),
+        ({"lam": True}, "lam: must be a number"),
+        ({"max_iter": 1.5}, "max_iter: must be an integer"),
+        ({"max_iter": 2**63}, "max_iter: .* out of range"),
+        ({"max_iter": 0}, "max_iter: must be >= 1"),
+        ({"tol": "x"}, "tol: must be a number"),
+        ({"robust": "yes"}, "robust: must be True or False"),
+        ({"robust_scale": [1.0]}, "robust_scale: must be a number"),
+    ],
+)
+def test_scalar_options_of_the_wrong_type_are_invalid_parameters(rng, option, match):
+    X = rng.normal(size=(6, 3)) * 30
+    uv = X[:, :2] * 4 + 200
+    for fit in (sk.fit_weak_perspective, sk.fit_weak_perspective_batch):
+        with pytest.raises(sk.InvalidParameterError, match=match):
+            fit(uv if fit is sk.fit_weak_perspective else uv[None], sk.ShapeModel(X), **option)
+    # numpy scalars are numbers
+    assert sk.fit_weak_perspective(uv, sk.ShapeModel(X), lam=np.float32(1.0), max_iter=np.int64(40)).converged

@@ -6,6 +6,7 @@ use numpy::{
     IntoPyArray, PyArray2, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyFloat, PyInt, PyString};
 
 use super::errors::{to_py, InvalidInputError, InvalidParameterError};
 use crate::{FitOptions, Prior, Robust};
@@ -108,6 +109,77 @@ pub(super) fn matrix3(
 
 pub(super) fn matrix_to_py<'py>(py: Python<'py>, m: &Matrix3<f64>) -> Bound<'py, PyArray2<f64>> {
     Array2::from_shape_fn((3, 3), |(i, j)| m[(i, j)]).into_pyarray(py)
+}
+
+/// A Python number as f64: int or float (numpy scalars included). A bool, a string or any other
+/// object is an `InvalidParameterError` naming the option, not pyo3's bare `TypeError`.
+fn real_option(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    let is_number = !obj.is_instance_of::<PyBool>()
+        && (obj.is_instance_of::<PyInt>()
+            || obj.is_instance_of::<PyFloat>()
+            || obj.hasattr("__float__")?)
+        && !obj.is_instance_of::<PyString>();
+    match obj.extract::<f64>() {
+        Ok(v) if is_number => Ok(v),
+        _ => Err(InvalidParameterError::new_err(format!(
+            "invalid {name}: must be a number, got {}",
+            obj.repr()?
+        ))),
+    }
+}
+
+/// A Python integer (numpy integers included) as i64; a float, a bool or an integer beyond i64
+/// is an `InvalidParameterError` (pyo3 alone gives `TypeError` or `OverflowError`).
+fn integer_option(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<i64> {
+    let is_integer = !obj.is_instance_of::<PyBool>() && obj.hasattr("__index__")?;
+    if !is_integer {
+        return Err(InvalidParameterError::new_err(format!(
+            "invalid {name}: must be an integer, got {}",
+            obj.repr()?
+        )));
+    }
+    obj.extract::<i64>().map_err(|_| {
+        InvalidParameterError::new_err(format!(
+            "invalid {name}: {} is out of range",
+            obj.repr().map(|r| r.to_string()).unwrap_or_default()
+        ))
+    })
+}
+
+/// `lam` argument: None or a number.
+pub(super) fn lam_arg(obj: &Bound<'_, PyAny>) -> PyResult<Option<f64>> {
+    if obj.is_none() {
+        return Ok(None);
+    }
+    real_option(obj, "lam").map(Some)
+}
+
+/// `robust_scale` argument: None or a number.
+pub(super) fn robust_scale_arg(obj: &Bound<'_, PyAny>) -> PyResult<Option<f64>> {
+    if obj.is_none() {
+        return Ok(None);
+    }
+    real_option(obj, "robust_scale").map(Some)
+}
+
+/// `max_iter` argument: an integer.
+pub(super) fn max_iter_arg(obj: &Bound<'_, PyAny>) -> PyResult<i64> {
+    integer_option(obj, "max_iter")
+}
+
+/// `tol` argument: a number.
+pub(super) fn tol_arg(obj: &Bound<'_, PyAny>) -> PyResult<f64> {
+    real_option(obj, "tol")
+}
+
+/// `robust` argument: a bool (numpy bools included), not any truthy object.
+pub(super) fn robust_arg(obj: &Bound<'_, PyAny>) -> PyResult<bool> {
+    obj.extract::<bool>().map_err(|_| {
+        InvalidParameterError::new_err(format!(
+            "invalid robust: must be True or False, got {}",
+            obj.repr().map(|r| r.to_string()).unwrap_or_default()
+        ))
+    })
 }
 
 pub(super) fn options(

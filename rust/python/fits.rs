@@ -3,7 +3,10 @@
 use nalgebra::Vector2;
 use pyo3::prelude::*;
 
-use super::convert::{checked_array, matrix3, optional_weights, options, points2};
+use super::convert::{
+    checked_array, lam_arg, matrix3, max_iter_arg, optional_weights, options, points2, robust_arg,
+    robust_scale_arg, tol_arg,
+};
 use super::errors::to_py;
 use super::results::{BatchFits, PyBatchResult, PyFullPerspectiveResult, PyWeakPerspectiveResult};
 use super::shape_model::PyShapeModel;
@@ -64,11 +67,11 @@ pub(super) fn fit_weak_perspective_py(
     keypoints: &Bound<'_, PyAny>,
     model: &PyShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
-    lam: Option<f64>,
-    max_iter: i64,
-    tol: f64,
-    robust: bool,
-    robust_scale: Option<f64>,
+    #[pyo3(from_py_with = lam_arg)] lam: Option<f64>,
+    #[pyo3(from_py_with = max_iter_arg)] max_iter: i64,
+    #[pyo3(from_py_with = tol_arg)] tol: f64,
+    #[pyo3(from_py_with = robust_arg)] robust: bool,
+    #[pyo3(from_py_with = robust_scale_arg)] robust_scale: Option<f64>,
 ) -> PyResult<PyWeakPerspectiveResult> {
     let (p, describe) = model_shape(&model.inner);
     let (kp, _) = checked_array(py, keypoints, "keypoints", &[Some(p), Some(2)], &describe)?;
@@ -109,12 +112,12 @@ pub(super) fn fit_full_perspective_py(
     K: &Bound<'_, PyAny>,
     model: &PyShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
-    lam: Option<f64>,
+    #[pyo3(from_py_with = lam_arg)] lam: Option<f64>,
     R0: Option<&Bound<'_, PyAny>>,
-    max_iter: i64,
-    tol: f64,
-    robust: bool,
-    robust_scale: Option<f64>,
+    #[pyo3(from_py_with = max_iter_arg)] max_iter: i64,
+    #[pyo3(from_py_with = tol_arg)] tol: f64,
+    #[pyo3(from_py_with = robust_arg)] robust: bool,
+    #[pyo3(from_py_with = robust_scale_arg)] robust_scale: Option<f64>,
 ) -> PyResult<PyFullPerspectiveResult> {
     let (p, describe) = model_shape(&model.inner);
     let (kp, _) = checked_array(py, keypoints, "keypoints", &[Some(p), Some(2)], &describe)?;
@@ -183,11 +186,11 @@ pub(super) fn fit_weak_perspective_batch_py(
     keypoints: &Bound<'_, PyAny>,
     model: &PyShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
-    lam: Option<f64>,
-    max_iter: i64,
-    tol: f64,
-    robust: bool,
-    robust_scale: Option<f64>,
+    #[pyo3(from_py_with = lam_arg)] lam: Option<f64>,
+    #[pyo3(from_py_with = max_iter_arg)] max_iter: i64,
+    #[pyo3(from_py_with = tol_arg)] tol: f64,
+    #[pyo3(from_py_with = robust_arg)] robust: bool,
+    #[pyo3(from_py_with = robust_scale_arg)] robust_scale: Option<f64>,
 ) -> PyResult<PyBatchResult> {
     let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
     let opts = options(lam, max_iter, tol, robust, robust_scale)?;
@@ -227,11 +230,11 @@ pub(super) fn fit_full_perspective_batch_py(
     K: &Bound<'_, PyAny>,
     model: &PyShapeModel,
     weights: Option<&Bound<'_, PyAny>>,
-    lam: Option<f64>,
-    max_iter: i64,
-    tol: f64,
-    robust: bool,
-    robust_scale: Option<f64>,
+    #[pyo3(from_py_with = lam_arg)] lam: Option<f64>,
+    #[pyo3(from_py_with = max_iter_arg)] max_iter: i64,
+    #[pyo3(from_py_with = tol_arg)] tol: f64,
+    #[pyo3(from_py_with = robust_arg)] robust: bool,
+    #[pyo3(from_py_with = robust_scale_arg)] robust_scale: Option<f64>,
 ) -> PyResult<PyBatchResult> {
     let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
     let k = matrix3(py, K, "K")?;

@@ -5,6 +5,7 @@
 mod convert;
 mod errors;
 mod fits;
+mod pickling;
 mod results;
 mod rotations;
 mod shape_model;
@@ -19,6 +20,7 @@ use fits::{
     fit_full_perspective_batch_py, fit_full_perspective_py, fit_weak_perspective_batch_py,
     fit_weak_perspective_py,
 };
+use pickling::unpickle;
 use results::{PyBatchResult, PyFullPerspectiveResult, PyWeakPerspectiveResult};
 use rotations::{check_intrinsics, project_to_so3, rotation_error_deg};
 use shape_model::PyShapeModel;
@@ -37,6 +39,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rotation_error_deg, m)?)?;
     m.add_function(wrap_pyfunction!(project_to_so3, m)?)?;
     m.add_function(wrap_pyfunction!(check_intrinsics, m)?)?;
+    m.add_function(wrap_pyfunction!(unpickle, m)?)?;
     m.add("SemkpError", py.get_type::<SemkpError>())?;
     m.add("ShapeModelError", py.get_type::<ShapeModelError>())?;
     m.add("FitError", py.get_type::<FitError>())?;

@@ -7,6 +7,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use super::convert::matrix_to_py;
+use super::pickling::{reduce, Reduced};
 use crate::full_perspective::FullPerspectiveFit;
 use crate::weak_perspective::WeakPerspectiveFit;
 
@@ -21,6 +22,9 @@ macro_rules! pose_result {
 
         #[pymethods]
         impl $class {
+            fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Reduced<'py>> {
+                reduce(py, $name, &self.fit)
+            }
             #[getter(R)]
             fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
                 matrix_to_py(py, &self.fit.rotation)
@@ -241,6 +245,13 @@ impl PyBatchResult {
 
 #[pymethods]
 impl PyBatchResult {
+    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Reduced<'py>> {
+        match &self.fits {
+            BatchFits::Weak(f) => reduce(py, "BatchResult:weak", f),
+            BatchFits::Full(f) => reduce(py, "BatchResult:full", f),
+        }
+    }
+
     fn __len__(&self) -> usize {
         match &self.fits {
             BatchFits::Weak(f) => f.len(),

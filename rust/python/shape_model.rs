@@ -6,6 +6,7 @@ use pyo3::prelude::*;
 
 use super::convert::{checked_array, points3, real_array, shape_str};
 use super::errors::{to_py, ShapeModelError};
+use super::pickling::{reduce, Reduced};
 use crate::{Components, ShapeModel};
 
 /// A deformable shape model ``S(c) = mean + Σ c_i basis[i]``.
@@ -27,6 +28,10 @@ pub struct PyShapeModel {
 
 #[pymethods]
 impl PyShapeModel {
+    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Reduced<'py>> {
+        reduce(py, "ShapeModel", &self.inner)
+    }
+
     #[new]
     #[pyo3(signature = (mean, basis=None, keypoint_names=None, coeff_std=None))]
     fn new(
