@@ -210,16 +210,13 @@ def box_iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
 
 
 def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float = NMS_IOU) -> np.ndarray:
-    """Indices of the boxes kept by greedy non-maximum suppression, highest score first."""
-    order = np.argsort(-np.asarray(scores), kind="stable")
-    keep: list[int] = []
+    """Indices of the boxes kept by greedy non-maximum suppression, highest score first
+    (OpenCV's ``dnn.NMSBoxes``: IoU of the continuous boxes, no +1 pixel)."""
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
-    while order.size:
-        i = int(order[0])
-        keep.append(i)
-        rest = order[1:]
-        order = rest[box_iou(boxes[i], boxes[rest]) <= iou_threshold]
-    return np.array(keep, dtype=np.int64)
+    if not len(boxes):
+        return np.zeros(0, dtype=np.int64)
+    keep = cv2.dnn.NMSBoxes(boxes.tolist(), np.asarray(scores, np.float64).tolist(), 0.0, iou_threshold)
+    return np.asarray(keep, dtype=np.int64).reshape(-1)
 
 
 def decode_detections(
