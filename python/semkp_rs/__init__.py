@@ -38,6 +38,7 @@ from semkp_rs._core import (
     project_to_so3,
     rotation_error_deg,
 )
+from semkp_rs.class_models import ClassModel, load_class_model, load_class_models
 from semkp_rs.crop import CropTransform
 from semkp_rs.datasets import BopDataset, BopInstance
 from semkp_rs.detector import KeypointDetector, Keypoints2D, default_model_path
@@ -59,6 +60,7 @@ __all__ = [
     "BatchResult",
     "BopDataset",
     "BopInstance",
+    "ClassModel",
     "CropTransform",
     "DatasetError",
     "DegenerateInputError",
@@ -98,6 +100,8 @@ __all__ = [
     "fit_full_perspective_batch",
     "fit_weak_perspective",
     "fit_weak_perspective_batch",
+    "load_class_model",
+    "load_class_models",
     "project_to_so3",
     "rotation_error_deg",
 ]

@@ -339,6 +339,27 @@ def export_detector(args: argparse.Namespace) -> int:
     return 0
 
 
+def class_models(args: argparse.Namespace) -> int:
+    """List the bundled (or a file's) class shape models, or build them from CAD keypoints."""
+    from semkp_rs import class_models as cm
+
+    if args.pascal3d is None and args.keypointnet is None:
+        if args.out:
+            raise UsageError("--out needs --pascal3d and/or --keypointnet to build from")
+        models = cm.load_class_models(args.file)
+        print("\n".join(cm.describe(models)))
+        return 0
+    if not args.out:
+        raise UsageError("building class models needs --out (the .json file to write)")
+    models, left_out = cm.build_bundled(args.pascal3d, args.keypointnet)
+    cm.save_class_models(args.out, models, left_out)
+    print("\n".join(cm.describe(models)))
+    for name, why in left_out.items():
+        print(f"{name}: left out ({why})")
+    print(f"wrote {len(models)} class models to {args.out}")
+    return 0
+
+
 def _model_args(p: argparse.ArgumentParser, keypoints: bool = True) -> None:
     p.add_argument("--model", default=None, help="keypoint network .onnx (default: the shipped LM-O model)")
     if keypoints:
@@ -547,6 +568,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--score-threshold", type=float, default=None, help="operating detection score stored in the file"
     )
     xd.set_defaults(func=export_detector)
+
+    c = sub.add_parser(
+        "class-models", help="list the class shape models (PCA over CAD keypoints), or build them"
+    )
+    c.add_argument("--file", default=None, help="class-models .json to list (default: the bundled one)")
+    c.add_argument("--pascal3d", default=None, help="PASCAL3D+ CAD folder with pascal3d_cad_keypoints.json")
+    c.add_argument("--keypointnet", default=None, help="KeypointNet annotation file (e.g. chair.json)")
+    c.add_argument("--out", default=None, help="the .json file to write when building")
+    c.set_defaults(func=class_models)
     return parser
 
 

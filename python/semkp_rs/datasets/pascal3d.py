@@ -61,16 +61,24 @@ def load_cad_keypoints(path: str | Path) -> dict[str, dict[str, dict[str, np.nda
     return out
 
 
-def common_keypoints(models: dict[str, dict[str, np.ndarray]]) -> list[str]:
-    """The keypoint names every model has, sorted; raises :class:`DatasetError` when there is none."""
+def common_keypoints(models: dict[str, dict[str, np.ndarray]], min_share: float = 1.0) -> list[str]:
+    """The keypoint names at least ``min_share`` of the models have (1: every model, as the
+    paper's code does for PASCAL3D+), sorted; :class:`DatasetError` when there is none."""
     if not models:
         raise DatasetError("no models given")
-    names = set.intersection(*(set(kps) for kps in models.values()))
+    if not 0.0 < min_share <= 1.0:
+        raise DatasetError(f"min_share must lie in (0, 1], got {min_share}")
+    counts: dict[str, int] = {}
+    for kps in models.values():
+        for name in kps:
+            counts[name] = counts.get(name, 0) + 1
+    need = math.ceil(min_share * len(models) - 1e-9)
+    names = sorted(n for n, c in counts.items() if c >= need)
     if not names:
         raise DatasetError(
             f"the {len(models)} models share no keypoint name: a class shape model cannot be built"
         )
-    return sorted(names)
+    return names
 
 
 def instance_array(models: dict[str, dict[str, np.ndarray]], names: list[str]) -> np.ndarray:
