@@ -66,6 +66,76 @@ impl ShapeModel {
         })
     }
 
+    /// The same model with its keypoints in the order `order` (a permutation of `0..p`):
+    /// mean, modes, names and kept indices permuted; spreads, explained variance and scale kept.
+    pub fn reordered(&self, order: &[usize]) -> Result<Self> {
+        let p = self.num_keypoints();
+        let mut seen = vec![false; p];
+        for &j in order {
+            if j >= p || std::mem::replace(&mut seen[j], true) {
+                return Err(FitError::InvalidShapeModel(format!(
+                    "order {order:?} is not a permutation of the {p} keypoints"
+                )));
+            }
+        }
+        if order.len() != p {
+            return Err(FitError::InvalidShapeModel(format!(
+                "order has {} entries for {p} keypoints",
+                order.len()
+            )));
+        }
+        let k = self.num_components();
+        let mut out = self.clone();
+        out.mean = order.iter().map(|&j| self.mean[j]).collect();
+        out.basis = (0..k)
+            .flat_map(|i| order.iter().map(move |&j| self.basis[i * p + j]))
+            .collect();
+        out.kept_keypoints = order.iter().map(|&j| self.kept_keypoints[j]).collect();
+        out.keypoint_names = self
+            .keypoint_names
+            .as_ref()
+            .map(|names| order.iter().map(|&j| names[j].clone()).collect());
+        Ok(out)
+    }
+
+    /// The invariants every constructor establishes, checked again (for a model that was
+    /// deserialised rather than built).
+    pub fn check(&self) -> Result<()> {
+        let p = self.mean.len();
+        let bad = |why: String| Err(FitError::InvalidShapeModel(why));
+        if p < 4 {
+            return bad(format!(
+                "the mean shape needs at least 4 keypoints, got {p}"
+            ));
+        }
+        if self.basis.len() % p != 0 {
+            return bad(format!(
+                "{} basis points are not whole modes of {p}",
+                self.basis.len()
+            ));
+        }
+        let k = self.basis.len() / p;
+        if self.coeff_std.len() != k || self.coeff_std.iter().any(|s| !(s.is_finite() && *s > 0.0))
+        {
+            return bad(format!("coeff_std must be {k} finite values > 0"));
+        }
+        if self.explained_variance.len() > k || self.kept_keypoints.len() != p {
+            return bad("explained variance or kept keypoints of the wrong length".into());
+        }
+        if self.keypoint_names.as_ref().is_some_and(|n| n.len() != p) {
+            return bad(format!("keypoint names must be {p}"));
+        }
+        if !(self.scale.is_finite() && self.scale > 0.0) {
+            return bad(format!("scale must be > 0, got {}", self.scale));
+        }
+        check_finite("mean", self.mean.iter())?;
+        check_finite("basis", self.basis.iter())?;
+        if Axes::of(&self.mean, |_| 1.0).is_some_and(|a| a.collinear()) {
+            return bad("the mean shape's keypoints are collinear or coincide".into());
+        }
+        Ok(())
+    }
+
     /// PCA over `n` instances of `p` keypoints, `instances[(a * p + j) * 3 + axis]`; NaN marks a
     /// missing keypoint.
     ///

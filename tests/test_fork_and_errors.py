@@ -151,14 +151,18 @@ def test_shape_models_and_results_pickle_and_cross_a_spawn_pool(rng):
 @pytest.mark.parametrize(
     "option, match",
     [
-        ({"lam": "1"}, "lam: must be a number"),
-        ({"lam": True}, "lam: must be a number"),
+        ({"lam": "1"}, "lam: must be a real number"),
+        ({"lam": True}, "lam: must be a real number"),
+        ({"lam": np.True_}, "lam: must be a real number"),
+        ({"lam": np.array([1.0])}, "lam: must be a real number"),
+        ({"lam": 10**400}, "lam: .* out of range"),
         ({"max_iter": 1.5}, "max_iter: must be an integer"),
         ({"max_iter": 2**63}, "max_iter: .* out of range"),
         ({"max_iter": 0}, "max_iter: must be >= 1"),
-        ({"tol": "x"}, "tol: must be a number"),
+        ({"tol": "x"}, "tol: must be a real number"),
+        ({"tol": 1 + 2j}, "tol: must be a real number"),
         ({"robust": "yes"}, "robust: must be True or False"),
-        ({"robust_scale": [1.0]}, "robust_scale: must be a number"),
+        ({"robust_scale": [1.0]}, "robust_scale: must be a real number"),
     ],
 )
 def test_scalar_options_of_the_wrong_type_are_invalid_parameters(rng, option, match):

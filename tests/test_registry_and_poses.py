@@ -44,6 +44,12 @@ def test_a_deformable_model_is_reordered_with_its_basis(rng):
     np.testing.assert_array_equal(aligned.basis, basis[:, idx])
     np.testing.assert_array_equal(aligned.coeff_std, [1.0, 0.5])
     np.testing.assert_allclose(aligned.shape([0.3, -1]), model.shape([0.3, -1])[idx])
+    pca = sk.ShapeModel.from_instances(
+        X + rng.normal(size=(9, 6, 3)) * 0.1, n_components=2, keypoint_names=names
+    )
+    moved = align_shape_model(pca, order, "pca")  # keeps what a PCA model knows of itself
+    assert moved.scale == pca.scale and np.array_equal(moved.explained_variance, pca.explained_variance)
+    assert moved.kept_keypoints == idx
 
 
 def test_keypoint_names_that_differ_are_an_error_naming_them(estimator):

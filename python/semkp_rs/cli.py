@@ -101,6 +101,8 @@ def predict(args: argparse.Namespace) -> int:
         raise UsageError("--dist needs --K")
     if args.score_threshold is not None and boxes is not None:
         raise UsageError("--score-threshold applies to detection, i.e. without --box")
+    if args.mesh and boxes is None:
+        raise UsageError("--mesh draws one object's mesh: give its --box and --object")
     estimator = sk.PoseEstimator.from_files(
         args.model, args.keypoints, threads=args.threads, object_detector=args.detector, robust=args.robust
     )

@@ -88,35 +88,38 @@ def _boxes(
 
 def _detect(
     instances: list[BopInstance], estimator: PoseEstimator, images: list[tuple[int, int]], progress: bool
-) -> tuple[list[BopDetection], list[BopDetection]]:
+) -> tuple[list[BopDetection], list[BopDetection], dict[tuple[int, int], float]]:
     """Run the object detector on each image: every detection above the AP floor
-    (:data:`semkp_rs.metrics.AP_SCORE_FLOOR`) and those above the detector's operating threshold
-    (for the poses)."""
+    (:data:`semkp_rs.metrics.AP_SCORE_FLOOR`), those above the detector's operating threshold
+    (for the poses), and each image's detection time (s), found something or not."""
     detector = estimator.object_detector
-    if detector is None:
-        raise InvalidParameterError("--boxes detect needs an object detector (none is loaded)")
     path_of = {(i.scene_id, i.im_id): i.image_path for i in instances}
     floor = min(metrics.AP_SCORE_FLOOR, detector.info.score_threshold)
-    every, kept = [], []
+    every, kept, seconds = [], [], {}
     for key in tqdm(images, desc="detect", unit="image", disable=not progress):
         image = BopDataset.load_rgb(path_of[key])
         t0 = time.perf_counter()
         found = detector.detect(image, score_threshold=floor)
-        dt = time.perf_counter() - t0
+        dt = seconds[key] = time.perf_counter() - t0
         for d in found:
             det = BopDetection(key[0], key[1], d.obj_id, d.box, d.score, dt)
             every.append(det)
             if d.score >= detector.info.score_threshold:
                 kept.append(det)
-    return every, kept
+    return every, kept, seconds
 
 
 def detection_scores(
-    gt: BopDataset, detections: list[BopDetection], images: set[tuple[int, int]], threshold: float
+    gt: BopDataset,
+    detections: list[BopDetection],
+    images: set[tuple[int, int]],
+    threshold: float,
+    object_ids: list[int],
 ) -> dict:
-    """Per object AP@0.5 against ``bbox_visib`` (instances under :data:`BOP_MIN_VISIB` visible
-    are ignored), recall and precision at ``threshold``; and their means over the objects."""
-    objects = sorted({i.obj_id for i in gt.instances} | {d.obj_id for d in detections})
+    """Per object of ``object_ids`` (the detector's), AP@0.5 against ``bbox_visib`` (instances
+    under :data:`BOP_MIN_VISIB` visible are ignored), recall and precision at ``threshold``; and
+    their means over the objects."""
+    objects = sorted(object_ids)
     table = {}
     for o in objects:
         truth: dict = {k: [] for k in images}
@@ -231,9 +234,11 @@ def evaluate(
         if m not in labels:
             raise InvalidParameterError(f"method must be among {labels}, got {m!r}")
     variants = [v for v in VARIANTS if methods is None or v[0] in methods]
+    if boxes == "detect" and estimator.object_detector is None:
+        raise InvalidParameterError("--boxes detect needs an object detector (none is loaded)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _remove_stale_outputs(out)
+    _remove_stale_outputs(out)  # only once every option is known to be good
     ds = BopDataset(dataset, split=split or find_split(dataset), targets_only=True)
     targets = [
         i for i in ds.instances if image_ids is None or image_ids[0] <= i.im_id <= image_ids[1]
@@ -246,14 +251,22 @@ def evaluate(
     images = sorted({(i.scene_id, i.im_id) for i in known})
     detections, detection_summary, detect_s = None, None, {}
     if boxes == "detect":
-        every, detections = _detect(known, estimator, images, progress)
-        detect_s = {(d.scene_id, d.im_id): d.time for d in every}
+        # Only the objects the detector finds can be posed from detections.
+        known = [i for i in known if i.obj_id in estimator.object_detector.object_ids]
+        if not known:
+            raise DatasetError(f"no target instance of {dataset} is an object of the detector")
+        images = sorted({(i.scene_id, i.im_id) for i in known})
+        every, detections, detect_s = _detect(known, estimator, images, progress)
         # Detection AP against every annotated instance of these images, not only the targets.
         everything = BopDataset(ds.root, split=ds.split, min_visib=0.0)
         detection_summary = detection_scores(
-            everything, every, set(images), estimator.object_detector.info.score_threshold
-        )
+            everything, every, set(images), estimator.object_detector.info.score_threshold,
+            estimator.object_detector.object_ids,
+        )  # fmt: skip
         write_detections(out / "detections.json", every)
+    elif boxes not in ("visib", "obj"):
+        # A detections file's per-image times (>= 0) are the image's detection time.
+        detect_s = {(d.scene_id, d.im_id): d.time for d in read_detections(boxes) if d.time >= 0}
     box_of = _boxes(known, boxes, jitter, seed, detections)
     if boxes != "detect" and not any((i.scene_id, i.im_id, i.gt_index) in box_of for i in known):
         raise DatasetError(f"no target instance of {dataset} has a box in {boxes!r}")
@@ -280,14 +293,14 @@ def evaluate(
         if boxes == "detect" and n_scenes < overlays:
             found = [d for d in detections if (d.scene_id, d.im_id) == (scene_id, im_id)]
             n_scenes += 1
+        if (scene_id, im_id) in detect_s:
+            stage_ms.setdefault("detect (per image)", []).append(detect_s[(scene_id, im_id)] * 1e3)
         if not boxed and found is None:
             continue
         poses_by_variant = estimator.estimate_variants(
             image, [box_of[(i.scene_id, i.im_id, i.gt_index)][0] for i in boxed], [i.obj_id for i in boxed],
             color="rgb", K=K, variants=specs, return_heatmaps=n_overlays < overlays,
         ) if boxed else [[] for _ in variants]  # fmt: skip
-        if (scene_id, im_id) in detect_s:
-            stage_ms.setdefault("detect (per image)", []).append(detect_s[(scene_id, im_id)] * 1e3)
         scene_poses = []
         for k, inst in enumerate(boxed):
             score = box_of[(inst.scene_id, inst.im_id, inst.gt_index)][1]

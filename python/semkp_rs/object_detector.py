@@ -11,6 +11,7 @@ object, as BOP's ``bbox_visib``.
 from __future__ import annotations
 
 import json
+import numbers
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from importlib import resources
@@ -38,6 +39,11 @@ LITE_STD = (128.0 / 255.0,) * 3
 NMS_IOU = 0.5
 #: The shipped detector's file name inside ``semkp_rs/assets``.
 DEFAULT_MODEL = "lmo_centernet.onnx"
+
+
+def _is_real(x) -> bool:
+    """A real number (numpy scalars included), not a bool."""
+    return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
 
 
 def default_detector_path() -> Path:
@@ -181,20 +187,32 @@ def letterbox(image_hw: tuple[int, int], input_hw: tuple[int, int]) -> np.ndarra
 
 def warp_image(image: np.ndarray, matrix: np.ndarray, out_hw: tuple[int, int]) -> np.ndarray:
     """``image`` under the affine ``matrix`` (continuous pixel coordinates), :data:`LETTERBOX_FILL`
-    outside it. Area-averaged when shrinking, so small objects keep their pixels."""
+    outside it. A shrink without rotation or flip is area-averaged first (``cv2.resize``), so
+    small objects keep their pixels instead of aliasing; the rest of the map is bilinear."""
     m = matrix.astype(np.float64).copy()
+    h, w = out_hw
+    if m[0, 1] == 0 and m[1, 0] == 0 and 0 < m[0, 0] < 1 and 0 < m[1, 1] < 1:
+        ih, iw = image.shape[:2]
+        rw, rh = max(round(iw * m[0, 0]), 1), max(round(ih * m[1, 1]), 1)
+        small = cv2.resize(image, (rw, rh), interpolation=cv2.INTER_AREA)
+        # The small image's continuous coordinate is p·(rw/iw): what remains of the map.
+        m[0, 0] *= iw / rw
+        m[1, 1] *= ih / rh
+        image = small
+        shift = m[:, 2]
+        if np.allclose(np.diag(m[:, :2]), 1.0, atol=1e-9) and np.allclose(shift, np.round(shift), atol=1e-9):
+            out = np.empty((h, w, 3), np.uint8)
+            out[:] = LETTERBOX_FILL
+            x0, y0 = int(round(shift[0])), int(round(shift[1]))
+            xs, ys, xe, ye = max(x0, 0), max(y0, 0), min(x0 + rw, w), min(y0 + rh, h)
+            if xe > xs and ye > ys:
+                out[ys:ye, xs:xe] = small[ys - y0 : ye - y0, xs - x0 : xe - x0]
+            return out
     # OpenCV maps integer pixel centres: q_cv = q - ½ and p_cv = p - ½.
     m[:, 2] += m[:, :2] @ np.array([0.5, 0.5]) - 0.5
-    zoom = np.sqrt(abs(np.linalg.det(m[:, :2])))
-    if zoom < 1.0 and np.allclose(m[:, :2], np.diag(np.diag(m[:, :2]))):
-        return cv2.warpAffine(
-            image, m, (out_hw[1], out_hw[0]), flags=cv2.INTER_AREA,
-            borderMode=cv2.BORDER_CONSTANT, borderValue=LETTERBOX_FILL,
-        )  # fmt: skip
     return cv2.warpAffine(
-        image, m, (out_hw[1], out_hw[0]), flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_CONSTANT, borderValue=LETTERBOX_FILL,
-    )  # fmt: skip
+        image, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=LETTERBOX_FILL
+    )
 
 
 def box_iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -326,11 +344,15 @@ class ObjectDetector:
         if color not in ("rgb", "bgr"):
             raise InvalidImageError(f"color must be 'rgb' or 'bgr', got {color!r}")
         thr = self.info.score_threshold if score_threshold is None else score_threshold
-        if not isinstance(thr, (int, float)) or isinstance(thr, bool) or not 0.0 < thr < 1.0:
+        if not _is_real(thr) or not 0.0 < thr < 1.0:
             raise InvalidParameterError(f"score_threshold must lie in (0, 1), got {thr!r}")
-        if not isinstance(max_detections, int) or isinstance(max_detections, bool) or max_detections < 1:
+        if (
+            not isinstance(max_detections, numbers.Integral)
+            or isinstance(max_detections, (bool, np.bool_))
+            or max_detections < 1
+        ):
             raise InvalidParameterError(f"max_detections must be an integer ≥ 1, got {max_detections!r}")
-        if not isinstance(nms_iou, (int, float)) or isinstance(nms_iou, bool) or not 0.0 < nms_iou <= 1.0:
+        if not _is_real(nms_iou) or not 0.0 < nms_iou <= 1.0:
             raise InvalidParameterError(f"nms_iou must lie in (0, 1], got {nms_iou!r}")
         if color != self.info.color:
             image = image[..., ::-1]

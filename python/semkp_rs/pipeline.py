@@ -138,6 +138,8 @@ class PoseEstimator:
             raise InvalidParameterError(
                 "invalid robust_scale: given with robust=False, where it has no effect"
             )
+        if not isinstance(robust, (bool, np.bool_)):
+            raise InvalidParameterError(f"invalid robust: must be True or False, got {robust!r}")
         self.fit_options = dict(lam=lam, robust=bool(robust), robust_scale=robust_scale)
 
     @classmethod
@@ -237,6 +239,8 @@ class PoseEstimator:
             boxes = [d.box for d in found]
             obj_ids = [d.obj_id for d in found]
             scores = [d.score for d in found]
+        elif score_threshold is not None:
+            raise InvalidParameterError("score_threshold applies to detection, i.e. without boxes")
         elif boxes is None:
             raise InvalidBoxError(
                 "boxes must have shape (N, 4), got None beside obj_ids: give both, or neither to detect"

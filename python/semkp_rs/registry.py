@@ -57,12 +57,7 @@ def align_shape_model(model: ShapeModel, names: tuple[str, ...], what: str) -> S
             f"(the network's missing from the model: {missing or 'none'}; the model's not in the "
             f"network: {extra or 'none'})"
         )
-    order = [list(own).index(n) for n in names]
-    basis = model.basis[:, order] if model.num_components else None
-    return ShapeModel(
-        model.mean[order], basis, keypoint_names=list(names),
-        coeff_std=model.coeff_std if model.num_components else None,
-    )  # fmt: skip
+    return model.reordered([list(own).index(n) for n in names])
 
 
 def build_registry(info: KeypointModelInfo, shape_models: Mapping[int, ShapeModel]) -> dict[int, ObjectEntry]:

@@ -6,7 +6,7 @@ use numpy::{
     IntoPyArray, PyArray2, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
-use pyo3::types::{PyBool, PyFloat, PyInt, PyString};
+use pyo3::types::PyBool;
 
 use super::errors::{to_py, InvalidInputError, InvalidParameterError};
 use crate::{FitOptions, Prior, Robust};
@@ -111,39 +111,43 @@ pub(super) fn matrix_to_py<'py>(py: Python<'py>, m: &Matrix3<f64>) -> Bound<'py,
     Array2::from_shape_fn((3, 3), |(i, j)| m[(i, j)]).into_pyarray(py)
 }
 
-/// A Python number as f64: int or float (numpy scalars included). A bool, a string or any other
-/// object is an `InvalidParameterError` naming the option, not pyo3's bare `TypeError`.
-fn real_option(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
-    let is_number = !obj.is_instance_of::<PyBool>()
-        && (obj.is_instance_of::<PyInt>()
-            || obj.is_instance_of::<PyFloat>()
-            || obj.hasattr("__float__")?)
-        && !obj.is_instance_of::<PyString>();
-    match obj.extract::<f64>() {
-        Ok(v) if is_number => Ok(v),
-        _ => Err(InvalidParameterError::new_err(format!(
-            "invalid {name}: must be a number, got {}",
-            obj.repr()?
-        ))),
-    }
+/// Whether `obj` is an instance of the `numbers` ABC `abc` and not a bool (Python's bool is an
+/// `Integral`; numpy's bool registers as no number at all).
+fn is_number(obj: &Bound<'_, PyAny>, abc: &str) -> PyResult<bool> {
+    let abc = obj.py().import("numbers")?.getattr(abc)?;
+    Ok(!obj.is_instance_of::<PyBool>() && obj.is_instance(&abc)?)
 }
 
-/// A Python integer (numpy integers included) as i64; a float, a bool or an integer beyond i64
-/// is an `InvalidParameterError` (pyo3 alone gives `TypeError` or `OverflowError`).
+/// A real number (`numbers.Real`: int, float, numpy reals) as f64. A bool, a string, a complex
+/// or an array is an `InvalidParameterError` naming the option, not pyo3's bare `TypeError`.
+fn real_option(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    if !is_number(obj, "Real")? {
+        return Err(InvalidParameterError::new_err(format!(
+            "invalid {name}: must be a real number, got {}",
+            obj.repr()?
+        )));
+    }
+    obj.extract::<f64>().map_err(|_| {
+        InvalidParameterError::new_err(format!("invalid {name}: {} is out of range", repr(obj)))
+    })
+}
+
+/// An integer (`numbers.Integral`: int, numpy integers) as i64; a float, a bool or an integer
+/// beyond i64 is an `InvalidParameterError` (pyo3 alone gives `TypeError` or `OverflowError`).
 fn integer_option(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<i64> {
-    let is_integer = !obj.is_instance_of::<PyBool>() && obj.hasattr("__index__")?;
-    if !is_integer {
+    if !is_number(obj, "Integral")? {
         return Err(InvalidParameterError::new_err(format!(
             "invalid {name}: must be an integer, got {}",
             obj.repr()?
         )));
     }
     obj.extract::<i64>().map_err(|_| {
-        InvalidParameterError::new_err(format!(
-            "invalid {name}: {} is out of range",
-            obj.repr().map(|r| r.to_string()).unwrap_or_default()
-        ))
+        InvalidParameterError::new_err(format!("invalid {name}: {} is out of range", repr(obj)))
     })
+}
+
+fn repr(obj: &Bound<'_, PyAny>) -> String {
+    obj.repr().map(|r| r.to_string()).unwrap_or_default()
 }
 
 /// `lam` argument: None or a number.
@@ -177,7 +181,7 @@ pub(super) fn robust_arg(obj: &Bound<'_, PyAny>) -> PyResult<bool> {
     obj.extract::<bool>().map_err(|_| {
         InvalidParameterError::new_err(format!(
             "invalid robust: must be True or False, got {}",
-            obj.repr().map(|r| r.to_string()).unwrap_or_default()
+            repr(obj)
         ))
     })
 }

@@ -6,7 +6,7 @@ use pyo3::types::PyBytes;
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
-use super::errors::InvalidInputError;
+use super::errors::{to_py, InvalidInputError};
 use super::results::{BatchFits, PyBatchResult, PyFullPerspectiveResult, PyWeakPerspectiveResult};
 use super::shape_model::PyShapeModel;
 
@@ -35,13 +35,11 @@ fn decode<T: DeserializeOwned>(kind: &str, data: &[u8]) -> PyResult<T> {
 #[pyo3(name = "_unpickle")]
 pub(super) fn unpickle(py: Python<'_>, kind: &str, data: &[u8]) -> PyResult<Py<PyAny>> {
     Ok(match kind {
-        "ShapeModel" => Py::new(
-            py,
-            PyShapeModel {
-                inner: decode(kind, data)?,
-            },
-        )?
-        .into_any(),
+        "ShapeModel" => {
+            let inner: crate::ShapeModel = decode(kind, data)?;
+            inner.check().map_err(to_py)?;
+            Py::new(py, PyShapeModel { inner })?.into_any()
+        }
         "WeakPerspectiveResult" => Py::new(
             py,
             PyWeakPerspectiveResult {

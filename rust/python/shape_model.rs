@@ -32,6 +32,24 @@ impl PyShapeModel {
         reduce(py, "ShapeModel", &self.inner)
     }
 
+    /// The same model with its keypoints in another order.
+    ///
+    /// Args:
+    ///     order: a permutation of ``range(num_keypoints)``; keypoint ``j`` of the result is
+    ///         keypoint ``order[j]`` of this model.
+    ///
+    /// Returns:
+    ///     ShapeModel: mean, modes, names and ``kept_keypoints`` permuted; ``coeff_std``,
+    ///     ``explained_variance`` and ``scale`` kept.
+    ///
+    /// Raises:
+    ///     ShapeModelError: ``order`` is not a permutation.
+    fn reordered(&self, order: Vec<usize>) -> PyResult<Self> {
+        Ok(Self {
+            inner: self.inner.reordered(&order).map_err(to_py)?,
+        })
+    }
+
     #[new]
     #[pyo3(signature = (mean, basis=None, keypoint_names=None, coeff_std=None))]
     fn new(

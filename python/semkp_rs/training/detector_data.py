@@ -97,9 +97,10 @@ class FrameSampler:
         if aug.log_zoom:
             zoom = float(np.exp(np.clip(rng.normal(0, aug.log_zoom), -2 * aug.log_zoom, 2 * aug.log_zoom)))
             matrix = matrix * zoom
-            # Zoom about the input's centre, then shift.
-            centre = np.array([info.width, info.height]) / 2
-            matrix[:, 2] += centre * (1 - zoom) + rng.normal(0, aug.shift, 2) * [info.width, info.height]
+            # Zoom about the input's centre.
+            matrix[:, 2] += np.array([info.width, info.height]) / 2 * (1 - zoom)
+        if aug.shift:
+            matrix[:, 2] += rng.normal(0, aug.shift, 2) * [info.width, info.height]
         if aug.flip_prob and rng.random() < aug.flip_prob:
             matrix = np.array([[-1, 0, info.width], [0, 1, 0]]) @ np.vstack([matrix, [0, 0, 1]])
         frame = warp_image(image, matrix, (info.height, info.width))

@@ -21,7 +21,7 @@ from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, find_split
 from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.metrics import AP_SCORE_FLOOR, detection_ap
 from semkp_rs.model_info import METADATA_KEY
-from semkp_rs.object_detector import DetectorClass, DetectorModelInfo, decode_detections, letterbox
+from semkp_rs.object_detector import STRIDE, DetectorClass, DetectorModelInfo, decode_detections, letterbox
 from semkp_rs.training.detector_data import DetectorAugmentation, FrameSampler
 from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig, load_pretrained_encoder
 
@@ -63,8 +63,47 @@ class DetectorTrainConfig:
     augmentation: dict = field(default_factory=lambda: asdict(DetectorAugmentation()))
 
 
+def check_config(cfg: DetectorTrainConfig) -> None:
+    """Every option in its domain, before any data is loaded; else :class:`InvalidParameterError`."""
+
+    def bad(name, why):
+        return InvalidParameterError(f"invalid {name}: {why}, got {getattr(cfg, name)!r}")
+
+    def integer(name, lo):
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise bad(name, f"must be an integer >= {lo}")
+
+    for name in ("width", "height"):
+        integer(name, 32)
+        if getattr(cfg, name) % STRIDE:
+            raise bad(name, f"must be a multiple of {STRIDE}")
+    integer("decoder_channels", 8)
+    integer("steps", 1)
+    integer("batch_size", 1)
+    integer("val_every", 1)
+    integer("warmup_steps", 0)
+    for name in ("lr", "weight_decay", "size_weight", "offset_weight"):
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise bad(name, "must be a finite number >= 0")
+    if cfg.lr <= 0:
+        raise bad("lr", "must be > 0")
+    if not (isinstance(cfg.score_threshold, (int, float)) and 0.0 < cfg.score_threshold < 1.0):
+        raise bad("score_threshold", "must lie in (0, 1)")
+    if cfg.threads is not None:
+        integer("threads", 1)
+    if cfg.val_image_ids is not None and cfg.val_dataset is None:
+        raise InvalidParameterError("val_image_ids needs val_dataset")
+    if cfg.device is not None:
+        try:
+            torch.device(cfg.device)
+        except (RuntimeError, TypeError) as e:
+            raise bad("device", f"is not a torch device ({e})") from None
+
+
 def parse_id_range(text: str | None) -> set[int] | None:
-    """``"lo:hi"`` (inclusive) → the set of ids; ``None`` → no restriction."""
+    """``"lo:hi"`` (inclusive) → the set of ids (within each scene); ``None`` → no restriction."""
     if text is None:
         return None
     try:
@@ -185,8 +224,11 @@ def load_checkpoint(path: str | Path) -> dict:
         raise ModelFileError(f"{path} is not a semkp checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(state, dict) or not {"model", "model_config", "detector_info"} <= set(state):
         raise ModelFileError(f"{path} is not a semkp detector checkpoint")
-    for key in ("train_config", "model_config", "rng", "history"):
-        state[key] = json.loads(state[key])
+    try:
+        for key in ("train_config", "model_config", "rng", "history"):
+            state[key] = json.loads(state[key])
+    except (KeyError, TypeError, json.JSONDecodeError) as e:
+        raise ModelFileError(f"{path} is not a semkp detector checkpoint ({type(e).__name__}: {e})") from None
     state["detector_info"] = DetectorModelInfo.from_json(state["detector_info"])
     return state
 
@@ -208,6 +250,7 @@ def _freeze_stem(model: CenterNetDetector) -> list[torch.nn.Module]:
 
 def train_detector(cfg: DetectorTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) and return the last validation result; writes ``last.pt``, ``history.json``."""
+    check_config(cfg)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     if cfg.threads:
@@ -235,16 +278,23 @@ def train_detector(cfg: DetectorTrainConfig, resume: str | Path | None = None, p
     aug = DetectorAugmentation(**cfg.augmentation)
 
     model = CenterNetDetector(DetectorConfig(info.num_classes, cfg.width, cfg.height, cfg.decoder_channels))
-    if cfg.pretrained and not resume:
+    state = load_checkpoint(resume) if resume else None
+    if state is not None:
+        if state["model_config"] != model.config.to_dict() or state["detector_info"].classes != info.classes:
+            raise ModelFileError(
+                f"checkpoint {resume} is of another detector ({state['model_config']}, classes "
+                f"{[c.name for c in state['detector_info'].classes]}) than this run's"
+            )
+    elif cfg.pretrained:
         load_pretrained_encoder(model)
-    frozen = _freeze_stem(model)
+    # The stem is frozen only on ImageNet weights: frozen random filters would never learn.
+    frozen = _freeze_stem(model) if cfg.pretrained else []
     model = model.to(device).to(memory_format=torch.channels_last)
     optimizer = torch.optim.AdamW(
         [p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay
     )
     step, history = 0, []
-    if resume:
-        state = load_checkpoint(resume)
+    if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         step, history = state["step"], state["history"]
@@ -311,8 +361,15 @@ def export_detector(checkpoint: str | Path, out: str | Path, score_threshold: fl
     model = model_from_checkpoint(state).float()
     info: DetectorModelInfo = state["detector_info"]
     if score_threshold is not None:
-        info = replace(info, score_threshold=score_threshold)
-        info.check()
+        if (
+            isinstance(score_threshold, bool)
+            or not isinstance(score_threshold, (int, float))
+            or not (0.0 < score_threshold < 1.0)
+        ):
+            raise InvalidParameterError(
+                f"invalid score_threshold: must lie in (0, 1), got {score_threshold!r}"
+            )
+        info = replace(info, score_threshold=float(score_threshold))
     wrapped = _Exported(model).eval()
     example = torch.randn(2, 3, info.height, info.width, generator=torch.Generator().manual_seed(0))
     program = torch.onnx.export(
