@@ -227,10 +227,13 @@ impl ShapeModel {
             ));
         }
 
-        let (modes, explained) = if n > 1 {
-            principal_modes(&data, n, q, components)?
-        } else {
-            (Vec::new(), Vec::new())
+        let (modes, explained) = match (n, components) {
+            (_, Components::Count(0)) => (Vec::new(), Vec::new()),
+            (1, _) => return Err(FitError::InvalidShapeModel(
+                "one instance has no variation to model: pass n_components=0 for its mean alone"
+                    .into(),
+            )),
+            _ => principal_modes(&data, n, q, components)?,
         };
         let k = modes.len() / q;
         Ok(Self {
@@ -377,7 +380,19 @@ fn principal_modes(
     } else {
         vec![0.0; sigma.len()]
     };
-    let available = fractions.iter().filter(|&&f| f > 1e-12).count();
+    // A mode must vary the normalised shape (coordinates of order 1) by more than rounding does:
+    // identical instances otherwise give a "mode" of pure floating-point noise.
+    let available = fractions
+        .iter()
+        .zip(&sigma)
+        .filter(|&(&f, &s)| f > 1e-12 && s / ((n - 1) as f64).sqrt() > 1e-9)
+        .count();
+    if available == 0 && !matches!(components, Components::Count(0)) {
+        return Err(FitError::InvalidShapeModel(format!(
+            "the {n} instances do not vary (after centring and normalising): no mode to model; \
+             pass n_components=0 for their mean alone"
+        )));
+    }
     let k = match components {
         Components::Count(k) if k > available => {
             return Err(FitError::InvalidParameter {

@@ -78,7 +78,7 @@ def test_missing_keypoints_are_dropped_and_reported(rng):
 
 def test_single_instance_is_a_rigid_model_in_normalised_units(rng):
     inst = rng.normal(scale=30.0, size=(1, 9, 3))
-    m = sk.ShapeModel.from_instances(inst)
+    m = sk.ShapeModel.from_instances(inst, n_components=0)  # asked for: the default says so instead
     assert m.num_components == 0
     normed, scale = _normalised(inst[0])
     np.testing.assert_allclose(m.mean, normed, atol=1e-12)
@@ -93,3 +93,11 @@ def test_direct_model_keeps_units_and_names(rng):
     np.testing.assert_array_equal(m.basis, basis)
     assert m.scale == 1.0 and m.keypoint_names == list("abcde") and len(m.explained_variance) == 0
     np.testing.assert_allclose(m.shape(np.array([1.0, -2.0])), mean + basis[0] - 2 * basis[1])
+
+
+def test_instances_that_do_not_vary_say_so_instead_of_giving_a_noise_mode(rng):
+    X = rng.normal(size=(6, 3))
+    for instances in (np.stack([X] * 5), np.stack([X, 2 * X + 1]), X[None]):
+        with pytest.raises(sk.ShapeModelError, match="n_components=0"):
+            sk.ShapeModel.from_instances(instances)
+        assert sk.ShapeModel.from_instances(instances, n_components=0).num_components == 0
