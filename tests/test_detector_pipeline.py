@@ -18,6 +18,8 @@ FRAME = SAMPLE / "test" / "000002" / "rgb" / "000750.png"
 K_ARG = "572.4114,573.57043,325.2611,242.04899"
 #: Two frames rendered by ``semkp render`` (seed 7, not a training seed) from LM-O's coloured meshes.
 RENDERS = Path(__file__).parent / "data" / "lmo_render"
+#: Share of the well-visible (≥ 50 %) objects of the bundled held-out frames found at IoU ≥ 0.5.
+RECALL_HELD_OUT = 0.8
 
 
 @pytest.fixture(scope="module")
@@ -106,9 +108,11 @@ def test_evaluate_with_detected_boxes_scores_detection_and_poses(estimator, tmp_
     )
     detections = read_detections(tmp_path / "detections.json")
     assert detections and all(d.time > 0 for d in detections)
-    scores = {(d.im_id, d.obj_id): d.score for d in detections}
-    for e in read_results(tmp_path / "results.csv"):
-        assert any(abs(e.score - s) < 1e-4 for (im, o), s in scores.items() if (im, o) == (e.im_id, e.obj_id))
+    best: dict = {}  # the pose of an object uses its best-scoring detection in the image
+    for d in detections:
+        best[(d.im_id, d.obj_id)] = max(best.get((d.im_id, d.obj_id), 0.0), d.score)
+    rows = read_results(tmp_path / "results.csv")
+    assert rows and all(abs(e.score - best[(e.im_id, e.obj_id)]) < 1e-4 for e in rows)
     assert list((tmp_path / "overlays").glob("scene_*.png"))
 
 

@@ -138,6 +138,8 @@ class BopDataset:
         min_visib: float = 0.0,
     ):
         self.root = Path(root)
+        #: The split folder read (e.g. ``test``).
+        self.split = split
         if not isinstance(split, str) or not split or split in (".", "..") or "/" in split or "\\" in split:
             raise DatasetError(f"a split is a folder name inside the dataset, got {split!r}")
         if not (self.root / split).is_dir():
