@@ -72,6 +72,8 @@ class KeypointDetector:
         if not self.path.is_file():
             raise ModelFileError(f"keypoint model not found: {self.path}")
         options = ort.SessionOptions()
+        # No spin-waiting between runs: the object detector's session shares the cores.
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         if threads is not None:
             check_threads(threads)
             options.intra_op_num_threads = threads

@@ -302,6 +302,10 @@ class ObjectDetector:
         if not self.path.is_file():
             raise ModelFileError(f"detector model not found: {self.path}")
         options = ort.SessionOptions()
+        # The keypoint network runs right after this one: idle threads that spin-wait (ONNX
+        # Runtime's default) take its cores. Measured on LM-O frames, 2 cores: the image-only
+        # pipeline took 87.5 ms with spinning in both sessions, 56.9 ms with none.
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         if threads is not None:
             check_threads(threads)
             options.intra_op_num_threads = threads
