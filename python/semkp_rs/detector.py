@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numbers
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -11,28 +10,15 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
 
-from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import CropTransform, check_box, check_image
-from semkp_rs.errors import InvalidBoxError, InvalidImageError, ModelFileError, UnknownObjectError
+from semkp_rs.errors import InvalidBoxError, InvalidImageError, UnknownObjectError
 from semkp_rs.heatmaps import decode_heatmaps
-from semkp_rs.model_info import METADATA_KEY, KeypointModelInfo, ObjectChannels
+from semkp_rs.model_info import KeypointModelInfo, ObjectChannels
+from semkp_rs.onnx_session import open_session
 
 #: Boxes sent through the network at once by :meth:`KeypointDetector.detect`.
 NETWORK_CHUNK = 16
-
-#: Most ONNX Runtime threads a detector may ask for, per CPU: more only adds memory and contention
-#: (10⁶ threads took minutes and gigabytes before this bound).
-THREADS_PER_CPU = 4
-
-
-def check_threads(threads) -> None:
-    """``threads`` as an integer in [1, 4 × CPUs], else :class:`InvalidParameterError`."""
-    limit = THREADS_PER_CPU * (os.cpu_count() or 1)
-    if not isinstance(threads, numbers.Integral) or isinstance(threads, bool) or not 1 <= threads <= limit:
-        raise InvalidParameterError(f"invalid threads: must be an integer in [1, {limit}], got {threads!r}")
-
 
 #: The shipped model's file name inside ``semkp_rs/assets``.
 DEFAULT_MODEL = "lmo_hourglass.onnx"
@@ -69,27 +55,8 @@ class KeypointDetector:
         threads: int | None = None,
     ):
         self.path = Path(path) if path is not None else default_model_path()
-        if not self.path.is_file():
-            raise ModelFileError(f"keypoint model not found: {self.path}")
-        options = ort.SessionOptions()
-        # No spin-waiting between runs: the object detector's session shares the cores.
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        if threads is not None:
-            check_threads(threads)
-            options.intra_op_num_threads = threads
-            options.inter_op_num_threads = 1
-        try:
-            self._session = ort.InferenceSession(
-                str(self.path), options, providers=list(providers or ["CPUExecutionProvider"])
-            )
-        except Exception as e:  # onnxruntime raises its own untyped errors for bad files
-            raise ModelFileError(f"cannot load {self.path} as an ONNX model: {e}") from None
-        meta = self._session.get_modelmeta().custom_metadata_map
-        if METADATA_KEY not in meta:
-            raise ModelFileError(
-                f"{self.path} has no '{METADATA_KEY}' metadata; export it with `semkp export`"
-            )
-        self.info = KeypointModelInfo.from_json(meta[METADATA_KEY])
+        self._session, meta = open_session(self.path, providers, threads, "keypoint model")
+        self.info = KeypointModelInfo.from_json(meta)
         # The metadata must describe this graph: a lie would give wrong or NaN keypoints silently.
         self.info.check_network(self._session.get_inputs()[0].shape, self._session.get_outputs()[0].shape)
         #: The objects this model knows, by id.

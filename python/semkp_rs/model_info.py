@@ -11,8 +11,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from semkp_rs.errors import ModelFileError
+from semkp_rs.onnx_session import METADATA_KEY, check_normalisation
 
-METADATA_KEY = "semkp"
+__all__ = ["FORMAT", "METADATA_KEY", "KeypointModelInfo", "ObjectChannels"]
+
 FORMAT = "semkp-keypoints/1"
 
 #: Pixel normalisation of the network input (RGB in [0, 1], then ``(x - mean) / std``).
@@ -125,12 +127,7 @@ class KeypointModelInfo:
         def bad(why: str) -> ModelFileError:
             return ModelFileError(f"malformed semkp metadata: {why}")
 
-        if self.color not in ("rgb", "bgr"):
-            raise bad(f"color must be 'rgb' or 'bgr', got {self.color!r}")
-        if len(self.mean) != 3 or len(self.std) != 3 or not all(np.isfinite(self.mean + self.std)):
-            raise bad(f"mean and std must be 3 finite values each, got {self.mean} and {self.std}")
-        if min(self.std) <= 0:
-            raise bad(f"std must be positive, got {self.std}")
+        check_normalisation(self.color, self.mean, self.std, bad)
         if not (np.isfinite(self.crop_margin) and self.crop_margin >= 1.0):
             raise bad(f"crop_margin must be a finite factor >= 1, got {self.crop_margin}")
         if self.input_size < 16 or self.heatmap_size < 1 or self.heatmap_size > self.input_size:

@@ -19,12 +19,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import onnxruntime as ort
 
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import check_image
 from semkp_rs.errors import InvalidImageError, ModelFileError
-from semkp_rs.model_info import METADATA_KEY
+from semkp_rs.onnx_session import check_normalisation, open_session
 
 FORMAT = "semkp-detector/1"
 #: Input pixels per heatmap cell.
@@ -129,12 +128,7 @@ class DetectorModelInfo:
         def bad(why: str) -> ModelFileError:
             return ModelFileError(f"malformed semkp detector metadata: {why}")
 
-        if self.color not in ("rgb", "bgr"):
-            raise bad(f"color must be 'rgb' or 'bgr', got {self.color!r}")
-        if len(self.mean) != 3 or len(self.std) != 3 or not all(np.isfinite(self.mean + self.std)):
-            raise bad(f"mean and std must be 3 finite values each, got {self.mean} and {self.std}")
-        if min(self.std) <= 0:
-            raise bad(f"std must be positive, got {self.std}")
+        check_normalisation(self.color, self.mean, self.std, bad)
         if self.stride < 1 or self.width < self.stride or self.height < self.stride:
             raise bad(f"input {self.width}×{self.height} with stride {self.stride} is not a network's")
         if self.width % self.stride or self.height % self.stride:
@@ -296,30 +290,9 @@ class ObjectDetector:
         providers: Sequence[str] | None = None,
         threads: int | None = None,
     ):
-        from semkp_rs.detector import check_threads  # one bound on threads for both networks
-
         self.path = Path(path) if path is not None else default_detector_path()
-        if not self.path.is_file():
-            raise ModelFileError(f"detector model not found: {self.path}")
-        options = ort.SessionOptions()
-        # The keypoint network runs right after this one: idle threads that spin-wait (ONNX
-        # Runtime's default) take its cores. Measured on LM-O frames, 2 cores: the image-only
-        # pipeline took 87.5 ms with spinning in both sessions, 56.9 ms with none.
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        if threads is not None:
-            check_threads(threads)
-            options.intra_op_num_threads = threads
-            options.inter_op_num_threads = 1
-        try:
-            self._session = ort.InferenceSession(
-                str(self.path), options, providers=list(providers or ["CPUExecutionProvider"])
-            )
-        except Exception as e:  # onnxruntime raises its own untyped errors for bad files
-            raise ModelFileError(f"cannot load {self.path} as an ONNX model: {e}") from None
-        meta = self._session.get_modelmeta().custom_metadata_map
-        if METADATA_KEY not in meta:
-            raise ModelFileError(f"{self.path} has no '{METADATA_KEY}' metadata; export it with semkp")
-        self.info = DetectorModelInfo.from_json(meta[METADATA_KEY])
+        self._session, meta = open_session(self.path, providers, threads, "detector model")
+        self.info = DetectorModelInfo.from_json(meta)
         self.info.check_network(
             self._session.get_inputs()[0].shape, [o.shape for o in self._session.get_outputs()]
         )

@@ -24,6 +24,7 @@ from semkp_rs.model_info import METADATA_KEY
 from semkp_rs.object_detector import STRIDE, DetectorClass, DetectorModelInfo, decode_detections, letterbox
 from semkp_rs.training.detector_data import DetectorAugmentation, FrameSampler
 from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig, load_pretrained_encoder
+from semkp_rs.training.loop import lr_at, read_checkpoint, write_checkpoint
 
 OPSET = 18
 #: Encoder blocks kept frozen (with the stem and their batch statistics): the stride-2/4 layers
@@ -115,14 +116,6 @@ def parse_id_range(text: str | None) -> set[int] | None:
     return set(range(lo, hi + 1))
 
 
-def _lr_at(step: int, cfg: DetectorTrainConfig) -> float:
-    """Linear warm-up, then cosine decay to 1 % of the peak."""
-    if step < cfg.warmup_steps:
-        return cfg.lr * (step + 1) / cfg.warmup_steps
-    frac = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
-    return cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
-
-
 def focal_loss(logits: torch.Tensor, target: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
     """CenterNet's penalty-reduced focal loss (α = 2, β = 4), summed and divided by the peaks."""
     pos = target >= 1.0
@@ -198,39 +191,12 @@ def evaluate_frames(model: CenterNetDetector, sampler: FrameSampler, device, bat
 
 
 def save_checkpoint(path: Path, model, optimizer, step, cfg, info, rng, history) -> None:
-    state = {
-        "model": model.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "step": step,
-        "train_config": json.dumps(asdict(cfg)),
-        "model_config": json.dumps(model.config.to_dict()),
-        "detector_info": info.to_json(),
-        "rng": json.dumps(rng.bit_generator.state),
-        "torch_rng": torch.get_rng_state(),
-        "history": json.dumps(history),
-    }
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
+    write_checkpoint(path, model, optimizer, step, cfg, "detector_info", info, rng, history)
 
 
 def load_checkpoint(path: str | Path) -> dict:
     """A detector checkpoint as plain data (``weights_only=True``, no pickle)."""
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ModelFileError(f"checkpoint not found: {path}") from None
-    except Exception as e:
-        raise ModelFileError(f"{path} is not a semkp checkpoint ({type(e).__name__}: {e})") from None
-    if not isinstance(state, dict) or not {"model", "model_config", "detector_info"} <= set(state):
-        raise ModelFileError(f"{path} is not a semkp detector checkpoint")
-    try:
-        for key in ("train_config", "model_config", "rng", "history"):
-            state[key] = json.loads(state[key])
-    except (KeyError, TypeError, json.JSONDecodeError) as e:
-        raise ModelFileError(f"{path} is not a semkp detector checkpoint ({type(e).__name__}: {e})") from None
-    state["detector_info"] = DetectorModelInfo.from_json(state["detector_info"])
-    return state
+    return read_checkpoint(path, "detector_info", DetectorModelInfo.from_json, "semkp detector checkpoint")
 
 
 def model_from_checkpoint(state: dict) -> CenterNetDetector:
@@ -317,7 +283,7 @@ def train_detector(cfg: DetectorTrainConfig, resume: str | Path | None = None, p
         x = torch.from_numpy(info.normalise(np.stack([s[0] for s in samples]))).to(device)
         batch = [torch.from_numpy(np.stack([s[i] for s in samples])).to(device) for i in range(1, 6)]
         for g in optimizer.param_groups:
-            g["lr"] = _lr_at(step, cfg)
+            g["lr"] = lr_at(step, cfg)
         outputs = model.forward_logits(x.contiguous(memory_format=torch.channels_last))
         loss, parts = detector_loss(outputs, batch, cfg)
         optimizer.zero_grad(set_to_none=True)

@@ -59,8 +59,9 @@ class TrainConfig:
     augmentation: dict = field(default_factory=lambda: asdict(Augmentation()))
 
 
-def _lr_at(step: int, cfg: TrainConfig) -> float:
-    """Linear warm-up, then cosine decay to 1 % of the peak."""
+def lr_at(step: int, cfg) -> float:
+    """Linear warm-up, then cosine decay to 1 % of the peak (``cfg``: ``lr``, ``warmup_steps``,
+    ``steps``; both trainers' schedule)."""
     if step < cfg.warmup_steps:
         return cfg.lr * (step + 1) / cfg.warmup_steps
     frac = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
@@ -180,14 +181,16 @@ def pick_device(name: str | None) -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def save_checkpoint(path: Path, model, optimizer, step: int, cfg: TrainConfig, info, rng, history) -> None:
+def write_checkpoint(path: Path, model, optimizer, step: int, cfg, info_key: str, info, rng, history) -> None:
+    """A training state as plain data (tensors, ints, JSON strings), written atomically; the
+    model's metadata (``info.to_json()``) under ``info_key``. Both trainers write this way."""
     state = {
         "model": model.state_dict(),
         "optimizer": optimizer.state_dict(),
         "step": step,
         "train_config": json.dumps(asdict(cfg)),
         "model_config": json.dumps(model.config.to_dict()),
-        "model_info": info.to_json(),
+        info_key: info.to_json(),
         "rng": json.dumps(rng.bit_generator.state),
         "torch_rng": torch.get_rng_state(),
         "history": json.dumps(history),
@@ -197,21 +200,33 @@ def save_checkpoint(path: Path, model, optimizer, step: int, cfg: TrainConfig, i
     tmp.replace(path)
 
 
-def load_checkpoint(path: str | Path) -> dict:
-    """A checkpoint as plain data (tensors, ints, JSON strings): ``weights_only=True``, no pickle."""
+def read_checkpoint(path: str | Path, info_key: str, parse_info, what: str = "semkp checkpoint") -> dict:
+    """A checkpoint written by :func:`write_checkpoint` (``weights_only=True``, no pickle), its
+    JSON fields parsed and its metadata by ``parse_info``; :class:`ModelFileError` otherwise."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise ModelFileError(f"checkpoint not found: {path}") from None
     except Exception as e:  # torch raises UnpicklingError, RuntimeError, … for a file that is not one
-        raise ModelFileError(f"{path} is not a semkp checkpoint ({type(e).__name__}: {e})") from None
-    if not isinstance(state, dict) or not {"model", "model_config", "model_info"} <= set(state):
-        raise ModelFileError(f"{path} is not a semkp checkpoint (no model, model_config, model_info)")
-    for key in ("train_config", "model_config", "model_info", "rng", "history"):
-        state[key] = (
-            json.loads(state[key]) if key != "model_info" else KeypointModelInfo.from_json(state[key])
-        )
+        raise ModelFileError(f"{path} is not a {what} ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict) or not {"model", "model_config", info_key} <= set(state):
+        raise ModelFileError(f"{path} is not a {what} (no model, model_config, {info_key})")
+    try:
+        for key in ("train_config", "model_config", "rng", "history"):
+            state[key] = json.loads(state[key])
+    except (KeyError, TypeError, json.JSONDecodeError) as e:
+        raise ModelFileError(f"{path} is not a {what} ({type(e).__name__}: {e})") from None
+    state[info_key] = parse_info(state[info_key])
     return state
+
+
+def save_checkpoint(path: Path, model, optimizer, step: int, cfg: TrainConfig, info, rng, history) -> None:
+    write_checkpoint(path, model, optimizer, step, cfg, "model_info", info, rng, history)
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """A keypoint-network checkpoint as plain data (see :func:`read_checkpoint`)."""
+    return read_checkpoint(path, "model_info", KeypointModelInfo.from_json)
 
 
 def model_from_checkpoint(state: dict) -> StackedHourglass:
@@ -281,7 +296,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
         x = torch.from_numpy(info.normalise(np.stack([s[0] for s in samples]))).to(device)
         y = torch.from_numpy(np.stack([s[1] for s in samples])).to(device)
         for g in optimizer.param_groups:
-            g["lr"] = _lr_at(step, cfg)
+            g["lr"] = lr_at(step, cfg)
         loss = heatmap_loss(
             model.forward_all(x.contiguous(memory_format=torch.channels_last)), y, cfg.foreground_weight
         )
