@@ -1,6 +1,7 @@
 """The semkp command line: demo and predict outputs, one-line errors for bad input."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -199,16 +200,25 @@ def test_training_commands_without_torch_say_what_to_install(monkeypatch, capsys
     assert all("pip install 'semkp[train]'" in line for line in err)
 
 
-def test_ctrl_c_exits_130_with_one_line():
+def test_ctrl_c_exits_130_with_one_line(bop_fixture, tmp_path):
+    """SIGINT once the command is inside its work (its progress bar is up): one line, exit 130."""
+    import select
     import signal
     import time
 
-    cmd = [sys.executable, "-m", "semkp_rs.cli", "evaluate", "--dataset", str(sample_dataset())]
-    with __import__("tempfile").TemporaryDirectory() as out:
-        proc = subprocess.Popen(
-            [*cmd, "--out", out, "--threads", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-        )
-        time.sleep(4.0)  # past the imports, inside the evaluation
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "Traceback" not in err and "interrupted" in err
+    pytest.importorskip("torch")
+    cmd = [
+        sys.executable, "-m", "semkp_rs.cli", "train-detector", "--dataset", str(bop_fixture),
+        "--out", str(tmp_path / "t"), "--width", "160", "--height", "120", "--no-pretrained",
+        "--steps", "100000", "--batch-size", "2", "--threads", "1",
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    seen, deadline = b"", time.monotonic() + 120
+    while b"train detector" not in seen and proc.poll() is None and time.monotonic() < deadline:
+        if select.select([proc.stderr], [], [], 1.0)[0]:
+            seen += os.read(proc.stderr.fileno(), 4096)
+    assert b"train detector" in seen, seen.decode(errors="replace")
+    proc.send_signal(signal.SIGINT)
+    _, rest = proc.communicate(timeout=60)
+    err = (seen + rest).decode(errors="replace")
+    assert proc.returncode == 130 and "Traceback" not in err and "semkp: interrupted" in err
