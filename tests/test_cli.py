@@ -212,7 +212,12 @@ def test_ctrl_c_exits_130_with_one_line(bop_fixture, tmp_path):
         "--out", str(tmp_path / "t"), "--width", "160", "--height", "120", "--no-pretrained",
         "--steps", "100000", "--batch-size", "2", "--threads", "1",
     ]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # A shell's background job (a CI runner under nohup …&) ignores SIGINT, and a child inherits
+    # that: Python then installs no KeyboardInterrupt handler. Give the command the default.
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
     seen, deadline = b"", time.monotonic() + 120
     while b"train detector" not in seen and proc.poll() is None and time.monotonic() < deadline:
         if select.select([proc.stderr], [], [], 1.0)[0]:
