@@ -133,23 +133,27 @@ def save_class_models(
     return write_atomically(Path(path), lambda f: json.dump(raw, f, indent=1))
 
 
-def load_class_models(path: str | Path | None = None) -> dict[str, ClassModel]:
-    """Every class model of a file (default: the bundled one)."""
+def _read(path: str | Path | None) -> tuple[dict, dict[str, ClassModel]]:
+    """A class-models file (default: the bundled one) as parsed JSON and its checked models."""
     path = Path(path) if path is not None else bundled_class_models_path()
     try:
         raw = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise DatasetError(f"cannot read class models {path}: {e}") from None
-    return check_class_models(raw, str(path))
+    return raw, check_class_models(raw, str(path))
+
+
+def load_class_models(path: str | Path | None = None) -> dict[str, ClassModel]:
+    """Every class model of a file (default: the bundled one)."""
+    return _read(path)[1]
 
 
 def load_class_model(name: str, path: str | Path | None = None) -> ClassModel:
     """One class model by name (default file: the bundled one); :class:`DatasetError` naming the
     classes there are when ``name`` is not one, and why a class was left out when it was."""
-    models = load_class_models(path)
+    raw, models = _read(path)
     if name in models:
         return models[name]
-    raw = json.loads((Path(path) if path is not None else bundled_class_models_path()).read_text())
     why = raw.get("left_out", {}).get(name)
     if why:
         raise DatasetError(f"class {name!r} has no model: {why}")

@@ -47,10 +47,6 @@ class InstanceResult:
     time_s: float
 
 
-#: ``--boxes`` values that are not a detections file.
-BOX_SOURCES = ("visib", "obj", "detect")
-
-
 def _boxes(
     instances: list[BopInstance],
     source: str,

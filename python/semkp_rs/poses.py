@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -133,8 +134,9 @@ class ObjectPose:
     def converged(self) -> bool:
         return self.status in ("converged", "epnp")
 
-    @property
+    @cached_property
     def R(self) -> np.ndarray | None:
+        # Cached: a weak-perspective pose with K turns its rotation onto the ray (a Rodrigues).
         if self.pose is None:
             return None
         if isinstance(self.pose, WeakPerspectivePose) and self.K is not None:

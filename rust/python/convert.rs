@@ -6,7 +6,7 @@ use numpy::{
     IntoPyArray, PyArray2, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods,
 };
 use pyo3::prelude::*;
-use pyo3::types::PyBool;
+use pyo3::types::{PyBool, PyFloat, PyInt};
 
 use super::errors::{to_py, InvalidInputError, InvalidParameterError};
 use crate::{FitOptions, Prior, Robust};
@@ -121,7 +121,11 @@ fn is_number(obj: &Bound<'_, PyAny>, abc: &str) -> PyResult<bool> {
 /// A real number (`numbers.Real`: int, float, numpy reals) as f64. A bool, a string, a complex
 /// or an array is an `InvalidParameterError` naming the option, not pyo3's bare `TypeError`.
 fn real_option(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
-    if !is_number(obj, "Real")? {
+    // The common case first, without the ABC lookup: fits are called per object and per frame.
+    if obj.is_exact_instance_of::<PyFloat>() {
+        return obj.extract::<f64>();
+    }
+    if !obj.is_exact_instance_of::<PyInt>() && !is_number(obj, "Real")? {
         return Err(InvalidParameterError::new_err(format!(
             "invalid {name}: must be a real number, got {}",
             obj.repr()?
@@ -135,7 +139,8 @@ fn real_option(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
 /// An integer (`numbers.Integral`: int, numpy integers) as i64; a float, a bool or an integer
 /// beyond i64 is an `InvalidParameterError` (pyo3 alone gives `TypeError` or `OverflowError`).
 fn integer_option(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<i64> {
-    if !is_number(obj, "Integral")? {
+    // An exact int (never a bool, a subclass) skips the ABC lookup; out of range is still named.
+    if !obj.is_exact_instance_of::<PyInt>() && !is_number(obj, "Integral")? {
         return Err(InvalidParameterError::new_err(format!(
             "invalid {name}: must be an integer, got {}",
             obj.repr()?

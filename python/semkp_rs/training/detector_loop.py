@@ -21,7 +21,14 @@ from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, find_split
 from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.metrics import AP_SCORE_FLOOR, detection_ap
 from semkp_rs.model_info import METADATA_KEY
-from semkp_rs.object_detector import STRIDE, DetectorClass, DetectorModelInfo, decode_detections, letterbox
+from semkp_rs.object_detector import (
+    STRIDE,
+    DetectorClass,
+    DetectorModelInfo,
+    decode_detections,
+    letterbox,
+    warp_image,
+)
 from semkp_rs.training.detector_data import DetectorAugmentation, FrameSampler
 from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig, load_pretrained_encoder
 from semkp_rs.training.loop import lr_at, read_checkpoint, write_checkpoint
@@ -158,24 +165,24 @@ def model_info_for(datasets: list[BopDataset], cfg: DetectorTrainConfig) -> Dete
 
 @torch.no_grad()
 def evaluate_frames(model: CenterNetDetector, sampler: FrameSampler, device, batch_size: int = 16) -> dict:
-    """AP@0.5 per class and its mean over ``sampler``'s frames (letterboxed, un-augmented)."""
+    """AP@0.5 per class and its mean over ``sampler``'s frames, letterboxed as inference does."""
     info = sampler.info
     model.eval()
     dets: dict[int, list] = {c.id: [] for c in info.classes}
     gts: dict[int, dict] = {c.id: {} for c in info.classes}
-    rng = np.random.default_rng(0)
-    none = DetectorAugmentation.none()
+    input_hw = (info.height, info.width)
     for b0 in range(0, len(sampler), batch_size):
         idx = list(range(b0, min(len(sampler), b0 + batch_size)))
-        frames = [sampler.sample(i, none, rng)[0] for i in idx]
+        images = [BopDataset.load_rgb(sampler.frames[i][0].image_path) for i in idx]
+        matrices = [letterbox(im.shape[:2], input_hw) for im in images]
+        frames = [warp_image(im, m, input_hw) for im, m in zip(images, matrices)]
         x = torch.from_numpy(info.normalise(np.stack(frames))).to(device)
         heat, size, offset = (t.float().cpu().numpy() for t in model(x))
         for j, i in enumerate(idx):
             insts = sampler.frames[i]
-            shape = BopDataset.load_rgb(insts[0].image_path).shape[:2]
-            matrix = letterbox(shape, (info.height, info.width))
+            shape = images[j].shape[:2]
             found = decode_detections(
-                heat[j], size[j], offset[j], matrix, shape, info.object_ids, AP_SCORE_FLOOR
+                heat[j], size[j], offset[j], matrices[j], shape, info.object_ids, AP_SCORE_FLOOR
             )
             for d in found:
                 dets[d.obj_id].append((i, d.score, d.box))
