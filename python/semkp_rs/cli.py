@@ -79,6 +79,19 @@ def demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_bgr(name: str) -> np.ndarray:
+    """An image file as OpenCV reads it (BGR), or a one-line error."""
+    import cv2
+
+    path = Path(name)
+    if not path.is_file():
+        raise UsageError(f"image not found: {path}")
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise UsageError(f"cannot read image {path} (not an image file?)")
+    return bgr
+
+
 def predict(args: argparse.Namespace) -> int:
     """Pose of the objects in the given boxes of one image: JSON on stdout and in --out, overlay PNGs."""
     import cv2
@@ -86,11 +99,7 @@ def predict(args: argparse.Namespace) -> int:
     from semkp_rs.viz import draw_boxes, draw_mesh, overlay, save_png
 
     path = Path(args.image)
-    if not path.is_file():
-        raise UsageError(f"image not found: {path}")
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise UsageError(f"cannot read image {path} (not an image file?)")
+    bgr = _read_bgr(args.image)
     n_box, n_obj = len(args.box or []), len(args.object or [])
     if n_box != n_obj:
         raise UsageError(f"give one --object per --box (got {n_box} boxes, {n_obj} objects)")
@@ -362,6 +371,81 @@ def class_models(args: argparse.Namespace) -> int:
     return 0
 
 
+def render_classes(args: argparse.Namespace) -> int:
+    """Render CAD models of object classes, one per image (needs semkp[render])."""
+    from semkp_rs.render.class_renders import ClassRenderConfig, write_class_renders
+
+    classes = [c.strip() for c in args.classes.split(",") if c.strip()] if args.classes else None
+    cfg = ClassRenderConfig()
+    if args.size is not None:
+        cfg.size = args.size
+    if args.elevation:
+        cfg.elevation_deg = _pair(args.elevation, "--elevation (lo:hi degrees)")
+    rs = write_class_renders(
+        args.out, args.cad, args.per_model, cfg, classes=classes, split=args.split,
+        backgrounds=args.backgrounds, workers=args.workers, seed=args.seed,
+    )  # fmt: skip
+    models = sum(len(e["models"]) for e in rs.classes.values())
+    print(f"wrote {len(rs.renders)} images of {models} CAD models ({len(rs.classes)} classes) to {args.out}")
+    return 0
+
+
+def train_classes(args: argparse.Namespace) -> int:
+    """Train the class-level keypoint network on class renders (needs the ``train`` extra)."""
+    loop = _training_module("class_loop", "training")
+    cfg = loop.ClassTrainConfig(
+        renders=args.renders, out=args.out, val_fraction=args.val_fraction, input_size=args.input_size,
+        width=args.width, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+        val_every=args.val_every, seed=args.seed, threads=args.threads, device=args.device, init=args.init,
+    )  # fmt: skip
+    result = loop.train_classes(cfg, resume=args.resume)
+    if result["val"]:
+        print(f"validation PCK@0.1 {result['val']['pck']:.3f}, mean error {result['val']['px_error']:.2f} px")
+    return 0
+
+
+def evaluate_classes_cmd(args: argparse.Namespace) -> int:
+    """The paper's Table II rows on renders of held-out CAD models."""
+    from semkp_rs.class_benchmark import KeypointCorruption, evaluate_classes, format_table
+
+    summary = evaluate_classes(
+        args.renders, args.model, args.cad, args.out,
+        KeypointCorruption(args.noise, args.drop, args.outliers),
+        overlays_per_class=args.overlays, seed=args.seed, threads=args.threads,
+    )  # fmt: skip
+    print(format_table(summary), end="")
+    print(f"wrote {args.out}/class_benchmark.json, table.md, rotation_cdf.png, overlays/")
+    return 0
+
+
+def predict_class(args: argparse.Namespace) -> int:
+    """The viewpoint of an object of a known class in a box of one image."""
+    from semkp_rs.class_pose import ClassPoseEstimator
+    from semkp_rs.viz import save_png
+
+    box = _floats(args.box, (4,), "--box x,y,w,h")
+    image = _read_bgr(args.image)[..., ::-1]
+    est = ClassPoseEstimator(args.model, args.class_models, threads=args.threads)
+    pose = est.estimate(image, box, args.cls, _intrinsics(args.K), planar=args.planar, return_heatmaps=True)
+    a, e, th = pose.viewpoint
+    print(
+        f"{pose.cls}: azimuth {a:.1f}°, elevation {e:.1f}°, in-plane {th:.1f}° "
+        f"({pose.method}, {pose.status}, residual {pose.residual:.3g})"
+    )
+    if args.out:
+        from semkp_rs.viz import overlay
+
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        png = overlay(image, box, pose.keypoints, pose.confidences, pose.heatmaps, title=pose.cls,
+                      margin=est.detector.info.crop_margin)  # fmt: skip
+        save_png(out / f"{Path(args.image).stem}_{pose.cls}.png", png)
+        result = {"class": pose.cls, "viewpoint_deg": list(pose.viewpoint), "R": pose.R.tolist(),
+                  "method": pose.method, "status": pose.status, "coeffs": pose.coeffs.tolist()}  # fmt: skip
+        (out / f"{Path(args.image).stem}_{pose.cls}.json").write_text(json.dumps(result, indent=1))
+    return 0
+
+
 def _model_args(p: argparse.ArgumentParser, keypoints: bool = True) -> None:
     p.add_argument("--model", default=None, help="keypoint network .onnx (default: the shipped LM-O model)")
     if keypoints:
@@ -579,6 +663,84 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--keypointnet", default=None, help="KeypointNet annotation file (e.g. chair.json)")
     c.add_argument("--out", default=None, help="the .json file to write when building")
     c.set_defaults(func=class_models)
+
+    rc = sub.add_parser(
+        "render-classes",
+        help="render PASCAL3D+ CAD models, one per image, for the class network (semkp[render])",
+    )
+    rc.add_argument(
+        "--cad", required=True, help="PASCAL3D+ CAD folder (<class>/<NN>.off, pascal3d_cad_keypoints.json)"
+    )
+    rc.add_argument("--out", required=True, help="new folder to write")
+    rc.add_argument("--per-model", type=int, default=300, help="images per CAD model (default 300)")
+    rc.add_argument(
+        "--split", default="train", choices=("train", "test", "all"),
+        help="CAD models to render: training ones, held-out ones (every 4th of a class), or all",
+    )  # fmt: skip
+    rc.add_argument("--classes", default=None, help="comma-separated classes (default: every class)")
+    rc.add_argument("--backgrounds", default=None, help="folder of background photos")
+    rc.add_argument("--size", type=int, default=None, help="image side in px (default 224)")
+    rc.add_argument("--elevation", default=None, help="camera elevations lo:hi degrees (default -10:40)")
+    rc.add_argument("--workers", type=int, default=2, help="render processes (default 2)")
+    rc.add_argument("--seed", type=int, default=0)
+    rc.set_defaults(func=render_classes)
+
+    tc = sub.add_parser("train-classes", help="train the class-level keypoint network (needs semkp[train])")
+    tc.add_argument("--renders", action="append", required=True, help="class-render folder (repeat to mix)")
+    tc.add_argument("--out", required=True, help="folder for checkpoints (last.pt) and history.json")
+    tc.add_argument(
+        "--val-fraction", type=float, default=0.05, help="last share of each folder's images held out"
+    )
+    tc.add_argument("--init", default=None, help="checkpoint whose weights start the run (fine-tuning)")
+    tc.add_argument("--input-size", type=int, default=128, help="network input side, 16·2ⁿ (default 128)")
+    tc.add_argument("--width", type=int, default=128, help="channels of the hourglass (default 128)")
+    tc.add_argument("--steps", type=int, default=12000, help="optimiser steps (default 12000)")
+    tc.add_argument("--batch-size", type=int, default=16)
+    tc.add_argument("--lr", type=float, default=1e-3, help="peak Adam learning rate (cosine decay)")
+    tc.add_argument("--val-every", type=int, default=1000, help="validate and checkpoint every N steps")
+    tc.add_argument("--seed", type=int, default=0)
+    tc.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    tc.add_argument("--device", default=None, help="cpu, cuda, … (default: CUDA when present)")
+    tc.add_argument("--resume", default=None, help="checkpoint to resume from")
+    tc.set_defaults(func=train_classes)
+
+    ec = sub.add_parser(
+        "evaluate-classes", help="the paper's Table II rows on renders of held-out CAD models"
+    )
+    ec.add_argument("--renders", required=True, help="class-render folder of held-out models (--split test)")
+    ec.add_argument(
+        "--cad", required=True, help="PASCAL3D+ CAD folder: the PCA bases are built from its training models"
+    )
+    ec.add_argument("--out", required=True, help="output folder")
+    ec.add_argument("--model", default=None, help="class network .onnx (default: the shipped one)")
+    ec.add_argument(
+        "--noise", type=float, default=0.02, help="GT keypoint noise σ, share of the box side (0.02)"
+    )
+    ec.add_argument("--drop", type=float, default=0.1, help="share of GT keypoints dropped (0.1)")
+    ec.add_argument(
+        "--outliers", type=float, default=0.1, help="share of GT keypoints moved anywhere in the box (0.1)"
+    )
+    ec.add_argument("--overlays", type=int, default=2, help="overlay PNGs per class (default 2)")
+    ec.add_argument("--seed", type=int, default=0)
+    ec.add_argument("--threads", type=int, default=None, help="ONNX Runtime threads (default: its choice)")
+    ec.set_defaults(func=evaluate_classes_cmd)
+
+    pc = sub.add_parser("predict-class", help="viewpoint of an object of a known class in a box")
+    pc.add_argument("image", help="image file")
+    pc.add_argument("--box", required=True, help="x,y,w,h of the object in pixels")
+    pc.add_argument("--class", dest="cls", required=True, help="object class, e.g. car")
+    pc.add_argument("--K", default=None, help="intrinsics fx,fy,cx,cy: full perspective")
+    pc.add_argument(
+        "--planar",
+        default="prior",
+        choices=("prior", "residual"),
+        help="a planar shape's two poses: the one in the viewpoint prior, or the lower residual",
+    )
+    pc.add_argument("--model", default=None, help="class network .onnx (default: the shipped one)")
+    pc.add_argument("--class-models", default=None, help="class-models .json (default: the bundled one)")
+    pc.add_argument("--threads", type=int, default=None, help="ONNX Runtime threads (default: its choice)")
+    pc.add_argument("--out", default=None, help="folder for the overlay PNG and the pose JSON")
+    pc.set_defaults(func=predict_class)
     return parser
 
 

@@ -290,24 +290,8 @@ class SceneSynthesizer:
 
     def _occluders(self, rng: np.random.Generator, img: np.ndarray, visible: np.ndarray) -> None:
         """Paste random polygons of photo/texture; hide the masks they cover (in place)."""
-        cfg = self.cfg
-        for _ in range(rng.integers(cfg.occluders[0], cfg.occluders[1] + 1)):
-            c = rng.uniform([0, 0], [cfg.width, cfg.height])
-            radius = rng.uniform(0.03, 0.12) * cfg.width
-            angles = np.sort(rng.uniform(0, 2 * np.pi, size=rng.integers(3, 9)))
-            pts = c + radius * rng.uniform(0.5, 1.0, size=(len(angles), 1)) * np.stack(
-                [np.cos(angles), np.sin(angles)], 1
-            )
-            poly = np.zeros(visible.shape, np.uint8)
-            cv2.fillPoly(poly, [np.round(pts).astype(np.int32)], 1)
-            cover = poly > 0
-            tex = (
-                self._photo(rng)
-                if self.photos and rng.random() < 0.7
-                else procedural_texture(rng, cfg.height, cfg.width)
-            )
-            img[cover] = tex[cover]
-            visible[cover] = 0
+        n = int(rng.integers(self.cfg.occluders[0], self.cfg.occluders[1] + 1))
+        paste_occluders(rng, img, visible, n, (0.03, 0.12), self.photos)
 
     def frame(self, index: int, seed: int) -> tuple[np.ndarray, list[dict], list[np.ndarray], int]:
         """Frame ``index``: RGB image, per-object annotations, visible masks, JPEG quality."""
@@ -353,16 +337,52 @@ class SceneSynthesizer:
         return img, annotations, masks, int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
 
     def _photometric(self, rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
-        cfg = self.cfg
-        f = img.astype(np.float32)
-        f = (f - f.mean()) * rng.uniform(0.8, 1.2) + f.mean() * rng.uniform(0.8, 1.2)
-        f *= np.clip(rng.normal(1.0, 0.05, size=3), 0.8, 1.2)
-        if rng.random() < cfg.blur_prob:
-            f = cv2.GaussianBlur(f, (0, 0), rng.uniform(0.4, 1.4))
-        sigma = rng.uniform(*cfg.noise_sigma)
-        if sigma > 0:
-            f += rng.normal(0, sigma, size=f.shape).astype(np.float32)
-        return np.clip(f, 0, 255).astype(np.uint8)
+        return sensor_effects(rng, img, self.cfg.blur_prob, self.cfg.noise_sigma)
+
+
+def paste_occluders(
+    rng: np.random.Generator,
+    img: np.ndarray,
+    visible: np.ndarray,
+    count: int,
+    radius: tuple[float, float],
+    photos: list[np.ndarray],
+) -> None:
+    """Paste ``count`` random polygons (3–8 corners, radius a ``radius`` share of the width)
+    filled with a photo crop or a procedural texture; zero the ``visible`` mask under them (in place)."""
+    h, w = visible.shape
+    for _ in range(count):
+        c = rng.uniform([0, 0], [w, h])
+        r = rng.uniform(*radius) * w
+        angles = np.sort(rng.uniform(0, 2 * np.pi, size=rng.integers(3, 9)))
+        pts = c + r * rng.uniform(0.5, 1.0, size=(len(angles), 1)) * np.stack(
+            [np.cos(angles), np.sin(angles)], 1
+        )
+        poly = np.zeros(visible.shape, np.uint8)
+        cv2.fillPoly(poly, [np.round(pts).astype(np.int32)], 1)
+        cover = poly > 0
+        if photos and rng.random() < 0.7:
+            tex = random_photo_crop(rng, photos[rng.integers(len(photos))], h, w)
+        else:
+            tex = procedural_texture(rng, h, w)
+        img[cover] = tex[cover]
+        visible[cover] = 0
+
+
+def sensor_effects(
+    rng: np.random.Generator, img: np.ndarray, blur_prob: float, noise_sigma: tuple[float, float]
+) -> np.ndarray:
+    """Contrast and gain (±20 %), white balance (σ 5 %), blur (σ 0.4–1.4 px, with probability
+    ``blur_prob``) and Gaussian noise (σ uniform in ``noise_sigma``) of a uint8 RGB image."""
+    f = img.astype(np.float32)
+    f = (f - f.mean()) * rng.uniform(0.8, 1.2) + f.mean() * rng.uniform(0.8, 1.2)
+    f *= np.clip(rng.normal(1.0, 0.05, size=3), 0.8, 1.2)
+    if rng.random() < blur_prob:
+        f = cv2.GaussianBlur(f, (0, 0), rng.uniform(0.4, 1.4))
+    sigma = rng.uniform(*noise_sigma)
+    if sigma > 0:
+        f += rng.normal(0, sigma, size=f.shape).astype(np.float32)
+    return np.clip(f, 0, 255).astype(np.uint8)
 
 
 def _bbox(mask: np.ndarray) -> list[int]:

@@ -41,7 +41,8 @@ class Augmentation:
 class CropSampler:
     """Makes (crop, target heatmaps, keypoints in heatmap coordinates) for instances of a dataset.
 
-    Images are decoded once and kept in memory (LM-O: 150 frames, ~140 MB).
+    Images are decoded once and kept in memory (LM-O: 150 frames, ~140 MB). Subclasses fill the
+    same per-item fields from another source (:class:`ClassCropSampler`).
     """
 
     def __init__(self, dataset: BopDataset, instances: list[BopInstance], info: KeypointModelInfo):
@@ -49,16 +50,19 @@ class CropSampler:
         self.instances = instances
         self.info = info
         self._images = {p: BopDataset.load_rgb(p) for p in sorted({i.image_path for i in instances})}
+        self._image_of = [i.image_path for i in instances]
+        self._boxes = [(i.bbox_obj, i.bbox_visib) for i in instances]
         self._keypoints = [dataset.keypoints_2d(i) for i in instances]
+        self._channels = [info.object(i.obj_id) for i in instances]
 
     def __len__(self) -> int:
-        return len(self.instances)
+        return len(self._image_of)
 
     def sample(self, index: int, aug: Augmentation, rng: np.random.Generator):
         """One training example: crop (S,S,3) uint8 RGB, targets (K,h,w) float32, keypoints (p,2)."""
-        inst = self.instances[index]
         info = self.info
-        box = inst.bbox_obj if rng.random() < aug.obj_box_prob else inst.bbox_visib
+        box_obj, box_visib = self._boxes[index]
+        box = box_obj if rng.random() < aug.obj_box_prob else box_visib
         crop_tf = CropTransform.from_box(
             box,
             info.input_size,
@@ -69,10 +73,10 @@ class CropSampler:
             scale=float(np.exp(rng.normal(0.0, aug.log_scale))) if aug.log_scale else 1.0,
             shift=tuple(rng.normal(0.0, aug.shift, size=2)) if aug.shift else (0.0, 0.0),
         )
-        crop = crop_tf.warp(self._images[inst.image_path])
+        crop = crop_tf.warp(self._images[self._image_of[index]])
         crop = self._photometric(crop, aug, rng)
         kp_heat = crop_tf.to_crop(self._keypoints[index]) / info.stride
-        chans = info.object(inst.obj_id)
+        chans = self._channels[index]
         targets = np.zeros((info.num_heatmaps, info.heatmap_size, info.heatmap_size), np.float32)
         targets[chans.start : chans.stop] = gaussian_heatmaps(kp_heat, (info.heatmap_size, info.heatmap_size))
         return crop, targets, kp_heat
@@ -86,13 +90,30 @@ class CropSampler:
         """Paste a patch cut from another training image (real clutter), 15–45 % of the crop side."""
         s = crop.shape[0]
         ph, pw = (rng.uniform(0.15, 0.45, size=2) * s).astype(int) + 1
-        src = self._images[self.instances[rng.integers(len(self.instances))].image_path]
+        src = self._images[self._image_of[rng.integers(len(self._image_of))]]
+        ph, pw = min(ph, src.shape[0] - 1), min(pw, src.shape[1] - 1)
         y0 = rng.integers(0, src.shape[0] - ph)
         x0 = rng.integers(0, src.shape[1] - pw)
         y1, x1 = rng.integers(0, s - ph), rng.integers(0, s - pw)
         out = crop.copy()
         out[y1 : y1 + ph, x1 : x1 + pw] = src[y0 : y0 + ph, x0 : x0 + pw]
         return out
+
+
+class ClassCropSampler(CropSampler):
+    """Training crops from class renders (:mod:`semkp_rs.render.class_renders`): each render's
+    keypoints go to its class's channels, the class being an "object" of the network's metadata.
+    ``items`` are (render set, render) pairs, so one sampler may draw from several sets."""
+
+    def __init__(self, items: list, info: KeypointModelInfo):
+        self.info = info
+        self.renders = [r for _, r in items]
+        by_name = {o.name: o for o in info.objects}
+        self._image_of = [(rs.root, r.image) for rs, r in items]
+        self._images = {(rs.root, r.image): rs.load_rgb(r) for rs, r in items}
+        self._boxes = [(r.box, r.box_visib if r.box_visib[2] > 0 else r.box) for r in self.renders]
+        self._keypoints = [r.keypoints_2d for r in self.renders]
+        self._channels = [by_name[r.cls] for r in self.renders]
 
 
 def jitter_photometric(img: np.ndarray, aug, rng: np.random.Generator) -> np.ndarray:

@@ -251,6 +251,19 @@ def _load_initial_weights(model: StackedHourglass, path: str | Path, info: Keypo
 
 def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) and return the last validation result; writes ``last.pt`` and ``history.json``."""
+    datasets, train_sets, val_ds, val_set, mix = _datasets(cfg)
+    info = model_info_for(datasets, cfg)
+    samplers = [CropSampler(ds, t, info) for ds, t in zip(datasets, train_sets) if t]
+    weights = [w for w, t in zip(mix, train_sets) if t]
+    val_sampler = CropSampler(val_ds, val_set, info) if val_set else None
+    return run_training(cfg, info, samplers, weights, val_sampler, validate, resume, progress)
+
+
+def run_training(cfg, info: KeypointModelInfo, samplers, weights, val_sampler, validate_fn, resume, progress):
+    """The optimisation both keypoint trainers share (BOP instances, class renders): crops drawn
+    from ``samplers`` in proportion to ``weights``, ``validate_fn(model, val_sampler, device)``
+    every ``cfg.val_every`` steps, checkpoints and resume. ``cfg`` is a :class:`TrainConfig` or
+    any config with its optimisation fields."""
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     if cfg.threads:
@@ -258,16 +271,11 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
     device = pick_device(cfg.device)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-
-    datasets, train_sets, val_ds, val_set, mix = _datasets(cfg)
-    info = model_info_for(datasets, cfg)
     aug = Augmentation(**cfg.augmentation)
-    samplers = [CropSampler(ds, t, info) for ds, t in zip(datasets, train_sets) if t]
-    weights = np.array([w for w, t in zip(mix, train_sets) if t], dtype=np.float64)
+    weights = np.asarray(weights, dtype=np.float64)
     if not samplers or weights.sum() <= 0:
         raise DatasetError("no training instances (every dataset is empty or has mix weight 0)")
     weights /= weights.sum()
-    val_sampler = CropSampler(val_ds, val_set, info) if val_set else None
 
     model = StackedHourglass(HourglassConfig(info.num_heatmaps, cfg.input_size, cfg.width, cfg.stacks))
     model = model.to(device).to(memory_format=torch.channels_last)
@@ -316,7 +324,7 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
                 "time_s": time.perf_counter() - t0,
             }
             if val_sampler is not None:
-                last_val = validate(model, val_sampler, device)
+                last_val = validate_fn(model, val_sampler, device)
                 entry["val"] = last_val
                 bar.write(
                     f"step {step}: val PCK@0.1 {last_val['pck']:.3f}, error {last_val['px_error']:.2f} px"

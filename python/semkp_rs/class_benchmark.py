@@ -1,0 +1,320 @@
+"""The rows of the paper's Table II on renders of held-out CAD models.
+
+For every render of a held-out CAD model (:func:`semkp_rs.render.class_renders.split_models`)
+and two keypoint sources — the class network, and the ground-truth keypoints with noise, dropped
+points and outliers (which isolates the fit) — the viewpoint is fitted with:
+
+- ``cad``: the exact CAD model's keypoints (the paper's "CAD basis"; a rigid model);
+- ``pca``: the class's PCA basis built from the *training* CAD models only;
+- ``pca_uniform``: the same with every keypoint weighted 1 (the paper's ablation);
+
+by weak perspective (no K, as in the paper) and full perspective (K known, the extra row), with the
+planar ambiguity resolved by the viewpoint prior and, for comparison, by the fit's residual
+alone. Scores are the geodesic rotation error against the ground truth and Acc@π/6.
+
+The weak-perspective rotation is the viewpoint seen along the ray through the object; it is
+scored against the ground-truth rotation turned onto that ray (:func:`viewpoint_truth`), as
+PASCAL3D+'s annotations, whose camera looks at the object, are. Full perspective is scored in the
+camera frame.
+
+Numbers on renders are not numbers on PASCAL3D+ photos: the renders' objects, backgrounds and
+viewpoints are synthetic, and the network was trained on renders of the other CAD models.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from semkp_rs._core import InvalidParameterError, SemkpError, ShapeModel, rotation_error_deg
+from semkp_rs.bop_results import write_atomically
+from semkp_rs.camera import project
+from semkp_rs.class_models import ClassModel, build_class_model
+from semkp_rs.class_pose import ViewpointPrior, fit_class
+from semkp_rs.datasets.pascal3d import KEYPOINT_FILE, load_cad_keypoints
+from semkp_rs.detector import KeypointDetector
+from semkp_rs.errors import DatasetError, ModelFileError
+from semkp_rs.metrics import acc_pi_over_6
+from semkp_rs.poses import ray_rotation
+from semkp_rs.render.class_renders import ClassRenderSet, load_class_renders, split_models
+
+#: The paper's Table II (ICRA 2017), median rotation error in degrees on PASCAL3D+ photos with
+#: ground-truth boxes; its ten classes (no motorbike, no diningtable).
+PAPER_TABLE2 = {
+    "cad": {"aeroplane": 8.0, "bicycle": 13.4, "boat": 40.7, "bottle": 11.7, "bus": 2.0, "car": 5.5,
+            "chair": 10.4, "sofa": 9.6, "train": 8.3, "tvmonitor": 32.9},
+    "pca": {"aeroplane": 11.2, "bicycle": 15.2, "boat": 37.9, "bottle": 13.1, "bus": 4.7, "car": 6.9,
+            "chair": 12.7, "sofa": 21.7, "train": 9.1, "tvmonitor": 38.5},
+    "pca_uniform": {"aeroplane": 16.3, "bicycle": 17.8, "boat": 72.0, "bottle": 14.1, "bus": 11.7,
+                    "car": 30.7, "chair": 17.6, "sofa": 32.4, "train": 20.8, "tvmonitor": 25.0},
+}  # fmt: skip
+PAPER_CLASSES = tuple(PAPER_TABLE2["cad"])
+#: The rotation error a failed fit counts as (the largest there is): failures are never left out.
+FAILED_DEG = 180.0
+
+
+@dataclass(frozen=True)
+class KeypointCorruption:
+    """Ground-truth keypoints made like a detector's: Gaussian noise (σ a share of the box's
+    longer side), a share dropped (weight 0; never below the 4 points a fit needs) and a share
+    moved anywhere in the box (outliers)."""
+
+    noise: float = 0.02
+    drop: float = 0.1
+    outliers: float = 0.1
+
+    def apply(
+        self, rng: np.random.Generator, uv: np.ndarray, box: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        side = float(max(box[2], box[3]))
+        out = uv + rng.normal(0.0, self.noise * side, size=uv.shape)
+        weights = np.ones(len(uv))
+        u = rng.random(len(uv))
+        dropped = np.flatnonzero(u < self.drop)[: max(0, len(uv) - 4)]
+        weights[dropped] = 0.0
+        moved = (u >= self.drop) & (u < self.drop + self.outliers)
+        out[moved] = box[:2] + rng.random((int(moved.sum()), 2)) * box[2:]
+        return out, weights
+
+
+def viewpoint_truth(R: np.ndarray, t: np.ndarray, K: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """The ground-truth rotation as weak perspective sees it: turned from the optical axis onto the
+    ray through the projection of ``centre`` (model coordinates)."""
+    u, v = project(centre[None], R, t, K)[0]
+    return ray_rotation(u, v, K).T @ R
+
+
+def held_out_class_models(cad_root: str | Path, classes: list[str]) -> dict[str, ClassModel]:
+    """Each class's PCA basis built from its *training* CAD models only (:func:`split_models`),
+    over the class's common keypoints (every model's, held-out ones included, as the renders')."""
+    cad = load_cad_keypoints(Path(cad_root) / KEYPOINT_FILE if Path(cad_root).is_dir() else cad_root)
+    out = {}
+    for c in classes:
+        if c not in cad:
+            raise DatasetError(f"the CAD keypoint file has no class {c!r}")
+        train, _ = split_models(list(cad[c]))
+        from semkp_rs.datasets.pascal3d import common_keypoints
+
+        names = common_keypoints(cad[c])
+        models = {m: {n: cad[c][m][n] for n in names} for m in train}
+        out[c] = build_class_model(c, models, f"PASCAL3D+ training CAD models of {c}: {', '.join(train)}")
+    return out
+
+
+#: The fit variants: (row name, basis, weighting, method, planar handling).
+VARIANTS = (
+    ("cad_wp", "cad", "confidence", "wp", "prior"),
+    ("pca_wp", "pca", "confidence", "wp", "prior"),
+    ("pca_uniform_wp", "pca", "uniform", "wp", "prior"),
+    ("cad_wp_no_planar", "cad", "confidence", "wp", "residual"),
+    ("pca_wp_no_planar", "pca", "confidence", "wp", "residual"),
+    ("cad_fp", "cad", "confidence", "fp", "prior"),
+    ("pca_fp", "pca", "confidence", "fp", "prior"),
+)
+SOURCES = ("network", "gt_corrupted")
+
+
+def evaluate_classes(
+    renders: str | Path,
+    model: str | Path | None,
+    cad_root: str | Path,
+    out: str | Path,
+    corruption: KeypointCorruption = KeypointCorruption(),
+    overlays_per_class: int = 2,
+    seed: int = 0,
+    threads: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """Run the benchmark on a class-render folder of held-out models; writes ``class_benchmark.json``,
+    ``table.md``, ``rotation_cdf.png`` and ``overlays/`` under ``out`` and returns the summary."""
+    from semkp_rs.viz import draw_mesh, line_plot, overlay, save_png
+
+    rs: ClassRenderSet = load_class_renders(renders)
+    from semkp_rs.class_pose import default_class_model_path
+
+    detector = KeypointDetector(model if model is not None else default_class_model_path(), threads=threads)
+    by_name = {o.name: o for o in detector.info.objects}
+    classes = sorted(rs.classes)
+    missing = [c for c in classes if c not in by_name]
+    if missing:
+        raise ModelFileError(
+            f"the network has no channels for class(es) {missing} (it has {sorted(by_name)})"
+        )
+    for c in classes:
+        if list(by_name[c].keypoint_names) != rs.keypoint_names(c):
+            raise ModelFileError(f"class {c}: the network's keypoints differ from the renders'")
+    pca = held_out_class_models(cad_root, classes)
+    leaked = {c: sorted(set(pca[c].instances) & set(rs.classes[c]["models"])) for c in classes}
+    if any(leaked.values()):
+        raise InvalidParameterError(
+            f"the renders show CAD models the PCA basis is built from ({leaked}): render the held-out split"
+        )
+    pca_models = {c: pca[c].model for c in classes}
+    for c in classes:
+        pca_models[c] = _aligned(pca_models[c], rs.keypoint_names(c))
+    cad_models = {
+        (c, m): ShapeModel(rs.keypoints_3d(c, m), keypoint_names=rs.keypoint_names(c))
+        for c in classes
+        for m in rs.classes[c]["models"]
+    }
+    prior = ViewpointPrior(tuple(rs.config["elevation_deg"]), float(max(map(abs, rs.config["inplane_deg"]))))
+    rng = np.random.default_rng(seed)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    errors = {s: {v[0]: {c: [] for c in classes} for v in VARIANTS} for s in SOURCES}
+    failures = {s: {v[0]: {c: 0 for c in classes} for v in VARIANTS} for s in SOURCES}
+    per_render = []
+    drawn = {c: 0 for c in classes}
+    net_ms = []
+    for r in tqdm(rs.renders, disable=not progress, desc="classes", unit="image"):
+        image = rs.load_rgb(r)
+        t0 = time.perf_counter()
+        det = detector.detect(image, [r.box], [by_name[r.cls].id], color="rgb", return_heatmaps=True)[0]
+        net_ms.append(1000 * (time.perf_counter() - t0))
+        centre = rs.keypoints_3d(r.cls, r.model).mean(0)
+        R_view = viewpoint_truth(r.R, r.t, r.K, centre)
+        noisy, w_noisy = corruption.apply(rng, r.keypoints_2d, r.box)
+        inputs = {"network": (det.keypoints, det.confidences), "gt_corrupted": (noisy, w_noisy)}
+        row = {"index": r.index, "cls": r.cls, "model": r.model}
+        fits = {}
+        for source, (uv, conf) in inputs.items():
+            for name, basis, weighting, method, planar in VARIANTS:
+                shape = cad_models[(r.cls, r.model)] if basis == "cad" else pca_models[r.cls]
+                w = conf if weighting == "confidence" else np.ones(len(conf))
+                try:
+                    fit = fit_class(uv, shape, w, r.K if method == "fp" else None, planar, prior)
+                except SemkpError as e:  # e.g. fewer than 4 keypoints with weight: a failure
+                    failures[source][name][r.cls] += 1
+                    row[f"{source}/{name}"] = f"failed: {e}"
+                    errors[source][name][r.cls].append(FAILED_DEG)
+                    continue
+                err = rotation_error_deg(fit.R, R_view if method == "wp" else r.R)
+                errors[source][name][r.cls].append(err)
+                row[f"{source}/{name}"] = err
+                fits[(source, name)] = fit
+        per_render.append(row)
+        if drawn[r.cls] < overlays_per_class:
+            drawn[r.cls] += 1
+            mesh = _mesh(rs, r.cls, r.model)
+            panels = []
+            for label, name in (("WP, CAD basis", "cad_wp"), ("FP, CAD basis", "cad_fp")):
+                f = fits.get(("network", name))
+                if f is None:
+                    continue
+                if name.endswith("wp"):
+                    from semkp_rs.poses import WeakPerspectivePose
+
+                    pose = WeakPerspectivePose(f.R, f.scale, f.t).to_camera(r.K)
+                    R_draw, t_draw = pose.R, pose.t
+                else:
+                    R_draw, t_draw = f.R, f.t
+                e = row[f"network/{name}"]
+                panels.append(
+                    (f"{label}: {e:.1f} deg", draw_mesh(image, mesh[0], mesh[1], R_draw, t_draw, r.K))
+                )
+            png = overlay(
+                image, r.box, det.keypoints, det.confidences, det.heatmaps, r.keypoints_2d, panels,
+                title=r.cls, margin=detector.info.crop_margin,
+            )  # fmt: skip
+            save_png(out / "overlays" / f"{r.cls}_{drawn[r.cls]}.png", png)
+    summary = _summarise(errors, failures, classes, rs, corruption, net_ms, pca)
+    curves = []
+    for name in ("cad_wp", "pca_wp", "pca_uniform_wp", "pca_fp"):
+        e = np.sort(np.concatenate([errors["network"][name][c] for c in classes]))
+        curves.append((name, e, np.arange(1, len(e) + 1) / len(e)))
+    save_png(
+        out / "rotation_cdf.png", line_plot(curves, "rotation error (deg)", "share", 90.0, title="network")
+    )
+    write_atomically(out / "class_benchmark.json", lambda f: json.dump(summary, f, indent=1))
+    write_atomically(out / "per_render.json", lambda f: json.dump(per_render, f))
+    (out / "table.md").write_text(format_table(summary))
+    return summary
+
+
+def _aligned(model: ShapeModel, names: list[str]) -> ShapeModel:
+    from semkp_rs.registry import align_shape_model
+
+    return align_shape_model(model, tuple(names), "class model")
+
+
+_MESHES: dict = {}
+
+
+def _mesh(rs: ClassRenderSet, cls: str, model: str):
+    from semkp_rs.mesh import load_mesh
+
+    key = (rs.root, cls, model)
+    if key not in _MESHES:
+        m = load_mesh(rs.mesh_path(cls, model))
+        _MESHES[key] = (m.vertices, m.faces)
+    return _MESHES[key]
+
+
+def _stats(e) -> dict:
+    e = np.asarray(e, float)
+    return {"median_deg": float(np.median(e)), "acc_pi_6": acc_pi_over_6(e), "n": int(e.size)}
+
+
+def _summarise(errors, failures, classes, rs, corruption, net_ms, pca) -> dict:
+    table = {}
+    for source, rows in errors.items():
+        table[source] = {}
+        for name, per_cls in rows.items():
+            entry = {
+                c: {**_stats(per_cls[c]), "failed": failures[source][name][c]} for c in classes if per_cls[c]
+            }
+            in_paper = [entry[c]["median_deg"] for c in PAPER_CLASSES if c in entry]
+            entry["mean_paper_classes"] = float(np.mean(in_paper)) if in_paper else None
+            entry["all"] = {
+                **_stats(np.concatenate([per_cls[c] for c in classes])),
+                "failed": sum(failures[source][name].values()),
+            }
+            table[source][name] = entry
+    return {
+        "renders": str(rs.root),
+        "images": len(rs.renders),
+        "held_out_models": {c: sorted(rs.classes[c]["models"]) for c in classes},
+        "pca_models": {c: list(pca[c].instances) for c in classes},
+        "corruption": corruption.__dict__,
+        "network_ms_median": float(np.median(net_ms)) if net_ms else None,
+        "table": table,
+        "paper_table2": PAPER_TABLE2,
+        "note": "renders of held-out CAD models, not PASCAL3D+ photos; ground-truth whole-object boxes",
+    }
+
+
+def format_table(summary: dict) -> str:
+    """Markdown: per class, median rotation error (Acc@π/6) of each row, the paper's beside."""
+    classes = [c for c in summary["held_out_models"]]
+    lines = [
+        "Median rotation error in degrees (Acc@π/6 in brackets) on renders of held-out CAD models, "
+        "ground-truth whole-object boxes. The paper's rows are on PASCAL3D+ photos: not the same data.",
+        "",
+        "| source | row | " + " | ".join(classes) + " | mean (paper's 10) |",
+        "|---|---|" + "---|" * (len(classes) + 1),
+    ]
+    for source, rows in summary["table"].items():
+        for name, entry in rows.items():
+            cells = [f"{entry[c]['median_deg']:.1f} ({100 * entry[c]['acc_pi_6']:.0f}%)" for c in classes]
+            mean = entry["mean_paper_classes"]
+            lines.append(f"| {source} | {name} | " + " | ".join(cells) + f" | {mean:.1f} |")
+    for name, per_cls in PAPER_TABLE2.items():
+        cells = [f"{per_cls[c]:.1f}" if c in per_cls else "–" for c in classes]
+        mean = float(np.mean(list(per_cls.values())))
+        lines.append(f"| paper (PASCAL3D+) | {name}_wp | " + " | ".join(cells) + f" | {mean:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+__all__ = [
+    "KeypointCorruption",
+    "PAPER_TABLE2",
+    "evaluate_classes",
+    "format_table",
+    "held_out_class_models",
+    "viewpoint_truth",
+]

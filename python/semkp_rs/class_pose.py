@@ -1,0 +1,231 @@
+"""Class-level pose: the class network's keypoints fitted with a class's PCA shape model.
+
+The paper's second half: the intrinsics of a photo are unknown, so the deformable model is fitted
+with weak perspective; with K, full perspective refines it. The result is the viewpoint (the
+rotation) and the shape coefficients; a class model is normalised, so the size (and the
+distance) of the object are not known — only the rotation is metric.
+
+**Planar ambiguity.** Four coplanar keypoints (a TV monitor's corners) have two weak-perspective
+poses, mirror images across the viewing direction, with the same residual; the fit returns both
+(``alternatives``). With ``planar="prior"`` the pose whose viewpoint lies inside the class's
+viewpoint prior (the elevations and in-plane angles of :class:`ViewpointPrior`, PASCAL-like:
+camera at most 10° below the horizon, image up within 15° of the object's up) is chosen, else the
+lower residual; ``planar="residual"`` keeps the fit's own pick.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from semkp_rs._core import (
+    InvalidParameterError,
+    ShapeModel,
+    fit_full_perspective,
+    fit_weak_perspective,
+)
+from semkp_rs.class_models import ClassModel, load_class_models
+from semkp_rs.detector import KeypointDetector
+from semkp_rs.errors import ModelFileError
+from semkp_rs.poses import Weighting, parse_weighting
+from semkp_rs.registry import align_shape_model
+
+#: How a planar shape's two poses are told apart.
+PLANAR_CHOICES = ("prior", "residual")
+#: The shipped class network (PASCAL3D+'s classes, trained on renders of the training CAD models).
+DEFAULT_CLASS_MODEL = "pascal3d_classes_hourglass.onnx"
+
+
+def default_class_model_path() -> Path:
+    return Path(str(resources.files("semkp_rs") / "assets" / DEFAULT_CLASS_MODEL))
+
+
+@dataclass(frozen=True)
+class ViewpointPrior:
+    """Where the camera is expected to be (degrees): elevation above the object's horizontal
+    plane and in-plane rotation of the image — the range the class network was trained on."""
+
+    elevation_deg: tuple[float, float] = (-10.0, 40.0)
+    inplane_deg: float = 15.0
+
+    def violation(self, R: np.ndarray) -> float:
+        """How far (degrees) rotation ``R`` lies outside the prior; 0 inside it."""
+        from semkp_rs.render.class_renders import viewpoint_of
+
+        _, e, th = viewpoint_of(R)
+        lo, hi = self.elevation_deg
+        return max(0.0, lo - e, e - hi) + max(0.0, abs(th) - self.inplane_deg)
+
+
+@dataclass(frozen=True)
+class ClassFit:
+    """One fit of a class model: the chosen solution, and the fit's own result."""
+
+    R: np.ndarray  # model → camera (weak perspective: as seen along the object's ray)
+    t: np.ndarray  # wp: image point of the model origin (px); fp: camera-frame translation
+    scale: float | None  # wp: px per model unit
+    coeffs: np.ndarray
+    residual: float
+    result: object  # WeakPerspectiveResult or FullPerspectiveResult
+    chose_alternative: bool  # the planar choice took the fit's second solution
+
+    @property
+    def status(self) -> str:
+        return self.result.status
+
+
+def fit_class(
+    keypoints: np.ndarray,
+    model: ShapeModel,
+    weights: np.ndarray | None = None,
+    K: np.ndarray | None = None,
+    planar: str = "prior",
+    prior: ViewpointPrior = ViewpointPrior(),
+    robust: bool = True,
+) -> ClassFit:
+    """Weak perspective (``K`` None) or full perspective (from the WP start) fit of ``model``, with
+    the planar ambiguity resolved by ``planar`` ("prior" or "residual")."""
+    if planar not in PLANAR_CHOICES:
+        raise InvalidParameterError(f"planar must be one of {PLANAR_CHOICES}, got {planar!r}")
+    if K is None:
+        res = fit_weak_perspective(keypoints, model, weights, robust=robust)
+    else:
+        res = fit_full_perspective(keypoints, K, model, weights, robust=robust)
+    chosen, alt = None, False
+    if planar == "prior" and res.alternatives:
+        candidates = [(prior.violation(res.R), 0)]
+        candidates += [(prior.violation(a["R"]), k + 1) for k, a in enumerate(res.alternatives)]
+        # Inside the prior first; among equals, the fit's own order (lower residual).
+        k = min(candidates, key=lambda c: (round(c[0], 6), c[1]))[1]
+        if k > 0:
+            chosen, alt = res.alternatives[k - 1], True
+    if chosen is None:
+        chosen = {"R": res.R, "t": res.t, "coeffs": res.coeffs, "residual": res.residual}
+        if K is None:
+            chosen["scale"] = res.scale
+    return ClassFit(
+        R=np.asarray(chosen["R"]),
+        t=np.asarray(chosen["t"]),
+        scale=float(chosen["scale"]) if K is None else None,
+        coeffs=np.asarray(chosen["coeffs"]),
+        residual=float(chosen["residual"]),
+        result=res,
+        chose_alternative=alt,
+    )
+
+
+@dataclass(frozen=True)
+class ClassPose:
+    """The viewpoint of one object of a class in one box."""
+
+    cls: str
+    R: np.ndarray  # model → camera; weak perspective: seen along the ray through the object
+    viewpoint: tuple[float, float, float]  # azimuth, elevation, in-plane (degrees), PASCAL3D+'s
+    coeffs: np.ndarray  # shape coefficients of the class model
+    keypoints: np.ndarray  # (p, 2) image pixels
+    confidences: np.ndarray  # (p,)
+    status: str
+    residual: float
+    method: str  # "wp" or "fp"
+    scale: float | None = None  # wp: px per model unit
+    translation_2d: np.ndarray | None = None  # wp: where the model origin projects
+    t: np.ndarray | None = None  # fp: in the class model's normalised units (size unknown)
+    chose_alternative: bool = False
+    heatmaps: np.ndarray | None = None
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+class ClassPoseEstimator:
+    """Viewpoints of objects of known class in given boxes, from one class network (default: the
+    shipped one; or an ``.onnx`` from ``semkp export`` of a ``semkp train-classes`` run) and class
+    shape models (default: the bundled ``class_models.json``), matched by class name and keypoint
+    name."""
+
+    def __init__(
+        self,
+        model: str | Path | KeypointDetector | None = None,
+        class_models: str | Path | Mapping[str, ClassModel] | None = None,
+        threads: int | None = None,
+        robust: bool = True,
+        prior: ViewpointPrior = ViewpointPrior(),
+    ):
+        if not isinstance(robust, (bool, np.bool_)):
+            raise InvalidParameterError(f"robust must be True or False, got {robust!r}")
+        if model is None:
+            model = default_class_model_path()
+        self.detector = (
+            model if isinstance(model, KeypointDetector) else KeypointDetector(model, threads=threads)
+        )
+        models = class_models if isinstance(class_models, Mapping) else load_class_models(class_models)
+        self.robust, self.prior = bool(robust), prior
+        #: class name → (network object id, class model with keypoints in channel order)
+        self.classes: dict[str, tuple[int, ShapeModel]] = {}
+        for o in self.detector.info.objects:
+            if o.name in models:
+                aligned = align_shape_model(models[o.name].model, o.keypoint_names, f"class {o.name}")
+                self.classes[o.name] = (o.id, aligned)
+        if not self.classes:
+            raise ModelFileError(
+                f"the network's classes {[o.name for o in self.detector.info.objects]} have no class "
+                f"model among {sorted(models)}"
+            )
+
+    def estimate(
+        self,
+        image: np.ndarray,
+        box,
+        cls: str,
+        K: np.ndarray | None = None,
+        *,
+        color: str = "rgb",
+        weighting: Weighting | str = Weighting.CONFIDENCE,
+        planar: str = "prior",
+        return_heatmaps: bool = False,
+    ) -> ClassPose:
+        """The viewpoint of the ``cls`` object in ``box`` ``[x, y, w, h]``: weak perspective, or
+        full perspective when ``K`` is given. Unknown classes raise ``UnknownObjectError``."""
+        from semkp_rs._core import check_intrinsics
+        from semkp_rs.errors import UnknownObjectError
+        from semkp_rs.render.class_renders import viewpoint_of
+
+        if cls not in self.classes:
+            raise UnknownObjectError(f"no class {cls!r}; this estimator knows {sorted(self.classes)}")
+        weighting = parse_weighting(weighting)
+        if K is not None:
+            K = check_intrinsics(K)
+        obj_id, model = self.classes[cls]
+        det = self.detector.detect(image, [box], [obj_id], color=color, return_heatmaps=return_heatmaps)[0]
+        w = det.confidences if weighting is Weighting.CONFIDENCE else np.ones(len(det.confidences))
+        fit = fit_class(det.keypoints, model, w, K, planar, self.prior, self.robust)
+        return ClassPose(
+            cls=cls,
+            R=fit.R,
+            viewpoint=viewpoint_of(fit.R),
+            coeffs=fit.coeffs,
+            keypoints=det.keypoints,
+            confidences=det.confidences,
+            status=fit.status,
+            residual=fit.residual,
+            method="wp" if K is None else "fp",
+            scale=fit.scale,
+            translation_2d=fit.t if K is None else None,
+            t=fit.t if K is not None else None,
+            chose_alternative=fit.chose_alternative,
+            heatmaps=det.heatmaps,
+            timing_ms=dict(det.timing_ms),
+        )
+
+
+__all__ = [
+    "ClassFit",
+    "ClassPose",
+    "ClassPoseEstimator",
+    "PLANAR_CHOICES",
+    "ViewpointPrior",
+    "default_class_model_path",
+    "fit_class",
+]

@@ -1,0 +1,547 @@
+"""Renders of a class's CAD models, one object per image, for the class-level network and benchmark.
+
+PASCAL3D+'s CAD models carry no colour and stand with +z up, their front towards −y. Each image
+shows one model from a PASCAL-like viewpoint (:func:`viewpoint_rotation`: azimuth all round,
+elevation −10…40°, in-plane ±15°), at a random distance (2.5–10 model radii, so perspective
+varies), with the focal length chosen so that the object's box fills a random share of the image.
+Appearance is randomised — colour fields painted on the vertices, a tint, a random light, a real
+photo or a procedural background, pasted occluders, sensor noise and JPEG — since nothing is known
+of the real objects' materials. Every keypoint of the class is annotated, self-occluded or not
+(the paper supervises them all); ``self_occluded`` says which the depth test hid.
+
+The output is a self-contained folder (the rendered models' meshes are copied in) described by
+``class_renders.json``; :func:`save_class_renders` / :func:`load_class_renders` /
+:func:`check_class_renders` are its paired writer, reader and checker.
+
+Which CAD models are held out of training (and of the PCA basis) is one rule,
+:func:`split_models`. Image ``i`` draws its randomness from ``default_rng([seed, i])``: a set is
+the same for any number of worker processes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import shutil
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from semkp_rs.bop_results import write_atomically
+from semkp_rs.datasets.bop import BopDataset
+from semkp_rs.datasets.pascal3d import KEYPOINT_FILE, common_keypoints, load_cad_keypoints
+from semkp_rs.errors import DatasetError, RenderError
+from semkp_rs.mesh import Mesh, load_mesh
+from semkp_rs.render.renderer import Renderer, check_size
+from semkp_rs.render.synthesis import (
+    _bbox,
+    _find_photos,
+    paste_occluders,
+    procedural_texture,
+    random_light,
+    random_photo_crop,
+    sensor_effects,
+)
+
+FORMAT = "semkp-class-renders/1"
+INDEX_FILE = "class_renders.json"
+#: Every ``HOLD_OUT_EVERY``-th CAD model of a class (sorted by name, counting from 1) is held out.
+HOLD_OUT_EVERY = 4
+#: Colour variants painted on each model's vertices (one of them plain grey), picked per image.
+COLOUR_VARIANTS = 6
+
+
+def split_models(models: list[str]) -> tuple[list[str], list[str]]:
+    """(training, held-out) CAD models of one class: the 4th, 8th, … model in name order is held
+    out — one of 4–7 models, two of 8–11 — so every class keeps ≥ 3 models for its PCA basis."""
+    names = sorted(models)
+    test = [m for i, m in enumerate(names) if (i + 1) % HOLD_OUT_EVERY == 0]
+    return [m for m in names if m not in test], test
+
+
+@dataclass
+class ClassRenderConfig:
+    """What the images look like; ranges are sampled uniformly per image."""
+
+    size: int = 224  # square images
+    azimuth_deg: tuple[float, float] = (0.0, 360.0)
+    elevation_deg: tuple[float, float] = (-10.0, 40.0)
+    inplane_deg: tuple[float, float] = (-15.0, 15.0)
+    distance_radii: tuple[float, float] = (2.5, 10.0)  # camera distance in model radii
+    fill: tuple[float, float] = (0.45, 0.75)  # the box's longer side over the image side
+    centre_jitter: float = 0.06  # box centre offset from the image centre, share of the side (σ)
+    background_photo_prob: float = 0.8  # the rest: procedural textures
+    occluder_prob: float = 0.5
+    occluders: tuple[int, int] = (1, 2)
+    occluder_radius: tuple[float, float] = (0.08, 0.25)  # share of the image side
+    tint_range: tuple[float, float] = (0.35, 1.35)  # per-channel albedo factor
+    noise_sigma: tuple[float, float] = (0.0, 6.0)
+    blur_prob: float = 0.3
+    jpeg_quality: tuple[int, int] = (70, 98)
+
+
+def check_render_config(cfg: ClassRenderConfig) -> None:
+    """Raise :class:`RenderError` for a configuration no image can be rendered with."""
+    check_size(cfg.size, cfg.size)
+
+    def ordered(name, lo_hi, lo=-math.inf, hi=math.inf):
+        a, b = lo_hi
+        if not (lo <= a <= b <= hi):
+            raise RenderError(f"{name} must satisfy {lo} ≤ low ≤ high ≤ {hi}, got {lo_hi}")
+
+    ordered("elevation_deg", cfg.elevation_deg, -90.0, 90.0)
+    ordered("azimuth_deg", cfg.azimuth_deg)
+    ordered("inplane_deg", cfg.inplane_deg, -180.0, 180.0)
+    ordered("distance_radii", cfg.distance_radii, 1.2)
+    ordered("fill", cfg.fill, 0.05, 1.0)
+    ordered("occluders", cfg.occluders, 0)
+    ordered("occluder_radius", cfg.occluder_radius, 0.0, 1.0)
+    ordered("jpeg_quality", cfg.jpeg_quality, 1, 100)
+    for name in ("background_photo_prob", "occluder_prob", "blur_prob"):
+        if not 0.0 <= getattr(cfg, name) <= 1.0:
+            raise RenderError(f"{name} must lie in [0, 1], got {getattr(cfg, name)}")
+
+
+def viewpoint_rotation(azimuth_deg: float, elevation_deg: float, inplane_deg: float = 0.0) -> np.ndarray:
+    """Model → camera rotation of PASCAL3D+'s viewpoint (model +z up, front towards −y).
+
+    Azimuth 0 looks at the front, 90° at the model's +x side; positive elevation looks down on
+    the model; the in-plane angle turns the image clockwise. Camera axes: x right, y down, z
+    forward.
+    """
+    a, e, th = np.deg2rad([azimuth_deg, elevation_deg, inplane_deg])
+    eye = np.array([math.cos(e) * math.sin(a), -math.cos(e) * math.cos(a), math.sin(e)])
+    forward = -eye
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    look = np.stack([right, down, forward])
+    c, s = math.cos(th), math.sin(th)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ look
+
+
+def viewpoint_of(R: np.ndarray) -> tuple[float, float, float]:
+    """(azimuth, elevation, in-plane) in degrees of a model → camera rotation; inverse of
+    :func:`viewpoint_rotation` (azimuth in [0, 360))."""
+    forward = np.asarray(R, float)[2]  # the camera's z axis in model coordinates
+    eye = -forward
+    e = math.degrees(math.asin(float(np.clip(eye[2], -1.0, 1.0))))
+    a = math.degrees(math.atan2(eye[0], -eye[1])) % 360.0
+    look = viewpoint_rotation(a, e, 0.0)
+    spin = np.asarray(R, float) @ look.T
+    th = math.degrees(math.atan2(spin[1, 0], spin[0, 0]))
+    return a, e, th
+
+
+def colour_variants(mesh: Mesh, rng: np.random.Generator, n: int = COLOUR_VARIANTS) -> list[np.ndarray]:
+    """``n`` per-vertex colourings (n_vertices, 3) in [0, 1]: plain grey, then random two- or
+    three-colour fields split by soft planes through the model, with fine noise in some."""
+    v = mesh.vertices - mesh.vertices.mean(0)
+    radius = float(np.linalg.norm(v, axis=1).max()) or 1.0
+    v = v / radius
+    out = [np.full((len(v), 3), 0.7, np.float32)]
+    for _ in range(n - 1):
+        colours = rng.uniform(0.05, 1.0, size=(rng.integers(2, 4), 3))
+        col = np.repeat(colours[:1], len(v), 0)
+        for c in colours[1:]:
+            normal = rng.normal(size=3)
+            normal /= np.linalg.norm(normal)
+            side = 1.0 / (1.0 + np.exp(-(v @ normal - rng.uniform(-0.5, 0.5)) * rng.uniform(5, 40)))
+            col = col * (1 - side[:, None]) + c * side[:, None]
+        if rng.random() < 0.5:
+            freq = rng.uniform(3, 12)
+            phase = rng.uniform(0, 2 * np.pi, size=3)
+            col = col * (0.85 + 0.15 * np.sin(freq * v + phase).mean(1, keepdims=True))
+        out.append(np.clip(col, 0, 1).astype(np.float32))
+    return out
+
+
+@dataclass(frozen=True)
+class ClassRender:
+    """One rendered image and what is true of it."""
+
+    index: int
+    image: str  # path relative to the set's folder
+    cls: str
+    model: str
+    K: np.ndarray  # (3, 3)
+    R: np.ndarray  # model → camera
+    t: np.ndarray  # model units
+    keypoints_2d: np.ndarray  # (p, 2) pixels, the class's keypoints in its order
+    self_occluded: np.ndarray  # (p,) bool: hidden by the model itself (still annotated)
+    box: np.ndarray  # (4,) x, y, w, h of the whole object (BOP's convention)
+    box_visib: np.ndarray  # (4,) of its part left visible by occluders
+    visib_fract: float
+    viewpoint: tuple[float, float, float]  # azimuth, elevation, in-plane (degrees)
+
+
+@dataclass
+class ClassRenderSet:
+    """A folder of class renders: the images, the classes' keypoints and CAD models, the config."""
+
+    root: Path
+    classes: dict[str, dict]  # class → {"keypoint_names": [...], "models": {model: (p, 3)}}
+    renders: list[ClassRender]
+    config: dict
+    seed: int
+
+    def keypoint_names(self, cls: str) -> list[str]:
+        return list(self.classes[cls]["keypoint_names"])
+
+    def keypoints_3d(self, cls: str, model: str) -> np.ndarray:
+        return self.classes[cls]["models"][model]
+
+    def mesh_path(self, cls: str, model: str) -> Path:
+        return self.root / "meshes" / cls / f"{model}.off"
+
+    def load_rgb(self, render: ClassRender) -> np.ndarray:
+        return BopDataset.load_rgb(self.root / render.image)
+
+    def of_class(self, cls: str) -> list[ClassRender]:
+        return [r for r in self.renders if r.cls == cls]
+
+
+class _ClassRenderer:
+    """Renders images of a set of CAD models (one per process: it owns an OpenGL context)."""
+
+    def __init__(self, meshes: dict[tuple[str, str], Path], keypoints, cfg: ClassRenderConfig, photos, seed):
+        self.cfg = cfg
+        self.seed = seed
+        self.keys = sorted(meshes)
+        self.keypoints = keypoints  # (cls, model) → (p, 3)
+        self.photos = [BopDataset.load_rgb(p) for p in photos]
+        loaded = {k: load_mesh(p) for k, p in meshes.items()}
+        self.radius = {
+            k: float(np.linalg.norm(m.vertices - m.vertices.mean(0), axis=1).max()) for k, m in loaded.items()
+        }
+        self.centre = {k: m.vertices.mean(0) for k, m in loaded.items()}
+        self.vertices = {k: m.vertices for k, m in loaded.items()}
+        r_max = max(self.radius.values())
+        near = max(1e-3, (cfg.distance_radii[0] - 1.1) * min(self.radius.values()))
+        self.renderer = Renderer(cfg.size, cfg.size, near, (cfg.distance_radii[1] + 1.1) * r_max)
+        try:
+            for k, mesh in loaded.items():
+                paint = np.random.default_rng([seed, 7919, self.keys.index(k)])
+                for v, colours in enumerate(colour_variants(mesh, paint)):
+                    self.renderer.add_mesh((k, v), Mesh(mesh.vertices, mesh.faces, colours))
+        except Exception:
+            self.renderer.close()
+            raise
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def camera(self, rng, key, R) -> tuple[np.ndarray, np.ndarray]:
+        """K and t placing the model's box at a random fill and offset of the image."""
+        cfg = self.cfg
+        dist = rng.uniform(*cfg.distance_radii) * self.radius[key]
+        t = np.array([0.0, 0.0, dist]) - R @ self.centre[key]
+        cam = self.vertices[key] @ R.T + t
+        xy = cam[:, :2] / cam[:, 2:3]  # normalised image coordinates (focal 1)
+        lo, hi = xy.min(0), xy.max(0)
+        f = rng.uniform(*cfg.fill) * cfg.size / float((hi - lo).max())
+        # Put the box centre at the target pixel by moving the object across the optical axis.
+        target = cfg.size / 2 + rng.normal(0, cfg.centre_jitter * cfg.size, size=2)
+        c = cfg.size / 2
+        shift = (target - c) / f - (lo + hi) / 2
+        t = t + np.array([shift[0], shift[1], 0.0]) * dist
+        K = np.array([[f, 0.0, c], [0.0, f, c], [0.0, 0.0, 1.0]])
+        return K, t
+
+    def image(self, index: int, seed: int) -> tuple[np.ndarray, dict, int]:
+        cfg = self.cfg
+        rng = np.random.default_rng([seed, index])
+        key = self.keys[index % len(self.keys)]
+        view = (
+            rng.uniform(*cfg.azimuth_deg) % 360.0,
+            rng.uniform(*cfg.elevation_deg),
+            rng.uniform(*cfg.inplane_deg),
+        )
+        R = viewpoint_rotation(*view)
+        K, t = self.camera(rng, key, R)
+        tint = tuple(rng.uniform(*cfg.tint_range, size=3))
+        variant = int(rng.integers(COLOUR_VARIANTS))
+        out = self.renderer.render(K, [((key, variant), R, t)], random_light(rng), [tint])
+        s = cfg.size
+        if self.photos and rng.random() < cfg.background_photo_prob:
+            img = random_photo_crop(rng, self.photos[rng.integers(len(self.photos))], s, s)
+        else:
+            img = procedural_texture(rng, s, s)
+        full = out.mask > 0
+        img[full] = out.rgb[full]
+        visible = out.mask.copy()
+        if rng.random() < cfg.occluder_prob:
+            n = int(rng.integers(cfg.occluders[0], cfg.occluders[1] + 1))
+            paste_occluders(rng, img, visible, n, cfg.occluder_radius, self.photos)
+        img = sensor_effects(rng, img, cfg.blur_prob, cfg.noise_sigma)
+        kp3 = self.keypoints[key]
+        cam = kp3 @ R.T + t
+        uv = cam @ K.T
+        uv = uv[:, :2] / uv[:, 2:3]
+        hidden = self_occluded(cam[:, 2], uv, out.depth, 0.03 * self.radius[key])
+        n_all, n_vis = int(full.sum()), int((visible > 0).sum())
+        ann = {
+            "cls": key[0],
+            "model": key[1],
+            "K": K.tolist(),
+            "R": R.tolist(),
+            "t": t.tolist(),
+            "keypoints_2d": uv.tolist(),
+            "self_occluded": hidden.tolist(),
+            "box": _bbox(full),
+            "box_visib": _bbox(visible > 0) if n_vis else [0, 0, 0, 0],
+            "visib_fract": n_vis / n_all if n_all else 0.0,
+            "viewpoint": list(view),
+        }
+        return img, ann, int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
+
+
+def self_occluded(z: np.ndarray, uv: np.ndarray, depth: np.ndarray, tol: float) -> np.ndarray:
+    """Per point (camera depth ``z``, pixel ``uv``): hidden behind the rendered surface. A point
+    counts as seen when any pixel of the 3×3 around it shows background or a surface no nearer
+    than ``z - tol`` (keypoints are mesh vertices, on the surface when seen; the neighbourhood
+    absorbs silhouettes and steep faces). Points outside the image are not judged (False)."""
+    h, w = depth.shape
+    hidden = np.zeros(len(z), bool)
+    for j, (u, v) in enumerate(np.floor(uv).astype(int)):
+        if not (0 <= u < w and 0 <= v < h):
+            continue
+        patch = depth[max(0, v - 1) : v + 2, max(0, u - 1) : u + 2]
+        hidden[j] = not np.any((patch == 0) | (patch >= z[j] - tol))
+    return hidden
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(args) -> None:
+    cv2.setNumThreads(1)
+    _WORKER["r"] = _ClassRenderer(*args[:-1])
+    _WORKER["out"] = args[-1]
+
+
+def _render_one(index: int):
+    r: _ClassRenderer = _WORKER["r"]
+    img, ann, quality = r.image(index, r.seed)
+    name = f"images/{index:06d}.jpg"
+    ok = cv2.imwrite(
+        str(_WORKER["out"] / name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]
+    )
+    if not ok:
+        raise RenderError(f"cannot write {_WORKER['out'] / name}")
+    return index, {"index": index, "image": name, **ann}
+
+
+def select_models(
+    cad: dict[str, dict[str, dict[str, np.ndarray]]], classes: list[str] | None, split: str
+) -> tuple[dict[str, list[str]], dict[str, list[str]]]:
+    """Per class its common keypoint names and the CAD models of ``split`` (train, test or all)."""
+    if split not in ("train", "test", "all"):
+        raise RenderError(f"split must be 'train', 'test' or 'all', got {split!r}")
+    names = sorted(cad) if classes is None else list(classes)
+    unknown = [c for c in names if c not in cad]
+    if unknown:
+        raise DatasetError(f"no CAD models of class(es) {unknown}; there are {sorted(cad)}")
+    keypoints, models = {}, {}
+    for c in names:
+        keypoints[c] = common_keypoints(cad[c])  # DatasetError when the class shares none
+        train, test = split_models(list(cad[c]))
+        models[c] = {"train": train, "test": test, "all": sorted(cad[c])}[split]
+    return keypoints, models
+
+
+def write_class_renders(
+    out: str | Path,
+    cad_root: str | Path,
+    per_model: int,
+    cfg: ClassRenderConfig | None = None,
+    classes: list[str] | None = None,
+    split: str = "train",
+    backgrounds: str | Path | None = None,
+    workers: int = 1,
+    seed: int = 0,
+    progress: bool = True,
+) -> ClassRenderSet:
+    """Render ``per_model`` images of every CAD model of ``split`` of ``classes`` (default: every
+    class whose models share a keypoint) into a new folder ``out``; returns the loaded set.
+
+    ``cad_root`` is a PASCAL3D+ CAD folder (``<class>/<NN>.off`` and ``pascal3d_cad_keypoints.json``).
+    """
+    cfg = cfg or ClassRenderConfig()
+    out, cad_root = Path(out), Path(cad_root)
+    check_render_config(cfg)
+    if per_model < 1 or workers < 1:
+        raise RenderError(f"per_model and workers must be ≥ 1, got {per_model} and {workers}")
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise RenderError(f"{out} exists and is not an empty folder: give a new --out")
+    cad = load_cad_keypoints(cad_root / KEYPOINT_FILE)
+    if classes is None:  # every class a shape model can be built for (not diningtable)
+        classes = [c for c in sorted(cad) if _shares_keypoints(cad[c])]
+    keypoint_names, models = select_models(cad, classes, split)
+    meshes, points = {}, {}
+    for c, ms in models.items():
+        for m in ms:
+            path = cad_root / c / f"{m}.off"
+            if not path.is_file():
+                raise DatasetError(f"no mesh {path} for CAD model {c}/{m}")
+            meshes[(c, m)] = path
+            points[(c, m)] = np.stack([cad[c][m][n] for n in keypoint_names[c]])
+    if not meshes:
+        raise RenderError(f"no CAD models in split {split!r} of {classes}")
+    photos = _find_photos(backgrounds) if backgrounds else []
+    _ClassRenderer(meshes, points, cfg, photos, seed).close()  # fail here, not in each worker
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    for (c, m), path in meshes.items():
+        (out / "meshes" / c).mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, out / "meshes" / c / f"{m}.off")
+    args = (meshes, points, cfg, photos, seed, out)
+    total = per_model * len(meshes)
+    results: dict[int, dict] = {}
+    bar = tqdm(total=total, disable=not progress, desc="render", unit="image")
+    if workers == 1:
+        _init_worker(args)
+        try:
+            for index in range(total):
+                i, ann = _render_one(index)
+                results[i] = ann
+                bar.update(1)
+        finally:
+            _WORKER.pop("r").close()
+    else:
+        try:
+            with ProcessPoolExecutor(
+                workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(args,)
+            ) as pool:
+                for i, ann in pool.map(_render_one, range(total), chunksize=8):
+                    results[i] = ann
+                    bar.update(1)
+        except BrokenProcessPool as e:
+            raise RenderError(f"a render worker process died ({e})") from None
+    bar.close()
+    raw = {
+        "format": FORMAT,
+        "seed": seed,
+        "split": split,
+        "config": asdict(cfg),
+        "classes": {
+            c: {
+                "keypoint_names": keypoint_names[c],
+                "models": {m: points[(c, m)].tolist() for m in models[c]},
+            }
+            for c in models
+        },
+        "renders": [results[i] for i in range(total)],
+    }
+    save_class_renders(out, raw)
+    return load_class_renders(out)
+
+
+def _shares_keypoints(models) -> bool:
+    try:
+        common_keypoints(models)
+        return True
+    except DatasetError:
+        return False
+
+
+def save_class_renders(root: str | Path, raw: dict) -> Path:
+    """Write a set's index (checked first), atomically."""
+    root = Path(root)
+    check_class_renders(json.loads(json.dumps(raw)), root, check_files=False)
+    return write_atomically(root / INDEX_FILE, lambda f: json.dump(raw, f))
+
+
+def load_class_renders(root: str | Path) -> ClassRenderSet:
+    """A class-render folder, checked (:func:`check_class_renders`); :class:`DatasetError` otherwise."""
+    root = Path(root)
+    try:
+        raw = json.loads((root / INDEX_FILE).read_text())
+    except FileNotFoundError:
+        raise DatasetError(f"{root}: no {INDEX_FILE} (not a class-render folder)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DatasetError(f"{root / INDEX_FILE}: not readable JSON ({e})") from None
+    return check_class_renders(raw, root)
+
+
+def check_class_renders(raw, root: Path, check_files: bool = True) -> ClassRenderSet:
+    """The set a parsed index describes; :class:`DatasetError` naming the first fault (format,
+    classes, a render's fields and shapes, and with ``check_files`` its image and meshes)."""
+    where = Path(root) / INDEX_FILE
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
+        raise DatasetError(f"{where}: not a {FORMAT} file")
+    try:
+        classes = {}
+        for c, e in raw["classes"].items():
+            names = [str(n) for n in e["keypoint_names"]]
+            models = {}
+            for m, pts in e["models"].items():
+                arr = np.asarray(pts, dtype=np.float64)
+                if arr.shape != (len(names), 3) or not np.all(np.isfinite(arr)):
+                    raise ValueError(f"class {c} model {m}: keypoints are not ({len(names)}, 3) finite")
+                models[str(m)] = arr
+            classes[str(c)] = {"keypoint_names": names, "models": models}
+        renders = []
+        for k, r in enumerate(raw["renders"]):
+            c, m = str(r["cls"]), str(r["model"])
+            if c not in classes or m not in classes[c]["models"]:
+                raise ValueError(f"render {k}: unknown class/model {c}/{m}")
+            p = len(classes[c]["keypoint_names"])
+            fields = {
+                "K": ((3, 3), r["K"]),
+                "R": ((3, 3), r["R"]),
+                "t": ((3,), r["t"]),
+                "keypoints_2d": ((p, 2), r["keypoints_2d"]),
+                "box": ((4,), r["box"]),
+                "box_visib": ((4,), r["box_visib"]),
+            }
+            arrays = {}
+            for name, (shape, value) in fields.items():
+                arr = np.asarray(value, dtype=np.float64)
+                if arr.shape != shape or not np.all(np.isfinite(arr)):
+                    raise ValueError(f"render {k}: {name} is not a finite array of shape {shape}")
+                arrays[name] = arr
+            hidden = np.asarray(r["self_occluded"], dtype=bool)
+            if hidden.shape != (p,):
+                raise ValueError(f"render {k}: self_occluded needs {p} flags")
+            view = tuple(float(v) for v in r["viewpoint"])
+            if len(view) != 3:
+                raise ValueError(f"render {k}: viewpoint needs azimuth, elevation, in-plane")
+            renders.append(
+                ClassRender(
+                    int(r["index"]), str(r["image"]), c, m, arrays["K"], arrays["R"], arrays["t"],
+                    arrays["keypoints_2d"], hidden, arrays["box"], arrays["box_visib"],
+                    float(r["visib_fract"]), view,
+                )
+            )  # fmt: skip
+        rs = ClassRenderSet(Path(root), classes, renders, dict(raw["config"]), int(raw["seed"]))
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise DatasetError(f"{where}: malformed ({type(e).__name__}: {e})") from None
+    if check_files:
+        for c, e in rs.classes.items():
+            for m in e["models"]:
+                if not rs.mesh_path(c, m).is_file():
+                    raise DatasetError(f"{where}: mesh {rs.mesh_path(c, m)} is missing")
+        for r in rs.renders:
+            if not (rs.root / r.image).is_file():
+                raise DatasetError(f"{where}: image {rs.root / r.image} is missing")
+    return rs
+
+
+__all__ = [
+    "ClassRender",
+    "ClassRenderConfig",
+    "ClassRenderSet",
+    "check_class_renders",
+    "load_class_renders",
+    "save_class_renders",
+    "split_models",
+    "viewpoint_of",
+    "viewpoint_rotation",
+    "write_class_renders",
+]

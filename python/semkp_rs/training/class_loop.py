@@ -1,0 +1,131 @@
+"""Training the class-level keypoint network on class renders (:mod:`semkp_rs.render.class_renders`).
+
+One network for every class: its "objects" are the classes (ids 1, 2, … in name order), each
+with its channel range of the class's keypoints — the mechanism the instance network has. The
+optimisation, checkpoints and export are the instance trainer's (:func:`run_training`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from semkp_rs._core import InvalidParameterError
+from semkp_rs.crop import CropTransform
+from semkp_rs.errors import DatasetError
+from semkp_rs.heatmaps import decode_heatmaps
+from semkp_rs.model_info import KeypointModelInfo
+from semkp_rs.render.class_renders import ClassRenderSet, load_class_renders
+from semkp_rs.training.data import Augmentation, ClassCropSampler
+from semkp_rs.training.loop import PCK_ALPHA, run_training
+
+
+@dataclass
+class ClassTrainConfig:
+    """One class-network run on one or more class-render folders (their classes' keypoints must
+    agree). Validation: the last ``val_fraction`` of each folder's images (same CAD models, other
+    views); the held-out CAD models are for the benchmark, never for training or selection."""
+
+    renders: str | list[str]
+    out: str
+    val_fraction: float = 0.05
+    input_size: int = 128
+    width: int = 128
+    stacks: int = 2
+    crop_margin: float = 1.3
+    steps: int = 6000
+    batch_size: int = 16
+    lr: float = 1e-3
+    warmup_steps: int = 100
+    foreground_weight: float = 20.0
+    val_every: int = 500
+    seed: int = 0
+    threads: int | None = None
+    device: str | None = None
+    init: str | None = None
+    # Benchmark boxes are whole-object boxes; half the crops train on them.
+    augmentation: dict = field(default_factory=lambda: asdict(Augmentation(obj_box_prob=0.5)))
+
+
+def class_model_info(sets: list[ClassRenderSet], cfg: ClassTrainConfig) -> KeypointModelInfo:
+    """The network's objects: the classes of ``sets`` (ids 1, 2, … in name order)."""
+    names: dict[str, list[str]] = {}
+    for rs in sets:
+        for cls in rs.classes:
+            kp = rs.keypoint_names(cls)
+            if names.setdefault(cls, kp) != kp:
+                raise DatasetError(f"class {cls}: the keypoints of {rs.root} differ from another set's")
+    triples = [(i + 1, cls, names[cls]) for i, cls in enumerate(sorted(names))]
+    return KeypointModelInfo.for_objects(cfg.input_size, cfg.crop_margin, triples, cfg.width, cfg.stacks)
+
+
+def split_renders(rs: ClassRenderSet, val_fraction: float) -> tuple[list, list]:
+    """(training, validation) renders: the validation renders are the last image indices."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise InvalidParameterError(f"val_fraction must lie in [0, 1), got {val_fraction}")
+    n_val = int(round(val_fraction * len(rs.renders)))
+    order = sorted(rs.renders, key=lambda r: r.index)
+    return order[: len(order) - n_val], order[len(order) - n_val :]
+
+
+@torch.no_grad()
+def validate_classes(model, sampler: ClassCropSampler, device: torch.device, batch_size: int = 32) -> dict:
+    """PCK@0.1 (of the box's longer side) and mean pixel error per class on un-augmented crops of
+    the whole-object box; keypoints outside the crop do not count."""
+    info = sampler.info
+    model.eval()
+    per_cls: dict[str, dict[str, list]] = {}
+    none = replace(Augmentation.none(), obj_box_prob=1.0)  # the whole-object box, as the benchmark
+    rng = np.random.default_rng(0)
+    for b0 in range(0, len(sampler), batch_size):
+        idx = range(b0, min(len(sampler), b0 + batch_size))
+        crops = np.stack([sampler.sample(i, none, rng)[0] for i in idx])
+        heat = model(
+            torch.from_numpy(info.normalise(crops)).to(device).contiguous(memory_format=torch.channels_last)
+        )
+        for i, h in zip(idx, heat.float().cpu().numpy()):
+            r = sampler.renders[i]
+            ch = sampler._channels[i]
+            pos, _ = decode_heatmaps(h[ch.start : ch.stop])
+            crop_tf = CropTransform.from_box(sampler._boxes[i][0], info.input_size, margin=info.crop_margin)
+            pred = crop_tf.to_image(pos * info.stride)
+            kp_gt = crop_tf.to_crop(r.keypoints_2d) / info.stride
+            inside = np.all((kp_gt >= 0) & (kp_gt < info.heatmap_size), axis=1)
+            err = np.linalg.norm(pred - r.keypoints_2d, axis=1)[inside]
+            thr = PCK_ALPHA * r.box[2:].max()
+            d = per_cls.setdefault(r.cls, {"err": [], "hit": []})
+            d["err"] += err.tolist()
+            d["hit"] += (err < thr).tolist()
+    model.train()
+    table = {
+        c: {"pck": float(np.mean(v["hit"])), "px_error": float(np.mean(v["err"])), "keypoints": len(v["err"])}
+        for c, v in sorted(per_cls.items())
+        if v["err"]
+    }
+    hits = sum((v["hit"] for v in per_cls.values()), [])
+    errs = sum((v["err"] for v in per_cls.values()), [])
+    return {"pck": float(np.mean(hits)), "px_error": float(np.mean(errs)), "objects": table}
+
+
+def train_classes(cfg: ClassTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
+    """Train (or resume) the class network; writes ``last.pt`` and ``history.json`` under ``cfg.out``."""
+    roots = [cfg.renders] if isinstance(cfg.renders, (str, Path)) else list(cfg.renders)
+    if not roots:
+        raise DatasetError("training needs at least one class-render folder")
+    sets = [load_class_renders(r) for r in roots]
+    info = class_model_info(sets, cfg)
+    samplers, weights, val = [], [], []
+    for rs in sets:
+        train, held = split_renders(rs, cfg.val_fraction)
+        if train:
+            samplers.append(ClassCropSampler([(rs, r) for r in train], info))
+            weights.append(float(len(train)))
+        val += [(rs, r) for r in held]
+    val_sampler = ClassCropSampler(val, info) if val else None
+    return run_training(cfg, info, samplers, weights, val_sampler, validate_classes, resume, progress)
+
+
+__all__ = ["ClassTrainConfig", "class_model_info", "split_renders", "train_classes", "validate_classes"]
