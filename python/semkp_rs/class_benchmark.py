@@ -295,18 +295,20 @@ def format_table(summary: dict) -> str:
         "Median rotation error in degrees (Acc@π/6 in brackets) on renders of held-out CAD models, "
         "ground-truth whole-object boxes. The paper's rows are on PASCAL3D+ photos: not the same data.",
         "",
-        "| source | row | " + " | ".join(classes) + " | mean (paper's 10) |",
-        "|---|---|" + "---|" * (len(classes) + 1),
+        "| source | row | " + " | ".join(classes) + " | all | mean (paper's 10) |",
+        "|---|---|" + "---|" * (len(classes) + 2),
     ]
     for source, rows in summary["table"].items():
         for name, entry in rows.items():
             cells = [f"{entry[c]['median_deg']:.1f} ({100 * entry[c]['acc_pi_6']:.0f}%)" for c in classes]
             mean = entry["mean_paper_classes"]
-            lines.append(f"| {source} | {name} | " + " | ".join(cells) + f" | {mean:.1f} |")
+            cells.append(f"{entry['all']['median_deg']:.1f} ({100 * entry['all']['acc_pi_6']:.0f}%)")
+            cells.append(f"{mean:.1f}" if mean is not None else "–")
+            lines.append(f"| {source} | {name} | " + " | ".join(cells) + " |")
     for name, per_cls in PAPER_TABLE2.items():
         cells = [f"{per_cls[c]:.1f}" if c in per_cls else "–" for c in classes]
         mean = float(np.mean(list(per_cls.values())))
-        lines.append(f"| paper (PASCAL3D+) | {name}_wp | " + " | ".join(cells) + f" | {mean:.1f} |")
+        lines.append(f"| paper (PASCAL3D+) | {name}_wp | " + " | ".join(cells) + f" | – | {mean:.1f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -1,0 +1,101 @@
+"""A tiny render → train → export → benchmark → predict round trip for two classes, by the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from cad_fixture import write_cad_fixture
+
+import semkp_rs as sk
+from semkp_rs.cli import main
+from semkp_rs.render.class_renders import load_class_renders
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnx")
+pytest.importorskip("moderngl")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("classes")
+    cad = write_cad_fixture(root / "cad")
+    common = ["--cad", str(cad), "--size", "64", "--workers", "1"]
+    try:
+        from semkp_rs.render.renderer import Renderer
+
+        Renderer(8, 8).close()
+    except sk.RenderError as e:
+        pytest.skip(f"no headless OpenGL here: {e}")
+    assert main(["render-classes", *common, "--out", str(root / "train"), "--per-model", "4"]) == 0
+    assert main(["render-classes", *common, "--out", str(root / "test"), "--per-model", "3",
+                 "--split", "test", "--seed", "1"]) == 0  # fmt: skip
+    assert main(["train-classes", "--renders", str(root / "train"), "--out", str(root / "net"),
+                 "--steps", "3", "--input-size", "32", "--width", "16", "--batch-size", "4",
+                 "--val-every", "3", "--val-fraction", "0.25", "--threads", "1"]) == 0  # fmt: skip
+    assert main(["export", str(root / "net" / "last.pt"), str(root / "net.onnx")]) == 0
+    return root, cad
+
+
+def test_network_has_one_channel_range_per_class(trained):
+    root, _ = trained
+    det = sk.KeypointDetector(root / "net.onnx")
+    assert [(o.id, o.name, o.num_keypoints) for o in det.info.objects] == [(1, "box", 8), (2, "wedge", 6)]
+    history = json.loads((root / "net" / "history.json").read_text())
+    assert history[-1]["step"] == 3 and set(history[-1]["val"]["objects"]) == {"box", "wedge"}
+
+
+def test_benchmark_on_held_out_renders(trained, capsys):
+    root, cad = trained
+    out = root / "bench"
+    assert main(["evaluate-classes", "--renders", str(root / "test"), "--cad", str(cad), "--model",
+                 str(root / "net.onnx"), "--out", str(out), "--noise", "0", "--drop", "0",
+                 "--outliers", "0", "--threads", "1"]) == 0  # fmt: skip
+    summary = json.loads((out / "class_benchmark.json").read_text())
+    assert summary["held_out_models"] == {"box": ["04"], "wedge": ["04"]}
+    assert summary["pca_models"] == {"box": ["01", "02", "03"], "wedge": ["01", "02", "03"]}
+    gt = summary["table"]["gt_corrupted"]
+    # Exact keypoints, the exact model and K: full perspective recovers the rendered rotation.
+    assert gt["cad_fp"]["all"]["median_deg"] < 0.01
+    # Weak perspective on perspective renders is close, not exact.
+    assert gt["cad_wp"]["all"]["median_deg"] < 5.0
+    for row in summary["table"]["network"].values():
+        assert np.isfinite(row["all"]["median_deg"]) and row["all"]["n"] == 6
+    for name in (
+        "table.md",
+        "rotation_cdf.png",
+        "per_render.json",
+        "overlays/box_1.png",
+        "overlays/wedge_2.png",
+    ):
+        assert (out / name).is_file(), name
+    assert "paper (PASCAL3D+)" in capsys.readouterr().out
+
+
+def test_benchmark_refuses_renders_of_training_models(trained, capsys):
+    root, cad = trained
+    code = main(["evaluate-classes", "--renders", str(root / "train"), "--cad", str(cad), "--model",
+                 str(root / "net.onnx"), "--out", str(root / "leak")])  # fmt: skip
+    assert code == 2 and "render the held-out split" in capsys.readouterr().err
+
+
+def test_predict_class_on_a_render(trained, tmp_path, capsys):
+    root, _ = trained
+    rs = load_class_renders(root / "test")
+    r = rs.renders[0]
+    models = tmp_path / "models.json"
+    from semkp_rs.class_benchmark import held_out_class_models
+    from semkp_rs.class_models import save_class_models
+
+    save_class_models(models, held_out_class_models(root / "cad", ["box", "wedge"]))
+    box = ",".join(f"{v:g}" for v in r.box)
+    args = ["predict-class", str(rs.root / r.image), "--box", box, "--class", r.cls, "--model",
+            str(root / "net.onnx"), "--class-models", str(models), "--out", str(tmp_path / "p")]  # fmt: skip
+    assert main(args) == 0
+    assert f"{r.cls}: azimuth" in capsys.readouterr().out
+    pose = json.loads((tmp_path / "p" / f"{r.image[7:-4]}_{r.cls}.json").read_text())
+    R = np.asarray(pose["R"])
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+    assert main([*args[:4], "--class", "sofa", *args[6:]]) == 2
+    assert "no class 'sofa'" in capsys.readouterr().err
