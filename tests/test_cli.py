@@ -116,6 +116,19 @@ BAD_INPUT_CASES = [
     ),
     (["train-detector", "--dataset", "{sample}", "--out", "{tmp}/t", "--image-ids", "5-9"], "lo:hi"),
     (["export-detector", "{tmp}/missing.pt", "{tmp}/d.onnx"], "checkpoint not found"),
+    (["render-classes", "--cad", "nowhere", "--out", "{tmp}/c"], "no such PASCAL3D+ keypoint file"),
+    (["render-classes", "--cad", "{tmp}", "--out", "{tmp}/c", "--per-model", "0"], "per_model"),
+    (["render-classes", "--cad", "{tmp}", "--out", "{tmp}/c", "--elevation", "40:-10"], "elevation_deg"),
+    (["render-classes", "--cad", "{tmp}", "--out", "{tmp}/c", "--size", "0"], "image size"),
+    (["train-classes", "--renders", "nowhere", "--out", "{tmp}/t"], "no class_renders.json"),
+    (
+        ["evaluate-classes", "--renders", "nowhere", "--cad", "{tmp}", "--out", "{tmp}/e"],
+        "no class_renders.json",
+    ),
+    (["predict-class", "missing.png", "--box", "1,1,10,10", "--class", "car"], "image not found"),
+    (["predict-class", "{frame}", "--box", "1,1,10", "--class", "car"], "x,y,w,h"),
+    (["predict-class", "{frame}", "--box", "1,1,10,10", "--class", "car", "--model", "no.onnx"], "not found"),
+    (["predict-class", "{frame}", "--box", "1,1,10,10", "--class", "car", "--K", "1,2"], "--K"),
 ]
 
 

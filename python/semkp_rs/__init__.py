@@ -1,7 +1,8 @@
 """semkp: 6-DoF object pose from semantic keypoints (Pavlakos et al., ICRA 2017).
 
 The fitting core is Rust (``semkp_rs._core``); this package re-exports it, and adds the image side:
-:class:`KeypointDetector` (ONNX Runtime heatmaps → keypoints and confidences), crops and datasets.
+:class:`KeypointDetector` (ONNX Runtime heatmaps → keypoints and confidences), crops and datasets;
+:class:`PoseEstimator` for known objects and :class:`ClassPoseEstimator` for object classes.
 Training and export (``semkp_rs.training``) need the ``train`` extra (PyTorch).
 
 Conventions follow OpenCV: float64 arrays, points as rows, ``keypoints`` in pixels,
@@ -39,6 +40,7 @@ from semkp_rs._core import (
     rotation_error_deg,
 )
 from semkp_rs.class_models import ClassModel, load_class_model, load_class_models
+from semkp_rs.class_pose import ClassPose, ClassPoseEstimator, default_class_model_path
 from semkp_rs.crop import CropTransform
 from semkp_rs.datasets import BopDataset, BopInstance
 from semkp_rs.detector import KeypointDetector, Keypoints2D, default_model_path
@@ -61,6 +63,8 @@ __all__ = [
     "BopDataset",
     "BopInstance",
     "ClassModel",
+    "ClassPose",
+    "ClassPoseEstimator",
     "CropTransform",
     "DatasetError",
     "DegenerateInputError",
@@ -94,6 +98,7 @@ __all__ = [
     "Weighting",
     "check_intrinsics",
     "decode_heatmaps",
+    "default_class_model_path",
     "default_detector_path",
     "default_model_path",
     "fit_full_perspective",

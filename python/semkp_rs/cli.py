@@ -425,8 +425,9 @@ def predict_class(args: argparse.Namespace) -> int:
 
     box = _floats(args.box, (4,), "--box x,y,w,h")
     image = _read_bgr(args.image)[..., ::-1]
+    K = _intrinsics(args.K)
     est = ClassPoseEstimator(args.model, args.class_models, threads=args.threads)
-    pose = est.estimate(image, box, args.cls, _intrinsics(args.K), planar=args.planar, return_heatmaps=True)
+    pose = est.estimate(image, box, args.cls, K, planar=args.planar, return_heatmaps=True)
     a, e, th = pose.viewpoint
     print(
         f"{pose.cls}: azimuth {a:.1f}°, elevation {e:.1f}°, in-plane {th:.1f}° "
