@@ -86,6 +86,9 @@ def write_atomically(path: Path, write) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        # mkstemp makes the file private (0600); results and shipped files are for others to read
+        # (reading the umask would mean setting it, which is process-wide and not thread-safe).
+        os.fchmod(fd, 0o644)
         with os.fdopen(fd, "w", newline="") as f:
             write(f)
         os.replace(tmp, path)
