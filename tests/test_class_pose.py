@@ -44,13 +44,21 @@ def _square():
 def test_planar_prior_picks_the_upright_solution():
     model = sk.ShapeModel(_square())
     prior = ViewpointPrior()
-    for az, el in ((20.0, 30.0), (-35.0, 25.0), (160.0, 35.0), (70.0, 20.0)):
+    for az, el in (
+        (20.0, 30.0),
+        (-35.0, 25.0),
+        (160.0, 35.0),
+        (70.0, 20.0),
+        (40.0, 3.0),
+        (250.0, 6.0),
+        (300.0, 9.0),
+    ):
         R = viewpoint_rotation(az, el, 5.0)
         uv = _orthographic(_square(), R)
         with_prior = fit_class(uv, model, planar="prior", prior=prior)
         by_residual = fit_class(uv, model, planar="residual", prior=prior)
         # Noiseless and orthographic: both mirror poses fit exactly; the mirror is seen from below
-        # (elevation −el), outside the prior, so the prior's pick is the true pose.
+        # (elevation −el): outside the prior, or (low views) farther from its middle.
         assert sk.rotation_error_deg(with_prior.R, R) < 1e-4
         alts = [by_residual.R] + [a["R"] for a in by_residual.result.alternatives]
         assert min(sk.rotation_error_deg(A, R) for A in alts) < 1e-4
@@ -84,15 +92,41 @@ def test_corruption_keeps_four_points_and_stays_in_the_box():
 
 
 def test_viewpoint_truth_turns_onto_the_ray():
+    from semkp_rs.camera import project
+    from semkp_rs.poses import ray_rotation
+
     K = np.array([[200.0, 0.0, 64.0], [0.0, 200.0, 64.0], [0.0, 0.0, 1.0]])
     R = viewpoint_rotation(30.0, 20.0)
     centre = np.array([0.1, -0.2, 0.05])
     t_axis = np.array([0.0, 0.0, 5.0]) - R @ centre  # the centre on the optical axis
     np.testing.assert_allclose(viewpoint_truth(R, t_axis, K, centre), R, atol=1e-12)
-    # Off axis, weak perspective sees the object along its ray: the truth turns by the ray angle.
-    t_off = t_axis + np.array([1.5, 0.0, 0.0])
-    angle = np.degrees(np.arctan2(1.5, 5.0))
-    assert sk.rotation_error_deg(viewpoint_truth(R, t_off, K, centre), R) == pytest.approx(angle, abs=1e-9)
+    # Off axis, weak perspective sees the object along its ray: turned back onto the ray, the
+    # truth is the camera-frame rotation again.
+    t_off = t_axis + np.array([1.5, -0.7, 0.0])
+    u, v = project(centre[None], R, t_off, K)[0]
+    np.testing.assert_allclose(ray_rotation(u, v, K) @ viewpoint_truth(R, t_off, K, centre), R, atol=1e-12)
+    assert sk.rotation_error_deg(viewpoint_truth(R, t_off, K, centre), R) > 10.0
+
+
+def test_full_perspective_reports_the_viewpoint_along_the_ray():
+    """With K, the reported rotation is camera-frame and the viewpoint the one seen along the ray,
+    as weak perspective reports it: an off-centre object gives the same viewpoint either way."""
+    from semkp_rs.camera import project
+    from semkp_rs.class_pose import viewpoint_rotation_of
+    from semkp_rs.poses import ray_rotation
+
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(9, 3)) * [0.4, 0.6, 0.3]
+    model = sk.ShapeModel(X)
+    K = np.array([[300.0, 0.0, 112.0], [0.0, 300.0, 112.0], [0.0, 0.0, 1.0]])
+    view = viewpoint_rotation(75.0, 18.0, -6.0)
+    t = np.array([0.9, -0.6, 6.0])
+    u, v = project(np.zeros((1, 3)), np.eye(3), t, K)[0]
+    R = ray_rotation(u, v, K) @ view  # the camera-frame rotation of that viewpoint off-centre
+    uv = project(X, R, t, K)
+    fp = fit_class(uv, model, K=K)
+    assert sk.rotation_error_deg(fp.R, R) < 1e-6
+    assert sk.rotation_error_deg(viewpoint_rotation_of(fp, K), view) < 1e-6
 
 
 def test_held_out_class_models_never_contain_the_held_out_models(tmp_path):

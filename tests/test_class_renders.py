@@ -20,8 +20,6 @@ from semkp_rs.render.class_renders import (
     write_class_renders,
 )
 
-moderngl = pytest.importorskip("moderngl")
-
 
 def test_viewpoint_convention():
     R = viewpoint_rotation(0.0, 0.0, 0.0)
@@ -59,6 +57,7 @@ def cad(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def renders(cad, tmp_path_factory):
+    pytest.importorskip("moderngl")
     out = tmp_path_factory.mktemp("renders") / "set"
     cfg = ClassRenderConfig(size=96, occluder_prob=0.0)
     try:
@@ -140,7 +139,7 @@ def test_save_load_check_round_trip(renders, tmp_path):
         load_class_renders(copy)
 
 
-def test_bad_requests_are_typed_errors(cad, tmp_path, renders):
+def test_bad_requests_are_typed_errors(cad, tmp_path):
     with pytest.raises(sk.DatasetError, match="no CAD models of class"):
         write_class_renders(tmp_path / "a", cad, 1, classes=["sofa"], progress=False)
     with pytest.raises(sk.RenderError, match="split must be"):
@@ -151,13 +150,16 @@ def test_bad_requests_are_typed_errors(cad, tmp_path, renders):
         )
     with pytest.raises(sk.RenderError, match="per_model"):
         write_class_renders(tmp_path / "d", cad, 0, progress=False)
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("")
     with pytest.raises(sk.RenderError, match="not an empty folder"):
-        write_class_renders(renders.root, cad, 1, progress=False)
+        write_class_renders(tmp_path / "full", cad, 1, progress=False)
     with pytest.raises(sk.DatasetError, match="no such PASCAL3D"):
         write_class_renders(tmp_path / "e", tmp_path / "nowhere", 1, progress=False)
 
 
 def test_held_out_split_renders_only_held_out_models(cad, tmp_path):
+    pytest.importorskip("moderngl")
     try:
         rs = write_class_renders(
             tmp_path / "t", cad, 2, ClassRenderConfig(size=64), split="test", progress=False

@@ -97,5 +97,9 @@ def test_predict_class_on_a_render(trained, tmp_path, capsys):
     pose = json.loads((tmp_path / "p" / f"{r.image[7:-4]}_{r.cls}.json").read_text())
     R = np.asarray(pose["R"])
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+    # With K: full perspective, the viewpoint still the one seen along the ray.
+    K = f"{r.K[0, 0]},{r.K[1, 1]},{r.K[0, 2]},{r.K[1, 2]}"
+    assert main([*args, "--K", K]) == 0
+    assert "(fp, " in capsys.readouterr().out
     assert main([*args[:4], "--class", "sofa", *args[6:]]) == 2
     assert "no class 'sofa'" in capsys.readouterr().err

@@ -36,7 +36,7 @@ from semkp_rs.bop_results import write_atomically
 from semkp_rs.camera import project
 from semkp_rs.class_models import ClassModel, build_class_model
 from semkp_rs.class_pose import ViewpointPrior, fit_class
-from semkp_rs.datasets.pascal3d import KEYPOINT_FILE, load_cad_keypoints
+from semkp_rs.datasets.pascal3d import common_keypoints, load_cad_keypoints
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.metrics import acc_pi_over_6
@@ -68,6 +68,16 @@ class KeypointCorruption:
     drop: float = 0.1
     outliers: float = 0.1
 
+    def __post_init__(self):
+        for name in ("noise", "drop", "outliers"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+                raise InvalidParameterError(f"keypoint corruption {name} must lie in [0, 1], got {v!r}")
+        if self.drop + self.outliers > 1.0:
+            raise InvalidParameterError(
+                f"keypoint corruption drop + outliers must be at most 1, got {self.drop} + {self.outliers}"
+            )
+
     def apply(
         self, rng: np.random.Generator, uv: np.ndarray, box: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -92,14 +102,12 @@ def viewpoint_truth(R: np.ndarray, t: np.ndarray, K: np.ndarray, centre: np.ndar
 def held_out_class_models(cad_root: str | Path, classes: list[str]) -> dict[str, ClassModel]:
     """Each class's PCA basis built from its *training* CAD models only (:func:`split_models`),
     over the class's common keypoints (every model's, held-out ones included, as the renders')."""
-    cad = load_cad_keypoints(Path(cad_root) / KEYPOINT_FILE if Path(cad_root).is_dir() else cad_root)
+    cad = load_cad_keypoints(cad_root)
     out = {}
     for c in classes:
         if c not in cad:
             raise DatasetError(f"the CAD keypoint file has no class {c!r}")
         train, _ = split_models(list(cad[c]))
-        from semkp_rs.datasets.pascal3d import common_keypoints
-
         names = common_keypoints(cad[c])
         models = {m: {n: cad[c][m][n] for n in names} for m in train}
         out[c] = build_class_model(c, models, f"PASCAL3D+ training CAD models of {c}: {', '.join(train)}")
@@ -170,6 +178,7 @@ def evaluate_classes(
     failures = {s: {v[0]: {c: 0 for c in classes} for v in VARIANTS} for s in SOURCES}
     per_render = []
     drawn = {c: 0 for c in classes}
+    meshes: dict = {}
     net_ms = []
     for r in tqdm(rs.renders, disable=not progress, desc="classes", unit="image"):
         image = rs.load_rgb(r)
@@ -200,7 +209,9 @@ def evaluate_classes(
         per_render.append(row)
         if drawn[r.cls] < overlays_per_class:
             drawn[r.cls] += 1
-            mesh = _mesh(rs, r.cls, r.model)
+            if (r.cls, r.model) not in meshes:
+                meshes[(r.cls, r.model)] = _mesh(rs, r.cls, r.model)
+            mesh = meshes[(r.cls, r.model)]
             panels = []
             for label, name in (("WP, CAD basis", "cad_wp"), ("FP, CAD basis", "cad_fp")):
                 f = fits.get(("network", name))
@@ -242,17 +253,11 @@ def _aligned(model: ShapeModel, names: list[str]) -> ShapeModel:
     return align_shape_model(model, tuple(names), "class model")
 
 
-_MESHES: dict = {}
-
-
 def _mesh(rs: ClassRenderSet, cls: str, model: str):
     from semkp_rs.mesh import load_mesh
 
-    key = (rs.root, cls, model)
-    if key not in _MESHES:
-        m = load_mesh(rs.mesh_path(cls, model))
-        _MESHES[key] = (m.vertices, m.faces)
-    return _MESHES[key]
+    m = load_mesh(rs.mesh_path(cls, model))
+    return m.vertices, m.faces
 
 
 def _stats(e) -> dict:
@@ -300,7 +305,10 @@ def format_table(summary: dict) -> str:
     ]
     for source, rows in summary["table"].items():
         for name, entry in rows.items():
-            cells = [f"{entry[c]['median_deg']:.1f} ({100 * entry[c]['acc_pi_6']:.0f}%)" for c in classes]
+            cells = [
+                f"{entry[c]['median_deg']:.1f} ({100 * entry[c]['acc_pi_6']:.0f}%)" if c in entry else "–"
+                for c in classes
+            ]
             mean = entry["mean_paper_classes"]
             cells.append(f"{entry['all']['median_deg']:.1f} ({100 * entry['all']['acc_pi_6']:.0f}%)")
             cells.append(f"{mean:.1f}" if mean is not None else "–")

@@ -31,8 +31,9 @@ from semkp_rs._core import (
 from semkp_rs.class_models import ClassModel, load_class_models
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import ModelFileError
-from semkp_rs.poses import Weighting, parse_weighting
+from semkp_rs.poses import Weighting, parse_weighting, ray_rotation
 from semkp_rs.registry import align_shape_model
+from semkp_rs.viewpoints import viewpoint_of
 
 #: How a planar shape's two poses are told apart.
 PLANAR_CHOICES = ("prior", "residual")
@@ -52,13 +53,15 @@ class ViewpointPrior:
     elevation_deg: tuple[float, float] = (-10.0, 40.0)
     inplane_deg: float = 15.0
 
-    def violation(self, R: np.ndarray) -> float:
-        """How far (degrees) rotation ``R`` lies outside the prior; 0 inside it."""
-        from semkp_rs.render.class_renders import viewpoint_of
-
-        _, e, th = viewpoint_of(R)
+    def violation(self, R_view: np.ndarray) -> float:
+        """How far (degrees) viewpoint rotation ``R_view`` lies outside the prior; 0 inside it."""
+        _, e, th = viewpoint_of(R_view)
         lo, hi = self.elevation_deg
         return max(0.0, lo - e, e - hi) + max(0.0, abs(th) - self.inplane_deg)
+
+    def off_centre(self, R_view: np.ndarray) -> float:
+        """Distance (degrees) of the elevation from the middle of the prior's range."""
+        return abs(viewpoint_of(R_view)[1] - 0.5 * sum(self.elevation_deg))
 
 
 @dataclass(frozen=True)
@@ -75,6 +78,7 @@ class ClassFit:
 
     @property
     def status(self) -> str:
+        """Why the fit stopped (its first solution's; the second is refined the same way)."""
         return self.result.status
 
 
@@ -97,10 +101,19 @@ def fit_class(
         res = fit_full_perspective(keypoints, K, model, weights, robust=robust)
     chosen, alt = None, False
     if planar == "prior" and res.alternatives:
-        candidates = [(prior.violation(res.R), 0)]
-        candidates += [(prior.violation(a["R"]), k + 1) for k, a in enumerate(res.alternatives)]
-        # Inside the prior first; among equals, the fit's own order (lower residual).
-        k = min(candidates, key=lambda c: (round(c[0], 6), c[1]))[1]
+        solutions = [res.R] + [a["R"] for a in res.alternatives]
+        views = [R if K is None else _ray_frame(R, t, K) for R, t in
+                 zip(solutions, [res.t] + [a["t"] for a in res.alternatives])]  # fmt: skip
+        if K is None:
+            # Weak perspective's mirror poses fit equally well (the residual says nothing): inside
+            # the prior first, then the elevation nearer the prior's middle (the mirror of a view
+            # from e° above is one from about e° below).
+            key = [(round(prior.violation(v), 6), prior.off_centre(v), k) for k, v in enumerate(views)]
+        else:
+            # Perspective tells the two apart by residual, in the fit's order: the prior only
+            # overrides a solution outside it.
+            key = [(round(prior.violation(v), 6), k) for k, v in enumerate(views)]
+        k = min(key)[-1]
         if k > 0:
             chosen, alt = res.alternatives[k - 1], True
     if chosen is None:
@@ -118,13 +131,26 @@ def fit_class(
     )
 
 
+def _ray_frame(R: np.ndarray, t: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """A camera-frame rotation as seen along the ray through the model origin (``t``)."""
+    u, v, w = K @ np.asarray(t, float)
+    return ray_rotation(u / w, v / w, K).T @ R
+
+
+def viewpoint_rotation_of(fit: ClassFit, K: np.ndarray | None) -> np.ndarray:
+    """The fit's rotation in the viewpoint frame (along the object's ray), whatever the method."""
+    return fit.R if K is None else _ray_frame(fit.R, fit.t, K)
+
+
 @dataclass(frozen=True)
 class ClassPose:
     """The viewpoint of one object of a class in one box."""
 
     cls: str
     R: np.ndarray  # model → camera; weak perspective: seen along the ray through the object
-    viewpoint: tuple[float, float, float]  # azimuth, elevation, in-plane (degrees), PASCAL3D+'s
+    # Azimuth, elevation, in-plane (degrees), PASCAL3D+'s: of the rotation seen along the ray
+    # through the object (for full perspective, R turned onto that ray), so with or without K.
+    viewpoint: tuple[float, float, float]
     coeffs: np.ndarray  # shape coefficients of the class model
     keypoints: np.ndarray  # (p, 2) image pixels
     confidences: np.ndarray  # (p,)
@@ -190,7 +216,6 @@ class ClassPoseEstimator:
         full perspective when ``K`` is given. Unknown classes raise ``UnknownObjectError``."""
         from semkp_rs._core import check_intrinsics
         from semkp_rs.errors import UnknownObjectError
-        from semkp_rs.render.class_renders import viewpoint_of
 
         if cls not in self.classes:
             raise UnknownObjectError(f"no class {cls!r}; this estimator knows {sorted(self.classes)}")
@@ -204,7 +229,7 @@ class ClassPoseEstimator:
         return ClassPose(
             cls=cls,
             R=fit.R,
-            viewpoint=viewpoint_of(fit.R),
+            viewpoint=viewpoint_of(viewpoint_rotation_of(fit, K)),
             coeffs=fit.coeffs,
             keypoints=det.keypoints,
             confidences=det.confidences,

@@ -690,7 +690,7 @@ def build_parser() -> argparse.ArgumentParser:
     tc.add_argument("--renders", action="append", required=True, help="class-render folder (repeat to mix)")
     tc.add_argument("--out", required=True, help="folder for checkpoints (last.pt) and history.json")
     tc.add_argument(
-        "--val-fraction", type=float, default=0.05, help="last share of each folder's images held out"
+        "--val-fraction", type=float, default=0.03, help="last share of each folder's images held out"
     )
     tc.add_argument("--init", default=None, help="checkpoint whose weights start the run (fine-tuning)")
     tc.add_argument("--input-size", type=int, default=128, help="network input side, 16·2ⁿ (default 128)")

@@ -48,6 +48,7 @@ from semkp_rs.render.synthesis import (
     random_photo_crop,
     sensor_effects,
 )
+from semkp_rs.viewpoints import viewpoint_of, viewpoint_rotation
 
 FORMAT = "semkp-class-renders/1"
 INDEX_FILE = "class_renders.json"
@@ -106,37 +107,6 @@ def check_render_config(cfg: ClassRenderConfig) -> None:
     for name in ("background_photo_prob", "occluder_prob", "blur_prob"):
         if not 0.0 <= getattr(cfg, name) <= 1.0:
             raise RenderError(f"{name} must lie in [0, 1], got {getattr(cfg, name)}")
-
-
-def viewpoint_rotation(azimuth_deg: float, elevation_deg: float, inplane_deg: float = 0.0) -> np.ndarray:
-    """Model → camera rotation of PASCAL3D+'s viewpoint (model +z up, front towards −y).
-
-    Azimuth 0 looks at the front, 90° at the model's +x side; positive elevation looks down on
-    the model; the in-plane angle turns the image clockwise. Camera axes: x right, y down, z
-    forward.
-    """
-    a, e, th = np.deg2rad([azimuth_deg, elevation_deg, inplane_deg])
-    eye = np.array([math.cos(e) * math.sin(a), -math.cos(e) * math.cos(a), math.sin(e)])
-    forward = -eye
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    look = np.stack([right, down, forward])
-    c, s = math.cos(th), math.sin(th)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ look
-
-
-def viewpoint_of(R: np.ndarray) -> tuple[float, float, float]:
-    """(azimuth, elevation, in-plane) in degrees of a model → camera rotation; inverse of
-    :func:`viewpoint_rotation` (azimuth in [0, 360))."""
-    forward = np.asarray(R, float)[2]  # the camera's z axis in model coordinates
-    eye = -forward
-    e = math.degrees(math.asin(float(np.clip(eye[2], -1.0, 1.0))))
-    a = math.degrees(math.atan2(eye[0], -eye[1])) % 360.0
-    look = viewpoint_rotation(a, e, 0.0)
-    spin = np.asarray(R, float) @ look.T
-    th = math.degrees(math.atan2(spin[1, 0], spin[0, 0]))
-    return a, e, th
 
 
 def colour_variants(mesh: Mesh, rng: np.random.Generator, n: int = COLOUR_VARIANTS) -> list[np.ndarray]:
@@ -341,7 +311,8 @@ def _render_one(index: int):
 def select_models(
     cad: dict[str, dict[str, dict[str, np.ndarray]]], classes: list[str] | None, split: str
 ) -> tuple[dict[str, list[str]], dict[str, list[str]]]:
-    """Per class its common keypoint names and the CAD models of ``split`` (train, test or all)."""
+    """Per class its common keypoint names and the CAD models of ``split`` (train, test or all);
+    classes with no model in the split are left out."""
     if split not in ("train", "test", "all"):
         raise RenderError(f"split must be 'train', 'test' or 'all', got {split!r}")
     names = sorted(cad) if classes is None else list(classes)
@@ -352,8 +323,10 @@ def select_models(
     for c in names:
         keypoints[c] = common_keypoints(cad[c])  # DatasetError when the class shares none
         train, test = split_models(list(cad[c]))
-        models[c] = {"train": train, "test": test, "all": sorted(cad[c])}[split]
-    return keypoints, models
+        chosen = {"train": train, "test": test, "all": sorted(cad[c])}[split]
+        if chosen:  # a class of fewer than 4 models has none held out
+            models[c] = chosen
+    return {c: keypoints[c] for c in models}, models
 
 
 def write_class_renders(
@@ -519,7 +492,17 @@ def check_class_renders(raw, root: Path, check_files: bool = True) -> ClassRende
                     float(r["visib_fract"]), view,
                 )
             )  # fmt: skip
-        rs = ClassRenderSet(Path(root), classes, renders, dict(raw["config"]), int(raw["seed"]))
+        config = dict(raw["config"])
+        ClassRenderConfig(**config)  # every field known
+        for name in ("elevation_deg", "inplane_deg", "fill"):
+            lo, hi = (float(v) for v in config[name])
+            if not lo <= hi:
+                raise ValueError(f"config {name} is not a range low ≤ high: {config[name]}")
+        for r in renders:
+            p = Path(r.image)
+            if p.is_absolute() or ".." in p.parts:
+                raise ValueError(f"render {r.index}: image {r.image!r} is not a path inside the folder")
+        rs = ClassRenderSet(Path(root), classes, renders, config, int(raw["seed"]))
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise DatasetError(f"{where}: malformed ({type(e).__name__}: {e})") from None
     if check_files:

@@ -20,7 +20,7 @@ from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo
 from semkp_rs.render.class_renders import ClassRenderSet, load_class_renders
 from semkp_rs.training.data import Augmentation, ClassCropSampler
-from semkp_rs.training.loop import PCK_ALPHA, run_training
+from semkp_rs.training.loop import PCK_ALPHA, check_optimisation, run_training
 
 
 @dataclass
@@ -31,17 +31,17 @@ class ClassTrainConfig:
 
     renders: str | list[str]
     out: str
-    val_fraction: float = 0.05
+    val_fraction: float = 0.03
     input_size: int = 128
     width: int = 128
     stacks: int = 2
     crop_margin: float = 1.3
-    steps: int = 6000
+    steps: int = 12000
     batch_size: int = 16
     lr: float = 1e-3
     warmup_steps: int = 100
     foreground_weight: float = 20.0
-    val_every: int = 500
+    val_every: int = 1000
     seed: int = 0
     threads: int | None = None
     device: str | None = None
@@ -112,6 +112,7 @@ def validate_classes(model, sampler: ClassCropSampler, device: torch.device, bat
 
 def train_classes(cfg: ClassTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) the class network; writes ``last.pt`` and ``history.json`` under ``cfg.out``."""
+    check_optimisation(cfg)
     roots = [cfg.renders] if isinstance(cfg.renders, (str, Path)) else list(cfg.renders)
     if not roots:
         raise DatasetError("training needs at least one class-render folder")

@@ -38,22 +38,26 @@ class Augmentation:
         return cls(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-class CropSampler:
-    """Makes (crop, target heatmaps, keypoints in heatmap coordinates) for instances of a dataset.
+class CropSource:
+    """Makes (crop, target heatmaps, keypoints in heatmap coordinates) for items that each have an
+    image (decoded once, kept in memory), two boxes (whole object, visible part), image keypoints
+    and the network channels they go to; the subclasses fill these from their source."""
 
-    Images are decoded once and kept in memory (LM-O: 150 frames, ~140 MB). Subclasses fill the
-    same per-item fields from another source (:class:`ClassCropSampler`).
-    """
-
-    def __init__(self, dataset: BopDataset, instances: list[BopInstance], info: KeypointModelInfo):
-        self.dataset = dataset
-        self.instances = instances
+    def __init__(
+        self,
+        info: KeypointModelInfo,
+        images: dict,
+        image_of: list,
+        boxes: list,
+        keypoints: list,
+        channels: list,
+    ):
         self.info = info
-        self._images = {p: BopDataset.load_rgb(p) for p in sorted({i.image_path for i in instances})}
-        self._image_of = [i.image_path for i in instances]
-        self._boxes = [(i.bbox_obj, i.bbox_visib) for i in instances]
-        self._keypoints = [dataset.keypoints_2d(i) for i in instances]
-        self._channels = [info.object(i.obj_id) for i in instances]
+        self._images = images
+        self._image_of = image_of
+        self._boxes = boxes
+        self._keypoints = keypoints
+        self._channels = channels
 
     def __len__(self) -> int:
         return len(self._image_of)
@@ -100,20 +104,39 @@ class CropSampler:
         return out
 
 
-class ClassCropSampler(CropSampler):
-    """Training crops from class renders (:mod:`semkp_rs.render.class_renders`): each render's
-    keypoints go to its class's channels, the class being an "object" of the network's metadata.
-    ``items`` are (render set, render) pairs, so one sampler may draw from several sets."""
+class CropSampler(CropSource):
+    """Crops of a BOP dataset's instances (LM-O: 150 frames, ~140 MB in memory)."""
+
+    def __init__(self, dataset: BopDataset, instances: list[BopInstance], info: KeypointModelInfo):
+        self.dataset = dataset
+        self.instances = instances
+        super().__init__(
+            info,
+            {p: BopDataset.load_rgb(p) for p in sorted({i.image_path for i in instances})},
+            [i.image_path for i in instances],
+            [(i.bbox_obj, i.bbox_visib) for i in instances],
+            [dataset.keypoints_2d(i) for i in instances],
+            [info.object(i.obj_id) for i in instances],
+        )
+
+
+class ClassCropSampler(CropSource):
+    """Crops of class renders (:mod:`semkp_rs.render.class_renders`; 15 900 renders of 224 px:
+    ~2.4 GB in memory): each render's keypoints go to its class's channels, the class being an
+    "object" of the network's metadata. ``items`` are (render set, render) pairs, so one sampler
+    may draw from several sets."""
 
     def __init__(self, items: list, info: KeypointModelInfo):
-        self.info = info
         self.renders = [r for _, r in items]
         by_name = {o.name: o for o in info.objects}
-        self._image_of = [(rs.root, r.image) for rs, r in items]
-        self._images = {(rs.root, r.image): rs.load_rgb(r) for rs, r in items}
-        self._boxes = [(r.box, r.box_visib if r.box_visib[2] > 0 else r.box) for r in self.renders]
-        self._keypoints = [r.keypoints_2d for r in self.renders]
-        self._channels = [by_name[r.cls] for r in self.renders]
+        super().__init__(
+            info,
+            {(rs.root, r.image): rs.load_rgb(r) for rs, r in items},
+            [(rs.root, r.image) for rs, r in items],
+            [(r.box, r.box_visib if r.box_visib[2] > 0 else r.box) for r in self.renders],
+            [r.keypoints_2d for r in self.renders],
+            [by_name[r.cls] for r in self.renders],
+        )
 
 
 def jitter_photometric(img: np.ndarray, aug, rng: np.random.Generator) -> np.ndarray:

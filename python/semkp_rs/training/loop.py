@@ -238,6 +238,12 @@ def model_from_checkpoint(state: dict) -> StackedHourglass:
 def _load_initial_weights(model: StackedHourglass, path: str | Path, info: KeypointModelInfo) -> None:
     """Fine-tuning: the weights of a checkpoint with the same architecture and objects."""
     state = load_checkpoint(path)  # ModelFileError when missing or not a checkpoint
+    _check_same_network(state, model, info, path)
+    model.load_state_dict(state["model"])
+
+
+def _check_same_network(state: dict, model: StackedHourglass, info: KeypointModelInfo, path) -> None:
+    """A checkpoint's architecture and objects (ids, keypoints) must be this run's."""
     if state["model_config"] != model.config.to_dict():
         raise InvalidParameterError(
             f"checkpoint {path} has architecture {state['model_config']}, this run {model.config.to_dict()}"
@@ -246,11 +252,32 @@ def _load_initial_weights(model: StackedHourglass, path: str | Path, info: Keypo
     ours = [(o.id, o.keypoint_names) for o in info.objects]
     if theirs != ours:
         raise InvalidParameterError(f"checkpoint {path} was trained for other objects or keypoints")
-    model.load_state_dict(state["model"])
+
+
+def check_optimisation(cfg) -> None:
+    """The options both keypoint trainers share, each in its domain, before any data is loaded;
+    else :class:`InvalidParameterError` naming the option."""
+
+    def integer(name, lo):
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise InvalidParameterError(f"invalid {name}: must be an integer >= {lo}, got {v!r}")
+
+    for name, lo in (("steps", 1), ("batch_size", 1), ("val_every", 1), ("warmup_steps", 0)):
+        integer(name, lo)
+    if cfg.threads is not None:
+        integer("threads", 1)
+    for name in ("lr", "foreground_weight"):
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise InvalidParameterError(f"invalid {name}: must be a finite number >= 0, got {v!r}")
+    if cfg.lr <= 0:
+        raise InvalidParameterError(f"invalid lr: must be > 0, got {cfg.lr!r}")
 
 
 def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) and return the last validation result; writes ``last.pt`` and ``history.json``."""
+    check_optimisation(cfg)
     datasets, train_sets, val_ds, val_set, mix = _datasets(cfg)
     info = model_info_for(datasets, cfg)
     samplers = [CropSampler(ds, t, info) for ds, t in zip(datasets, train_sets) if t]
@@ -274,7 +301,7 @@ def run_training(cfg, info: KeypointModelInfo, samplers, weights, val_sampler, v
     aug = Augmentation(**cfg.augmentation)
     weights = np.asarray(weights, dtype=np.float64)
     if not samplers or weights.sum() <= 0:
-        raise DatasetError("no training instances (every dataset is empty or has mix weight 0)")
+        raise DatasetError("no training instances (every source is empty or has weight 0)")
     weights /= weights.sum()
 
     model = StackedHourglass(HourglassConfig(info.num_heatmaps, cfg.input_size, cfg.width, cfg.stacks))
@@ -287,6 +314,7 @@ def run_training(cfg, info: KeypointModelInfo, samplers, weights, val_sampler, v
         _load_initial_weights(model, cfg.init, info)
     if resume:
         state = load_checkpoint(resume)
+        _check_same_network(state, model, info, resume)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         step, history = state["step"], state["history"]
