@@ -21,6 +21,7 @@ import numpy as np
 from semkp_rs.camera import project
 from semkp_rs.datasets.pascal3d import common_keypoints, instance_array, load_cad_keypoints
 from semkp_rs.synthetic import random_rotation
+from semkp_rs.viewpoints import viewpoint_rotation
 
 #: Camera of the class-level suite (a 640×480 photo, ~60° field of view).
 CLASS_K = np.array([[560.0, 0.0, 320.0], [0.0, 560.0, 240.0], [0.0, 0.0, 1.0]])
@@ -50,17 +51,9 @@ class Case:
 
 def pascal_view(rng: np.random.Generator) -> np.ndarray:
     """World-to-camera rotation of a PASCAL-like viewpoint around a z-up object facing −y."""
-    az = rng.uniform(0.0, 2 * np.pi)
-    el = np.radians(rng.uniform(-10.0, 40.0))
-    roll = np.radians(rng.uniform(-15.0, 15.0))
-    centre = np.array([np.cos(el) * np.sin(az), -np.cos(el) * np.cos(az), np.sin(el)])
-    forward = -centre
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    R = np.stack([right, down, forward])
-    c, s = np.cos(roll), np.sin(roll)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
+    az = rng.uniform(0.0, 360.0)
+    el = rng.uniform(-10.0, 40.0)
+    return viewpoint_rotation(az, el, rng.uniform(-15.0, 15.0))
 
 
 def corrupt(rng, uv, setting, span_frac=0.03, conf_range=(0.4, 1.0), outlier_conf=0.3):

@@ -22,16 +22,12 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 import shutil
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from semkp_rs.bop_results import write_atomically
 from semkp_rs.datasets.bop import BopDataset
@@ -46,6 +42,7 @@ from semkp_rs.render.synthesis import (
     procedural_texture,
     random_light,
     random_photo_crop,
+    render_in_workers,
     sensor_effects,
 )
 from semkp_rs.viewpoints import viewpoint_of, viewpoint_rotation
@@ -296,6 +293,10 @@ def _init_worker(args) -> None:
     _WORKER["out"] = args[-1]
 
 
+def _close_worker() -> None:
+    _WORKER.pop("r").close()
+
+
 def _render_one(index: int):
     r: _ClassRenderer = _WORKER["r"]
     img, ann, quality = r.image(index, r.seed)
@@ -375,28 +376,9 @@ def write_class_renders(
         shutil.copyfile(path, out / "meshes" / c / f"{m}.off")
     args = (meshes, points, cfg, photos, seed, out)
     total = per_model * len(meshes)
-    results: dict[int, dict] = {}
-    bar = tqdm(total=total, disable=not progress, desc="render", unit="image")
-    if workers == 1:
-        _init_worker(args)
-        try:
-            for index in range(total):
-                i, ann = _render_one(index)
-                results[i] = ann
-                bar.update(1)
-        finally:
-            _WORKER.pop("r").close()
-    else:
-        try:
-            with ProcessPoolExecutor(
-                workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(args,)
-            ) as pool:
-                for i, ann in pool.map(_render_one, range(total), chunksize=8):
-                    results[i] = ann
-                    bar.update(1)
-        except BrokenProcessPool as e:
-            raise RenderError(f"a render worker process died ({e})") from None
-    bar.close()
+    results = render_in_workers(
+        total, workers, _init_worker, args, _render_one, _close_worker, progress, "image"
+    )
     raw = {
         "format": FORMAT,
         "seed": seed,

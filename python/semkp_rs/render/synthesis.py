@@ -426,6 +426,39 @@ def _render_one(index: int):
     return index, annotations
 
 
+def _close_worker() -> None:
+    _WORKER.pop("synth").close()
+
+
+def render_in_workers(count: int, workers: int, init, args, job, close, progress: bool, unit: str) -> dict:
+    """``job(i)`` → ``(i, result)`` for ``i < count``, in this process (``workers == 1``; ``init(args)``
+    first and ``close()`` after) or in ``workers`` spawned processes, each with a fresh OpenGL
+    context (``init`` as their initializer); with a progress bar. Returns ``{i: result}``."""
+    results: dict = {}
+    bar = tqdm(total=count, disable=not progress, desc="render", unit=unit)
+    if workers == 1:
+        init(args)
+        try:
+            for index in range(count):
+                i, result = job(index)
+                results[i] = result
+                bar.update(1)
+        finally:
+            close()
+    else:
+        try:
+            with ProcessPoolExecutor(
+                workers, mp_context=mp.get_context("spawn"), initializer=init, initargs=(args,)
+            ) as pool:
+                for i, result in pool.map(job, range(count), chunksize=4):
+                    results[i] = result
+                    bar.update(1)
+        except BrokenProcessPool as e:
+            raise RenderError(f"a render worker process died ({e})") from None
+    bar.close()
+    return results
+
+
 def dataset_like(root: str | Path) -> dict:
     """Camera K, image size and object depth range (5th–95th percentile) of a BOP dataset."""
     ds = BopDataset(root, split=find_split(root))
@@ -501,29 +534,9 @@ def write_dataset(
             (split_dir / f"{s:06d}" / sub).mkdir(parents=True, exist_ok=True)
     _copy_assets(out, models_dir, keypoints_file, meshes)
     args = (meshes, cfg, photos, real, real_meshes, split_dir, seed)
-    results: dict[int, list[dict]] = {}
-    bar = tqdm(total=frames, disable=not progress, desc="render", unit="frame")
-    if workers == 1:
-        _init_worker(args)
-        try:
-            for index in range(frames):
-                i, ann = _render_one(index)
-                results[i] = ann
-                bar.update(1)
-        finally:
-            _WORKER.pop("synth").close()
-    else:
-        ctx = mp.get_context("spawn")  # a fresh OpenGL context per process
-        try:
-            with ProcessPoolExecutor(
-                workers, mp_context=ctx, initializer=_init_worker, initargs=(args,)
-            ) as pool:
-                for i, ann in pool.map(_render_one, range(frames)):
-                    results[i] = ann
-                    bar.update(1)
-        except BrokenProcessPool as e:
-            raise RenderError(f"a render worker process died ({e})") from None
-    bar.close()
+    results = render_in_workers(
+        frames, workers, _init_worker, args, _render_one, _close_worker, progress, "frame"
+    )
     _write_annotations(split_dir, results, np.asarray(cfg.K, float))
     with open(out / "synthesis.json", "w") as f:
         json.dump({"frames": frames, "seed": seed, "config": asdict(cfg)}, f, indent=2)
