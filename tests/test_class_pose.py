@@ -82,7 +82,8 @@ def test_corruption_keeps_four_points_and_stays_in_the_box():
     for _ in range(20):
         out, w = heavy.apply(rng, uv, box)
         assert (w > 0).sum() == 4  # never fewer than a fit needs
-        np.testing.assert_array_equal(out, uv)
+        np.testing.assert_array_equal(out[w > 0], uv[w > 0])
+        assert np.all(out[w == 0] != uv[w == 0])  # a dropped point lies anywhere in the box
     moved = KeypointCorruption(noise=0.0, drop=0.0, outliers=1.0)
     out, w = moved.apply(rng, np.array([[-500.0, -500.0]] * 50), box)
     assert np.all(w == 1) and np.all(out >= box[:2]) and np.all(out <= box[:2] + box[2:])

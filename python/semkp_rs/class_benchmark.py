@@ -61,8 +61,9 @@ FAILED_DEG = 180.0
 @dataclass(frozen=True)
 class KeypointCorruption:
     """Ground-truth keypoints made like a detector's: Gaussian noise (σ a share of the box's
-    longer side), a share dropped (weight 0; never below the 4 points a fit needs) and a share
-    moved anywhere in the box (outliers)."""
+    longer side), a share dropped (weight 0, and put anywhere in the box, as a detector's argmax
+    of an empty heatmap; never below the 4 points a fit needs) and a share moved anywhere in the
+    box with full weight (confident outliers)."""
 
     noise: float = 0.02
     drop: float = 0.1
@@ -88,6 +89,7 @@ class KeypointCorruption:
         dropped = np.flatnonzero(u < self.drop)[: max(0, len(uv) - 4)]
         weights[dropped] = 0.0
         moved = (u >= self.drop) & (u < self.drop + self.outliers)
+        moved[dropped] = True
         out[moved] = box[:2] + rng.random((int(moved.sum()), 2)) * box[2:]
         return out, weights
 

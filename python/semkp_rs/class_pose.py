@@ -220,6 +220,8 @@ class ClassPoseEstimator:
         if cls not in self.classes:
             raise UnknownObjectError(f"no class {cls!r}; this estimator knows {sorted(self.classes)}")
         weighting = parse_weighting(weighting)
+        if planar not in PLANAR_CHOICES:  # before the network runs
+            raise InvalidParameterError(f"planar must be one of {PLANAR_CHOICES}, got {planar!r}")
         if K is not None:
             K = check_intrinsics(K)
         obj_id, model = self.classes[cls]
