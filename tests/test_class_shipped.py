@@ -66,6 +66,8 @@ def test_class_estimator_errors(estimator, renders):
     image = renders.load_rgb(r)
     with pytest.raises(sk.UnknownObjectError, match="no class 'diningtable'"):
         estimator.estimate(image, r.box, "diningtable")
+    with pytest.raises(sk.UnknownObjectError, match="no class"):
+        estimator.estimate(image, r.box, ["car"])
     with pytest.raises(sk.InvalidBoxError):
         estimator.estimate(image, [0, 0, 10], r.cls)
     with pytest.raises(sk.InvalidInputError, match="K must have shape"):

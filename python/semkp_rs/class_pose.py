@@ -25,12 +25,13 @@ import numpy as np
 from semkp_rs._core import (
     InvalidParameterError,
     ShapeModel,
+    check_intrinsics,
     fit_full_perspective,
     fit_weak_perspective,
 )
 from semkp_rs.class_models import ClassModel, load_class_models
 from semkp_rs.detector import KeypointDetector
-from semkp_rs.errors import ModelFileError
+from semkp_rs.errors import ModelFileError, UnknownObjectError
 from semkp_rs.poses import Weighting, parse_weighting, ray_rotation
 from semkp_rs.registry import align_shape_model
 from semkp_rs.viewpoints import viewpoint_of
@@ -214,10 +215,7 @@ class ClassPoseEstimator:
     ) -> ClassPose:
         """The viewpoint of the ``cls`` object in ``box`` ``[x, y, w, h]``: weak perspective, or
         full perspective when ``K`` is given. Unknown classes raise ``UnknownObjectError``."""
-        from semkp_rs._core import check_intrinsics
-        from semkp_rs.errors import UnknownObjectError
-
-        if cls not in self.classes:
+        if not isinstance(cls, str) or cls not in self.classes:
             raise UnknownObjectError(f"no class {cls!r}; this estimator knows {sorted(self.classes)}")
         weighting = parse_weighting(weighting)
         if planar not in PLANAR_CHOICES:  # before the network runs
