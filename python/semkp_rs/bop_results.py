@@ -13,8 +13,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from semkp_rs.errors import DatasetError
+from semkp_rs.files import write_atomically
 
 HEADER = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
 
@@ -78,24 +77,6 @@ def write_results(path: str | Path, estimates: Iterable[Estimate]) -> Path:
             w.writerow([e.scene_id, e.im_id, e.obj_id, f"{e.score:.4f}", R, t, f"{e.time:.4f}"])
 
     return write_atomically(Path(path), write)
-
-
-def write_atomically(path: Path, write) -> Path:
-    """``write(file)`` into a temporary file beside ``path``, renamed over it once complete, so a
-    reader never sees half a file and an interrupted run leaves none."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        # mkstemp makes the file private (0600); results and shipped files are for others to read
-        # (reading the umask would mean setting it, which is process-wide and not thread-safe).
-        os.fchmod(fd, 0o644)
-        with os.fdopen(fd, "w", newline="") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def read_results(path: str | Path) -> list[Estimate]:

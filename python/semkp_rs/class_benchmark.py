@@ -32,15 +32,17 @@ import numpy as np
 from tqdm import tqdm
 
 from semkp_rs._core import InvalidParameterError, SemkpError, ShapeModel, rotation_error_deg
-from semkp_rs.bop_results import write_atomically
 from semkp_rs.camera import project
 from semkp_rs.class_models import ClassModel, build_class_model
-from semkp_rs.class_pose import ViewpointPrior, fit_class
+from semkp_rs.class_pose import ViewpointPrior, choose_solution, default_class_model_path, fit_class
 from semkp_rs.datasets.pascal3d import common_keypoints, load_cad_keypoints
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import DatasetError, ModelFileError
+from semkp_rs.files import write_atomically
+from semkp_rs.mesh import load_mesh
 from semkp_rs.metrics import acc_pi_over_6
-from semkp_rs.poses import ray_rotation
+from semkp_rs.poses import WeakPerspectivePose, ray_rotation
+from semkp_rs.registry import align_shape_model
 from semkp_rs.render.class_renders import ClassRenderSet, load_class_renders, split_models
 
 #: The paper's Table II (ICRA 2017), median rotation error in degrees on PASCAL3D+ photos with
@@ -145,8 +147,6 @@ def evaluate_classes(
     from semkp_rs.viz import draw_mesh, line_plot, overlay, save_png
 
     rs: ClassRenderSet = load_class_renders(renders)
-    from semkp_rs.class_pose import default_class_model_path
-
     detector = KeypointDetector(model if model is not None else default_class_model_path(), threads=threads)
     by_name = {o.name: o for o in detector.info.objects}
     classes = sorted(rs.classes)
@@ -164,9 +164,7 @@ def evaluate_classes(
         raise InvalidParameterError(
             f"the renders show CAD models the PCA basis is built from ({leaked}): render the held-out split"
         )
-    pca_models = {c: pca[c].model for c in classes}
-    for c in classes:
-        pca_models[c] = _aligned(pca_models[c], rs.keypoint_names(c))
+    pca_models = {c: align_shape_model(pca[c].model, tuple(rs.keypoint_names(c)), c) for c in classes}
     cad_models = {
         (c, m): ShapeModel(rs.keypoints_3d(c, m), keypoint_names=rs.keypoint_names(c))
         for c in classes
@@ -180,7 +178,6 @@ def evaluate_classes(
     failures = {s: {v[0]: {c: 0 for c in classes} for v in VARIANTS} for s in SOURCES}
     per_render = []
     drawn = {c: 0 for c in classes}
-    meshes: dict = {}
     net_ms = []
     for r in tqdm(rs.renders, disable=not progress, desc="classes", unit="image"):
         image = rs.load_rgb(r)
@@ -192,13 +189,20 @@ def evaluate_classes(
         noisy, w_noisy = corruption.apply(rng, r.keypoints_2d, r.box)
         inputs = {"network": (det.keypoints, det.confidences), "gt_corrupted": (noisy, w_noisy)}
         row = {"index": r.index, "cls": r.cls, "model": r.model}
-        fits = {}
+        fits, raw = {}, {}
         for source, (uv, conf) in inputs.items():
             for name, basis, weighting, method, planar in VARIANTS:
                 shape = cad_models[(r.cls, r.model)] if basis == "cad" else pca_models[r.cls]
                 w = conf if weighting == "confidence" else np.ones(len(conf))
+                K = r.K if method == "fp" else None
                 try:
-                    fit = fit_class(uv, shape, w, r.K if method == "fp" else None, planar, prior)
+                    # The variants that differ in the planar choice alone share one fit.
+                    same = (source, basis, weighting, method)
+                    if same in raw:
+                        fit = choose_solution(raw[same], K, planar, prior)
+                    else:
+                        fit = fit_class(uv, shape, w, K, planar, prior)
+                        raw[same] = fit.result
                 except SemkpError as e:  # e.g. fewer than 4 keypoints with weight: a failure
                     failures[source][name][r.cls] += 1
                     row[f"{source}/{name}"] = f"failed: {e}"
@@ -211,24 +215,23 @@ def evaluate_classes(
         per_render.append(row)
         if drawn[r.cls] < overlays_per_class:
             drawn[r.cls] += 1
-            if (r.cls, r.model) not in meshes:
-                meshes[(r.cls, r.model)] = _mesh(rs, r.cls, r.model)
-            mesh = meshes[(r.cls, r.model)]
+            mesh = load_mesh(rs.mesh_path(r.cls, r.model))
             panels = []
             for label, name in (("WP, CAD basis", "cad_wp"), ("FP, CAD basis", "cad_fp")):
                 f = fits.get(("network", name))
                 if f is None:
                     continue
                 if name.endswith("wp"):
-                    from semkp_rs.poses import WeakPerspectivePose
-
                     pose = WeakPerspectivePose(f.R, f.scale, f.t).to_camera(r.K)
                     R_draw, t_draw = pose.R, pose.t
                 else:
                     R_draw, t_draw = f.R, f.t
                 e = row[f"network/{name}"]
                 panels.append(
-                    (f"{label}: {e:.1f} deg", draw_mesh(image, mesh[0], mesh[1], R_draw, t_draw, r.K))
+                    (
+                        f"{label}: {e:.1f} deg",
+                        draw_mesh(image, mesh.vertices, mesh.faces, R_draw, t_draw, r.K),
+                    )
                 )
             png = overlay(
                 image, r.box, det.keypoints, det.confidences, det.heatmaps, r.keypoints_2d, panels,
@@ -247,19 +250,6 @@ def evaluate_classes(
     write_atomically(out / "per_render.json", lambda f: json.dump(per_render, f))
     (out / "table.md").write_text(format_table(summary))
     return summary
-
-
-def _aligned(model: ShapeModel, names: list[str]) -> ShapeModel:
-    from semkp_rs.registry import align_shape_model
-
-    return align_shape_model(model, tuple(names), "class model")
-
-
-def _mesh(rs: ClassRenderSet, cls: str, model: str):
-    from semkp_rs.mesh import load_mesh
-
-    m = load_mesh(rs.mesh_path(cls, model))
-    return m.vertices, m.faces
 
 
 def _stats(e) -> dict:

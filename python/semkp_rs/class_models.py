@@ -13,15 +13,14 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from semkp_rs._core import InvalidParameterError, ShapeModel, ShapeModelError
-from semkp_rs.bop_results import write_atomically
 from semkp_rs.datasets.pascal3d import common_keypoints, instance_array
 from semkp_rs.errors import DatasetError
+from semkp_rs.files import asset_path, read_json, write_atomically
 
 FORMAT = "semkp-class-models/1"
 #: Share of the variation the kept modes explain when no mode count is asked for.
@@ -31,7 +30,7 @@ BUNDLED = "class_models.json"
 
 
 def bundled_class_models_path() -> Path:
-    return Path(str(resources.files("semkp_rs") / "assets" / BUNDLED))
+    return asset_path(BUNDLED)
 
 
 @dataclass(frozen=True)
@@ -136,10 +135,7 @@ def save_class_models(
 def _read(path: str | Path | None) -> tuple[dict, dict[str, ClassModel]]:
     """A class-models file (default: the bundled one) as parsed JSON and its checked models."""
     path = Path(path) if path is not None else bundled_class_models_path()
-    try:
-        raw = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise DatasetError(f"cannot read class models {path}: {e}") from None
+    raw = read_json(path, f"cannot read class models {path}: no such file")
     return raw, check_class_models(raw, str(path))
 
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +31,7 @@ from semkp_rs._core import (
 from semkp_rs.class_models import ClassModel, load_class_models
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import ModelFileError, UnknownObjectError
+from semkp_rs.files import asset_path
 from semkp_rs.poses import Weighting, parse_weighting, ray_rotation
 from semkp_rs.registry import align_shape_model
 from semkp_rs.viewpoints import viewpoint_of
@@ -43,7 +43,7 @@ DEFAULT_CLASS_MODEL = "pascal3d_classes_hourglass.onnx"
 
 
 def default_class_model_path() -> Path:
-    return Path(str(resources.files("semkp_rs") / "assets" / DEFAULT_CLASS_MODEL))
+    return asset_path(DEFAULT_CLASS_MODEL)
 
 
 @dataclass(frozen=True)
@@ -100,11 +100,18 @@ def fit_class(
         res = fit_weak_perspective(keypoints, model, weights, robust=robust)
     else:
         res = fit_full_perspective(keypoints, K, model, weights, robust=robust)
+    return choose_solution(res, K, planar, prior)
+
+
+def choose_solution(
+    res, K: np.ndarray | None, planar: str = "prior", prior: ViewpointPrior = ViewpointPrior()
+) -> ClassFit:
+    """The solution of a fit result (``K``: None for weak perspective) that ``planar`` picks among
+    the result and its ``alternatives``; one fit serves both choices."""
     chosen, alt = None, False
     if planar == "prior" and res.alternatives:
-        solutions = [res.R] + [a["R"] for a in res.alternatives]
-        views = [R if K is None else _ray_frame(R, t, K) for R, t in
-                 zip(solutions, [res.t] + [a["t"] for a in res.alternatives])]  # fmt: skip
+        solutions = [(res.R, res.t)] + [(a["R"], a["t"]) for a in res.alternatives]
+        views = [R if K is None else _ray_frame(R, t, K) for R, t in solutions]
         if K is None:
             # Weak perspective's mirror poses fit equally well (the residual says nothing): inside
             # the prior first, then the elevation nearer the prior's middle (the mirror of a view

@@ -10,12 +10,12 @@ import argparse
 import importlib
 import json
 import sys
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 import semkp_rs as sk
+from semkp_rs.files import asset_path
 from semkp_rs.pipeline import DIST_LENGTHS
 
 
@@ -44,7 +44,7 @@ def _intrinsics(text: str | None) -> np.ndarray | None:
 
 def sample_dataset() -> Path:
     """The three bundled LM-O frames (held out from the shipped network's training)."""
-    return Path(str(resources.files("semkp_rs") / "assets" / "lmo_sample"))
+    return asset_path("lmo_sample")
 
 
 def _print_table(summary: dict, variants=("fp", "epnp", "wp")) -> None:

@@ -6,13 +6,13 @@ import numbers
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
 from semkp_rs.crop import CropTransform, check_box, check_image
 from semkp_rs.errors import InvalidBoxError, InvalidImageError, UnknownObjectError
+from semkp_rs.files import asset_path
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo, ObjectChannels
 from semkp_rs.onnx_session import open_session
@@ -26,7 +26,7 @@ DEFAULT_MODEL = "lmo_hourglass.onnx"
 
 def default_model_path() -> Path:
     """The keypoint network shipped with the package (all 8 LM-O objects)."""
-    return Path(str(resources.files("semkp_rs") / "assets" / DEFAULT_MODEL))
+    return asset_path(DEFAULT_MODEL)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,6 @@ import json
 import numbers
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from importlib import resources
 from pathlib import Path
 
 import cv2
@@ -23,6 +22,7 @@ import numpy as np
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import check_image
 from semkp_rs.errors import InvalidImageError, ModelFileError
+from semkp_rs.files import asset_path
 from semkp_rs.onnx_session import check_normalisation, open_session
 
 FORMAT = "semkp-detector/1"
@@ -47,7 +47,7 @@ def _is_real(x) -> bool:
 
 def default_detector_path() -> Path:
     """The object detector shipped with the package (the 8 LM-O objects)."""
-    return Path(str(resources.files("semkp_rs") / "assets" / DEFAULT_MODEL))
+    return asset_path(DEFAULT_MODEL)
 
 
 @dataclass(frozen=True)

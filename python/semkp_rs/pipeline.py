@@ -6,7 +6,6 @@ import numbers
 import time
 from collections.abc import Sequence
 from dataclasses import replace
-from importlib import resources
 from pathlib import Path
 
 import cv2
@@ -26,6 +25,7 @@ from semkp_rs.camera import project
 from semkp_rs.datasets.bop import load_keypoints
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import InvalidBoxError, ModelFileError, UnknownObjectError
+from semkp_rs.files import asset_path
 from semkp_rs.object_detector import ObjectDetector, default_detector_path
 from semkp_rs.poses import (
     Method,
@@ -51,7 +51,7 @@ WEIGHT_FLOOR = 1e-3
 
 def default_keypoints_path() -> Path:
     """The LM-O objects' semantic 3D keypoints (mm) shipped beside the default network."""
-    return Path(str(resources.files("semkp_rs") / "assets" / "lmo_sample" / "kpts3d.json"))
+    return asset_path("lmo_sample", "kpts3d.json")
 
 
 def _is_real(x) -> bool:

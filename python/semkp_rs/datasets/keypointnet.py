@@ -10,13 +10,13 @@ have all of them.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from semkp_rs.errors import DatasetError
+from semkp_rs.files import read_json
 
 
 def keypoint_name(semantic_id: int) -> str:
@@ -30,12 +30,7 @@ def load_keypointnet(path: str | Path) -> dict[str, dict[str, np.ndarray]]:
     on a missing or malformed file.
     """
     path = Path(path)
-    try:
-        raw = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: no such KeypointNet annotation file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise DatasetError(f"{path}: not a readable JSON file ({e})") from None
+    raw = read_json(path, f"{path}: no such KeypointNet annotation file")
     if not isinstance(raw, list) or not raw:
         raise DatasetError(f"{path}: expected a non-empty list of annotated models")
     out: dict[str, dict[str, np.ndarray]] = {}

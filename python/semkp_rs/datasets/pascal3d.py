@@ -8,13 +8,13 @@ car's rear keypoints is kept as it is: it is consistent across models.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from semkp_rs.errors import DatasetError
+from semkp_rs.files import read_json
 
 #: The file inside a PASCAL3D+ CAD folder.
 KEYPOINT_FILE = "pascal3d_cad_keypoints.json"
@@ -29,12 +29,7 @@ def load_cad_keypoints(path: str | Path) -> dict[str, dict[str, dict[str, np.nda
     path = Path(path)
     if path.is_dir():
         path = path / KEYPOINT_FILE
-    try:
-        raw = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: no such PASCAL3D+ keypoint file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise DatasetError(f"{path}: not a readable JSON file ({e})") from None
+    raw = read_json(path, f"{path}: no such PASCAL3D+ keypoint file")
     if not isinstance(raw, dict) or not raw:
         raise DatasetError(f"{path}: expected a non-empty object of classes")
     out: dict[str, dict[str, dict[str, np.ndarray]]] = {}

@@ -29,10 +29,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from semkp_rs.bop_results import write_atomically
 from semkp_rs.datasets.bop import BopDataset
 from semkp_rs.datasets.pascal3d import KEYPOINT_FILE, common_keypoints, load_cad_keypoints
 from semkp_rs.errors import DatasetError, RenderError
+from semkp_rs.files import read_json, write_atomically
 from semkp_rs.mesh import Mesh, load_mesh
 from semkp_rs.render.renderer import Renderer, check_size
 from semkp_rs.render.synthesis import (
@@ -415,12 +415,7 @@ def save_class_renders(root: str | Path, raw: dict) -> Path:
 def load_class_renders(root: str | Path) -> ClassRenderSet:
     """A class-render folder, checked (:func:`check_class_renders`); :class:`DatasetError` otherwise."""
     root = Path(root)
-    try:
-        raw = json.loads((root / INDEX_FILE).read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"{root}: no {INDEX_FILE} (not a class-render folder)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise DatasetError(f"{root / INDEX_FILE}: not readable JSON ({e})") from None
+    raw = read_json(root / INDEX_FILE, f"{root}: no {INDEX_FILE} (not a class-render folder)")
     return check_class_renders(raw, root)
 
 

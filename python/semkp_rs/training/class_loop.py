@@ -10,17 +10,14 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.crop import CropTransform
 from semkp_rs.errors import DatasetError
-from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo
 from semkp_rs.render.class_renders import ClassRenderSet, load_class_renders
 from semkp_rs.training.data import Augmentation, ClassCropSampler
-from semkp_rs.training.loop import PCK_ALPHA, check_optimisation, run_training
+from semkp_rs.training.loop import check_optimisation, run_training, score_keypoints
 
 
 @dataclass
@@ -71,43 +68,16 @@ def split_renders(rs: ClassRenderSet, val_fraction: float) -> tuple[list, list]:
     return order[: len(order) - n_val], order[len(order) - n_val :]
 
 
-@torch.no_grad()
 def validate_classes(model, sampler: ClassCropSampler, device: torch.device, batch_size: int = 32) -> dict:
-    """PCK@0.1 (of the box's longer side) and mean pixel error per class on un-augmented crops of
-    the whole-object box; keypoints outside the crop do not count."""
-    info = sampler.info
-    model.eval()
-    per_cls: dict[str, dict[str, list]] = {}
-    none = replace(Augmentation.none(), obj_box_prob=1.0)  # the whole-object box, as the benchmark
-    rng = np.random.default_rng(0)
-    for b0 in range(0, len(sampler), batch_size):
-        idx = range(b0, min(len(sampler), b0 + batch_size))
-        crops = np.stack([sampler.sample(i, none, rng)[0] for i in idx])
-        heat = model(
-            torch.from_numpy(info.normalise(crops)).to(device).contiguous(memory_format=torch.channels_last)
-        )
-        for i, h in zip(idx, heat.float().cpu().numpy()):
-            r = sampler.renders[i]
-            ch = sampler._channels[i]
-            pos, _ = decode_heatmaps(h[ch.start : ch.stop])
-            crop_tf = CropTransform.from_box(sampler._boxes[i][0], info.input_size, margin=info.crop_margin)
-            pred = crop_tf.to_image(pos * info.stride)
-            kp_gt = crop_tf.to_crop(r.keypoints_2d) / info.stride
-            inside = np.all((kp_gt >= 0) & (kp_gt < info.heatmap_size), axis=1)
-            err = np.linalg.norm(pred - r.keypoints_2d, axis=1)[inside]
-            thr = PCK_ALPHA * r.box[2:].max()
-            d = per_cls.setdefault(r.cls, {"err": [], "hit": []})
-            d["err"] += err.tolist()
-            d["hit"] += (err < thr).tolist()
-    model.train()
-    table = {
-        c: {"pck": float(np.mean(v["hit"])), "px_error": float(np.mean(v["err"])), "keypoints": len(v["err"])}
-        for c, v in sorted(per_cls.items())
-        if v["err"]
-    }
-    hits = sum((v["hit"] for v in per_cls.values()), [])
-    errs = sum((v["err"] for v in per_cls.values()), [])
-    return {"pck": float(np.mean(hits)), "px_error": float(np.mean(errs)), "objects": table}
+    """:func:`score_keypoints` per class on un-augmented crops of the whole-object box (the
+    benchmark's box)."""
+
+    def truth(i):
+        r = sampler.renders[i]
+        return r.box, lambda pred: r.keypoints_2d
+
+    whole_box = replace(Augmentation.none(), obj_box_prob=1.0)
+    return score_keypoints(model, sampler, device, whole_box, truth, batch_size)
 
 
 def train_classes(cfg: ClassTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:

@@ -126,53 +126,61 @@ def heatmap_loss(
 
 
 @torch.no_grad()
-def validate(
-    model: StackedHourglass,
-    sampler: CropSampler,
-    device: torch.device,
-    batch_size: int = 32,
+def score_keypoints(
+    model, sampler, device: torch.device, aug: Augmentation, truth, batch_size: int = 32
 ) -> dict:
-    """PCK@0.1 (of the box's longer side) and mean pixel error per object, on un-augmented crops.
-
-    Only keypoints that fall inside the crop count: the network cannot place the others.
-    """
+    """PCK@0.1 (of the box's longer side) and mean pixel error per object of ``sampler``'s items,
+    on crops made with ``aug`` (un-augmented: ``Augmentation.none()`` or its whole-object-box
+    variant). ``truth(i)`` gives item ``i``'s crop box and a function from the prediction to its
+    true keypoints (a symmetric object's nearest copy). Only keypoints that fall inside the crop
+    count: the network cannot place the others. Both trainers validate with it."""
     info = sampler.info
     model.eval()
-    per_obj: dict[int, dict[str, list]] = {}
-    none = Augmentation.none()
+    per_obj: dict[tuple[int, str], dict[str, list]] = {}
     rng = np.random.default_rng(0)
     for b0 in range(0, len(sampler), batch_size):
         idx = range(b0, min(len(sampler), b0 + batch_size))
-        samples = [sampler.sample(i, none, rng) for i in idx]
-        x = torch.from_numpy(info.normalise(np.stack([s[0] for s in samples]))).to(device)
-        heat = model(x.contiguous(memory_format=torch.channels_last)).float().cpu().numpy()
+        x = torch.from_numpy(info.normalise(np.stack([sampler.sample(i, aug, rng)[0] for i in idx])))
+        heat = model(x.to(device).contiguous(memory_format=torch.channels_last)).float().cpu().numpy()
         for i, h in zip(idx, heat):
-            inst: BopInstance = sampler.instances[i]
-            ch = info.object(inst.obj_id)
+            ch = sampler._channels[i]
             pos, _ = decode_heatmaps(h[ch.start : ch.stop])
-            crop_tf = CropTransform.from_box(inst.bbox_visib, info.input_size, margin=info.crop_margin)
+            box, truth_of = truth(i)
+            crop_tf = CropTransform.from_box(box, info.input_size, margin=info.crop_margin)
             pred = crop_tf.to_image(pos * info.stride)
-            # A symmetric object's prediction is scored against the nearest symmetric copy.
-            gt = nearest_copy(pred, sampler.dataset.keypoints_2d_copies(inst))
+            gt = truth_of(pred)
             kp_gt = crop_tf.to_crop(gt) / info.stride
             inside = np.all((kp_gt >= 0) & (kp_gt < info.heatmap_size), axis=1)
             err = np.linalg.norm(pred - gt, axis=1)[inside]
-            thr = PCK_ALPHA * inst.bbox_visib[2:].max()
-            d = per_obj.setdefault(inst.obj_id, {"err": [], "hit": []})
+            d = per_obj.setdefault((ch.id, ch.name), {"err": [], "hit": []})
             d["err"] += err.tolist()
-            d["hit"] += (err < thr).tolist()
+            d["hit"] += (err < PCK_ALPHA * np.max(box[2:])).tolist()
     model.train()
     table = {
-        info.object(o).name: {
+        name: {
             "pck": float(np.mean(v["hit"])) if v["hit"] else float("nan"),
             "px_error": float(np.mean(v["err"])) if v["err"] else float("nan"),
             "keypoints": len(v["err"]),
         }
-        for o, v in sorted(per_obj.items())
+        for (_, name), v in sorted(per_obj.items())
     }
     hits = sum((v["hit"] for v in per_obj.values()), [])
     errs = sum((v["err"] for v in per_obj.values()), [])
     return {"pck": float(np.mean(hits)), "px_error": float(np.mean(errs)), "objects": table}
+
+
+def validate(
+    model: StackedHourglass, sampler: CropSampler, device: torch.device, batch_size: int = 32
+) -> dict:
+    """:func:`score_keypoints` on un-augmented crops of the visible boxes; a symmetric object's
+    prediction is scored against the nearest symmetric copy."""
+
+    def truth(i):
+        inst: BopInstance = sampler.instances[i]
+        copies = sampler.dataset.keypoints_2d_copies(inst)
+        return inst.bbox_visib, lambda pred: nearest_copy(pred, copies)
+
+    return score_keypoints(model, sampler, device, Augmentation.none(), truth, batch_size)
 
 
 def pick_device(name: str | None) -> torch.device:
