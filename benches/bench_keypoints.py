@@ -1,7 +1,9 @@
 """Keypoint network speed: ONNX Runtime CPU time per crop, and training throughput.
 
 For the shipped model (``semkp_rs/assets``) and, when torch is installed, for freshly initialised
-networks of other configurations (the paper's input 256 / width 256 among them), measures:
+networks of both architectures (``hourglass`` at several sizes, the paper's input 256 / width 256
+among them, and ``lite0``, the ImageNet encoder with its stem and first blocks frozen as it
+trains), measures:
 - ONNX Runtime time per crop at batch 1 and 8 (network only), and the whole
   ``KeypointDetector.detect`` call per box (crop, network, decoding) at batch 1;
 - training images per second (forward, backward, Adam; channels_last; same process as the data).
@@ -45,22 +47,29 @@ def onnx_times(path: Path, threads: int, repeats: int) -> dict:
     return out
 
 
-def training_rate(input_size: int, width: int, heatmaps: int, threads: int, steps: int) -> float:
+def network(arch: str, input_size: int, width: int, heatmaps: int):
+    from semkp_rs.training.model import build_network
+
+    fields = {"arch": arch, "num_heatmaps": heatmaps, "input_size": input_size, "width": width}
+    return build_network(fields)
+
+
+def training_rate(arch: str, input_size: int, width: int, heatmaps: int, threads: int, steps: int) -> float:
     import torch
 
-    from semkp_rs.training.loop import heatmap_loss
-    from semkp_rs.training.model import HourglassConfig, StackedHourglass
+    from semkp_rs.training.encoder import FROZEN_BLOCKS, freeze_stem
 
     torch.set_num_threads(threads)
-    model = StackedHourglass(HourglassConfig(heatmaps, input_size, width)).to(
-        memory_format=torch.channels_last
-    )
-    opt = torch.optim.Adam(model.parameters(), 1e-3)
+    model = network(arch, input_size, width, heatmaps).to(memory_format=torch.channels_last).train()
+    frozen = freeze_stem(model.encoder, FROZEN_BLOCKS) if arch == "lite0" else []
+    for m in frozen:
+        m.eval()
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], 1e-3)
     x = torch.randn(8, 3, input_size, input_size).contiguous(memory_format=torch.channels_last)
     y = torch.rand(8, heatmaps, input_size // 4, input_size // 4)
 
     def step():
-        loss = heatmap_loss(model.forward_all(x), y)
+        loss = model.loss(model.forward_all(x), y, 20.0)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -81,41 +90,43 @@ def main() -> None:
 
     shipped = KeypointDetector(default_model_path())
     heatmaps = shipped.info.num_heatmaps
-    rows = [
-        (
-            f"shipped {shipped.info.input_size}/{shipped.info.width}",
-            shipped.info.input_size,
-            shipped.info.width,
-            default_model_path(),
-        )
-    ]
+    info = shipped.info
+    rows = [(f"shipped {info.arch} {info.input_size}/{info.width}", info.arch, info.input_size, info.width,
+             default_model_path())]  # fmt: skip
     try:
         import torch
 
         from semkp_rs.model_info import KeypointModelInfo
         from semkp_rs.training.export import export_model
-        from semkp_rs.training.model import HourglassConfig, StackedHourglass
 
         tmp = Path(tempfile.mkdtemp())
-        for size, width in ((128, 64), (256, 128), (256, 256)):
+        configs = [("hourglass", 128, 128), ("lite0", 128, 128), ("lite0", 192, 128), ("hourglass", 128, 64),
+                   ("hourglass", 256, 128), ("hourglass", 256, 256)]  # fmt: skip
+        for arch, size, width in configs:
             torch.manual_seed(0)
-            model = StackedHourglass(HourglassConfig(heatmaps, size, width))
-            info = KeypointModelInfo(
-                size, size // 4, shipped.info.crop_margin, shipped.info.objects, width, 2
+            model = network(arch, size, width, heatmaps)
+            stacks = 2 if arch == "hourglass" else 1
+            meta = KeypointModelInfo(
+                size, size // 4, info.crop_margin, info.objects, width, stacks, arch=arch
             )
-            export_model(model, info, tmp / f"hg{size}_{width}.onnx")
-            rows.append((f"in {size}/w {width}", size, width, tmp / f"hg{size}_{width}.onnx"))
+            path = tmp / f"{arch}{size}_{width}.onnx"
+            export_model(model, meta, path)
+            rows.append((f"{arch} {size}/{width}", arch, size, width, path))
     except ImportError:
         torch = None
         print("(torch not installed: only the shipped model, no training throughput)")
 
     print(f"ONNX Runtime on {args.threads} threads, {heatmaps} heatmaps, median of {args.repeats}")
-    print(f"{'model':<14}{'MB':>6}{'ms/crop b1':>12}{'ms/crop b8':>12}{'detect ms':>11}{'train img/s':>13}")
-    for name, size, width, path in rows:
+    print(f"{'model':<26}{'MB':>6}{'ms/crop b1':>12}{'ms/crop b8':>12}{'detect ms':>11}{'train img/s':>13}")
+    for name, arch, size, width, path in rows:
         t = onnx_times(path, args.threads, args.repeats)
-        rate = training_rate(size, width, heatmaps, args.threads, args.train_steps) if torch else float("nan")
+        rate = (
+            training_rate(arch, size, width, heatmaps, args.threads, args.train_steps)
+            if torch
+            else float("nan")
+        )
         mb = path.stat().st_size / 1e6
-        print(f"{name:<14}{mb:>6.1f}{t['b1']:>12.1f}{t['b8']:>12.1f}{t['detect']:>11.1f}{rate:>13.1f}")
+        print(f"{name:<26}{mb:>6.1f}{t['b1']:>12.1f}{t['b8']:>12.1f}{t['detect']:>11.1f}{rate:>13.1f}")
 
 
 if __name__ == "__main__":

@@ -20,11 +20,8 @@ from semkp_rs.training.detector_loop import (  # noqa: E402
     parse_id_range,
     train_detector,
 )
-from semkp_rs.training.detector_model import (  # noqa: E402
-    CenterNetDetector,
-    DetectorConfig,
-    load_pretrained_encoder,
-)
+from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig  # noqa: E402
+from semkp_rs.training.encoder import load_pretrained_encoder  # noqa: E402
 
 
 def _config(bop_fixture, tmp_path, **kw) -> DetectorTrainConfig:

@@ -287,8 +287,6 @@ def train(args: argparse.Namespace) -> int:
         val_dataset=args.val_dataset,
         init=args.init,
         val_fraction=args.val_fraction,
-        input_size=args.input_size,
-        width=args.width,
         steps=args.steps,
         batch_size=args.batch_size,
         lr=args.lr,
@@ -297,6 +295,7 @@ def train(args: argparse.Namespace) -> int:
         seed=args.seed,
         threads=args.threads,
         device=args.device,
+        **_arch_options(args),
     )
     result = loop.train(cfg, resume=args.resume)
     if result["val"]:
@@ -394,9 +393,9 @@ def train_classes(args: argparse.Namespace) -> int:
     """Train the class-level keypoint network on class renders (needs the ``train`` extra)."""
     loop = _training_module("class_loop", "training")
     cfg = loop.ClassTrainConfig(
-        renders=args.renders, out=args.out, val_fraction=args.val_fraction, input_size=args.input_size,
-        width=args.width, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
-        val_every=args.val_every, seed=args.seed, threads=args.threads, device=args.device, init=args.init,
+        renders=args.renders, out=args.out, val_fraction=args.val_fraction, steps=args.steps,
+        batch_size=args.batch_size, lr=args.lr, val_every=args.val_every, seed=args.seed,
+        threads=args.threads, device=args.device, init=args.init, **_arch_options(args),
     )  # fmt: skip
     result = loop.train_classes(cfg, resume=args.resume)
     if result["val"]:
@@ -445,6 +444,39 @@ def predict_class(args: argparse.Namespace) -> int:
                   "method": pose.method, "status": pose.status, "coeffs": pose.coeffs.tolist()}  # fmt: skip
         (out / f"{Path(args.image).stem}_{pose.cls}.json").write_text(json.dumps(result, indent=1))
     return 0
+
+
+def _arch_args(p: argparse.ArgumentParser) -> None:
+    """The network options both keypoint trainers take."""
+    p.add_argument(
+        "--arch", choices=["hourglass", "lite0"], default="hourglass",
+        help="hourglass: the paper's stacked hourglass from scratch; lite0: ImageNet-pretrained "
+        "EfficientNet-Lite0 encoder + pyramid decoder (default: hourglass)",
+    )  # fmt: skip
+    p.add_argument(
+        "--input-size", type=int, default=128,
+        help="network input side: 16·2ⁿ for hourglass, a multiple of 32 for lite0 (default 128)",
+    )  # fmt: skip
+    p.add_argument("--width", type=int, default=128, help="channels of the hourglass or lite0 decoder (128)")
+    p.add_argument(
+        "--frozen-blocks", type=int, default=3,
+        help="lite0: encoder blocks frozen after the stem, batch statistics too (default 3: to stride 4)",
+    )  # fmt: skip
+    p.add_argument(
+        "--encoder-lr-scale", type=float, default=0.3, help="lite0: encoder learning rate / --lr (0.3)"
+    )
+    p.add_argument(
+        "--no-pretrained", dest="pretrained", action="store_false",
+        help="lite0: random encoder weights instead of ImageNet's (nothing frozen)",
+    )  # fmt: skip
+
+
+def _arch_options(args: argparse.Namespace) -> dict:
+    return {
+        "arch": args.arch, "input_size": args.input_size, "width": args.width,
+        "frozen_blocks": args.frozen_blocks, "encoder_lr_scale": args.encoder_lr_scale,
+        "pretrained": args.pretrained,
+    }  # fmt: skip
 
 
 def _model_args(p: argparse.ArgumentParser, keypoints: bool = True) -> None:
@@ -592,8 +624,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--val-fraction", type=float, default=0.2, help="last fraction of each scene's image ids held out"
     )
     t.add_argument("--init", default=None, help="checkpoint whose weights start the run (fine-tuning)")
-    t.add_argument("--input-size", type=int, default=128, help="network input side, 16·2ⁿ (default 128)")
-    t.add_argument("--width", type=int, default=128, help="channels of the hourglass (default 128)")
+    _arch_args(t)
     t.add_argument("--steps", type=int, default=4000, help="optimiser steps (default 4000)")
     t.add_argument("--batch-size", type=int, default=16)
     t.add_argument("--lr", type=float, default=1e-3, help="peak Adam learning rate (cosine decay)")
@@ -693,8 +724,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--val-fraction", type=float, default=0.03, help="last share of each folder's images held out"
     )
     tc.add_argument("--init", default=None, help="checkpoint whose weights start the run (fine-tuning)")
-    tc.add_argument("--input-size", type=int, default=128, help="network input side, 16·2ⁿ (default 128)")
-    tc.add_argument("--width", type=int, default=128, help="channels of the hourglass (default 128)")
+    _arch_args(tc)
     tc.add_argument("--steps", type=int, default=12000, help="optimiser steps (default 12000)")
     tc.add_argument("--batch-size", type=int, default=16)
     tc.add_argument("--lr", type=float, default=1e-3, help="peak Adam learning rate (cosine decay)")

@@ -25,3 +25,8 @@ class DatasetError(SemkpError):
 
 class RenderError(SemkpError):
     """Rendering cannot start or was given bad input (no EGL/OpenGL, moderngl missing, bad K or pose)."""
+
+
+class TrainingDivergedError(SemkpError):
+    """A training run met a non-finite loss (too high a learning rate, bad data); its last
+    checkpoint is the state before."""

@@ -40,7 +40,9 @@ class ObjectChannels:
 @dataclass(frozen=True)
 class KeypointModelInfo:
     """The network's contract: crops of ``input_size`` (box side × ``crop_margin``), heatmaps of
-    ``heatmap_size``, the objects' channel ranges, pixel normalisation; and its hourglass shape."""
+    ``heatmap_size``, the objects' channel ranges, pixel normalisation; and the network's
+    architecture (``arch``: ``hourglass`` or ``lite0``, with its ``width`` and ``stacks``), which
+    inference does not need but a reader of the file wants to know."""
 
     input_size: int
     heatmap_size: int
@@ -51,6 +53,7 @@ class KeypointModelInfo:
     color: str = "rgb"
     mean: tuple[float, float, float] = IMAGENET_MEAN
     std: tuple[float, float, float] = IMAGENET_STD
+    arch: str = "hourglass"
 
     @classmethod
     def for_objects(
@@ -60,13 +63,14 @@ class KeypointModelInfo:
         objects: list[tuple[int, str, list[str]]],
         width: int,
         stacks: int,
+        arch: str = "hourglass",
     ) -> KeypointModelInfo:
         """Concatenate the objects' keypoints (id order) into one channel layout."""
         chans, start = [], 0
         for obj_id, name, names in sorted(objects):
             chans.append(ObjectChannels(obj_id, name, tuple(names), start, start + len(names)))
             start += len(names)
-        return cls(input_size, input_size // 4, crop_margin, tuple(chans), width, stacks)
+        return cls(input_size, input_size // 4, crop_margin, tuple(chans), width, stacks, arch=arch)
 
     @property
     def num_heatmaps(self) -> int:
@@ -115,6 +119,7 @@ class KeypointModelInfo:
                 color=str(d["color"]),
                 mean=tuple(float(v) for v in d["mean"]),
                 std=tuple(float(v) for v in d["std"]),
+                arch=str(d.get("arch", "hourglass")),  # files written before lite0 name none
             )
         except (ValueError, KeyError, TypeError, AttributeError) as e:
             raise ModelFileError(f"malformed semkp metadata: {e}") from None

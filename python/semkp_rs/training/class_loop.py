@@ -17,7 +17,8 @@ from semkp_rs.errors import DatasetError
 from semkp_rs.model_info import KeypointModelInfo
 from semkp_rs.render.class_renders import ClassRenderSet, load_class_renders
 from semkp_rs.training.data import Augmentation, ClassCropSampler
-from semkp_rs.training.loop import check_optimisation, run_training, score_keypoints
+from semkp_rs.training.encoder import FROZEN_BLOCKS
+from semkp_rs.training.loop import check_optimisation, info_for_objects, run_training, score_keypoints
 
 
 @dataclass
@@ -29,9 +30,13 @@ class ClassTrainConfig:
     renders: str | list[str]
     out: str
     val_fraction: float = 0.03
+    arch: str = "hourglass"
     input_size: int = 128
     width: int = 128
     stacks: int = 2
+    pretrained: bool = True
+    frozen_blocks: int = FROZEN_BLOCKS
+    encoder_lr_scale: float = 0.3
     crop_margin: float = 1.3
     steps: int = 12000
     batch_size: int = 16
@@ -56,7 +61,7 @@ def class_model_info(sets: list[ClassRenderSet], cfg: ClassTrainConfig) -> Keypo
             if names.setdefault(cls, kp) != kp:
                 raise DatasetError(f"class {cls}: the keypoints of {rs.root} differ from another set's")
     triples = [(i + 1, cls, names[cls]) for i, cls in enumerate(sorted(names))]
-    return KeypointModelInfo.for_objects(cfg.input_size, cfg.crop_margin, triples, cfg.width, cfg.stacks)
+    return info_for_objects(cfg, triples)
 
 
 def split_renders(rs: ClassRenderSet, val_fraction: float) -> tuple[list, list]:

@@ -30,13 +30,11 @@ from semkp_rs.object_detector import (
     warp_image,
 )
 from semkp_rs.training.detector_data import DetectorAugmentation, FrameSampler
-from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig, load_pretrained_encoder
+from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig
+from semkp_rs.training.encoder import FROZEN_BLOCKS, freeze_stem, load_pretrained_encoder
 from semkp_rs.training.loop import lr_at, read_checkpoint, write_checkpoint
 
 OPSET = 18
-#: Encoder blocks kept frozen (with the stem and their batch statistics): the stride-2/4 layers
-#: cost half the backward pass, and their ImageNet edge filters need no tuning.
-FROZEN_BLOCKS = 3
 
 
 @dataclass
@@ -212,15 +210,6 @@ def model_from_checkpoint(state: dict) -> CenterNetDetector:
     return model.eval()
 
 
-def _freeze_stem(model: CenterNetDetector) -> list[torch.nn.Module]:
-    enc = model.encoder
-    frozen = [enc._conv_stem, enc._bn0, *enc._blocks[:FROZEN_BLOCKS]]
-    for m in frozen:
-        for p in m.parameters():
-            p.requires_grad_(False)
-    return frozen
-
-
 def train_detector(cfg: DetectorTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) and return the last validation result; writes ``last.pt``, ``history.json``."""
     check_config(cfg)
@@ -261,7 +250,7 @@ def train_detector(cfg: DetectorTrainConfig, resume: str | Path | None = None, p
     elif cfg.pretrained:
         load_pretrained_encoder(model)
     # The stem is frozen only on ImageNet weights: frozen random filters would never learn.
-    frozen = _freeze_stem(model) if cfg.pretrained else []
+    frozen = freeze_stem(model.encoder, FROZEN_BLOCKS) if cfg.pretrained else []
     model = model.to(device).to(memory_format=torch.channels_last)
     optimizer = torch.optim.AdamW(
         [p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay

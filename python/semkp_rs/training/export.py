@@ -11,12 +11,11 @@ import torch
 
 from semkp_rs.model_info import METADATA_KEY, KeypointModelInfo
 from semkp_rs.training.loop import load_checkpoint, model_from_checkpoint
-from semkp_rs.training.model import StackedHourglass
 
 OPSET = 18
 
 
-def export_model(model: StackedHourglass, info: KeypointModelInfo, out: str | Path) -> float:
+def export_model(model: torch.nn.Module, info: KeypointModelInfo, out: str | Path) -> float:
     """Write ``model`` as ONNX with ``info`` in its metadata; returns max |ORT − PyTorch| on heatmaps."""
     out = Path(out)
     model = model.eval().float()
@@ -36,7 +35,7 @@ def export_model(model: StackedHourglass, info: KeypointModelInfo, out: str | Pa
     proto = program.model_proto
     entry = proto.metadata_props.add()
     entry.key, entry.value = METADATA_KEY, info.to_json()
-    proto.doc_string = "semkp stacked-hourglass keypoint network"
+    proto.doc_string = f"semkp keypoint network ({info.arch})"
     onnx.checker.check_model(proto)
     out.parent.mkdir(parents=True, exist_ok=True)
     onnx.save_model(proto, str(out))

@@ -1,4 +1,6 @@
-"""Training loop: Adam on the L2 heatmap loss of every stack, periodic validation, checkpoints, resume."""
+"""Keypoint-network training: Adam on the architecture's heatmap loss, periodic validation,
+checkpoints, resume; for the ``hourglass`` (from scratch) and ``lite0`` (ImageNet encoder, early
+stages frozen, a lower learning rate for the encoder) architectures of :mod:`.model`."""
 
 from __future__ import annotations
 
@@ -15,11 +17,12 @@ from tqdm import tqdm
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import CropTransform
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, nearest_copy
-from semkp_rs.errors import DatasetError, ModelFileError
+from semkp_rs.errors import DatasetError, ModelFileError, TrainingDivergedError
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo
 from semkp_rs.training.data import Augmentation, CropSampler
-from semkp_rs.training.model import HourglassConfig, StackedHourglass
+from semkp_rs.training.encoder import FROZEN_BLOCKS, NUM_BLOCKS, freeze_stem, load_pretrained_encoder
+from semkp_rs.training.model import ARCHITECTURES, build_network, network_config
 
 #: PCK threshold, as a fraction of the box's longer side.
 PCK_ALPHA = 0.1
@@ -43,9 +46,13 @@ class TrainConfig:
     init: str | None = None
     val_fraction: float = 0.2
     min_visib: float = 0.1
+    arch: str = "hourglass"
     input_size: int = 128
-    width: int = 128
-    stacks: int = 2
+    width: int = 128  # the hourglass's channels, or the lite0 decoder's
+    stacks: int = 2  # hourglass only
+    pretrained: bool = True  # lite0: start from the ImageNet encoder (the efficientnet-lite0 wheel)
+    frozen_blocks: int = FROZEN_BLOCKS  # lite0 with pretrained: stem and first blocks frozen
+    encoder_lr_scale: float = 0.3  # lite0: the encoder's learning rate relative to lr
     crop_margin: float = 1.3
     steps: int = 4000
     batch_size: int = 16
@@ -81,7 +88,32 @@ def model_info_for(datasets: BopDataset | list[BopDataset], cfg: TrainConfig) ->
                     f"object {o}: the keypoints of {ds.root} differ from another training dataset's"
                 )
     triples = [(o, name, names) for o, (name, names, _) in sorted(objects.items())]
-    return KeypointModelInfo.for_objects(cfg.input_size, cfg.crop_margin, triples, cfg.width, cfg.stacks)
+    return info_for_objects(cfg, triples)
+
+
+def network_config_for(cfg, num_heatmaps: int):
+    """The architecture config of a training config (``arch``, ``input_size``, ``width``,
+    ``stacks``); :class:`InvalidParameterError` when its values are not that architecture's."""
+    fields = {
+        "arch": cfg.arch,
+        "num_heatmaps": num_heatmaps,
+        "input_size": cfg.input_size,
+        "width": cfg.width,
+    }
+    if cfg.arch == "hourglass":
+        fields["stacks"] = cfg.stacks
+    try:
+        return network_config(fields)
+    except (ValueError, TypeError) as e:
+        raise InvalidParameterError(f"invalid {cfg.arch} network: {e}") from None
+
+
+def info_for_objects(cfg, triples) -> KeypointModelInfo:
+    """The model file's metadata for ``(id, name, keypoint names)`` objects under ``cfg``'s network."""
+    net = network_config_for(cfg, max(1, sum(len(names) for _, _, names in triples)))
+    return KeypointModelInfo.for_objects(
+        cfg.input_size, cfg.crop_margin, triples, cfg.width, net.stacks, arch=cfg.arch
+    )
 
 
 def _datasets(cfg: TrainConfig) -> tuple[list[BopDataset], list, BopDataset, list, list[float]]:
@@ -110,19 +142,6 @@ def _datasets(cfg: TrainConfig) -> tuple[list[BopDataset], list, BopDataset, lis
         datasets.append(val_ds)  # its objects join the network; its frames are never trained on
         mix.append(0.0)
     return datasets, train_sets, val_ds, val_set, mix
-
-
-def heatmap_loss(
-    outputs: list[torch.Tensor], targets: torch.Tensor, foreground_weight: float = 0.0
-) -> torch.Tensor:
-    """Sum over stacks of the mean squared heatmap error (intermediate supervision).
-
-    ``foreground_weight`` α weighs each pixel by ``1 + α·target``.
-    """
-    if not foreground_weight:
-        return sum(torch.nn.functional.mse_loss(o, targets) for o in outputs)
-    w = 1.0 + foreground_weight * targets
-    return sum((w * (o - targets) ** 2).mean() for o in outputs)
 
 
 @torch.no_grad()
@@ -170,7 +189,7 @@ def score_keypoints(
 
 
 def validate(
-    model: StackedHourglass, sampler: CropSampler, device: torch.device, batch_size: int = 32
+    model: torch.nn.Module, sampler: CropSampler, device: torch.device, batch_size: int = 32
 ) -> dict:
     """:func:`score_keypoints` on un-augmented crops of the visible boxes; a symmetric object's
     prediction is scored against the nearest symmetric copy."""
@@ -237,24 +256,32 @@ def load_checkpoint(path: str | Path) -> dict:
     return read_checkpoint(path, "model_info", KeypointModelInfo.from_json)
 
 
-def model_from_checkpoint(state: dict) -> StackedHourglass:
-    model = StackedHourglass(HourglassConfig(**state["model_config"]))
+def model_from_checkpoint(state: dict) -> torch.nn.Module:
+    """The network of a checkpoint (either architecture), in eval mode."""
+    try:
+        model = build_network(state["model_config"])
+    except (ValueError, TypeError) as e:
+        raise ModelFileError(f"the checkpoint's network is not one semkp builds: {e}") from None
     model.load_state_dict(state["model"])
     return model.eval()
 
 
-def _load_initial_weights(model: StackedHourglass, path: str | Path, info: KeypointModelInfo) -> None:
+def _load_initial_weights(model: torch.nn.Module, path: str | Path, info: KeypointModelInfo) -> None:
     """Fine-tuning: the weights of a checkpoint with the same architecture and objects."""
     state = load_checkpoint(path)  # ModelFileError when missing or not a checkpoint
     _check_same_network(state, model, info, path)
     model.load_state_dict(state["model"])
 
 
-def _check_same_network(state: dict, model: StackedHourglass, info: KeypointModelInfo, path) -> None:
+def _check_same_network(state: dict, model: torch.nn.Module, info: KeypointModelInfo, path) -> None:
     """A checkpoint's architecture and objects (ids, keypoints) must be this run's."""
-    if state["model_config"] != model.config.to_dict():
+    try:
+        theirs_net = network_config(state["model_config"]).to_dict()
+    except (ValueError, TypeError):
+        theirs_net = state["model_config"]
+    if theirs_net != model.config.to_dict():
         raise InvalidParameterError(
-            f"checkpoint {path} has architecture {state['model_config']}, this run {model.config.to_dict()}"
+            f"checkpoint {path} has architecture {theirs_net}, this run {model.config.to_dict()}"
         )
     theirs = [(o.id, o.keypoint_names) for o in state["model_info"].objects]
     ours = [(o.id, o.keypoint_names) for o in info.objects]
@@ -275,12 +302,24 @@ def check_optimisation(cfg) -> None:
         integer(name, lo)
     if cfg.threads is not None:
         integer("threads", 1)
-    for name in ("lr", "foreground_weight"):
+    if cfg.arch not in ARCHITECTURES:
+        raise InvalidParameterError(
+            f"invalid arch: must be one of {', '.join(ARCHITECTURES)}, got {cfg.arch!r}"
+        )
+    integer("frozen_blocks", 0)
+    if cfg.frozen_blocks > NUM_BLOCKS:
+        raise InvalidParameterError(
+            f"invalid frozen_blocks: the encoder has {NUM_BLOCKS} blocks, got {cfg.frozen_blocks}"
+        )
+    if not isinstance(cfg.pretrained, bool):
+        raise InvalidParameterError(f"invalid pretrained: must be True or False, got {cfg.pretrained!r}")
+    for name in ("lr", "foreground_weight", "encoder_lr_scale"):
         v = getattr(cfg, name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
             raise InvalidParameterError(f"invalid {name}: must be a finite number >= 0, got {v!r}")
     if cfg.lr <= 0:
         raise InvalidParameterError(f"invalid lr: must be > 0, got {cfg.lr!r}")
+    network_config_for(cfg, 1)  # input_size, width, stacks in the architecture's domain
 
 
 def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
@@ -312,14 +351,30 @@ def run_training(cfg, info: KeypointModelInfo, samplers, weights, val_sampler, v
         raise DatasetError("no training instances (every source is empty or has weight 0)")
     weights /= weights.sum()
 
-    model = StackedHourglass(HourglassConfig(info.num_heatmaps, cfg.input_size, cfg.width, cfg.stacks))
-    model = model.to(device).to(memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    step, history = 0, []
+    model = build_network(network_config_for(cfg, info.num_heatmaps))
     if cfg.init and resume:
         raise InvalidParameterError("give either init (fine-tune from weights) or resume (continue a run)")
     if cfg.init:
         _load_initial_weights(model, cfg.init, info)
+    encoder = getattr(model, "encoder", None)
+    frozen = []
+    if encoder is not None and cfg.pretrained:
+        if not cfg.init and not resume:
+            load_pretrained_encoder(model)
+        # Frozen only on ImageNet weights: frozen random filters would never learn.
+        try:
+            frozen = freeze_stem(encoder, cfg.frozen_blocks)
+        except ValueError as e:
+            raise InvalidParameterError(f"invalid frozen_blocks: {e}") from None
+    model = model.to(device).to(memory_format=torch.channels_last)
+    encoder_params = {id(p) for p in encoder.parameters()} if encoder is not None else set()
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    groups = [
+        {"params": [p for p in trainable if id(p) not in encoder_params], "lr_scale": 1.0},
+        {"params": [p for p in trainable if id(p) in encoder_params], "lr_scale": cfg.encoder_lr_scale},
+    ]
+    optimizer = torch.optim.Adam([g for g in groups if g["params"]], lr=cfg.lr)
+    step, history = 0, []
     if resume:
         state = load_checkpoint(resume)
         _check_same_network(state, model, info, resume)
@@ -331,8 +386,14 @@ def run_training(cfg, info: KeypointModelInfo, samplers, weights, val_sampler, v
 
     with open(out / "train_config.json", "w") as f:
         json.dump(asdict(cfg), f, indent=2)
-    model.train()
-    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc="train", unit="step")
+
+    def set_train():
+        model.train()
+        for m in frozen:  # frozen layers keep their ImageNet batch statistics
+            m.eval()
+
+    set_train()
+    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc=f"train {cfg.arch}", unit="step")
     t0, seen, last_val = time.perf_counter(), 0, None
     while step < cfg.steps:
         sources = rng.choice(len(samplers), size=cfg.batch_size, p=weights)
@@ -340,10 +401,15 @@ def run_training(cfg, info: KeypointModelInfo, samplers, weights, val_sampler, v
         x = torch.from_numpy(info.normalise(np.stack([s[0] for s in samples]))).to(device)
         y = torch.from_numpy(np.stack([s[1] for s in samples])).to(device)
         for g in optimizer.param_groups:
-            g["lr"] = lr_at(step, cfg)
-        loss = heatmap_loss(
+            g["lr"] = lr_at(step, cfg) * g.get("lr_scale", 1.0)
+        loss = model.loss(
             model.forward_all(x.contiguous(memory_format=torch.channels_last)), y, cfg.foreground_weight
         )
+        if not torch.isfinite(loss):
+            raise TrainingDivergedError(
+                f"non-finite loss ({loss.item()}) at step {step + 1}; {out / 'last.pt'} holds the last "
+                "good state (resume from it with a lower lr)"
+            )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -361,6 +427,7 @@ def run_training(cfg, info: KeypointModelInfo, samplers, weights, val_sampler, v
             }
             if val_sampler is not None:
                 last_val = validate_fn(model, val_sampler, device)
+                set_train()
                 entry["val"] = last_val
                 bar.write(
                     f"step {step}: val PCK@0.1 {last_val['pck']:.3f}, error {last_val['px_error']:.2f} px"

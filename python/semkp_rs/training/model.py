@@ -1,19 +1,39 @@
-"""Stacked hourglass network (Newell et al. 2016) as the paper uses it: 2 stacks, intermediate supervision."""
+"""The keypoint networks: image crop (N,3,S,S) → one heatmap per keypoint (N,K,S/4,S/4).
+
+Two architectures share this contract (and the ONNX metadata, decoding and channel ranges):
+
+- ``hourglass``: the stacked hourglass (Newell et al. 2016) as the paper uses it, 2 stacks with
+  intermediate supervision, trained from scratch with a foreground-weighted L2 loss on linear
+  outputs — the reference architecture;
+- ``lite0``: the ImageNet-pretrained EfficientNet-Lite0 encoder the detector uses
+  (:mod:`semkp_rs.training.encoder`), a feature-pyramid decoder to stride 4 and sigmoid heatmaps
+  trained with a foreground-weighted soft-target binary cross-entropy.
+
+:func:`build_network` makes either from a plain-data config (``arch`` plus its fields), which is what
+checkpoints store.
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from semkp_rs.training.encoder import Lite0Encoder, SeparableConv, pyramid_modules, top_down
+
+#: Heatmap stride of every architecture: S/4 × S/4 heatmaps for S × S crops.
+HEATMAP_STRIDE = 4
 
 
 @dataclass(frozen=True)
 class HourglassConfig:
     """Architecture. ``input_size`` must be 16·2ⁿ so the hourglass pools H/4 down to 4×4."""
 
+    arch: ClassVar[str] = "hourglass"
     num_heatmaps: int
     input_size: int = 128
     width: int = 128
@@ -30,7 +50,7 @@ class HourglassConfig:
 
     @property
     def heatmap_size(self) -> int:
-        return self.input_size // 4
+        return self.input_size // HEATMAP_STRIDE
 
     @property
     def depth(self) -> int:
@@ -38,7 +58,7 @@ class HourglassConfig:
         return int(math.log2(self.heatmap_size / 4))
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return {"arch": self.arch, **asdict(self)}
 
 
 class Residual(nn.Module):
@@ -120,3 +140,118 @@ class StackedHourglass(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """The last stack's heatmaps: what inference uses."""
         return self.forward_all(x)[-1]
+
+    def loss(
+        self, outputs: list[torch.Tensor], targets: torch.Tensor, foreground_weight: float
+    ) -> torch.Tensor:
+        return weighted_l2_loss(outputs, targets, foreground_weight)
+
+
+def weighted_l2_loss(
+    outputs: list[torch.Tensor], targets: torch.Tensor, foreground_weight: float = 0.0
+) -> torch.Tensor:
+    """Sum over stacks of the mean squared heatmap error (intermediate supervision).
+
+    ``foreground_weight`` α weighs each pixel by ``1 + α·target``.
+    """
+    if not foreground_weight:
+        return sum(F.mse_loss(o, targets) for o in outputs)
+    w = 1.0 + foreground_weight * targets
+    return sum((w * (o - targets) ** 2).mean() for o in outputs)
+
+
+def weighted_bce_loss(
+    logits: list[torch.Tensor], targets: torch.Tensor, foreground_weight: float = 0.0
+) -> torch.Tensor:
+    """Sum over outputs of the mean binary cross-entropy of sigmoid heatmaps against the soft
+    Gaussian targets, each pixel weighted by ``1 + α·target``. Its gradient at a logit is
+    ``σ(z) − target``, which does not vanish on the flat background as a sigmoid's L2 does."""
+    w = 1.0 + foreground_weight * targets
+    return sum(F.binary_cross_entropy_with_logits(z, targets, weight=w) for z in logits)
+
+
+#: The lite0 heatmaps' starting bias: logit(0.01), near the mean target, so the first steps are
+#: not spent pushing every background pixel down from 0.5.
+LITE0_HEATMAP_PRIOR = 0.01
+
+
+@dataclass(frozen=True)
+class Lite0KeypointConfig:
+    """Architecture: EfficientNet-Lite0 encoder, a pyramid decoder of ``width`` channels from its
+    strides 4–32 to stride 4, two separable 3×3 layers and a 1×1 head. ``input_size`` must be a
+    multiple of 32 (the encoder's deepest stride)."""
+
+    arch: ClassVar[str] = "lite0"
+    num_heatmaps: int
+    input_size: int = 128
+    width: int = 128
+
+    def __post_init__(self):
+        if self.input_size < 64 or self.input_size % 32:
+            raise ValueError(f"input_size must be a multiple of 32 and ≥ 64, got {self.input_size}")
+        if self.width < 8:
+            raise ValueError(f"width must be ≥ 8, got {self.width}")
+        if self.num_heatmaps < 1:
+            raise ValueError("num_heatmaps must be ≥ 1")
+
+    @property
+    def heatmap_size(self) -> int:
+        return self.input_size // HEATMAP_STRIDE
+
+    @property
+    def stacks(self) -> int:
+        return 1
+
+    def to_dict(self) -> dict:
+        return {"arch": self.arch, **asdict(self)}
+
+
+class Lite0Keypoints(nn.Module):
+    """Image (N,3,S,S) ImageNet-normalised → sigmoid heatmaps (N, num_heatmaps, S/4, S/4)."""
+
+    def __init__(self, config: Lite0KeypointConfig):
+        super().__init__()
+        self.config = config
+        d = config.width
+        self.encoder = Lite0Encoder()
+        self.lateral, self.smooth = pyramid_modules(self.encoder, d)
+        self.head = nn.Sequential(SeparableConv(d), SeparableConv(d))
+        self.heatmap = nn.Conv2d(d, config.num_heatmaps, 1)
+        nn.init.constant_(self.heatmap.bias, -math.log((1 - LITE0_HEATMAP_PRIOR) / LITE0_HEATMAP_PRIOR))
+
+    def forward_all(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """The heatmap logits, as a one-element list (the trainer's interface)."""
+        return [self.heatmap(self.head(top_down(self.encoder(x), self.lateral, self.smooth)))]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Heatmaps in [0, 1]: what inference uses (a peak's value is the keypoint's confidence)."""
+        return torch.sigmoid(self.forward_all(x)[0])
+
+    def loss(
+        self, outputs: list[torch.Tensor], targets: torch.Tensor, foreground_weight: float
+    ) -> torch.Tensor:
+        return weighted_bce_loss(outputs, targets, foreground_weight)
+
+
+#: Architecture name → (config class, network class).
+ARCHITECTURES = {
+    "hourglass": (HourglassConfig, StackedHourglass),
+    "lite0": (Lite0KeypointConfig, Lite0Keypoints),
+}
+
+
+def network_config(config: dict):
+    """A plain-data architecture (a checkpoint's ``model_config``: ``arch`` and its fields; no
+    ``arch`` means the hourglass, as checkpoints written before there were two) → its config."""
+    fields = dict(config)
+    arch = fields.pop("arch", "hourglass")
+    if arch not in ARCHITECTURES:
+        raise ValueError(f"unknown architecture {arch!r} (known: {', '.join(ARCHITECTURES)})")
+    return ARCHITECTURES[arch][0](**fields)
+
+
+def build_network(config) -> nn.Module:
+    """The network of an architecture config (or of its plain-data form)."""
+    if isinstance(config, dict):
+        config = network_config(config)
+    return ARCHITECTURES[config.arch][1](config)
