@@ -245,3 +245,35 @@ def test_a_non_finite_loss_stops_the_run_with_a_typed_error(bop_fixture, tmp_pat
     )  # fmt: skip
     with pytest.raises(TrainingDivergedError, match="non-finite loss"):
         train(cfg, progress=False)
+
+
+def test_an_interrupted_run_resumes_to_the_uninterrupted_result(bop_fixture, tmp_path, monkeypatch):
+    """Ctrl-C after the step-2 checkpoint, then resume: the same weights as one run of 4 steps
+    (data and torch random states, optimiser and schedule are all in the checkpoint)."""
+    from semkp_rs.training import engine
+
+    def cfg(out):
+        return TrainConfig(
+            dataset=str(bop_fixture), out=str(out), arch="lite0", input_size=64, width=16, steps=4,
+            batch_size=2, warmup_steps=1, val_every=2, val_fraction=0.25, seed=5, threads=1, pretrained=False,
+        )  # fmt: skip
+
+    train(cfg(tmp_path / "whole"), progress=False)
+    real_write = engine.write_checkpoint
+
+    def write_then_interrupt(path, model, optimizer, step, *args):
+        real_write(path, model, optimizer, step, *args)
+        if step == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(engine, "write_checkpoint", write_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg(tmp_path / "cut"), progress=False)
+    monkeypatch.undo()
+    names = {p.name for p in (tmp_path / "cut").iterdir()}
+    assert {"last.pt", "train_config.json"} <= names and not any(".tmp" in n for n in names)
+    assert load_checkpoint(tmp_path / "cut" / "last.pt")["step"] == 2
+    train(cfg(tmp_path / "cut"), resume=tmp_path / "cut" / "last.pt", progress=False)
+    whole = load_checkpoint(tmp_path / "whole" / "last.pt")["model"]
+    resumed = load_checkpoint(tmp_path / "cut" / "last.pt")["model"]
+    assert all(torch.equal(whole[k], resumed[k]) for k in whole)

@@ -3,9 +3,6 @@ periodic AP on held-out frames, checkpoints, resume; and the ONNX export with it
 
 from __future__ import annotations
 
-import json
-import math
-import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -14,7 +11,6 @@ import onnx
 import onnxruntime as ort
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, find_split
@@ -29,10 +25,16 @@ from semkp_rs.object_detector import (
     letterbox,
     warp_image,
 )
+from semkp_rs.training import engine
 from semkp_rs.training.detector_data import DetectorAugmentation, FrameSampler
 from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig
 from semkp_rs.training.encoder import FROZEN_BLOCKS, freeze_stem, load_pretrained_encoder
-from semkp_rs.training.loop import lr_at, read_checkpoint, write_checkpoint
+from semkp_rs.training.engine import (
+    check_optimisation,
+    finite_non_negative,
+    read_checkpoint,
+    write_checkpoint,
+)
 
 OPSET = 18
 
@@ -75,37 +77,20 @@ def check_config(cfg: DetectorTrainConfig) -> None:
     def bad(name, why):
         return InvalidParameterError(f"invalid {name}: {why}, got {getattr(cfg, name)!r}")
 
-    def integer(name, lo):
+    check_optimisation(cfg)
+    for name in ("width", "height", "decoder_channels"):
         v = getattr(cfg, name)
+        lo = 8 if name == "decoder_channels" else 32
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise bad(name, f"must be an integer >= {lo}")
-
     for name in ("width", "height"):
-        integer(name, 32)
         if getattr(cfg, name) % STRIDE:
             raise bad(name, f"must be a multiple of {STRIDE}")
-    integer("decoder_channels", 8)
-    integer("steps", 1)
-    integer("batch_size", 1)
-    integer("val_every", 1)
-    integer("warmup_steps", 0)
-    for name in ("lr", "weight_decay", "size_weight", "offset_weight"):
-        v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-            raise bad(name, "must be a finite number >= 0")
-    if cfg.lr <= 0:
-        raise bad("lr", "must be > 0")
+    finite_non_negative(cfg, "weight_decay", "size_weight", "offset_weight")
     if not (isinstance(cfg.score_threshold, (int, float)) and 0.0 < cfg.score_threshold < 1.0):
         raise bad("score_threshold", "must lie in (0, 1)")
-    if cfg.threads is not None:
-        integer("threads", 1)
     if cfg.val_image_ids is not None and cfg.val_dataset is None:
         raise InvalidParameterError("val_image_ids needs val_dataset")
-    if cfg.device is not None:
-        try:
-            torch.device(cfg.device)
-        except (RuntimeError, TypeError) as e:
-            raise bad("device", f"is not a torch device ({e})") from None
 
 
 def parse_id_range(text: str | None) -> set[int] | None:
@@ -210,21 +195,68 @@ def model_from_checkpoint(state: dict) -> CenterNetDetector:
     return model.eval()
 
 
+class DetectorTask:
+    """The engine's view of the detector: frames drawn from ``samplers`` in proportions ``mix``,
+    CenterNet's loss, AP@0.5 on ``val_sampler``."""
+
+    info_key = "detector_info"
+
+    def __init__(self, cfg, info, samplers, mix, val_sampler, device, resume_state):
+        self.cfg, self.info, self.device = cfg, info, device
+        self.samplers, self.mix, self.val_sampler = samplers, mix, val_sampler
+        self.aug = DetectorAugmentation(**cfg.augmentation)
+        model = CenterNetDetector(
+            DetectorConfig(info.num_classes, cfg.width, cfg.height, cfg.decoder_channels)
+        )
+        if resume_state is not None:
+            theirs = resume_state["detector_info"].classes
+            if resume_state["model_config"] != model.config.to_dict() or theirs != info.classes:
+                raise ModelFileError(
+                    f"checkpoint {cfg.out} is of another detector ({resume_state['model_config']}, classes "
+                    f"{[c.name for c in theirs]}) than this run's"
+                )
+        elif cfg.pretrained:
+            load_pretrained_encoder(model)
+        # The stem is frozen only on ImageNet weights: frozen random filters would never learn.
+        self.frozen = freeze_stem(model.encoder, FROZEN_BLOCKS) if cfg.pretrained else []
+        self.model = model.to(device).to(memory_format=torch.channels_last)
+
+    def optimizer(self) -> torch.optim.Optimizer:
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        return torch.optim.AdamW(params, lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
+
+    def batch(self, rng: np.random.Generator) -> tuple:
+        sources = rng.choice(len(self.samplers), size=self.cfg.batch_size, p=self.mix)
+        samples = [
+            self.samplers[k].sample(int(rng.integers(len(self.samplers[k]))), self.aug, rng) for k in sources
+        ]
+        x = torch.from_numpy(self.info.normalise(np.stack([s[0] for s in samples]))).to(self.device)
+        targets = [torch.from_numpy(np.stack([s[i] for s in samples])).to(self.device) for i in range(1, 6)]
+        return x.contiguous(memory_format=torch.channels_last), targets
+
+    def loss(self, batch: tuple) -> tuple[torch.Tensor, dict]:
+        x, targets = batch
+        return detector_loss(self.model.forward_logits(x), targets, self.cfg)
+
+    def validate(self) -> dict | None:
+        if self.val_sampler is None or not len(self.val_sampler):
+            return None
+        return evaluate_frames(self.model, self.val_sampler, self.device)
+
+    def describe(self, val: dict) -> str:
+        return f"val mAP@0.5 {val['map50']:.3f}"
+
+
 def train_detector(cfg: DetectorTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) and return the last validation result; writes ``last.pt``, ``history.json``."""
     check_config(cfg)
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    device = torch.device(cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
     if not cfg.datasets:
         raise DatasetError("detector training needs at least one dataset")
     id_ranges = list(cfg.image_ids) if cfg.image_ids is not None else [None] * len(cfg.datasets)
     if len(id_ranges) != len(cfg.datasets):
         raise InvalidParameterError(f"image_ids needs one entry per dataset ({len(cfg.datasets)})")
+    state = load_checkpoint(resume) if resume else None
+    device, rng = engine.start(cfg)
     datasets = [_load(r) for r in cfg.datasets]
     val_ds = _load(cfg.val_dataset) if cfg.val_dataset else None
     info = model_info_for(datasets + ([val_ds] if val_ds else []), cfg)
@@ -235,75 +267,9 @@ def train_detector(cfg: DetectorTrainConfig, resume: str | Path | None = None, p
     mix = np.where([len(s) > 0 for s in samplers], mix, 0.0)
     if mix.sum() <= 0:
         raise DatasetError("no training frames (every dataset is empty or has mix weight 0)")
-    mix /= mix.sum()
     val_sampler = FrameSampler(val_ds, info, parse_id_range(cfg.val_image_ids)) if val_ds else None
-    aug = DetectorAugmentation(**cfg.augmentation)
-
-    model = CenterNetDetector(DetectorConfig(info.num_classes, cfg.width, cfg.height, cfg.decoder_channels))
-    state = load_checkpoint(resume) if resume else None
-    if state is not None:
-        if state["model_config"] != model.config.to_dict() or state["detector_info"].classes != info.classes:
-            raise ModelFileError(
-                f"checkpoint {resume} is of another detector ({state['model_config']}, classes "
-                f"{[c.name for c in state['detector_info'].classes]}) than this run's"
-            )
-    elif cfg.pretrained:
-        load_pretrained_encoder(model)
-    # The stem is frozen only on ImageNet weights: frozen random filters would never learn.
-    frozen = freeze_stem(model.encoder, FROZEN_BLOCKS) if cfg.pretrained else []
-    model = model.to(device).to(memory_format=torch.channels_last)
-    optimizer = torch.optim.AdamW(
-        [p for p in model.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay
-    )
-    step, history = 0, []
-    if state is not None:
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        step, history = state["step"], state["history"]
-        rng.bit_generator.state = state["rng"]
-        torch.set_rng_state(state["torch_rng"])
-    with open(out / "train_config.json", "w") as f:
-        json.dump(asdict(cfg), f, indent=2)
-
-    def set_train():
-        model.train()
-        for m in frozen:  # frozen layers keep their ImageNet batch statistics
-            m.eval()
-
-    set_train()
-    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc="train detector", unit="step")
-    t0, seen, last_val = time.perf_counter(), 0, None
-    while step < cfg.steps:
-        sources = rng.choice(len(samplers), size=cfg.batch_size, p=mix)
-        samples = [samplers[k].sample(int(rng.integers(len(samplers[k]))), aug, rng) for k in sources]
-        x = torch.from_numpy(info.normalise(np.stack([s[0] for s in samples]))).to(device)
-        batch = [torch.from_numpy(np.stack([s[i] for s in samples])).to(device) for i in range(1, 6)]
-        for g in optimizer.param_groups:
-            g["lr"] = lr_at(step, cfg)
-        outputs = model.forward_logits(x.contiguous(memory_format=torch.channels_last))
-        loss, parts = detector_loss(outputs, batch, cfg)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        step += 1
-        seen += cfg.batch_size
-        rate = seen / (time.perf_counter() - t0)
-        bar.set_postfix(loss=f"{loss.item():.3f}", img_s=f"{rate:.1f}")
-        bar.update(1)
-        if step % cfg.val_every == 0 or step == cfg.steps:
-            entry = {"step": step, "loss": loss.item(), **parts, "images_per_s": rate,
-                     "time_s": time.perf_counter() - t0}  # fmt: skip
-            if val_sampler is not None and len(val_sampler):
-                last_val = evaluate_frames(model, val_sampler, device)
-                set_train()
-                entry["val"] = last_val
-                bar.write(f"step {step}: val mAP@0.5 {last_val['map50']:.3f}")
-            history.append(entry)
-            save_checkpoint(out / "last.pt", model, optimizer, step, cfg, info, rng, history)
-            with open(out / "history.json", "w") as f:
-                json.dump(history, f, indent=2)
-    bar.close()
-    return {"history": history, "val": last_val, "info": info}
+    task = DetectorTask(cfg, info, samplers, mix / mix.sum(), val_sampler, device, state)
+    return engine.run(task, cfg, rng, state, progress, desc="train detector")
 
 
 class _Exported(torch.nn.Module):

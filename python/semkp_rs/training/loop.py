@@ -4,24 +4,28 @@ stages frozen, a lower learning rate for the encoder) architectures of :mod:`.mo
 
 from __future__ import annotations
 
-import json
-import math
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import CropTransform
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, nearest_copy
-from semkp_rs.errors import DatasetError, ModelFileError, TrainingDivergedError
+from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo
+from semkp_rs.training import engine
 from semkp_rs.training.data import Augmentation, CropSampler
 from semkp_rs.training.encoder import FROZEN_BLOCKS, NUM_BLOCKS, freeze_stem, load_pretrained_encoder
+from semkp_rs.training.engine import (
+    check_optimisation,
+    finite_non_negative,
+    param_groups,
+    read_checkpoint,
+    write_checkpoint,
+)
 from semkp_rs.training.model import ARCHITECTURES, build_network, network_config
 
 #: PCK threshold, as a fraction of the box's longer side.
@@ -64,15 +68,6 @@ class TrainConfig:
     threads: int | None = None
     device: str | None = None  # None: CUDA when present, else CPU
     augmentation: dict = field(default_factory=lambda: asdict(Augmentation()))
-
-
-def lr_at(step: int, cfg) -> float:
-    """Linear warm-up, then cosine decay to 1 % of the peak (``cfg``: ``lr``, ``warmup_steps``,
-    ``steps``; both trainers' schedule)."""
-    if step < cfg.warmup_steps:
-        return cfg.lr * (step + 1) / cfg.warmup_steps
-    frac = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
-    return cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
 
 
 def model_info_for(datasets: BopDataset | list[BopDataset], cfg: TrainConfig) -> KeypointModelInfo:
@@ -202,51 +197,6 @@ def validate(
     return score_keypoints(model, sampler, device, Augmentation.none(), truth, batch_size)
 
 
-def pick_device(name: str | None) -> torch.device:
-    if name:
-        return torch.device(name)
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-
-
-def write_checkpoint(path: Path, model, optimizer, step: int, cfg, info_key: str, info, rng, history) -> None:
-    """A training state as plain data (tensors, ints, JSON strings), written atomically; the
-    model's metadata (``info.to_json()``) under ``info_key``. Both trainers write this way."""
-    state = {
-        "model": model.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "step": step,
-        "train_config": json.dumps(asdict(cfg)),
-        "model_config": json.dumps(model.config.to_dict()),
-        info_key: info.to_json(),
-        "rng": json.dumps(rng.bit_generator.state),
-        "torch_rng": torch.get_rng_state(),
-        "history": json.dumps(history),
-    }
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
-
-
-def read_checkpoint(path: str | Path, info_key: str, parse_info, what: str = "semkp checkpoint") -> dict:
-    """A checkpoint written by :func:`write_checkpoint` (``weights_only=True``, no pickle), its
-    JSON fields parsed and its metadata by ``parse_info``; :class:`ModelFileError` otherwise."""
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ModelFileError(f"checkpoint not found: {path}") from None
-    except Exception as e:  # torch raises UnpicklingError, RuntimeError, … for a file that is not one
-        raise ModelFileError(f"{path} is not a {what} ({type(e).__name__}: {e})") from None
-    if not isinstance(state, dict) or not {"model", "model_config", info_key} <= set(state):
-        raise ModelFileError(f"{path} is not a {what} (no model, model_config, {info_key})")
-    try:
-        for key in ("train_config", "model_config", "rng", "history"):
-            state[key] = json.loads(state[key])
-    except (KeyError, TypeError, json.JSONDecodeError) as e:
-        raise ModelFileError(f"{path} is not a {what} ({type(e).__name__}: {e})") from None
-    state[info_key] = parse_info(state[info_key])
-    return state
-
-
 def save_checkpoint(path: Path, model, optimizer, step: int, cfg: TrainConfig, info, rng, history) -> None:
     write_checkpoint(path, model, optimizer, step, cfg, "model_info", info, rng, history)
 
@@ -289,42 +239,84 @@ def _check_same_network(state: dict, model: torch.nn.Module, info: KeypointModel
         raise InvalidParameterError(f"checkpoint {path} was trained for other objects or keypoints")
 
 
-def check_optimisation(cfg) -> None:
-    """The options both keypoint trainers share, each in its domain, before any data is loaded;
-    else :class:`InvalidParameterError` naming the option."""
-
-    def integer(name, lo):
-        v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise InvalidParameterError(f"invalid {name}: must be an integer >= {lo}, got {v!r}")
-
-    for name, lo in (("steps", 1), ("batch_size", 1), ("val_every", 1), ("warmup_steps", 0)):
-        integer(name, lo)
-    if cfg.threads is not None:
-        integer("threads", 1)
+def check_options(cfg) -> None:
+    """The options both keypoint trainers share (the engine's optimisation fields and the
+    network's), each in its domain, before any data is loaded; else :class:`InvalidParameterError`
+    naming the option."""
+    check_optimisation(cfg)
     if cfg.arch not in ARCHITECTURES:
+        known = ", ".join(ARCHITECTURES)
+        raise InvalidParameterError(f"invalid arch: must be one of {known}, got {cfg.arch!r}")
+    v = cfg.frozen_blocks
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= NUM_BLOCKS:
         raise InvalidParameterError(
-            f"invalid arch: must be one of {', '.join(ARCHITECTURES)}, got {cfg.arch!r}"
-        )
-    integer("frozen_blocks", 0)
-    if cfg.frozen_blocks > NUM_BLOCKS:
-        raise InvalidParameterError(
-            f"invalid frozen_blocks: the encoder has {NUM_BLOCKS} blocks, got {cfg.frozen_blocks}"
+            f"invalid frozen_blocks: must be an integer in [0, {NUM_BLOCKS}] (the encoder's blocks), "
+            f"got {v!r}"
         )
     if not isinstance(cfg.pretrained, bool):
         raise InvalidParameterError(f"invalid pretrained: must be True or False, got {cfg.pretrained!r}")
-    for name in ("lr", "foreground_weight", "encoder_lr_scale"):
-        v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-            raise InvalidParameterError(f"invalid {name}: must be a finite number >= 0, got {v!r}")
-    if cfg.lr <= 0:
-        raise InvalidParameterError(f"invalid lr: must be > 0, got {cfg.lr!r}")
+    finite_non_negative(cfg, "foreground_weight", "encoder_lr_scale")
     network_config_for(cfg, 1)  # input_size, width, stacks in the architecture's domain
+
+
+class KeypointTask:
+    """The engine's view of a keypoint network (either architecture): crops drawn from
+    ``samplers`` in proportion to ``weights``, the architecture's heatmap loss, ``validate_fn``."""
+
+    info_key = "model_info"
+
+    def __init__(self, cfg, info: KeypointModelInfo, samplers, weights, val_sampler, validate_fn, device,
+                 resume_state: dict | None = None):  # fmt: skip
+        self.cfg, self.info, self.device = cfg, info, device
+        self.samplers, self.val_sampler, self.validate_fn = samplers, val_sampler, validate_fn
+        weights = np.asarray(weights, dtype=np.float64)
+        if not samplers or weights.sum() <= 0:
+            raise DatasetError("no training instances (every source is empty or has weight 0)")
+        self.weights = weights / weights.sum()
+        self.aug = Augmentation(**cfg.augmentation)
+        model = build_network(network_config_for(cfg, info.num_heatmaps))
+        if cfg.init:
+            _load_initial_weights(model, cfg.init, info)
+        if resume_state is not None:
+            _check_same_network(resume_state, model, info, cfg.out)
+        self.encoder = getattr(model, "encoder", None)
+        self.frozen = []
+        if self.encoder is not None and cfg.pretrained:
+            if not cfg.init and resume_state is None:
+                load_pretrained_encoder(model)
+            # Frozen only on ImageNet weights: frozen random filters would never learn.
+            self.frozen = freeze_stem(self.encoder, cfg.frozen_blocks)
+        self.model = model.to(device).to(memory_format=torch.channels_last)
+
+    def optimizer(self) -> torch.optim.Optimizer:
+        groups = param_groups(self.model, self.encoder, self.cfg.encoder_lr_scale)
+        return torch.optim.Adam(groups, lr=self.cfg.lr)
+
+    def batch(self, rng: np.random.Generator) -> tuple:
+        sources = rng.choice(len(self.samplers), size=self.cfg.batch_size, p=self.weights)
+        samples = [
+            self.samplers[k].sample(int(rng.integers(len(self.samplers[k]))), self.aug, rng) for k in sources
+        ]
+        x = torch.from_numpy(self.info.normalise(np.stack([s[0] for s in samples]))).to(self.device)
+        y = torch.from_numpy(np.stack([s[1] for s in samples])).to(self.device)
+        return x.contiguous(memory_format=torch.channels_last), y
+
+    def loss(self, batch: tuple) -> tuple[torch.Tensor, dict]:
+        x, y = batch
+        return self.model.loss(self.model.forward_all(x), y, self.cfg.foreground_weight), {}
+
+    def validate(self) -> dict | None:
+        if self.val_sampler is None:
+            return None
+        return self.validate_fn(self.model, self.val_sampler, self.device)
+
+    def describe(self, val: dict) -> str:
+        return f"val PCK@0.1 {val['pck']:.3f}, error {val['px_error']:.2f} px"
 
 
 def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) and return the last validation result; writes ``last.pt`` and ``history.json``."""
-    check_optimisation(cfg)
+    check_options(cfg)
     datasets, train_sets, val_ds, val_set, mix = _datasets(cfg)
     info = model_info_for(datasets, cfg)
     samplers = [CropSampler(ds, t, info) for ds, t in zip(datasets, train_sets) if t]
@@ -334,107 +326,12 @@ def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = T
 
 
 def run_training(cfg, info: KeypointModelInfo, samplers, weights, val_sampler, validate_fn, resume, progress):
-    """The optimisation both keypoint trainers share (BOP instances, class renders): crops drawn
-    from ``samplers`` in proportion to ``weights``, ``validate_fn(model, val_sampler, device)``
-    every ``cfg.val_every`` steps, checkpoints and resume. ``cfg`` is a :class:`TrainConfig` or
-    any config with its optimisation fields."""
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    device = pick_device(cfg.device)
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-    aug = Augmentation(**cfg.augmentation)
-    weights = np.asarray(weights, dtype=np.float64)
-    if not samplers or weights.sum() <= 0:
-        raise DatasetError("no training instances (every source is empty or has weight 0)")
-    weights /= weights.sum()
-
-    model = build_network(network_config_for(cfg, info.num_heatmaps))
+    """The engine's run of a keypoint network (BOP instances, class renders): see
+    :class:`KeypointTask`; ``cfg`` is a :class:`TrainConfig` or any config with its optimisation
+    and network fields."""
     if cfg.init and resume:
         raise InvalidParameterError("give either init (fine-tune from weights) or resume (continue a run)")
-    if cfg.init:
-        _load_initial_weights(model, cfg.init, info)
-    encoder = getattr(model, "encoder", None)
-    frozen = []
-    if encoder is not None and cfg.pretrained:
-        if not cfg.init and not resume:
-            load_pretrained_encoder(model)
-        # Frozen only on ImageNet weights: frozen random filters would never learn.
-        try:
-            frozen = freeze_stem(encoder, cfg.frozen_blocks)
-        except ValueError as e:
-            raise InvalidParameterError(f"invalid frozen_blocks: {e}") from None
-    model = model.to(device).to(memory_format=torch.channels_last)
-    encoder_params = {id(p) for p in encoder.parameters()} if encoder is not None else set()
-    trainable = [p for p in model.parameters() if p.requires_grad]
-    groups = [
-        {"params": [p for p in trainable if id(p) not in encoder_params], "lr_scale": 1.0},
-        {"params": [p for p in trainable if id(p) in encoder_params], "lr_scale": cfg.encoder_lr_scale},
-    ]
-    optimizer = torch.optim.Adam([g for g in groups if g["params"]], lr=cfg.lr)
-    step, history = 0, []
-    if resume:
-        state = load_checkpoint(resume)
-        _check_same_network(state, model, info, resume)
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        step, history = state["step"], state["history"]
-        rng.bit_generator.state = state["rng"]
-        torch.set_rng_state(state["torch_rng"])
-
-    with open(out / "train_config.json", "w") as f:
-        json.dump(asdict(cfg), f, indent=2)
-
-    def set_train():
-        model.train()
-        for m in frozen:  # frozen layers keep their ImageNet batch statistics
-            m.eval()
-
-    set_train()
-    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc=f"train {cfg.arch}", unit="step")
-    t0, seen, last_val = time.perf_counter(), 0, None
-    while step < cfg.steps:
-        sources = rng.choice(len(samplers), size=cfg.batch_size, p=weights)
-        samples = [samplers[k].sample(int(rng.integers(len(samplers[k]))), aug, rng) for k in sources]
-        x = torch.from_numpy(info.normalise(np.stack([s[0] for s in samples]))).to(device)
-        y = torch.from_numpy(np.stack([s[1] for s in samples])).to(device)
-        for g in optimizer.param_groups:
-            g["lr"] = lr_at(step, cfg) * g.get("lr_scale", 1.0)
-        loss = model.loss(
-            model.forward_all(x.contiguous(memory_format=torch.channels_last)), y, cfg.foreground_weight
-        )
-        if not torch.isfinite(loss):
-            raise TrainingDivergedError(
-                f"non-finite loss ({loss.item()}) at step {step + 1}; {out / 'last.pt'} holds the last "
-                "good state (resume from it with a lower lr)"
-            )
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        step += 1
-        seen += cfg.batch_size
-        rate = seen / (time.perf_counter() - t0)
-        bar.set_postfix(loss=f"{loss.item():.2e}", img_s=f"{rate:.1f}")
-        bar.update(1)
-        if step % cfg.val_every == 0 or step == cfg.steps:
-            entry = {
-                "step": step,
-                "loss": loss.item(),
-                "images_per_s": rate,
-                "time_s": time.perf_counter() - t0,
-            }
-            if val_sampler is not None:
-                last_val = validate_fn(model, val_sampler, device)
-                set_train()
-                entry["val"] = last_val
-                bar.write(
-                    f"step {step}: val PCK@0.1 {last_val['pck']:.3f}, error {last_val['px_error']:.2f} px"
-                )
-            history.append(entry)
-            save_checkpoint(out / "last.pt", model, optimizer, step, cfg, info, rng, history)
-            with open(out / "history.json", "w") as f:
-                json.dump(history, f, indent=2)
-    bar.close()
-    return {"history": history, "val": last_val, "info": info}
+    state = load_checkpoint(resume) if resume else None
+    device, rng = engine.start(cfg)
+    task = KeypointTask(cfg, info, samplers, weights, val_sampler, validate_fn, device, state)
+    return engine.run(task, cfg, rng, state, progress, desc=f"train {cfg.arch}")

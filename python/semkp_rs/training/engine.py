@@ -1,0 +1,243 @@
+"""One training engine for every semkp network (keypoints, classes, detector).
+
+A trainer describes its network as a :class:`TrainingTask` (the model, its frozen modules, how to
+draw a batch, its loss, its validation, its checkpoint metadata); :func:`run` does the rest, the
+same way for all: threads and seeds, the optimiser's learning-rate schedule (linear warm-up, cosine
+decay to 1 %, a per-group scale), the steps with a progress bar, a typed error on a non-finite loss,
+periodic validation, atomically written checkpoints and history, and resume with the data and torch
+random states, so an interrupted run continues with the result it would have had.
+
+Every trainer's config carries the optimisation fields of :data:`OPTIMISATION_FIELDS`, checked once
+by :func:`check_optimisation`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from semkp_rs._core import InvalidParameterError
+from semkp_rs.errors import ModelFileError, TrainingDivergedError
+from semkp_rs.files import write_atomically
+
+#: The options every trainer's config has, with the same meaning.
+OPTIMISATION_FIELDS = ("steps", "batch_size", "lr", "warmup_steps", "val_every", "seed", "threads", "device")
+#: The checkpoint each run writes (and rewrites) in its output folder.
+CHECKPOINT_NAME = "last.pt"
+
+
+class TrainingTask(Protocol):
+    """What a trainer gives the engine. ``model`` is on the run's device; ``frozen`` modules stay
+    in eval mode (their batch statistics fixed) while the rest trains; ``info`` is the model file's
+    metadata, stored in checkpoints under ``info_key``."""
+
+    model: torch.nn.Module
+    frozen: list
+    info: object
+    info_key: str
+
+    def optimizer(self) -> torch.optim.Optimizer:
+        """The optimiser; each parameter group may carry an ``lr_scale`` (default 1)."""
+
+    def batch(self, rng: np.random.Generator) -> tuple:
+        """One training batch, drawn with ``rng`` (the run's data random state)."""
+
+    def loss(self, batch: tuple) -> tuple[torch.Tensor, dict]:
+        """The loss of ``batch`` and its named parts (floats) for the history."""
+
+    def validate(self) -> dict | None:
+        """Validation figures (None: nothing to validate on)."""
+
+    def describe(self, val: dict) -> str:
+        """One line for the progress log."""
+
+
+def check_optimisation(cfg) -> None:
+    """The optimisation fields of ``cfg``, each in its domain, before any data is loaded; else
+    :class:`InvalidParameterError` naming the option."""
+
+    def integer(name, lo):
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise InvalidParameterError(f"invalid {name}: must be an integer >= {lo}, got {v!r}")
+
+    for name, lo in (("steps", 1), ("batch_size", 1), ("val_every", 1), ("warmup_steps", 0)):
+        integer(name, lo)
+    if cfg.threads is not None:
+        integer("threads", 1)
+    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
+        raise InvalidParameterError(f"invalid seed: must be an integer >= 0, got {cfg.seed!r}")
+    finite_non_negative(cfg, "lr")
+    if cfg.lr <= 0:
+        raise InvalidParameterError(f"invalid lr: must be > 0, got {cfg.lr!r}")
+    if cfg.device is not None:
+        try:
+            torch.device(cfg.device)
+        except (RuntimeError, TypeError) as e:
+            why = f"{cfg.device!r} is not a torch device ({e})"
+            raise InvalidParameterError(f"invalid device: {why}") from None
+
+
+def finite_non_negative(cfg, *names: str) -> None:
+    """Each named option of ``cfg`` a finite number ≥ 0; else :class:`InvalidParameterError`."""
+    for name in names:
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise InvalidParameterError(f"invalid {name}: must be a finite number >= 0, got {v!r}")
+
+
+def lr_at(step: int, cfg) -> float:
+    """Linear warm-up, then cosine decay to 1 % of the peak (``cfg``: ``lr``, ``warmup_steps``,
+    ``steps``)."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    frac = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
+
+
+def start(cfg) -> tuple[torch.device, np.random.Generator]:
+    """Threads, the torch seed (before the model is built: it draws the initial weights) and the
+    device; returns the device and the data random state."""
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    device = torch.device(cfg.device) if cfg.device else None
+    if device is None:
+        device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return device, np.random.default_rng(cfg.seed)
+
+
+def write_checkpoint(path: Path, model, optimizer, step: int, cfg, info_key: str, info, rng, history) -> None:
+    """A training state as plain data (tensors, ints, JSON strings), written atomically; the
+    model's metadata (``info.to_json()``) under ``info_key``."""
+    state = {
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "step": step,
+        "train_config": json.dumps(asdict(cfg)),
+        "model_config": json.dumps(model.config.to_dict()),
+        info_key: info.to_json(),
+        "rng": json.dumps(rng.bit_generator.state),
+        "torch_rng": torch.get_rng_state(),
+        "history": json.dumps(history),
+    }
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        torch.save(state, tmp)
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def read_checkpoint(path: str | Path, info_key: str, parse_info, what: str = "semkp checkpoint") -> dict:
+    """A checkpoint written by :func:`write_checkpoint` (``weights_only=True``, no pickle), its
+    JSON fields parsed and its metadata by ``parse_info``; :class:`ModelFileError` otherwise."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ModelFileError(f"checkpoint not found: {path}") from None
+    except IsADirectoryError:
+        raise ModelFileError(f"{path} is a folder, not a checkpoint") from None
+    except Exception as e:  # torch raises UnpicklingError, RuntimeError, … for a file that is not one
+        raise ModelFileError(f"{path} is not a {what} ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict) or not {"model", "model_config", info_key} <= set(state):
+        raise ModelFileError(f"{path} is not a {what} (no model, model_config, {info_key})")
+    try:
+        for key in ("train_config", "model_config", "rng", "history"):
+            state[key] = json.loads(state[key])
+    except (KeyError, TypeError, json.JSONDecodeError) as e:
+        raise ModelFileError(f"{path} is not a {what} ({type(e).__name__}: {e})") from None
+    state[info_key] = parse_info(state[info_key])
+    return state
+
+
+def _write_json(path: Path, data) -> None:
+    write_atomically(path, lambda f: json.dump(data, f, indent=2))
+
+
+def run(
+    task: TrainingTask,
+    cfg,
+    rng: np.random.Generator,
+    resume_state: dict | None = None,
+    progress: bool = True,
+    desc: str = "train",
+) -> dict:
+    """Train ``task`` for ``cfg.steps`` steps (continuing ``resume_state``, a checkpoint read by
+    :func:`read_checkpoint` that the trainer has checked is of this network); returns the history,
+    the last validation and the metadata. Writes ``last.pt``, ``history.json`` and
+    ``train_config.json`` under ``cfg.out``."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    model = task.model
+    optimizer = task.optimizer()
+    step, history = 0, []
+    if resume_state is not None:
+        model.load_state_dict(resume_state["model"])
+        optimizer.load_state_dict(resume_state["optimizer"])
+        step, history = resume_state["step"], resume_state["history"]
+        rng.bit_generator.state = resume_state["rng"]
+        torch.set_rng_state(resume_state["torch_rng"])
+    _write_json(out / "train_config.json", asdict(cfg))
+
+    def set_train():
+        model.train()
+        for m in task.frozen:  # frozen layers keep their (ImageNet) batch statistics
+            m.eval()
+
+    set_train()
+    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc=desc, unit="step")
+    t0, seen, last_val = time.perf_counter(), 0, None
+    while step < cfg.steps:
+        batch = task.batch(rng)
+        for g in optimizer.param_groups:
+            g["lr"] = lr_at(step, cfg) * g.get("lr_scale", 1.0)
+        loss, parts = task.loss(batch)
+        if not torch.isfinite(loss):
+            raise TrainingDivergedError(
+                f"non-finite loss ({loss.item()}) at step {step + 1}; {out / CHECKPOINT_NAME} holds the "
+                "last good state, if any (resume from it with a lower lr)"
+            )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        step += 1
+        seen += cfg.batch_size
+        rate = seen / (time.perf_counter() - t0)
+        bar.set_postfix(loss=f"{loss.item():.3e}", img_s=f"{rate:.1f}")
+        bar.update(1)
+        if step % cfg.val_every == 0 or step == cfg.steps:
+            entry = {"step": step, "loss": loss.item(), **parts, "images_per_s": rate,
+                     "time_s": time.perf_counter() - t0}  # fmt: skip
+            val = task.validate()
+            set_train()
+            if val is not None:
+                last_val = entry["val"] = val
+                bar.write(f"step {step}: {task.describe(val)}")
+            history.append(entry)
+            write_checkpoint(out / CHECKPOINT_NAME, model, optimizer, step, cfg, task.info_key, task.info,
+                             rng, history)  # fmt: skip
+            _write_json(out / "history.json", history)
+    bar.close()
+    return {"history": history, "val": last_val, "info": task.info}
+
+
+def param_groups(model: torch.nn.Module, scaled: torch.nn.Module | None, scale: float) -> list[dict]:
+    """The trainable parameters in two groups: those of ``scaled`` (e.g. a pretrained encoder) at
+    ``scale`` × the learning rate, the rest at 1×; empty groups left out."""
+    inside = {id(p) for p in scaled.parameters()} if scaled is not None else set()
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    groups = [
+        {"params": [p for p in trainable if id(p) not in inside], "lr_scale": 1.0},
+        {"params": [p for p in trainable if id(p) in inside], "lr_scale": scale},
+    ]
+    return [g for g in groups if g["params"]]
