@@ -427,3 +427,38 @@ def test_two_renderers_in_one_thread_keep_their_own_contexts(renderer):
     after_close = renderer.render(K, [("cube", np.eye(3), t)])
     for out in (again, after_close):
         assert np.array_equal(out.mask, first.mask) and np.array_equal(out.rgb, first.rgb)
+
+
+def test_ctrl_c_while_the_workers_start_is_one_line(renderer, tmp_path):
+    """SIGINT to the whole process group (what a terminal's Ctrl-C sends) as the render workers
+    start: the workers ignore it, the command stops them and prints one line, exit 130."""
+    import os
+    import select
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from semkp_rs.cli import sample_dataset
+
+    cmd = [
+        sys.executable, "-m", "semkp_rs.cli", "render", "--like", str(sample_dataset()), "--frames", "400",
+        "--models", str(sample_dataset() / "models_eval"), "--workers", "2", "--size", "160x120",
+        "--out", str(tmp_path / "r"),
+    ]  # fmt: skip
+    # Its own process group, with the default SIGINT disposition (a CI runner's background job
+    # ignores SIGINT, and children inherit that).
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+    seen, deadline = b"", time.monotonic() + 120
+    while b"render:" not in seen and proc.poll() is None and time.monotonic() < deadline:
+        if select.select([proc.stderr], [], [], 1.0)[0]:
+            seen += os.read(proc.stderr.fileno(), 4096)
+    assert b"render:" in seen, seen.decode(errors="replace")
+    os.killpg(proc.pid, signal.SIGINT)
+    _, rest = proc.communicate(timeout=120)
+    err = (seen + rest).decode(errors="replace")
+    assert proc.returncode == 130 and "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert err.strip().splitlines()[-1] == "semkp: interrupted"

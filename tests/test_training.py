@@ -277,3 +277,31 @@ def test_an_interrupted_run_resumes_to_the_uninterrupted_result(bop_fixture, tmp
     whole = load_checkpoint(tmp_path / "whole" / "last.pt")["model"]
     resumed = load_checkpoint(tmp_path / "cut" / "last.pt")["model"]
     assert all(torch.equal(whole[k], resumed[k]) for k in whole)
+
+
+def test_export_refuses_non_finite_weights_and_inference_refuses_non_finite_heatmaps(tiny_run, tmp_path):
+    """A diverged network never reaches a model file; a model file that gives NaN anyway (edited
+    by hand here) is refused at inference instead of giving NaN keypoints."""
+    from semkp_rs.training.export import export_model
+
+    _, out, _ = tiny_run
+    state = load_checkpoint(out / "last.pt")
+    model = model_from_checkpoint(state)
+    good = tmp_path / "good.onnx"
+    export_model(model, state["model_info"], good)
+    with torch.no_grad():
+        next(model.parameters()).fill_(float("nan"))
+    with pytest.raises(ModelFileError, match="non-finite weights"):
+        export_model(model, state["model_info"], tmp_path / "nan.onnx")
+    assert not (tmp_path / "nan.onnx").exists()
+
+    proto = onnx.load(str(good))
+    weights = max(proto.graph.initializer, key=lambda t: len(t.raw_data) or len(t.float_data))
+    arr = onnx.numpy_helper.to_array(weights).copy()
+    arr[...] = np.nan
+    weights.CopyFrom(onnx.numpy_helper.from_array(arr, weights.name))
+    broken = tmp_path / "broken.onnx"
+    onnx.save(proto, str(broken))
+    det = KeypointDetector(broken, threads=1)
+    with pytest.raises(ModelFileError, match="non-finite heatmaps"):
+        det.detect(np.zeros((60, 80, 3), np.uint8), [10, 10, 30, 30], 1, color="rgb")

@@ -3,29 +3,24 @@ metadata, and the checks of the pixel normalisation the metadata states."""
 
 from __future__ import annotations
 
-import numbers
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 
+from semkp_rs import limits
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.errors import ModelFileError
 
 #: The ONNX metadata key under which a semkp model file describes itself (JSON).
 METADATA_KEY = "semkp"
-#: Most ONNX Runtime threads a session may ask for, per CPU: more only adds memory and contention
-#: (10⁶ threads took minutes and gigabytes before this bound).
-THREADS_PER_CPU = 4
 
 
 def check_threads(threads) -> None:
-    """``threads`` as an integer in [1, 4 × CPUs], else :class:`InvalidParameterError`."""
-    limit = THREADS_PER_CPU * (os.cpu_count() or 1)
-    if not isinstance(threads, numbers.Integral) or isinstance(threads, bool) or not 1 <= threads <= limit:
-        raise InvalidParameterError(f"invalid threads: must be an integer in [1, {limit}], got {threads!r}")
+    """``threads`` as an integer in [1, 4 × CPUs] (:func:`semkp_rs.limits.check_threads`), else
+    :class:`InvalidParameterError`."""
+    limits.check_threads(threads, InvalidParameterError)
 
 
 def open_session(

@@ -29,6 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from semkp_rs import limits
 from semkp_rs.datasets.bop import BopDataset
 from semkp_rs.datasets.pascal3d import KEYPOINT_FILE, common_keypoints, load_cad_keypoints
 from semkp_rs.errors import DatasetError, RenderError
@@ -87,6 +88,7 @@ class ClassRenderConfig:
 def check_render_config(cfg: ClassRenderConfig) -> None:
     """Raise :class:`RenderError` for a configuration no image can be rendered with."""
     check_size(cfg.size, cfg.size)
+    limits.check_finite_fields(cfg, RenderError)
 
     def ordered(name, lo_hi, lo=-math.inf, hi=math.inf):
         a, b = lo_hi
@@ -350,8 +352,9 @@ def write_class_renders(
     cfg = cfg or ClassRenderConfig()
     out, cad_root = Path(out), Path(cad_root)
     check_render_config(cfg)
-    if per_model < 1 or workers < 1:
-        raise RenderError(f"per_model and workers must be ≥ 1, got {per_model} and {workers}")
+    if isinstance(per_model, bool) or not isinstance(per_model, int) or per_model < 1:
+        raise RenderError(f"per_model must be an integer ≥ 1, got {per_model!r}")
+    limits.check_workers(workers, RenderError)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise RenderError(f"{out} exists and is not an empty folder: give a new --out")
     cad = load_cad_keypoints(cad_root / KEYPOINT_FILE)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from semkp_rs import limits
 from semkp_rs.errors import RenderError
 from semkp_rs.mesh import Mesh
 
@@ -103,9 +104,9 @@ def _load_triton_llvm_first() -> None:
 
 
 def check_size(width, height) -> None:
-    """Raise :class:`RenderError` unless the image size is two positive integers."""
-    if not (isinstance(width, int) and isinstance(height, int)) or width < 1 or height < 1:
-        raise RenderError(f"image size must be positive integers, got {width}×{height}")
+    """Raise :class:`RenderError` unless the image size is two integers in [1, MAX_IMAGE_SIDE]."""
+    for name, v in (("width", width), ("height", height)):
+        limits.check_side(v, RenderError, f"image {name}", limits.MAX_IMAGE_SIDE)
 
 
 def check_intrinsics(K) -> np.ndarray:

@@ -17,8 +17,11 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import shutil
+import signal
+import threading
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -26,6 +29,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from semkp_rs import limits
 from semkp_rs.datasets.bop import BopDataset, find_split, load_keypoints
 from semkp_rs.errors import DatasetError, RenderError
 from semkp_rs.mesh import load_mesh
@@ -430,32 +434,53 @@ def _close_worker() -> None:
     _WORKER.pop("synth").close()
 
 
+@contextmanager
+def _sigint_ignored():
+    """SIGINT ignored in this block (main thread only). Worker processes started here inherit
+    the disposition and ignore Ctrl-C for their life, so a Ctrl-C in the terminal (sent to the
+    whole process group) interrupts only this process, which stops the pool, instead of every
+    worker printing its own traceback."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def render_in_workers(count: int, workers: int, init, args, job, close, progress: bool, unit: str) -> dict:
     """``job(i)`` → ``(i, result)`` for ``i < count``, in this process (``workers == 1``; ``init(args)``
     first and ``close()`` after) or in ``workers`` spawned processes, each with a fresh OpenGL
     context (``init`` as their initializer); with a progress bar. Returns ``{i: result}``."""
     results: dict = {}
-    bar = tqdm(total=count, disable=not progress, desc="render", unit=unit)
-    if workers == 1:
-        init(args)
-        try:
-            for index in range(count):
-                i, result = job(index)
-                results[i] = result
-                bar.update(1)
-        finally:
-            close()
-    else:
-        try:
-            with ProcessPoolExecutor(
-                workers, mp_context=mp.get_context("spawn"), initializer=init, initargs=(args,)
-            ) as pool:
-                for i, result in pool.map(job, range(count), chunksize=4):
+    # Closed before an error propagates, so the error's line comes after the bar.
+    with tqdm(total=count, disable=not progress, desc="render", unit=unit) as bar:
+        if workers == 1:
+            init(args)
+            try:
+                for index in range(count):
+                    i, result = job(index)
                     results[i] = result
                     bar.update(1)
-        except BrokenProcessPool as e:
-            raise RenderError(f"a render worker process died ({e})") from None
-    bar.close()
+            finally:
+                close()
+        else:
+            pool = ProcessPoolExecutor(
+                workers, mp_context=mp.get_context("spawn"), initializer=init, initargs=(args,)
+            )
+            try:
+                with _sigint_ignored():  # the workers start now and inherit it
+                    chunks = pool.map(job, range(count), chunksize=4)
+                for i, result in chunks:
+                    results[i] = result
+                    bar.update(1)
+            except BrokenProcessPool as e:
+                raise RenderError(f"a render worker process died ({e})") from None
+            finally:
+                # On Ctrl-C: the queued chunks are cancelled and the running ones (a few frames) end.
+                pool.shutdown(wait=True, cancel_futures=True)
     return results
 
 
@@ -478,6 +503,7 @@ def check_config(cfg: SynthesisConfig, real_frames: bool = False) -> None:
     The real-background share counts only when real frames are given (``real_frames``).
     """
     check_size(cfg.width, cfg.height)
+    limits.check_finite_fields(cfg, RenderError)
     check_intrinsics(cfg.K)
     if cfg.views not in ("sphere", "upper"):
         raise RenderError(f"views must be 'sphere' or 'upper', got {cfg.views!r}")
@@ -517,8 +543,7 @@ def write_dataset(
     out, models_dir = Path(out), Path(models_dir)
     if frames < 1:
         raise RenderError(f"frames must be ≥ 1, got {frames}")
-    if workers < 1:
-        raise RenderError(f"workers must be ≥ 1, got {workers}")
+    limits.check_workers(workers, RenderError)
     check_config(cfg, real_frames=real_dataset is not None)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise RenderError(f"{out} exists and is not an empty folder: give a new --out")

@@ -12,6 +12,7 @@ import onnxruntime as ort
 import torch
 import torch.nn.functional as F
 
+from semkp_rs import limits
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, find_split
 from semkp_rs.errors import DatasetError, ModelFileError
@@ -30,7 +31,9 @@ from semkp_rs.training.detector_data import DetectorAugmentation, FrameSampler
 from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig
 from semkp_rs.training.encoder import FROZEN_BLOCKS, freeze_stem, load_pretrained_encoder
 from semkp_rs.training.engine import (
+    check_exportable,
     check_optimisation,
+    check_parity,
     finite_non_negative,
     read_checkpoint,
     write_checkpoint,
@@ -84,6 +87,7 @@ def check_config(cfg: DetectorTrainConfig) -> None:
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise bad(name, f"must be an integer >= {lo}")
     for name in ("width", "height"):
+        limits.check_side(getattr(cfg, name), InvalidParameterError, name, limits.MAX_NETWORK_INPUT, lower=32)
         if getattr(cfg, name) % STRIDE:
             raise bad(name, f"must be a multiple of {STRIDE}")
     finite_non_negative(cfg, "weight_decay", "size_weight", "offset_weight")
@@ -287,6 +291,7 @@ def export_detector(checkpoint: str | Path, out: str | Path, score_threshold: fl
     """Checkpoint → self-describing ONNX (dynamic batch); returns max |ORT − PyTorch| on heatmaps."""
     state = load_checkpoint(checkpoint)
     model = model_from_checkpoint(state).float()
+    check_exportable(model, checkpoint)
     info: DetectorModelInfo = state["detector_info"]
     if score_threshold is not None:
         if (
@@ -318,4 +323,4 @@ def export_detector(checkpoint: str | Path, out: str | Path, score_threshold: fl
         expected = wrapped(probe)[0].numpy()
     session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     got = session.run(None, {"image": probe.numpy()})[0]
-    return float(np.abs(got - expected).max())
+    return check_parity(float(np.abs(got - expected).max()), out)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from dataclasses import asdict
 from pathlib import Path
 from typing import Protocol
@@ -24,6 +25,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from semkp_rs import limits
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.errors import ModelFileError, TrainingDivergedError
 from semkp_rs.files import write_atomically
@@ -71,19 +73,33 @@ def check_optimisation(cfg) -> None:
 
     for name, lo in (("steps", 1), ("batch_size", 1), ("val_every", 1), ("warmup_steps", 0)):
         integer(name, lo)
-    if cfg.threads is not None:
-        integer("threads", 1)
+    limits.check_threads(cfg.threads, InvalidParameterError)
     if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
         raise InvalidParameterError(f"invalid seed: must be an integer >= 0, got {cfg.seed!r}")
     finite_non_negative(cfg, "lr")
     if cfg.lr <= 0:
         raise InvalidParameterError(f"invalid lr: must be > 0, got {cfg.lr!r}")
     if cfg.device is not None:
-        try:
-            torch.device(cfg.device)
-        except (RuntimeError, TypeError) as e:
-            why = f"{cfg.device!r} is not a torch device ({e})"
-            raise InvalidParameterError(f"invalid device: {why}") from None
+        check_device(cfg.device)
+
+
+def check_device(name) -> torch.device:
+    """A torch device this machine has; else :class:`InvalidParameterError` saying why not."""
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError):
+        raise InvalidParameterError(
+            f"invalid device: {name!r} is not a torch device (e.g. cpu, cuda, cuda:1, mps)"
+        ) from None
+    available = {"cpu": lambda: True, "cuda": torch.cuda.is_available,
+                 "mps": lambda: torch.backends.mps.is_available()}  # fmt: skip
+    if device.type not in available or not available[device.type]():
+        raise InvalidParameterError(f"invalid device: this machine has no {device.type} device for torch")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise InvalidParameterError(
+            f"invalid device: {name!r}, this machine has {torch.cuda.device_count()} CUDA devices"
+        )
+    return device
 
 
 def finite_non_negative(cfg, *names: str) -> None:
@@ -142,13 +158,18 @@ def read_checkpoint(path: str | Path, info_key: str, parse_info, what: str = "se
     """A checkpoint written by :func:`write_checkpoint` (``weights_only=True``, no pickle), its
     JSON fields parsed and its metadata by ``parse_info``; :class:`ModelFileError` otherwise."""
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch warns about the pickle protocol of files that are not ours
+            warnings.simplefilter("ignore")
+            state = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise ModelFileError(f"checkpoint not found: {path}") from None
     except IsADirectoryError:
         raise ModelFileError(f"{path} is a folder, not a checkpoint") from None
     except Exception as e:  # torch raises UnpicklingError, RuntimeError, … for a file that is not one
-        raise ModelFileError(f"{path} is not a {what} ({type(e).__name__}: {e})") from None
+        # torch's own message is lines of advice about weights_only, not about the file.
+        raise ModelFileError(
+            f"{path} is not a {what} (torch.load cannot read it as plain tensors: {type(e).__name__})"
+        ) from None
     if not isinstance(state, dict) or not {"model", "model_config", info_key} <= set(state):
         raise ModelFileError(f"{path} is not a {what} (no model, model_config, {info_key})")
     try:
@@ -195,39 +216,44 @@ def run(
             m.eval()
 
     set_train()
-    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, desc=desc, unit="step")
-    t0, seen, last_val = time.perf_counter(), 0, None
-    while step < cfg.steps:
-        batch = task.batch(rng)
-        for g in optimizer.param_groups:
-            g["lr"] = lr_at(step, cfg) * g.get("lr_scale", 1.0)
-        loss, parts = task.loss(batch)
-        if not torch.isfinite(loss):
-            raise TrainingDivergedError(
-                f"non-finite loss ({loss.item()}) at step {step + 1}; {out / CHECKPOINT_NAME} holds the "
-                "last good state, if any (resume from it with a lower lr)"
-            )
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        step += 1
-        seen += cfg.batch_size
-        rate = seen / (time.perf_counter() - t0)
-        bar.set_postfix(loss=f"{loss.item():.3e}", img_s=f"{rate:.1f}")
-        bar.update(1)
-        if step % cfg.val_every == 0 or step == cfg.steps:
-            entry = {"step": step, "loss": loss.item(), **parts, "images_per_s": rate,
-                     "time_s": time.perf_counter() - t0}  # fmt: skip
-            val = task.validate()
-            set_train()
-            if val is not None:
-                last_val = entry["val"] = val
-                bar.write(f"step {step}: {task.describe(val)}")
-            history.append(entry)
-            write_checkpoint(out / CHECKPOINT_NAME, model, optimizer, step, cfg, task.info_key, task.info,
-                             rng, history)  # fmt: skip
-            _write_json(out / "history.json", history)
-    bar.close()
+    # The bar is closed before an error propagates, so the error's line comes after it.
+    with tqdm(total=cfg.steps, initial=step, disable=not progress, desc=desc, unit="step") as bar:
+        t0, seen, last_val = time.perf_counter(), 0, None
+        while step < cfg.steps:
+            batch = task.batch(rng)
+            for g in optimizer.param_groups:
+                g["lr"] = lr_at(step, cfg) * g.get("lr_scale", 1.0)
+            loss, parts = task.loss(batch)
+            if not torch.isfinite(loss):
+                raise TrainingDivergedError(
+                    f"non-finite loss ({loss.item()}) at step {step + 1}; {out / CHECKPOINT_NAME} holds the "
+                    "last good state, if any (resume from it with a lower lr)"
+                )
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            step += 1
+            seen += cfg.batch_size
+            rate = seen / (time.perf_counter() - t0)
+            bar.set_postfix(loss=f"{loss.item():.3e}", img_s=f"{rate:.1f}")
+            bar.update(1)
+            if step % cfg.val_every == 0 or step == cfg.steps:
+                entry = {"step": step, "loss": loss.item(), **parts, "images_per_s": rate,
+                         "time_s": time.perf_counter() - t0}  # fmt: skip
+                if not all(torch.isfinite(p).all() for p in model.parameters()):
+                    raise TrainingDivergedError(
+                        f"non-finite weights after step {step}; {out / CHECKPOINT_NAME} holds the last good "
+                        "state, if any (resume from it with a lower lr)"
+                    )
+                val = task.validate()
+                set_train()
+                if val is not None:
+                    last_val = entry["val"] = val
+                    bar.write(f"step {step}: {task.describe(val)}")
+                history.append(entry)
+                write_checkpoint(out / CHECKPOINT_NAME, model, optimizer, step, cfg, task.info_key, task.info,
+                                 rng, history)  # fmt: skip
+                _write_json(out / "history.json", history)
     return {"history": history, "val": last_val, "info": task.info}
 
 
@@ -241,3 +267,26 @@ def param_groups(model: torch.nn.Module, scaled: torch.nn.Module | None, scale: 
         {"params": [p for p in trainable if id(p) in inside], "lr_scale": scale},
     ]
     return [g for g in groups if g["params"]]
+
+
+def check_exportable(model: torch.nn.Module, source) -> None:
+    """Every floating-point tensor of ``model`` finite, else :class:`ModelFileError`: a network
+    with NaN weights (a diverged run) would give NaN keypoints in every file it is exported to."""
+    bad = [k for k, t in model.state_dict().items() if t.is_floating_point() and not torch.isfinite(t).all()]
+    if bad:
+        raise ModelFileError(
+            f"{source} has non-finite weights in {len(bad)} tensors (e.g. {bad[0]}): a diverged run; "
+            "not exported"
+        )
+
+
+def check_parity(diff: float, out: Path, tolerance: float = 1e-3) -> float:
+    """The exported file's largest ONNX Runtime − PyTorch difference, when finite and within
+    ``tolerance``; else the file is removed and :class:`ModelFileError` says why."""
+    if not math.isfinite(diff) or diff > tolerance:
+        Path(out).unlink(missing_ok=True)
+        raise ModelFileError(
+            f"the exported network disagrees with PyTorch (largest difference {diff}, tolerance "
+            f"{tolerance}); {out} not written"
+        )
+    return diff

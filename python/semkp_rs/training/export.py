@@ -10,6 +10,7 @@ import onnxruntime as ort
 import torch
 
 from semkp_rs.model_info import METADATA_KEY, KeypointModelInfo
+from semkp_rs.training.engine import check_exportable, check_parity
 from semkp_rs.training.loop import load_checkpoint, model_from_checkpoint
 
 OPSET = 18
@@ -19,6 +20,7 @@ def export_model(model: torch.nn.Module, info: KeypointModelInfo, out: str | Pat
     """Write ``model`` as ONNX with ``info`` in its metadata; returns max |ORT − PyTorch| on heatmaps."""
     out = Path(out)
     model = model.eval().float()
+    check_exportable(model, "the network")
     size = info.input_size
     example = torch.randn(2, 3, size, size, generator=torch.Generator().manual_seed(0))
     program = torch.onnx.export(
@@ -45,7 +47,7 @@ def export_model(model: torch.nn.Module, info: KeypointModelInfo, out: str | Pat
         expected = model(probe).numpy()
     session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     got = session.run(None, {"image": probe.numpy()})[0]
-    return float(np.abs(got - expected).max())
+    return check_parity(float(np.abs(got - expected).max()), out)
 
 
 def export_onnx(checkpoint: str | Path, out: str | Path) -> float:

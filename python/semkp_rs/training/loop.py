@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from semkp_rs import limits
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import CropTransform
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, nearest_copy
@@ -256,6 +257,7 @@ def check_options(cfg) -> None:
     if not isinstance(cfg.pretrained, bool):
         raise InvalidParameterError(f"invalid pretrained: must be True or False, got {cfg.pretrained!r}")
     finite_non_negative(cfg, "foreground_weight", "encoder_lr_scale")
+    limits.check_side(cfg.input_size, InvalidParameterError, "input_size", limits.MAX_NETWORK_INPUT, lower=16)
     network_config_for(cfg, 1)  # input_size, width, stacks in the architecture's domain
 
 

@@ -1,0 +1,95 @@
+"""What this machine allows: the bounds every count (threads, worker processes) and every size
+(images, network inputs) is checked against before work starts, so a typo like ``--workers
+1000000`` is a one-line refusal with the numbers, not a machine brought to its knees.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+
+#: Largest rendered image side. Mesa's software rasteriser allows 16384, but one 8192² frame with
+#: its depth buffer already takes ~0.5 GB, and no camera here needs more.
+MAX_IMAGE_SIDE = 8192
+#: Largest network input side (keypoint crops, detector frames): at 2048² the CPU activations of
+#: one image under training pass 10 GB.
+MAX_NETWORK_INPUT = 2048
+#: Most threads (ONNX Runtime or torch) a process may ask for, per CPU: more only adds memory and
+#: contention (10⁶ ONNX Runtime threads took minutes and gigabytes; a torch conv step at 2000
+#: threads ran 13× slower).
+THREADS_PER_CPU = 4
+#: Memory one render worker holds (its OpenGL context, meshes, backgrounds), measured: ~370 MB.
+RENDER_WORKER_BYTES = 400 * 2**20
+
+
+def cpu_count() -> int:
+    """The CPUs this process may run on (its affinity where the OS says, else all)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to new work (Linux ``MemAvailable``), or None where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _integer(value) -> bool:
+    return not isinstance(value, bool) and isinstance(value, int)
+
+
+def check_threads(value, error, name: str = "threads") -> None:
+    """``value`` is a thread count in [1, THREADS_PER_CPU × this machine's CPUs]; else ``error`` (an
+    exception class) with the numbers. ``None`` (the library's own choice) passes."""
+    if value is None:
+        return
+    limit = THREADS_PER_CPU * cpu_count()
+    if not _integer(value) or not 1 <= value <= limit:
+        raise error(
+            f"invalid {name}: must be an integer in [1, {limit}] ({THREADS_PER_CPU} per CPU of this "
+            f"machine), got {value!r}"
+        )
+
+
+def check_workers(value, error, per_worker_bytes: int = RENDER_WORKER_BYTES, name: str = "workers") -> None:
+    """``value`` worker processes fit this machine: at least 1, at most its CPUs and at most what
+    its available memory holds at ``per_worker_bytes`` each; else ``error`` with the numbers."""
+    n = cpu_count()
+    if not _integer(value) or value < 1:
+        raise error(f"invalid {name}: must be an integer >= 1, got {value!r}")
+    if value > n:
+        raise error(f"invalid {name}: this machine has {n} CPUs, got {value} worker processes")
+    free = available_memory()
+    if free is not None and value * per_worker_bytes > free:
+        fit = max(1, free // per_worker_bytes)
+        raise error(
+            f"invalid {name}: {value} workers need ~{value * per_worker_bytes / 2**30:.1f} GiB, "
+            f"{free / 2**30:.1f} GiB is available (at most {fit} workers)"
+        )
+
+
+def check_side(value, error, name: str, upper: int, lower: int = 1) -> None:
+    """An image or network side in [lower, upper] pixels; else ``error`` naming the bound."""
+    if not _integer(value) or not lower <= value <= upper:
+        raise error(f"invalid {name}: must be an integer in [{lower}, {upper}] pixels, got {value!r}")
+
+
+def check_finite_fields(cfg, error) -> None:
+    """Every number of the dataclass ``cfg`` (fields that are numbers or tuples of numbers) finite;
+    else ``error`` naming the field: a NaN range compares false everywhere and slips past the
+    ordering checks into every sample."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        items = value if isinstance(value, (tuple, list)) else (value,)
+        numbers = [v for v in items if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        if any(not math.isfinite(v) for v in numbers):
+            raise error(f"invalid {f.name}: must be finite, got {value!r}")
