@@ -71,6 +71,12 @@ def test_benchmark_on_held_out_renders(trained, capsys):
     ):
         assert (out / name).is_file(), name
     assert "paper (PASCAL3D+)" in capsys.readouterr().out
+    # A rerun into the same folder with fewer overlays leaves none of the first run's.
+    assert main(["evaluate-classes", "--renders", str(root / "test"), "--cad", str(cad), "--model",
+                 str(root / "net.onnx"), "--out", str(out), "--overlays", "1"]) == 0  # fmt: skip
+    assert sorted(p.name for p in (out / "overlays").iterdir()) == ["box_1.png", "wedge_1.png"]
+    files = "class_benchmark.json, per_render.json, table.md, rotation_cdf.png and 2 overlays/*.png"
+    assert capsys.readouterr().out.splitlines()[-1] == f"wrote {files} to {out}/"
 
 
 def test_benchmark_refuses_renders_of_training_models(trained, capsys):

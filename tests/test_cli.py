@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import semkp_rs as sk
+from semkp_rs import viz
 from semkp_rs.cli import main, sample_dataset
 
 FRAME = sample_dataset() / "test" / "000002" / "rgb" / "000750.png"
@@ -21,7 +22,11 @@ def test_demo_writes_overlays_results_and_a_table(tmp_path, capsys):
     assert main(["demo", "--out", str(out), "--overlays", "3", "--threads", "1"]) == 0
     printed = capsys.readouterr().out
     assert "driller" in printed and "ADD(-S)@0.1d" in printed
-    assert len(list((out / "overlays").glob("*.png"))) == 3
+    overlays = sorted((out / "overlays").glob("*.png"))
+    assert len(overlays) == 3 and len({p.name[:13] for p in overlays}) == 3  # spread over the 3 frames
+    # The ground truth's outline (its colour, BGR in the file) beside the estimate in the wp panel.
+    wp_panel = cv2.imread(str(overlays[0]))[:, 512:768]
+    assert np.sum(np.all(np.abs(wp_panel.astype(int) - viz.GT_COLOUR[::-1]) < 30, axis=-1)) > 100
     for name in ("results.csv", "summary.md", "summary.json", "rotation_cdf.png", "translation_cdf.png"):
         assert (out / name).stat().st_size > 0
     rows = (out / "results.csv").read_text().splitlines()
@@ -48,7 +53,7 @@ def test_predict_writes_json_and_overlay(tmp_path, capsys):
     out = tmp_path / "pred"
     mesh = sample_dataset() / "models_eval" / "obj_000008.ply"
     argv = ["predict", str(FRAME), "--box", "239,151,98,121", "--object", "8", "--K", K_ARG]
-    assert main([*argv, "--mesh", str(mesh), "--out", str(out), "--threads", "1"]) == 0
+    assert main([*argv, "--mesh", str(mesh), "--out", str(out), "--threads", "1", "--json", "-"]) == 0
     result = json.loads(capsys.readouterr().out)
     obj = result["objects"][0]
     assert obj["name"] == "driller" and np.array(obj["R"]).shape == (3, 3) and len(obj["keypoints"]) == 11
@@ -92,6 +97,20 @@ BAD_INPUT_CASES = [
     ),
     (["predict", "{frame}", "--box", "239,151,98,121", "--object", "8", "--mesh", "{ply_count}"], "PLY"),
     (["predict", "{frame}", "--box", "1,1,10,10"], "one --object per --box"),
+    (["predict", "{frame}", "--json", "{tmp}/p.json"], "--json takes '-'"),
+    (["predict", "{frame}", "--box", "1,1,10,10", "--object", "8", "--mesh", "{tmp}/no.ply"], "no such mesh"),
+    (["predict", "{frame}", "--mesh", "{ply_face}"], "say which object"),
+    (["predict", "{frame}", "--mesh", "99={ply_face}"], "no object 99"),
+    (["predict", "{frame}", "--mesh", "{tmp}"], "no obj_NNNNNN.ply"),
+    (["predict", "{frame}", "--out", "{foreign}"], "not written by semkp predict"),
+    (
+        ["predict-class", "{frame}", "--box", "1,1,10,10", "--class", "keypointnet_chair"],
+        "no keypoints for it",
+    ),
+    (
+        ["predict-class", "{frame}", "--box", "30,290,80,150", "--class", "car", "--out", "{foreign}"],
+        "not written",
+    ),
     (["predict", "{frame}", "--detector", "{keypoint_model}"], "semkp detector metadata"),
     (["predict", "{frame}", "--detector", "nope.onnx"], "detector model not found"),
     (["predict", "{frame}", "--score-threshold", "2"], "score_threshold"),
@@ -119,7 +138,7 @@ BAD_INPUT_CASES = [
     (["render-classes", "--cad", "nowhere", "--out", "{tmp}/c"], "no such PASCAL3D+ keypoint file"),
     (["render-classes", "--cad", "{tmp}", "--out", "{tmp}/c", "--per-model", "0"], "per_model"),
     (["render-classes", "--cad", "{tmp}", "--out", "{tmp}/c", "--elevation", "40:-10"], "elevation_deg"),
-    (["render-classes", "--cad", "{tmp}", "--out", "{tmp}/c", "--size", "0"], "image size"),
+    (["render-classes", "--cad", "{tmp}", "--out", "{tmp}/c", "--size", "0"], "image width"),
     (["train-classes", "--renders", "nowhere", "--out", "{tmp}/t"], "no class_renders.json"),
     (
         ["evaluate-classes", "--renders", "nowhere", "--cad", "{tmp}", "--out", "{tmp}/e"],
@@ -132,6 +151,66 @@ BAD_INPUT_CASES = [
 ]
 
 
+#: Bad input to the training, export and render commands (they need the ``train`` or ``render``
+#: extra: skipped where it is absent). Every count is bounded by the machine, every size by memory.
+TRAIN_BAD_INPUT_CASES = [
+    (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--input-size", "100"], "16·2ⁿ"),
+    (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--width", "7"], "width"),
+    (
+        ["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--arch", "lite0", "--input-size", "100"],
+        "of 32",
+    ),
+    (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--input-size", "4096"], "2048"),
+    (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--frozen-blocks", "99"], "frozen_blocks"),
+    (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--encoder-lr-scale", "nan"], "encoder_lr_scale"),
+    (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--device", "nonsense"], "not a torch device"),
+    (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--threads", "1000000"], "per CPU"),
+    (
+        ["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--init", "{keypoint_model}"],
+        "not a semkp checkpoint",
+    ),
+    (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--init", "{pickle}"], "not a semkp checkpoint"),
+    (["train-classes", "--renders", "{tmp}", "--out", "{tmp}/t", "--input-size", "100"], "16·2ⁿ"),
+    (["train-detector", "--dataset", "{sample}", "--out", "{tmp}/t", "--width", "100000"], "2048"),
+    (["train-detector", "--dataset", "{sample}", "--out", "{tmp}/t", "--device", "nonsense"], "torch device"),
+    (["export", "{tmp}/missing.pt", "{tmp}/m.onnx"], "not found"),
+]
+RENDER_BAD_INPUT_CASES = [
+    (["render", "--out", "{tmp}/r", "--like", "{sample}", "--size", "100000x100000"], "8192"),
+    (["render", "--out", "{tmp}/r", "--like", "{sample}", "--photo-prob", "nan"], "background_photo_prob"),
+    (["render", "--out", "{tmp}/r", "--like", "{sample}", "--workers", "1000000"], "CPUs"),
+    (["render-classes", "--cad", "{tmp}", "--out", "{tmp}/c", "--size", "100000"], "8192"),
+]
+
+
+def _extra_cases():
+    """The training and render rows whose extras are installed (a device row only where that
+    device is absent)."""
+    import importlib.util
+
+    cases = []
+    if importlib.util.find_spec("torch") and importlib.util.find_spec("onnx"):
+        cases += TRAIN_BAD_INPUT_CASES
+        import torch
+
+        if not torch.cuda.is_available():
+            cases.append(
+                (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--device", "cuda"], "no cuda")
+            )
+    if importlib.util.find_spec("moderngl"):
+        cases += RENDER_BAD_INPUT_CASES
+    return cases
+
+
+@pytest.mark.parametrize("argv, message", TRAIN_BAD_INPUT_CASES + RENDER_BAD_INPUT_CASES)
+def test_training_and_render_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
+    if (argv, message) not in _extra_cases():
+        pytest.skip("needs the train or render extra")
+    assert main(_bad_input_argv(tmp_path, argv)) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("semkp: error:") and message in err and len(err.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize("argv, message", BAD_INPUT_CASES)
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     assert main(_bad_input_argv(tmp_path, argv)) == 2
@@ -142,7 +221,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
 def test_every_bad_input_class_in_a_subprocess(tmp_path):
     """The console command itself, for every case above: exit 2, one line, no traceback."""
     procs = []
-    for k, (argv, message) in enumerate(BAD_INPUT_CASES):
+    for k, (argv, message) in enumerate(BAD_INPUT_CASES + _extra_cases()):
         folder = tmp_path / str(k)
         folder.mkdir()
         cmd = [sys.executable, "-m", "semkp_rs.cli", *_bad_input_argv(folder, argv)]
@@ -183,6 +262,12 @@ def _bad_input_argv(tmp_path, argv):
     )
     paths.update(ply_face=tmp_path / "face.ply", ply_count=tmp_path / "count.ply")
     paths["keypoint_model"] = sk.default_model_path()
+    foreign = paths["foreign"] = tmp_path / "foreign"  # files of the names predict writes, not its own
+    foreign.mkdir(exist_ok=True)
+    (foreign / f"{FRAME.stem}.json").write_text("{}")
+    (foreign / f"{FRAME.stem}_car.json").write_text("[]")
+    paths["pickle"] = tmp_path / "code.pt"
+    paths["pickle"].write_bytes(b"\x80\x04\x95\x10\x00cos\nsystem\n.")  # a pickle that would run code
     return [a.format(frame=FRAME, bad=bad, tmp=tmp_path, sample=sample_dataset(), **paths) for a in argv]
 
 
@@ -240,3 +325,21 @@ def test_ctrl_c_exits_130_with_one_line(bop_fixture, tmp_path):
     _, rest = proc.communicate(timeout=60)
     err = (seen + rest).decode(errors="replace")
     assert proc.returncode == 130 and "Traceback" not in err and "semkp: interrupted" in err
+
+
+def test_a_diverging_training_run_exits_2_and_keeps_no_nan(tmp_path):
+    """``--lr 1e30``: the run stops at the first non-finite loss with one error line (after its
+    progress bar), exit 2, and what it wrote holds no NaN."""
+    pytest.importorskip("torch")
+    out = tmp_path / "t"
+    cmd = [
+        sys.executable, "-m", "semkp_rs.cli", "train", "--dataset", str(sample_dataset()), "--out", str(out),
+        "--input-size", "32", "--width", "16", "--batch-size", "2", "--steps", "6", "--val-every", "1",
+        "--lr", "1e30", "--threads", "1",
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    last = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert last.startswith("semkp: error: non-finite loss"), last
+    history = (out / "history.json").read_text() if (out / "history.json").exists() else "[]"
+    assert "NaN" not in history and "Infinity" not in history

@@ -87,11 +87,12 @@ def test_image_only_estimate_returns_every_object_found_with_its_score(estimator
 
 def test_predict_without_a_box_detects_and_draws_the_boxes(tmp_path, capsys):
     out = tmp_path / "pred"
-    assert main(["predict", str(FRAME), "--K", K_ARG, "--out", str(out), "--threads", "1"]) == 0
+    argv = ["predict", str(FRAME), "--K", K_ARG, "--out", str(out), "--threads", "1", "--json", "-"]
+    assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     assert len(result["objects"]) >= 4
     assert all(0 < o["score"] <= 1 and len(o["box"]) == 4 for o in result["objects"])
-    assert (out / "000750_boxes.png").stat().st_size > 0
+    assert (out / "000750_poses.png").stat().st_size > 0
     assert len(list(out.glob("000750_*_*.png"))) == len(result["objects"])
 
 

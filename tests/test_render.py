@@ -366,7 +366,7 @@ def test_render_train_export_predict_round_trip(tmp_path, bop_fixture, capsys):
     capsys.readouterr()
     assert main(["predict", str(frame), "--box", box, "--object", str(inst.obj_id),
                  "--model", str(onnx_path), "--keypoints", str(kp), "--K", "150,150,80,60",
-                 "--out", str(tmp_path / "pred")]) == 0  # fmt: skip
+                 "--out", str(tmp_path / "pred"), "--json", "-"]) == 0  # fmt: skip
     record = json.loads(capsys.readouterr().out)["objects"][0]
     assert record["object"] == inst.obj_id and len(record["keypoints"]) == 4
     assert np.allclose(np.asarray(record["R"]) @ np.asarray(record["R"]).T, np.eye(3), atol=1e-6)

@@ -305,3 +305,11 @@ def test_export_refuses_non_finite_weights_and_inference_refuses_non_finite_heat
     det = KeypointDetector(broken, threads=1)
     with pytest.raises(ModelFileError, match="non-finite heatmaps"):
         det.detect(np.zeros((60, 80, 3), np.uint8), [10, 10, 30, 30], 1, color="rgb")
+
+
+def test_a_second_run_into_a_runs_folder_is_refused_and_changes_nothing(tiny_run):
+    cfg, out, _ = tiny_run
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    with pytest.raises(InvalidParameterError, match="--resume"):
+        train(cfg, progress=False)
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before

@@ -144,7 +144,7 @@ def evaluate_classes(
 ) -> dict:
     """Run the benchmark on a class-render folder of held-out models; writes ``class_benchmark.json``,
     ``table.md``, ``rotation_cdf.png`` and ``overlays/`` under ``out`` and returns the summary."""
-    from semkp_rs.viz import draw_mesh, line_plot, overlay, save_png
+    from semkp_rs.viz import GT_COLOUR, draw_mesh, line_plot, method_colour, overlay, save_png
 
     rs: ClassRenderSet = load_class_renders(renders)
     detector = KeypointDetector(model if model is not None else default_class_model_path(), threads=threads)
@@ -174,6 +174,7 @@ def evaluate_classes(
     rng = np.random.default_rng(seed)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    remove_stale_outputs(out)  # only once every input is known to be good
     errors = {s: {v[0]: {c: [] for c in classes} for v in VARIANTS} for s in SOURCES}
     failures = {s: {v[0]: {c: 0 for c in classes} for v in VARIANTS} for s in SOURCES}
     per_render = []
@@ -216,6 +217,7 @@ def evaluate_classes(
         if drawn[r.cls] < overlays_per_class:
             drawn[r.cls] += 1
             mesh = load_mesh(rs.mesh_path(r.cls, r.model))
+            truth = draw_mesh(image, mesh.vertices, mesh.faces, r.R, r.t, r.K, colour=GT_COLOUR, fill=False)
             panels = []
             for label, name in (("WP, CAD basis", "cad_wp"), ("FP, CAD basis", "cad_fp")):
                 f = fits.get(("network", name))
@@ -227,12 +229,9 @@ def evaluate_classes(
                 else:
                     R_draw, t_draw = f.R, f.t
                 e = row[f"network/{name}"]
-                panels.append(
-                    (
-                        f"{label}: {e:.1f} deg",
-                        draw_mesh(image, mesh.vertices, mesh.faces, R_draw, t_draw, r.K),
-                    )
-                )
+                posed = draw_mesh(truth, mesh.vertices, mesh.faces, R_draw, t_draw, r.K, method_colour(name))
+                posed = draw_mesh(posed, mesh.vertices, mesh.faces, r.R, r.t, r.K, GT_COLOUR, fill=False)
+                panels.append((f"{label}: {e:.1f} deg off GT (yellow)", posed))
             png = overlay(
                 image, r.box, det.keypoints, det.confidences, det.heatmaps, r.keypoints_2d, panels,
                 title=r.cls, margin=detector.info.crop_margin,
@@ -248,8 +247,48 @@ def evaluate_classes(
     )
     write_atomically(out / "class_benchmark.json", lambda f: json.dump(summary, f, indent=1))
     write_atomically(out / "per_render.json", lambda f: json.dump(per_render, f))
-    (out / "table.md").write_text(format_table(summary))
+    table = format_table(summary)
+    write_atomically(out / "table.md", lambda f: f.write(table))
     return summary
+
+
+#: The files a class benchmark writes into its output folder (overlays go to ``overlays/``).
+OUTPUT_FILES = ("class_benchmark.json", "per_render.json", "table.md", "rotation_cdf.png")
+
+
+def _is_ours(out: Path) -> bool:
+    """Whether ``out`` holds an earlier class benchmark (its ``class_benchmark.json``)."""
+    try:
+        data = json.loads((out / "class_benchmark.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(data, dict) and {"table", "held_out_models"} <= set(data)
+
+
+def remove_stale_outputs(out: Path) -> None:
+    """Remove an earlier class benchmark's outputs from ``out`` (its files and overlays), so a
+    folder never mixes two runs; only a folder recognised as one (by its class_benchmark.json)
+    is touched, as :func:`semkp_rs.evaluation.evaluate` does."""
+    if not _is_ours(out):
+        return
+    for name in OUTPUT_FILES:
+        (out / name).unlink(missing_ok=True)
+    for f in _overlay_files(out):
+        f.unlink()
+
+
+def _overlay_files(out: Path) -> list[Path]:
+    """A class benchmark's overlays in ``out``: ``overlays/<class>_<n>.png``."""
+    folder = out / "overlays"
+    files = folder.glob("*_*.png") if folder.is_dir() else []
+    return sorted(f for f in files if f.stem.rpartition("_")[2].isdigit())
+
+
+def written_outputs(out: str | Path) -> list[str]:
+    """The files a class benchmark left in ``out`` (what the CLI reports), overlays last."""
+    out = Path(out)
+    names = [n for n in OUTPUT_FILES if (out / n).is_file()]
+    return names + [f"overlays/{f.name}" for f in _overlay_files(out)]
 
 
 def _stats(e) -> dict:

@@ -202,6 +202,8 @@ class ClassPoseEstimator:
             if o.name in models:
                 aligned = align_shape_model(models[o.name].model, o.keypoint_names, f"class {o.name}")
                 self.classes[o.name] = (o.id, aligned)
+        #: Classes with a shape model but no network channels (e.g. ``keypointnet_chair``).
+        self.shape_only = sorted(set(models) - set(self.classes))
         if not self.classes:
             raise ModelFileError(
                 f"the network's classes {[o.name for o in self.detector.info.objects]} have no class "
@@ -223,7 +225,14 @@ class ClassPoseEstimator:
         """The viewpoint of the ``cls`` object in ``box`` ``[x, y, w, h]``: weak perspective, or
         full perspective when ``K`` is given. Unknown classes raise ``UnknownObjectError``."""
         if not isinstance(cls, str) or cls not in self.classes:
-            raise UnknownObjectError(f"no class {cls!r}; this estimator knows {sorted(self.classes)}")
+            why = (
+                " in the class network (it has a shape model, but the network has no keypoints for it)"
+                if cls in self.shape_only
+                else ""
+            )
+            raise UnknownObjectError(
+                f"no class {cls!r}{why}; the classes this estimator knows: {', '.join(sorted(self.classes))}"
+            )
         weighting = parse_weighting(weighting)
         if planar not in PLANAR_CHOICES:  # before the network runs
             raise InvalidParameterError(f"planar must be one of {PLANAR_CHOICES}, got {planar!r}")

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 import semkp_rs as sk
+from semkp_rs import limits
 from semkp_rs.files import asset_path
 from semkp_rs.pipeline import DIST_LENGTHS
 
@@ -93,11 +93,8 @@ def _read_bgr(name: str) -> np.ndarray:
 
 
 def predict(args: argparse.Namespace) -> int:
-    """Pose of the objects in the given boxes of one image: JSON on stdout and in --out, overlay PNGs."""
-    import cv2
-
-    from semkp_rs.viz import draw_boxes, draw_mesh, overlay, save_png
-
+    """Pose of the objects in the given boxes of one image (or of every object detected): the
+    poses drawn, a table on stdout, the JSON in --out (and on stdout with --json -)."""
     path = Path(args.image)
     bgr = _read_bgr(args.image)
     n_box, n_obj = len(args.box or []), len(args.object or [])
@@ -110,71 +107,77 @@ def predict(args: argparse.Namespace) -> int:
         raise UsageError("--dist needs --K")
     if args.score_threshold is not None and boxes is not None:
         raise UsageError("--score-threshold applies to detection, i.e. without --box")
-    if args.mesh and boxes is None:
-        raise UsageError("--mesh draws one object's mesh: give its --box and --object")
+    if args.json not in (None, "-"):
+        raise UsageError(
+            f"--json takes '-' (the JSON on stdout; the file is always in --out), not {args.json!r}"
+        )
     estimator = sk.PoseEstimator.from_files(
         args.model, args.keypoints, threads=args.threads, object_detector=args.detector, robust=args.robust
     )
     if boxes is None and estimator.object_detector is None:
         raise UsageError("without --box, predict needs an object detector: give --detector")
+    from semkp_rs import predict_outputs as po
+
+    names = {o: e.name for o, e in estimator.objects.items()}
+    objects = _object_ids(args.object, names)
+    mesh_files = po.resolve_meshes(args.mesh, names, objects, shipped=args.keypoints is None)
+    run = po.RunFiles(Path(args.out), f"{path.stem}.json", po.PREDICT_COMMAND)
+    run.previous()  # a foreign file of the JSON's name is refused before any work
     poses = estimator.estimate(
-        bgr, boxes, args.object if boxes is not None else None, color="bgr", K=K, dist=dist,
+        bgr, boxes, objects if boxes is not None else None, color="bgr", K=K, dist=dist,
         method=args.method, weighting=args.weighting, return_heatmaps=True,
         score_threshold=args.score_threshold,
     )  # fmt: skip
-    out = Path(args.out)
-    records = []
-    rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    mesh = None
-    if args.mesh:
-        from semkp_rs.mesh import read_ply
-
-        mesh = read_ply(args.mesh)
-    written = []
-    if boxes is None:
-        labels = [f"{estimator.detector.objects[p.obj_id].name} {p.score:.2f}" for p in poses]
-        save_png(out / f"{path.stem}_boxes.png", draw_boxes(rgb, [p.box for p in poses], labels))
-        written.append(f"{path.stem}_boxes.png")
-    for k, pose in enumerate(poses):
-        records.append(
-            {
-                "object": pose.obj_id,
-                "name": estimator.detector.objects[pose.obj_id].name,
-                "box": pose.box.tolist(),
-                "score": pose.score,
-                "method": pose.method,
-                "R": None if pose.R is None else pose.R.tolist(),
-                "t": None if pose.t is None else pose.t.tolist(),
-                "scale": pose.scale,
-                "translation_2d": None if pose.translation_2d is None else pose.translation_2d.tolist(),
-                "keypoints": pose.keypoints.tolist(),
-                "confidences": pose.confidences.tolist(),
-                "residual_px2": pose.residual,
-                "converged": pose.converged,
-                "status": pose.status,
-                "inliers": None if pose.inliers is None else pose.inliers.tolist(),
-                "failure": pose.failure,
-                "timing_ms": pose.timing_ms,
-            }
-        )
-        meshes = []
-        if mesh is not None and pose.R is not None and pose.t is not None:
-            meshes.append((f"{pose.method} pose", draw_mesh(rgb, *mesh, pose.R, pose.t, K)))
-        panel = overlay(
-            rgb, pose.box, pose.keypoints, pose.confidences, pose.heatmaps, meshes=meshes,
-            title=records[-1]["name"], margin=estimator.detector.info.crop_margin,
-        )  # fmt: skip
-        save_png(out / f"{path.stem}_{k}_{pose.obj_id}.png", panel)
-        written.append(f"{path.stem}_{k}_{pose.obj_id}.png")
-    text = json.dumps(
-        {"image": str(path), "K": None if K is None else K.tolist(), "objects": records}, indent=2
-    )
-    out.mkdir(parents=True, exist_ok=True)
-    (out / f"{path.stem}.json").write_text(text)
-    print(text)
-    if boxes is None and not poses:
-        print(f"semkp: no object found in {path}", file=sys.stderr)
+    _write_predictions(args, path, bgr, K, estimator, poses, run, mesh_files, boxes is None)
     return 0
+
+
+def _write_predictions(args, path: Path, bgr, K, estimator, poses, run, mesh_files, detected: bool) -> None:
+    """predict's outputs: every pose drawn on the image and per object, the JSON, the table."""
+    import cv2
+
+    from semkp_rs import predict_outputs as po
+    from semkp_rs.viz import draw_boxes, method_colour, overlay
+
+    rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    names = {o: e.name for o, e in estimator.objects.items()}
+    meshes = po.load_meshes({o: f for o, f in mesh_files.items() if o in {p.obj_id for p in poses}})
+    records = [po.record(p, names[p.obj_id]) for p in poses]
+    images, scene = {}, rgb
+    for k, pose in enumerate(poses):
+        colour = method_colour(pose.method)
+        points = estimator.objects[pose.obj_id].keypoints_3d
+        scene = po.draw_pose(scene, pose, meshes.get(pose.obj_id), points, K, colour)
+        drawn = po.draw_pose(rgb, pose, meshes.get(pose.obj_id), points, K, colour, thickness=1)
+        what = "mesh" if pose.obj_id in meshes else "3D box"
+        label = f"{pose.method.value} pose, {what}" + ("" if K is not None else " (no K: orthographic)")
+        if pose.pose is None:
+            label = "fit failed: no pose"
+        images[f"{path.stem}_{k}_{pose.obj_id}.png"] = overlay(
+            rgb, pose.box, pose.keypoints, pose.confidences, pose.heatmaps, meshes=[(label, drawn)],
+            title=names[pose.obj_id], margin=estimator.detector.info.crop_margin,
+        )  # fmt: skip
+    labels = [names[p.obj_id] + ("" if p.score is None else f" {p.score:.2f}") for p in poses]
+    images = {f"{path.stem}_poses.png": draw_boxes(scene, [p.box for p in poses], labels), **images}
+    data = {"image": str(path), "K": K, "objects": records}
+    written = run.write(data, images)
+    # With --json -, stdout is the JSON alone (for a pipe); the table goes to stderr.
+    table_to = sys.stderr if args.json == "-" else sys.stdout
+    if args.json == "-":
+        print(po.dumps({"command": po.PREDICT_COMMAND, **data, "files": written[1:]}))
+    units = "mm" if args.keypoints is None else "model units"
+    if poses:
+        print("\n".join(po.pose_table(records, K is not None, units)), file=table_to)
+    if K is None and poses:
+        print(
+            "no --K: weak perspective, R as seen along each object's viewing ray, drawn orthographically;\n"
+            "translation needs K: give --K fx,fy,cx,cy",
+            file=table_to,
+        )
+    if detected and not poses:
+        print(f"semkp: no object found in {path}", file=sys.stderr)
+    panels = f" and {len(poses)} object panels {path.stem}_<k>_<object>.png" if poses else ""
+    print(f"wrote {written[0]}, {written[1]}{panels} to {run.out}/", file=table_to)
 
 
 def evaluate_cmd(args: argparse.Namespace) -> int:
@@ -191,6 +194,7 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     summary = evaluate(
         args.dataset, args.out, estimator, boxes=args.boxes, jitter=args.jitter, split=args.split,
         image_ids=ids, overlays=args.overlays, methods=tuple(args.method) if args.method else None,
+        keypoints=args.keypoints,
     )  # fmt: skip
     _print_table(summary, ("fp", "epnp", "fp-uniform", "wp"))
     if "detection" in summary:
@@ -209,17 +213,48 @@ def _robust_flag(p: argparse.ArgumentParser) -> None:
 
 def _pair(text: str, what: str, sep: str = ":") -> tuple[float, float]:
     """Two numbers written ``a<sep>b`` (``lo:hi``, ``WxH``)."""
-    a, b = _floats(text.replace(sep, ","), (2,), what)
-    return float(a), float(b)
+    try:
+        values = [float(v) for v in text.split(sep)]
+    except ValueError:
+        values = []
+    if len(values) != 2 or not np.all(np.isfinite(values)):
+        raise UsageError(f"{what} must be two numbers separated by '{sep}', got '{text}'")
+    return values[0], values[1]
 
 
 def _id_range(text: str | None, what: str) -> tuple[int, int] | None:
+    """An inclusive range of image ids written ``lo:hi``."""
     if not text:
         return None
-    lo, hi = _pair(text, f"{what} (lo:hi)")
-    if lo != int(lo) or hi != int(hi) or lo < 0 or lo > hi:
+    parts = text.split(":")
+    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+        raise UsageError(f"{what} takes an inclusive range of image ids lo:hi (e.g. 750:770), got '{text}'")
+    lo, hi = (int(p) for p in parts)
+    if lo > hi:
         raise UsageError(f"{what} must be integers lo:hi with 0 <= lo <= hi, got '{text}'")
-    return int(lo), int(hi)
+    return lo, hi
+
+
+def _object_ids(given: list[str] | None, names: dict[int, str]) -> list[int] | None:
+    """``--object`` values as object ids: each an id (``8``) or a name (``driller``, any case)
+    of an object the model knows; else an error that lists them."""
+    if not given:
+        return None
+    by_name = {n.lower(): o for o, n in names.items()}
+    ids = []
+    for text in given:
+        key = text.strip()
+        if key.isdigit() and int(key) in names:
+            ids.append(int(key))
+        elif key.lower() in by_name:
+            ids.append(by_name[key.lower()])
+        else:
+            what = f"object id {int(key)}" if key.isdigit() else f"object {key!r}"
+            known = ", ".join(f"{o} {n}" for o, n in sorted(names.items()))
+            raise sk.UnknownObjectError(
+                f"--object {text}: {what} is not in this model; it knows {known} (give an id or a name)"
+            )
+    return ids
 
 
 def render(args: argparse.Namespace) -> int:
@@ -259,10 +294,16 @@ def render(args: argparse.Namespace) -> int:
     write_dataset(
         args.out, models, keypoints, args.frames, cfg, backgrounds=args.backgrounds,
         real_dataset=args.real_backgrounds, real_image_ids=_id_range(args.real_image_ids, "--real-image-ids"),
-        object_ids=objects, workers=args.workers, seed=args.seed,
+        object_ids=objects, workers=_workers(args.workers), seed=args.seed,
     )  # fmt: skip
     print(f"wrote {args.frames} frames to {args.out}/train (BOP format)")
     return 0
+
+
+def _workers(given: int | None) -> int:
+    """Render processes: as given (checked by the renderer against the machine), else 2 where
+    there are 2 CPUs."""
+    return given if given is not None else min(2, limits.cpu_count())
 
 
 def _training_module(name: str, what: str):
@@ -357,7 +398,11 @@ def class_models(args: argparse.Namespace) -> int:
         if args.out:
             raise UsageError("--out needs --pascal3d and/or --keypointnet to build from")
         models = cm.load_class_models(args.file)
-        print("\n".join(cm.describe(models)))
+        for name, line in zip(sorted(models), cm.describe(models)):
+            only = name not in SHIPPED_CLASSES
+            print(line + (" [shape model only: the shipped class network has no keypoints for it]" * only))
+        usable = [c for c in SHIPPED_CLASSES if c in models]
+        print(f"predict-class (shipped class network) knows: {', '.join(usable) or 'none of these'}")
         return 0
     if not args.out:
         raise UsageError("building class models needs --out (the .json file to write)")
@@ -382,7 +427,7 @@ def render_classes(args: argparse.Namespace) -> int:
         cfg.elevation_deg = _pair(args.elevation, "--elevation (lo:hi degrees)")
     rs = write_class_renders(
         args.out, args.cad, args.per_model, cfg, classes=classes, split=args.split,
-        backgrounds=args.backgrounds, workers=args.workers, seed=args.seed,
+        backgrounds=args.backgrounds, workers=_workers(args.workers), seed=args.seed,
     )  # fmt: skip
     models = sum(len(e["models"]) for e in rs.classes.values())
     print(f"wrote {len(rs.renders)} images of {models} CAD models ({len(rs.classes)} classes) to {args.out}")
@@ -405,7 +450,7 @@ def train_classes(args: argparse.Namespace) -> int:
 
 def evaluate_classes_cmd(args: argparse.Namespace) -> int:
     """The paper's Table II rows on renders of held-out CAD models."""
-    from semkp_rs.class_benchmark import KeypointCorruption, evaluate_classes, format_table
+    from semkp_rs.class_benchmark import KeypointCorruption, evaluate_classes, format_table, written_outputs
 
     summary = evaluate_classes(
         args.renders, args.model, args.cad, args.out,
@@ -413,36 +458,58 @@ def evaluate_classes_cmd(args: argparse.Namespace) -> int:
         overlays_per_class=args.overlays, seed=args.seed, threads=args.threads,
     )  # fmt: skip
     print(format_table(summary), end="")
-    print(f"wrote {args.out}/class_benchmark.json, table.md, rotation_cdf.png, overlays/")
+    names = written_outputs(args.out)
+    shown = [n for n in names if not n.startswith("overlays/")]
+    overlays = len(names) - len(shown)
+    also = f" and {overlays} overlays/*.png" if overlays else ""
+    print(f"wrote {', '.join(shown)}{also} to {args.out}/")
     return 0
+
+
+#: The classes of the shipped class network (``ClassPoseEstimator().classes``; a test keeps the two
+#: equal), listed in predict-class's help without loading the network.
+SHIPPED_CLASSES = (
+    "aeroplane", "bicycle", "boat", "bottle", "bus", "car", "chair", "motorbike", "sofa", "train",
+    "tvmonitor",
+)  # fmt: skip
 
 
 def predict_class(args: argparse.Namespace) -> int:
     """The viewpoint of an object of a known class in a box of one image."""
+    from semkp_rs import predict_outputs as po
     from semkp_rs.class_pose import ClassPoseEstimator
-    from semkp_rs.viz import save_png
+    from semkp_rs.viz import method_colour, overlay
 
     box = _floats(args.box, (4,), "--box x,y,w,h")
     image = _read_bgr(args.image)[..., ::-1]
     K = _intrinsics(args.K)
     est = ClassPoseEstimator(args.model, args.class_models, threads=args.threads)
+    stem = Path(args.image).stem
+    run = po.RunFiles(Path(args.out), f"{stem}_{args.cls}.json", po.CLASS_COMMAND)
+    if args.cls in est.classes:  # an unknown class is the estimator's error, with the known ones
+        run.previous()  # a foreign file of the JSON's name is refused before any work
     pose = est.estimate(image, box, args.cls, K, planar=args.planar, return_heatmaps=True)
     a, e, th = pose.viewpoint
     print(
         f"{pose.cls}: azimuth {a:.1f}°, elevation {e:.1f}°, in-plane {th:.1f}° "
         f"({pose.method}, {pose.status}, residual {pose.residual:.3g})"
     )
-    if args.out:
-        from semkp_rs.viz import overlay
-
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        png = overlay(image, box, pose.keypoints, pose.confidences, pose.heatmaps, title=pose.cls,
-                      margin=est.detector.info.crop_margin)  # fmt: skip
-        save_png(out / f"{Path(args.image).stem}_{pose.cls}.png", png)
-        result = {"class": pose.cls, "viewpoint_deg": list(pose.viewpoint), "R": pose.R.tolist(),
-                  "method": pose.method, "status": pose.status, "coeffs": pose.coeffs.tolist()}  # fmt: skip
-        (out / f"{Path(args.image).stem}_{pose.cls}.json").write_text(json.dumps(result, indent=1))
+    model = est.classes[pose.cls][1]
+    drawn = po.draw_class_shape(image, model, pose, K, method_colour(pose.method))
+    label = f"fitted {pose.cls} shape ({pose.method}" + (")" if K is not None else ", no K: orthographic)")
+    png = overlay(
+        image, box, pose.keypoints, pose.confidences, pose.heatmaps, meshes=[(label, drawn)], title=pose.cls,
+        margin=est.detector.info.crop_margin,
+    )  # fmt: skip
+    result = {
+        "image": args.image, "box": box, "K": K, "class": pose.cls, "viewpoint_deg": list(pose.viewpoint),
+        "R": pose.R, "t": pose.t, "scale": pose.scale, "translation_2d": pose.translation_2d,
+        "method": pose.method, "status": pose.status, "residual_px2": pose.residual, "coeffs": pose.coeffs,
+        "shape_3d": po.class_shape_points(model, pose), "keypoints": pose.keypoints,
+        "confidences": pose.confidences,
+    }  # fmt: skip
+    written = run.write(result, {f"{stem}_{pose.cls}.png": png})
+    print(f"wrote {', '.join(written)} to {run.out}/")
     return 0
 
 
@@ -523,7 +590,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--box", action="append", help="x,y,w,h in pixels (repeat for more boxes; default: detect them)"
     )
-    p.add_argument("--object", action="append", type=int, help="object id of each --box")
+    p.add_argument(
+        "--object",
+        action="append",
+        help="object of each --box: its id or name (the shipped model: 1 ape, 5 can, 6 cat, 8 driller, "
+        "9 duck, 10 eggbox, 11 glue, 12 holepuncher)",
+    )
     _detector_args(p, threshold=True)
     p.add_argument("--K", default=None, help="intrinsics fx,fy,cx,cy (full perspective and metric t)")
     p.add_argument(
@@ -534,13 +606,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=["fp", "wp", "epnp"], default=None, help="default: fp with K, else wp")
     p.add_argument("--weighting", choices=["confidence", "uniform"], default="confidence")
     _robust_flag(p)
-    p.add_argument("--mesh", default=None, help="PLY mesh of the object to draw with the pose")
-    p.add_argument("--out", default="semkp-predict", help="output folder (default: semkp-predict)")
+    p.add_argument(
+        "--mesh", action="append", default=None,
+        help="mesh to draw the pose with: a folder of obj_NNNNNN.ply, ID=M.ply or NAME=M.ply, or M.ply "
+        "for the --object (repeatable; default: the shipped LM-O meshes; else the model's 3D box)",
+    )  # fmt: skip
+    p.add_argument(
+        "--out", default="semkp-predict",
+        help="output folder (default: semkp-predict); a rerun on the same image replaces its files",
+    )  # fmt: skip
+    p.add_argument("--json", default=None, help="'-': also print the JSON on stdout (the table to stderr)")
     _model_args(p)
     p.set_defaults(func=predict)
 
     e = sub.add_parser("evaluate", help="evaluate on a BOP-format dataset: results.csv, summary.md, plots")
-    e.add_argument("--dataset", required=True, help="BOP dataset folder with kpts3d.json at its root")
+    e.add_argument(
+        "--dataset",
+        required=True,
+        help="BOP dataset folder: LM-O as BOP ships it (docs/evaluation.md), or any with kpts3d.json "
+        "at its root or --keypoints",
+    )
     e.add_argument("--out", required=True, help="output folder")
     e.add_argument(
         "--boxes",
@@ -599,7 +684,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--real-background-prob", type=float, default=0.25, help="share of frames on a real background (0.25)"
     )
-    r.add_argument("--workers", type=int, default=2, help="render processes (default 2)")
+    r.add_argument("--workers", type=int, default=None, help="render processes (default: 2, or 1 on 1 CPU)")
     r.add_argument("--seed", type=int, default=0)
     r.set_defaults(func=render)
 
@@ -713,7 +798,7 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--backgrounds", default=None, help="folder of background photos")
     rc.add_argument("--size", type=int, default=None, help="image side in px (default 224)")
     rc.add_argument("--elevation", default=None, help="camera elevations lo:hi degrees (default -10:40)")
-    rc.add_argument("--workers", type=int, default=2, help="render processes (default 2)")
+    rc.add_argument("--workers", type=int, default=None, help="render processes (default: 2, or 1 on 1 CPU)")
     rc.add_argument("--seed", type=int, default=0)
     rc.set_defaults(func=render_classes)
 
@@ -756,10 +841,16 @@ def build_parser() -> argparse.ArgumentParser:
     ec.add_argument("--threads", type=int, default=None, help="ONNX Runtime threads (default: its choice)")
     ec.set_defaults(func=evaluate_classes_cmd)
 
-    pc = sub.add_parser("predict-class", help="viewpoint of an object of a known class in a box")
+    pc = sub.add_parser(
+        "predict-class", help="viewpoint of an object of a known class in a box",
+        description=f"The shipped class network knows: {', '.join(SHIPPED_CLASSES)}.",
+    )  # fmt: skip
     pc.add_argument("image", help="image file")
     pc.add_argument("--box", required=True, help="x,y,w,h of the object in pixels")
-    pc.add_argument("--class", dest="cls", required=True, help="object class, e.g. car")
+    pc.add_argument(
+        "--class", dest="cls", required=True,
+        help=f"object class, one of the shipped network's: {', '.join(SHIPPED_CLASSES)}",
+    )  # fmt: skip
     pc.add_argument("--K", default=None, help="intrinsics fx,fy,cx,cy: full perspective")
     pc.add_argument(
         "--planar",
@@ -770,21 +861,46 @@ def build_parser() -> argparse.ArgumentParser:
     pc.add_argument("--model", default=None, help="class network .onnx (default: the shipped one)")
     pc.add_argument("--class-models", default=None, help="class-models .json (default: the bundled one)")
     pc.add_argument("--threads", type=int, default=None, help="ONNX Runtime threads (default: its choice)")
-    pc.add_argument("--out", default=None, help="folder for the overlay PNG and the pose JSON")
+    pc.add_argument(
+        "--out", default="semkp-predict-class",
+        help="folder for the overlay PNG and the pose JSON (default: semkp-predict-class)",
+    )  # fmt: skip
     pc.set_defaults(func=predict_class)
     return parser
 
 
+class _LineTracking:
+    """A text stream that remembers whether its output ends a line: a progress bar cut off by an
+    error leaves its line open, and the error must start on a line of its own."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.at_line_start = True
+
+    def write(self, text: str) -> int:
+        if text:
+            self.at_line_start = text.endswith(("\n", "\r"))
+        return self._stream.write(text)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    stderr = sys.stderr
+    tracked = sys.stderr = _LineTracking(stderr)
     try:
         return args.func(args)
     except (sk.SemkpError, OSError) as exc:
-        print(f"semkp: error: {exc}", file=sys.stderr)
-        return 2
+        message = f"semkp: error: {exc}"
+        return_code = 2
     except KeyboardInterrupt:
-        print("semkp: interrupted", file=sys.stderr)
-        return 130
+        message, return_code = "semkp: interrupted", 130
+    finally:
+        sys.stderr = stderr
+    print(("" if tracked.at_line_start else "\n") + message, file=stderr)
+    return return_code
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from semkp_rs.crop import CropTransform, check_box, check_image
-from semkp_rs.errors import InvalidBoxError, InvalidImageError, UnknownObjectError
+from semkp_rs.errors import InvalidBoxError, InvalidImageError, ModelFileError, UnknownObjectError
 from semkp_rs.files import asset_path
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo, ObjectChannels
@@ -41,6 +41,35 @@ class Keypoints2D:
     timing_ms: dict[str, float] = field(default_factory=dict)  # per box: crop, network, decode
 
 
+def _is_detection(obj) -> bool:
+    """Whether ``obj`` is a detection (a :class:`~semkp_rs.Detection`, or anything with a ``box``
+    and an ``obj_id``) rather than a plain box."""
+    return not isinstance(obj, np.ndarray) and hasattr(obj, "box") and hasattr(obj, "obj_id")
+
+
+def _boxes_from_detections(boxes, obj_ids):
+    """``(boxes, obj_ids)`` as given, or taken from ``boxes`` when it holds detections (then
+    ``obj_ids`` must be left out: the detections carry their ids); a typed error otherwise."""
+    items = [boxes] if _is_detection(boxes) else boxes
+    if isinstance(items, (list, tuple)) and any(_is_detection(d) for d in items):
+        if not all(_is_detection(d) for d in items):
+            raise InvalidBoxError("boxes mix detections and plain [x, y, w, h] boxes: give one kind")
+        if obj_ids is not None:
+            raise UnknownObjectError(
+                "boxes are detections, which carry their object ids: leave obj_ids out "
+                "(or give plain boxes [d.box for d in detections] with obj_ids)"
+            )
+        return [d.box for d in items], [d.obj_id for d in items]
+    if obj_ids is None:
+        if isinstance(items, (list, tuple)) and not items:
+            return [], []  # no detections: nothing to do
+        raise UnknownObjectError(
+            "obj_ids is missing beside plain boxes [x, y, w, h]: give one object id per box "
+            "(only the Detection list of ObjectDetector().detect carries its own ids)"
+        )
+    return boxes, obj_ids
+
+
 class KeypointDetector:
     """Stacked-hourglass keypoints from a self-describing ``.onnx`` file (``semkp export``).
 
@@ -64,13 +93,15 @@ class KeypointDetector:
         self._input = self._session.get_inputs()[0].name
 
     def crops(
-        self, image: np.ndarray, boxes, obj_ids, *, color: str
+        self, image: np.ndarray, boxes, obj_ids=None, *, color: str
     ) -> tuple[np.ndarray, list[CropTransform]]:
         """The network's input batch (N,3,S,S) float32 for these boxes, and each crop's transform."""
         image, boxes, _ = self.check_inputs(image, boxes, obj_ids, color=color)
         return self._crops(image, boxes, color)
 
-    def check_inputs(self, image, boxes, obj_ids, *, color: str) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    def check_inputs(
+        self, image, boxes, obj_ids=None, *, color: str
+    ) -> tuple[np.ndarray, np.ndarray, list[int]]:
         """Everything :meth:`detect` is given, checked once: the image, the colour order, the boxes
         (each inside the image) and the ids (known integers, one per box); else a typed error."""
         image = check_image(image)
@@ -93,8 +124,11 @@ class KeypointDetector:
             crops = crops[..., ::-1]
         return self.info.normalise(crops), transforms
 
-    def check_boxes_and_ids(self, boxes, obj_ids) -> tuple[np.ndarray, list[int]]:
-        """Boxes as an (N, 4) float array and ids as N known integer ids, or a typed error."""
+    def check_boxes_and_ids(self, boxes, obj_ids=None) -> tuple[np.ndarray, list[int]]:
+        """Boxes as an (N, 4) float array and ids as N known integer ids, or a typed error.
+        ``boxes`` may be :class:`~semkp_rs.Detection` objects (``ObjectDetector().detect``'s
+        list): their boxes and object ids are used, and ``obj_ids`` is left out."""
+        boxes, obj_ids = _boxes_from_detections(boxes, obj_ids)
         try:
             arr = np.asarray(boxes, dtype=np.float64)
         except (TypeError, ValueError):
@@ -122,8 +156,16 @@ class KeypointDetector:
         return arr, ids
 
     def heatmaps(self, batch: np.ndarray) -> np.ndarray:
-        """Raw network output (N, all channels, h, w) for an input batch from :meth:`crops`."""
-        return self._session.run(None, {self._input: batch})[0]
+        """Raw network output (N, all channels, h, w) for an input batch from :meth:`crops`;
+        :class:`ModelFileError` when it is not finite (the weights are broken, e.g. by a diverged
+        training run), never NaN keypoints."""
+        out = self._session.run(None, {self._input: batch})[0]
+        if not np.isfinite(out).all():
+            raise ModelFileError(
+                f"the keypoint network {self.path} gave non-finite heatmaps (NaN/inf): its weights are "
+                "broken (a diverged training run?)"
+            )
+        return out
 
     def decode(
         self, heatmaps: np.ndarray, transforms: list[CropTransform], obj_ids, *, return_heatmaps: bool = False
@@ -146,12 +188,14 @@ class KeypointDetector:
         return out
 
     def detect(
-        self, image: np.ndarray, boxes, obj_ids, *, color: str, return_heatmaps: bool = False
+        self, image: np.ndarray, boxes, obj_ids=None, *, color: str, return_heatmaps: bool = False
     ) -> list[Keypoints2D]:
         """Keypoints of each ``[x, y, w, h]`` box (one batch through the network), with the time of
         each stage per box in ``timing_ms``.
 
         ``image`` is H×W×3 uint8 in the colour order ``color`` ('rgb' or 'bgr', OpenCV's imread).
+        ``boxes`` with ``obj_ids`` (one id per box), or the :class:`~semkp_rs.Detection` list of
+        ``ObjectDetector().detect`` alone, whose boxes and object ids are used.
         """
         return self.detect_checked(
             *self.check_inputs(image, boxes, obj_ids, color=color), color, return_heatmaps

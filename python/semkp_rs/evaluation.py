@@ -22,7 +22,7 @@ from semkp_rs.mesh import read_ply
 from semkp_rs.pipeline import PoseEstimator
 from semkp_rs.poses import ObjectPose, parse_method
 from semkp_rs.symmetry import canonical_keypoints, symmetric_rotation_error_deg, symmetric_translation_error
-from semkp_rs.viz import draw_boxes, draw_mesh, line_plot, overlay, save_png
+from semkp_rs.viz import GT_COLOUR, draw_boxes, draw_mesh, line_plot, method_colour, overlay, save_png
 
 #: (label, method, weighting): the rows of the paper's Tables I and II.
 VARIANTS = (
@@ -214,6 +214,7 @@ def evaluate(
     seed: int = 0,
     progress: bool = True,
     methods: tuple[str, ...] | None = None,
+    keypoints: str | Path | None = None,
 ) -> dict:
     """Run every BOP'19 target of ``dataset`` (optionally image ids in ``[lo, hi]``) through the
     network once and every fit variant (or the ``methods`` among ``VARIANTS``' labels); write
@@ -222,7 +223,11 @@ def evaluate(
 
     ``boxes``: ``visib`` / ``obj`` (ground truth), ``detect`` (the estimator's object detector,
     whose AP is scored too and whose boxes go to ``detections.json``) or a BOP detections file. A
-    target that no box was found for counts as a failure of every variant."""
+    target that no box was found for counts as a failure of every variant.
+
+    ``keypoints``: the objects' 3D keypoints file (``kpts3d.json``) that says which objects are
+    scored; default: the dataset's own, or for LM-O without one (a plain BOP download) the
+    shipped LM-O keypoints."""
     labels = [v[0] for v in VARIANTS]
     if not (isinstance(jitter, (int, float)) and np.isfinite(jitter) and jitter >= 0):
         raise InvalidParameterError(f"invalid jitter: must be a finite fraction >= 0, got {jitter!r}")
@@ -235,10 +240,16 @@ def evaluate(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _remove_stale_outputs(out)  # only once every option is known to be good
-    ds = BopDataset(dataset, split=split or find_split(dataset), targets_only=True)
+    ds = BopDataset(dataset, split=split or find_split(dataset), keypoints_file=keypoints, targets_only=True)
     targets = [
         i for i in ds.instances if image_ids is None or image_ids[0] <= i.im_id <= image_ids[1]
     ]  # fmt: skip
+    if not targets:  # only an id range can leave none: the dataset has targets
+        frames = sorted({i.im_id for i in ds.instances})
+        raise DatasetError(
+            f"image ids {image_ids[0]}:{image_ids[1]} hold no frame of {dataset} with targets: its "
+            f"{len(frames)} frames have ids {frames[0]} to {frames[-1]}"
+        )
     known = [i for i in targets if i.obj_id in estimator.objects]
     if not known:
         raise DatasetError(f"no target instance of {dataset} is an object of this model")
@@ -254,7 +265,7 @@ def evaluate(
         images = sorted({(i.scene_id, i.im_id) for i in known})
         every, detections, detect_s = _detect(known, estimator, images, progress)
         # Detection AP against every annotated instance of these images, not only the targets.
-        everything = BopDataset(ds.root, split=ds.split, min_visib=0.0)
+        everything = BopDataset(ds.root, split=ds.split, keypoints_file=ds.keypoints_file, min_visib=0.0)
         detection_summary = detection_scores(
             everything, every, set(images), estimator.object_detector.info.score_threshold,
             estimator.object_detector.object_ids,
@@ -272,7 +283,10 @@ def evaluate(
     for i in known:
         by_image.setdefault((i.scene_id, i.im_id), []).append(i)
     specs = [(method, weighting) for _, method, weighting in variants]
-    n_overlays = n_scenes = 0
+    # Overlays spread over the frames (every instance with a box, in image order), not the first.
+    boxed_keys = [_key(i) for _, im in sorted(by_image.items()) for i in im if _key(i) in box_of]
+    drawn_keys = set(spread(boxed_keys, overlays))
+    drawn_images = set(spread(sorted(by_image), overlays)) if boxes == "detect" else set()
     for (scene_id, im_id), insts in tqdm(
         sorted(by_image.items()), desc="evaluate", unit="image", disable=not progress
     ):
@@ -286,16 +300,15 @@ def evaluate(
                 pose = _missed(inst.obj_id, method, estimator.objects[inst.obj_id].num_keypoints)
                 results.append(_score(inst, label, pose, None, K, *facts[inst.obj_id], [], 0.0))
         found = None
-        if boxes == "detect" and n_scenes < overlays:
+        if (scene_id, im_id) in drawn_images:
             found = [d for d in detections if (d.scene_id, d.im_id) == (scene_id, im_id)]
-            n_scenes += 1
         if (scene_id, im_id) in detect_s:
             stage_ms.setdefault("detect (per image)", []).append(detect_s[(scene_id, im_id)] * 1e3)
         if not boxed and found is None:
             continue
         poses_by_variant = estimator.estimate_variants(
             image, [box_of[(i.scene_id, i.im_id, i.gt_index)][0] for i in boxed], [i.obj_id for i in boxed],
-            color="rgb", K=K, variants=specs, return_heatmaps=n_overlays < overlays,
+            color="rgb", K=K, variants=specs, return_heatmaps=any(_key(i) in drawn_keys for i in boxed),
         ) if boxed else [[] for _ in variants]  # fmt: skip
         scene_poses = []
         for k, inst in enumerate(boxed):
@@ -320,12 +333,16 @@ def evaluate(
                     stage_ms.setdefault(stage, []).append(ms)
             if inst.obj_id in meshes:
                 scene_poses.append((first, meshes[inst.obj_id]))
-            if n_overlays < overlays and mesh_dir is not None:
+            if _key(inst) in drawn_keys and mesh_dir is not None:
                 # Heatmaps ride on the first variant's poses.
                 _write_overlay(out, inst, estimator, per_variant, first, meshes[inst.obj_id], image, K, syms)
-                n_overlays += 1
         if found is not None:
-            _write_scene_overlay(out, (scene_id, im_id), image, K, found, insts, scene_poses, estimator)
+            for i in insts:
+                if i.obj_id not in meshes and mesh_dir is not None:
+                    meshes[i.obj_id] = read_ply(mesh_dir / f"obj_{i.obj_id:06d}.ply")
+            truth = [(i, meshes[i.obj_id]) for i in insts if i.obj_id in meshes]
+            key = (scene_id, im_id)
+            _write_scene_overlay(out, key, image, K, found, insts, scene_poses, estimator, truth)
     names = {o: c.name for o, c in estimator.detector.objects.items()}
     summary = _summarise(results, names, stage_ms, variants)
     if detection_summary is not None:
@@ -565,13 +582,29 @@ def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, varian
     )
 
 
-def _write_scene_overlay(out, key, image, K, found, insts, scene_poses, estimator) -> None:
-    """The whole image: every detection kept for the poses (green, with its score), the ground-truth
-    visible boxes of the targets (blue), and each object's mesh under its ``fp`` pose."""
+def _key(inst: BopInstance) -> tuple[int, int, int]:
+    return (inst.scene_id, inst.im_id, inst.gt_index)
+
+
+def spread(items: list, n: int) -> list:
+    """``n`` of ``items`` evenly spread over them (all when ``n`` >= their number), in order."""
+    if n <= 0 or not items:
+        return []
+    if n >= len(items):
+        return list(items)
+    return [items[int((k + 0.5) * len(items) / n)] for k in range(n)]
+
+
+def _write_scene_overlay(out, key, image, K, found, insts, scene_poses, estimator, gt_meshes=()) -> None:
+    """The whole image: every detection kept for the poses (with its score), the ground-truth
+    visible boxes and pose outlines of the targets (the ground truth's colour), and each object's
+    mesh under the first variant's pose (that method's colour)."""
     drawn = image
     for pose, (verts, faces) in scene_poses:
         if pose.R is not None and pose.t is not None:
-            drawn = draw_mesh(drawn, verts, faces, pose.R, pose.t, K)
+            drawn = draw_mesh(drawn, verts, faces, pose.R, pose.t, K, colour=method_colour(pose.method))
+    for inst, (verts, faces) in gt_meshes:
+        drawn = draw_mesh(drawn, verts, faces, inst.R, inst.t, K, colour=GT_COLOUR, fill=False, thickness=2)
     names = estimator.detector.objects
     labels = [f"{names[d.obj_id].name if d.obj_id in names else d.obj_id} {d.score:.2f}" for d in found]
     panel = draw_boxes(drawn, [d.bbox for d in found], labels, gt_boxes=[i.bbox_visib for i in insts])
@@ -580,17 +613,22 @@ def _write_scene_overlay(out, key, image, K, found, insts, scene_poses, estimato
 
 def _write_overlay(out, inst, estimator, poses, first: ObjectPose, mesh, image, K, syms) -> None:
     """One instance: its crop with heatmaps and keypoints (the ground truth's too: the estimator's
-    own 3D keypoints under the annotated pose), and the mesh under the ``wp`` and ``fp`` poses."""
+    own 3D keypoints under the annotated pose), and the mesh under the ``wp`` and ``fp`` poses
+    (or the variants evaluated, without them; each in its method's colour) beside the ground
+    truth's outline."""
     verts, faces = mesh
     entry = estimator.objects[inst.obj_id]
+    truth = draw_mesh(image, verts, faces, inst.R, inst.t, K, colour=GT_COLOUR, fill=False)
     drawn = []
-    for label in ("wp", "fp"):
+    for label in [v for v in ("wp", "fp") if v in poses] or list(poses):  # e.g. epnp alone
         pose = poses.get(label)
         if pose is None or pose.R is None:
             continue
         cam = pose.camera_pose(K)
         err = metrics.rotation_error_deg(pose.R, inst.R)
-        drawn.append((f"{label}: rot. error {err:.1f} deg", draw_mesh(image, verts, faces, cam.R, cam.t, K)))
+        estimate = draw_mesh(truth, verts, faces, cam.R, cam.t, K, colour=method_colour(label))
+        outline = draw_mesh(estimate, verts, faces, inst.R, inst.t, K, colour=GT_COLOUR, fill=False)
+        drawn.append((f"{label}: {err:.1f} deg off GT (yellow)", outline))
     gt = project(canonical_keypoints(entry.keypoints_3d, inst.R, inst.t, syms), inst.R, inst.t, K)
     panel = overlay(
         image, first.box, first.keypoints, first.confidences, first.heatmaps, gt_keypoints=gt,

@@ -31,16 +31,17 @@ def read_json(path: Path, missing: str):
         raise DatasetError(f"{path}: not readable JSON ({e})") from None
 
 
-def write_atomically(path: Path, write) -> Path:
-    """``write(file)`` into a temporary file beside ``path``, renamed over it once complete, so a
-    reader never sees half a file and an interrupted run leaves none."""
+def write_atomically(path: Path, write, binary: bool = False) -> Path:
+    """``write(file)`` into a temporary file beside ``path`` (text, or bytes with ``binary``),
+    renamed over it once complete, so a reader never sees half a file and an interrupted run
+    leaves none."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         # mkstemp makes the file private (0600); results and shipped files are for others to read
         # (reading the umask would mean setting it, which is process-wide and not thread-safe).
         os.fchmod(fd, 0o644)
-        with os.fdopen(fd, "w", newline="") as f:
+        with os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", newline="") as f:
             write(f)
         os.replace(tmp, path)
     except BaseException:

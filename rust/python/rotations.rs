@@ -9,14 +9,20 @@ use crate::rotation;
 
 /// Geodesic rotation error ``‖log(R1ᵀR2)‖_F / √2`` in degrees, in [0, 180].
 ///
+/// Nearly-orthonormal input is accepted as rotations stored to a few digits need (BOP's LM-O
+/// ground truth in ``scene_gt.json`` is off by up to 9e-3): a matrix with
+/// ``max |RᵀR − I| ≤ 1e-2`` (the tolerance) and ``det > 0`` is projected onto SO(3), to the
+/// nearest rotation, before the angle is taken.
+///
 /// Args:
-///     R1, R2: (3, 3) rotation matrices.
+///     R1, R2: (3, 3) rotation matrices, orthonormal to within the tolerance.
 ///
 /// Returns:
 ///     float: the angle of R1ᵀR2, degrees.
 ///
 /// Raises:
-///     InvalidInputError: not 3×3, NaN/inf, or not a rotation (orthonormal, det +1).
+///     InvalidInputError: not 3×3, NaN/inf, further from orthonormal than the tolerance (the
+///         message says how far), or a reflection (det ≤ 0).
 #[pyfunction]
 #[allow(non_snake_case)]
 pub(super) fn rotation_error_deg(
@@ -25,13 +31,12 @@ pub(super) fn rotation_error_deg(
     R2: &Bound<'_, PyAny>,
 ) -> PyResult<f64> {
     let (a, b) = (matrix3(py, R1, "R1")?, matrix3(py, R2, "R2")?);
-    for (name, r) in [("R1", &a), ("R2", &b)] {
-        if !rotation::is_rotation(r, 1e-6) {
-            return Err(InvalidInputError::new_err(format!(
-                "{name} is not a rotation matrix (orthonormal, det +1)"
-            )));
-        }
-    }
+    let checked = |name: &str, r: &nalgebra::Matrix3<f64>| {
+        rotation::nearly_rotation(r, rotation::ROTATION_TOLERANCE).map_err(|why| {
+            InvalidInputError::new_err(format!("{name} is not a rotation matrix: {why}"))
+        })
+    };
+    let (a, b) = (checked("R1", &a)?, checked("R2", &b)?);
     Ok(rotation::rotation_error_deg(&a, &b))
 }
 

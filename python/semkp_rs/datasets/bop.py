@@ -18,6 +18,7 @@ import numpy as np
 from semkp_rs._core import project_to_so3
 from semkp_rs.camera import project
 from semkp_rs.errors import DatasetError
+from semkp_rs.files import asset_path
 from semkp_rs.symmetry import canonical_keypoints, load_symmetries
 
 #: Names of the LINEMOD objects (BOP ids), used by LM and LM-O; other datasets get ``obj_NNNNNN``.
@@ -25,6 +26,11 @@ LINEMOD_NAMES = {
     1: "ape", 2: "benchvise", 3: "bowl", 4: "camera", 5: "can", 6: "cat", 7: "cup", 8: "driller",
     9: "duck", 10: "eggbox", 11: "glue", 12: "holepuncher", 13: "iron", 14: "lamp", 15: "phone",
 }  # fmt: skip
+
+#: Folder names of LINEMOD datasets (BOP's ``lm``, ``lmo``): their objects' model frames are LM's.
+LINEMOD_FOLDERS = ("lm", "lmo", "linemod", "lm-o")
+#: LINEMOD's camera (``camera.json`` of BOP's ``lm`` and ``lmo``): fx, fy, cx, cy, width, height.
+LINEMOD_CAMERA = (572.4114, 573.57043, 325.2611, 242.04899, 640, 480)
 
 #: LM-O's symmetric objects (eggbox, glue): scored with ADD-S unless models_info says otherwise.
 LMO_SYMMETRIC = (10, 11)
@@ -101,8 +107,8 @@ def _read_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[s
         (raw,) = raw.values()
     points, names = {}, {}
     try:
-        for key, value in raw.items():
-            obj_id = int(key)
+        for obj_key, value in raw.items():
+            obj_id = int(obj_key)
             if isinstance(value, dict):
                 names[obj_id] = [str(n) for n in value]
                 pts = np.array(list(value.values()), dtype=np.float64)
@@ -115,6 +121,46 @@ def _read_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[s
     except (ValueError, TypeError, AttributeError) as e:
         raise DatasetError(f"{path}: malformed keypoints ({e})") from None
     return points, names, key
+
+
+def shipped_lmo_keypoints() -> Path:
+    """The 3D keypoints of the 8 LM-O objects shipped with the package (in LM's model frames)."""
+    return asset_path("lmo_sample", "kpts3d.json")
+
+
+def is_linemod(root: str | Path) -> bool:
+    """Whether ``root`` is a LINEMOD dataset (BOP's LM-O or LM): by its folder name (``lmo``, as
+    BOP's zips unpack) or by LINEMOD's ``camera.json``."""
+    root = Path(root)
+    if root.resolve().name.lower() in LINEMOD_FOLDERS:
+        return True
+    try:
+        cam = json.loads((root / "camera.json").read_text())
+        got = tuple(float(cam[k]) for k in ("fx", "fy", "cx", "cy", "width", "height"))
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return False
+    return bool(np.allclose(got, LINEMOD_CAMERA, rtol=0, atol=1e-3))
+
+
+def keypoints_file_of(root: str | Path, keypoints_file: str | Path | None = None) -> Path:
+    """The objects' 3D keypoints for a dataset: ``keypoints_file`` when given, else the dataset's
+    own ``kpts3d.json``, else for LM-O (a plain BOP download has none) the shipped LM-O keypoints;
+    a :class:`DatasetError` that says to give a file otherwise."""
+    if keypoints_file is not None:
+        path = Path(keypoints_file)
+        if not path.is_file():
+            raise DatasetError(f"keypoints file {path} does not exist")
+        return path
+    root = Path(root)
+    own = root / "kpts3d.json"
+    if own.exists() or not root.is_dir():
+        return own
+    if is_linemod(root):
+        return shipped_lmo_keypoints()
+    raise DatasetError(
+        f"missing dataset file {own}: the objects' 3D keypoints (only LM-O's are shipped); give a "
+        "keypoints file (--keypoints FILE) or put one there (docs/keypoints.md)"
+    )
 
 
 def nearest_copy(predicted: np.ndarray, copies: list[np.ndarray]) -> np.ndarray:
@@ -144,7 +190,8 @@ class BopDataset:
             raise DatasetError(f"a split is a folder name inside the dataset, got {split!r}")
         if not (self.root / split).is_dir():
             raise DatasetError(f"{self.root} has no split folder '{split}'")
-        kp_path = Path(keypoints_file) if keypoints_file else self.root / "kpts3d.json"
+        #: The 3D keypoints read: the file given, the dataset's kpts3d.json, or LM-O's shipped ones.
+        self.keypoints_file = kp_path = keypoints_file_of(self.root, keypoints_file or None)
         self.keypoints_3d, self.keypoint_names, self._keypoints_dataset = _read_keypoints(kp_path)
         self.symmetries = load_symmetries(self.root)
         targets = None
@@ -224,7 +271,7 @@ class BopDataset:
     def object_name(self, obj_id: int) -> str:
         """LINEMOD's names for LM / LM-O (by folder name or the keypoint file's dataset key)."""
         names = {self.root.name.lower(), (self._keypoints_dataset or "").lower()}
-        if names & {"lm", "lmo", "linemod", "lm-o"} and obj_id in LINEMOD_NAMES:
+        if names & set(LINEMOD_FOLDERS) and obj_id in LINEMOD_NAMES:
             return LINEMOD_NAMES[obj_id]
         return f"obj_{obj_id:06d}"
 

@@ -16,6 +16,7 @@ from semkp_rs._core import InvalidParameterError
 from semkp_rs.errors import DatasetError
 from semkp_rs.model_info import KeypointModelInfo
 from semkp_rs.render.class_renders import ClassRenderSet, load_class_renders
+from semkp_rs.training import engine
 from semkp_rs.training.data import Augmentation, ClassCropSampler
 from semkp_rs.training.encoder import FROZEN_BLOCKS
 from semkp_rs.training.loop import check_options, info_for_objects, run_training, score_keypoints
@@ -88,6 +89,7 @@ def validate_classes(model, sampler: ClassCropSampler, device: torch.device, bat
 def train_classes(cfg: ClassTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) the class network; writes ``last.pt`` and ``history.json`` under ``cfg.out``."""
     check_options(cfg)
+    engine.check_out(cfg.out, resume)
     roots = [cfg.renders] if isinstance(cfg.renders, (str, Path)) else list(cfg.renders)
     if not roots:
         raise DatasetError("training needs at least one class-render folder")

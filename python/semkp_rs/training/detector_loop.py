@@ -254,6 +254,7 @@ class DetectorTask:
 def train_detector(cfg: DetectorTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) and return the last validation result; writes ``last.pt``, ``history.json``."""
     check_config(cfg)
+    engine.check_out(cfg.out, resume)
     if not cfg.datasets:
         raise DatasetError("detector training needs at least one dataset")
     id_ranges = list(cfg.image_ids) if cfg.image_ids is not None else [None] * len(cfg.datasets)

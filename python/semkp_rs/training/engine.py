@@ -119,6 +119,23 @@ def lr_at(step: int, cfg) -> float:
     return cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
 
 
+def check_out(out, resume) -> None:
+    """A new run's output folder must not hold another run (its checkpoint or history): a second
+    run into it would leave its files beside the first's. Continuing (``resume``) is the one way
+    to write into a run's folder; else :class:`InvalidParameterError` saying what to do."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InvalidParameterError(f"--out {out} is a file, not a folder")
+    if resume:
+        return
+    held = [name for name in (CHECKPOINT_NAME, "history.json") if (out / name).exists()]
+    if held:
+        raise InvalidParameterError(
+            f"{out} already holds a training run ({', '.join(held)}): continue it with "
+            f"--resume {out / CHECKPOINT_NAME}, or give a new --out"
+        )
+
+
 def start(cfg) -> tuple[torch.device, np.random.Generator]:
     """Threads, the torch seed (before the model is built: it draws the initial weights) and the
     device; returns the device and the data random state."""

@@ -319,6 +319,7 @@ class KeypointTask:
 def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) and return the last validation result; writes ``last.pt`` and ``history.json``."""
     check_options(cfg)
+    engine.check_out(cfg.out, resume)
     datasets, train_sets, val_ds, val_set, mix = _datasets(cfg)
     info = model_info_for(datasets, cfg)
     samplers = [CropSampler(ds, t, info) for ds, t in zip(datasets, train_sets) if t]
