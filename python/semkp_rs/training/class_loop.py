@@ -14,6 +14,7 @@ import torch
 
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.errors import DatasetError
+from semkp_rs.mirror import class_mirror_pairs
 from semkp_rs.model_info import KeypointModelInfo
 from semkp_rs.render.class_renders import ClassRenderSet, load_class_renders
 from semkp_rs.training import engine
@@ -49,8 +50,9 @@ class ClassTrainConfig:
     threads: int | None = None
     device: str | None = None
     init: str | None = None
-    # Benchmark boxes are whole-object boxes; half the crops train on them.
-    augmentation: dict = field(default_factory=lambda: asdict(Augmentation(obj_box_prob=0.5)))
+    # Benchmark boxes are whole-object boxes; half the crops train on them. Half the crops are
+    # mirrored, with the geometric mirror pairs' channels exchanged (left/right confusions).
+    augmentation: dict = field(default_factory=lambda: asdict(Augmentation(obj_box_prob=0.5, flip_prob=0.5)))
 
 
 def class_model_info(sets: list[ClassRenderSet], cfg: ClassTrainConfig) -> KeypointModelInfo:
@@ -96,10 +98,11 @@ def train_classes(cfg: ClassTrainConfig, resume: str | Path | None = None, progr
     sets = [load_class_renders(r) for r in roots]
     info = class_model_info(sets, cfg)
     samplers, weights, val = [], [], []
+    pairs = class_mirror_pairs(sets)
     for rs in sets:
         train, held = split_renders(rs, cfg.val_fraction)
         if train:
-            samplers.append(ClassCropSampler([(rs, r) for r in train], info))
+            samplers.append(ClassCropSampler([(rs, r) for r in train], info, pairs))
             weights.append(float(len(train)))
         val += [(rs, r) for r in held]
     val_sampler = ClassCropSampler(val, info) if val else None

@@ -32,6 +32,9 @@ class Augmentation:
     noise_prob: float = 0.3
     noise_sigma: float = 8.0
     occluder_prob: float = 0.4
+    # Horizontal flip with the mirror-paired channels exchanged; only for items whose keypoints
+    # have mirror pairs (laterally symmetric classes), never for an asymmetric object.
+    flip_prob: float = 0.0
 
     @classmethod
     def none(cls) -> Augmentation:
@@ -51,8 +54,10 @@ class CropSource:
         boxes: list,
         keypoints: list,
         channels: list,
+        mirrors: list | None = None,
     ):
         self.info = info
+        self._mirrors = mirrors if mirrors is not None else [None] * len(image_of)
         self._images = images
         self._image_of = image_of
         self._boxes = boxes
@@ -78,8 +83,16 @@ class CropSource:
             shift=tuple(rng.normal(0.0, aug.shift, size=2)) if aug.shift else (0.0, 0.0),
         )
         crop = crop_tf.warp(self._images[self._image_of[index]])
-        crop = self._photometric(crop, aug, rng)
         kp_heat = crop_tf.to_crop(self._keypoints[index]) / info.stride
+        pairs = self._mirrors[index]
+        if aug.flip_prob and pairs is not None and rng.random() < aug.flip_prob:
+            # The mirror image: x → S − x (pixel j covers [j, j+1)), and each channel is taught
+            # where its mirror partner went.
+            crop = np.ascontiguousarray(crop[:, ::-1])
+            kp_heat = kp_heat.copy()
+            kp_heat[:, 0] = info.heatmap_size - kp_heat[:, 0]
+            kp_heat = kp_heat[pairs]
+        crop = self._photometric(crop, aug, rng)
         chans = self._channels[index]
         targets = np.zeros((info.num_heatmaps, info.heatmap_size, info.heatmap_size), np.float32)
         targets[chans.start : chans.stop] = gaussian_heatmaps(kp_heat, (info.heatmap_size, info.heatmap_size))
@@ -126,9 +139,12 @@ class ClassCropSampler(CropSource):
     "object" of the network's metadata. ``items`` are (render set, render) pairs, so one sampler
     may draw from several sets."""
 
-    def __init__(self, items: list, info: KeypointModelInfo):
+    def __init__(self, items: list, info: KeypointModelInfo, mirror_pairs: dict | None = None):
+        """``mirror_pairs``: class → its keypoints' mirror partners (:func:`semkp_rs.mirror.mirror_pairs`),
+        for the flip augmentation; classes without an entry are never flipped."""
         self.renders = [r for _, r in items]
         by_name = {o.name: o for o in info.objects}
+        pairs = mirror_pairs or {}
         super().__init__(
             info,
             {(rs.root, r.image): rs.load_rgb(r) for rs, r in items},
@@ -136,6 +152,7 @@ class ClassCropSampler(CropSource):
             [(r.box, r.box_visib if r.box_visib[2] > 0 else r.box) for r in self.renders],
             [r.keypoints_2d for r in self.renders],
             [by_name[r.cls] for r in self.renders],
+            [pairs.get(r.cls) for r in self.renders],
         )
 
 

@@ -166,22 +166,37 @@ def score_keypoints(
             gt = truth_of(pred)
             kp_gt = crop_tf.to_crop(gt) / info.stride
             inside = np.all((kp_gt >= 0) & (kp_gt < info.heatmap_size), axis=1)
+            radius = PCK_ALPHA * np.max(box[2:])
             err = np.linalg.norm(pred - gt, axis=1)[inside]
-            d = per_obj.setdefault((ch.id, ch.name), {"err": [], "hit": []})
+            d = per_obj.setdefault((ch.id, ch.name), {"err": [], "hit": [], "other": []})
             d["err"] += err.tolist()
-            d["hit"] += (err < PCK_ALPHA * np.max(box[2:])).tolist()
+            d["hit"] += (err < radius).tolist()
+            d["other"] += on_another_keypoint(pred, gt, radius)[inside].tolist()
     model.train()
     table = {
         name: {
             "pck": float(np.mean(v["hit"])) if v["hit"] else float("nan"),
             "px_error": float(np.mean(v["err"])) if v["err"] else float("nan"),
+            "on_other_keypoint": float(np.mean(v["other"])) if v["other"] else float("nan"),
             "keypoints": len(v["err"]),
         }
         for (_, name), v in sorted(per_obj.items())
     }
     hits = sum((v["hit"] for v in per_obj.values()), [])
     errs = sum((v["err"] for v in per_obj.values()), [])
-    return {"pck": float(np.mean(hits)), "px_error": float(np.mean(errs)), "objects": table}
+    others = sum((v["other"] for v in per_obj.values()), [])
+    return {"pck": float(np.mean(hits)), "px_error": float(np.mean(errs)),
+            "on_other_keypoint": float(np.mean(others)), "objects": table}  # fmt: skip
+
+
+def on_another_keypoint(pred: np.ndarray, truth: np.ndarray, radius: float) -> np.ndarray:
+    """Per predicted keypoint: whether it missed its own true position (by ``radius`` or more)
+    and lies within ``radius`` of another keypoint's — the left/right and front/back swaps that
+    a class network makes, counted apart from plain misses."""
+    d = np.linalg.norm(pred[:, None, :] - truth[None, :, :], axis=2)
+    own = np.diag(d).copy()
+    np.fill_diagonal(d, np.inf)
+    return (own >= radius) & (d.min(axis=1) < radius)
 
 
 def validate(
@@ -313,7 +328,10 @@ class KeypointTask:
         return self.validate_fn(self.model, self.val_sampler, self.device)
 
     def describe(self, val: dict) -> str:
-        return f"val PCK@0.1 {val['pck']:.3f}, error {val['px_error']:.2f} px"
+        return (
+            f"val PCK@0.1 {val['pck']:.3f}, error {val['px_error']:.2f} px, "
+            f"{val['on_other_keypoint']:.1%} on another keypoint"
+        )
 
 
 def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
