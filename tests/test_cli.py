@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -11,7 +12,7 @@ import pytest
 
 import semkp_rs as sk
 from semkp_rs import viz
-from semkp_rs.cli import main, sample_dataset
+from semkp_rs.cli import _baseline_comment, _legend, main, sample_dataset
 
 FRAME = sample_dataset() / "test" / "000002" / "rgb" / "000750.png"
 K_ARG = "572.4114,573.57043,325.2611,242.04899"
@@ -33,9 +34,73 @@ def test_demo_writes_overlays_results_and_a_table(tmp_path, capsys):
     assert rows[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(rows) == 23  # 22 BOP'19 targets
     fp = json.loads((out / "summary.json").read_text())["variants"]["fp"]["all"]
     assert fp["n"] == 22 and fp["failed"] == 0
+    _check_demo_printout(printed, out)
     # Held-out frames, ground-truth boxes: the shipped model measured 16.0° median rotation error,
     # 68 % within 30° (a 30-step smoke-test network: 114°, 5 %).
     assert fp["rot_median"] < 25.0 and fp["acc_pi_6"] > 0.5
+
+
+def _check_demo_printout(printed: str, out) -> None:
+    """The demo names its frames, has one legend line, and says where epnp beats fp on ADD(-S):
+    exactly the objects whose measured share (as printed) is higher for epnp, in each table."""
+    lines = printed.splitlines()
+    assert "frames: LM-O test scene 2, images 750, 801, 850 (22 object instances), held out" in printed
+    legend = [line for line in lines if line.startswith("legend:")]
+    assert len(legend) == 1
+    for words in ("fp = full perspective fit with K", "wp = weak perspective without K", "epnp = argmax"):
+        assert words in legend[0]
+    assert "ADD(-S)@0.1d = share of poses" in legend[0] and "symmetric eggbox and glue" in legend[0]
+    verdicts = [line for line in lines if "on ADD(-S)@0.1d for" in line]
+    folders = [out, out / "detected"] if (out / "detected" / "summary.json").exists() else [out]
+    assert len(verdicts) == len(folders)
+    for folder, verdict in zip(folders, verdicts):
+        table = json.loads((folder / "summary.json").read_text())["variants"]
+        share = {v: {o: round(100 * r["add_01d"]) for o, r in table[v].items()} for v in ("fp", "epnp")}
+        wins = [o for o in share["fp"] if share["epnp"][o] > share["fp"][o]]
+        if wins:
+            listed = re.findall(r"(\w[\w ]*?) \((\d+) % vs (\d+) %\)", verdict.split("for: ")[1])
+            names = ["all" if name == "all objects" else name for name, _, _ in listed]
+            assert names == wins and all(
+                (int(b), int(f)) == (share["epnp"][o], share["fp"][o]) for o, (_, b, f) in zip(wins, listed)
+            )
+        else:
+            assert verdict == "fp is at least as good as epnp on ADD(-S)@0.1d for every object and over all"
+
+
+def _summary(rows: dict) -> dict:
+    """A summary of fp and epnp rows: {variant: {object: (n, rot_median, trans_median, add_01d)}}."""
+    keys = ("n", "rot_median", "trans_median", "add_01d")
+    return {"variants": {v: {o: dict(zip(keys, r)) for o, r in t.items()} for v, t in rows.items()}}
+
+
+def test_the_baseline_comment_follows_the_numbers():
+    even = _summary(
+        {
+            "fp": {"can": (3, 10.0, 20.0, 2 / 3), "glue": (2, 7.31, 5.0, 0.5), "all": (5, 8.0, 9.0, 0.6)},
+            "epnp": {"can": (3, 12.0, 30.0, 1 / 3), "glue": (2, 7.34, 5.0, 0.5), "all": (5, 9.0, 9.0, 0.4)},
+        }
+    )
+    assert _baseline_comment(even) == [
+        "fp is at least as good as epnp on ADD(-S)@0.1d for every object and over all",
+        # 7.31° and 7.34° both print as 7.3°: a tie, as in the table, not a win
+        "fp is at least as good as epnp on median rotation error for every object and over all",
+        "fp is at least as good as epnp on median translation error for every object and over all",
+        "(n = 2–3 poses per object: one pose moves an object's ADD(-S) by 33–50 percentage points)",
+    ]
+    even["variants"]["epnp"]["can"].update(add_01d=1.0, trans_median=12.24)
+    even["variants"]["epnp"]["all"].update(add_01d=0.8)
+    lines = _baseline_comment(even)
+    assert lines[0] == "epnp beats fp on ADD(-S)@0.1d for: can (100 % vs 67 %), all objects (80 % vs 60 %)"
+    assert lines[2] == "epnp beats fp on median translation error for: can (12.2 mm vs 20.0 mm)"
+    assert _baseline_comment({"variants": {"fp": even["variants"]["fp"]}}) == []  # no baseline run
+
+
+def test_the_legend_names_the_methods_shown_and_the_symmetric_objects():
+    line = _legend(("fp", "epnp", "wp"), ["eggbox", "glue"])
+    assert line.startswith("legend: fp = full perspective fit with K; epnp = argmax keypoints + OpenCV EPnP")
+    assert "wp = weak perspective without K (rotation only, no metric translation)" in line
+    assert "(closest-point for the symmetric eggbox and glue) is under 10 % of the object's diameter" in line
+    assert "fp-uniform" not in line and "closest" not in _legend(("fp",), [])
 
 
 def test_evaluate_one_method_on_an_image_range(tmp_path, capsys):
@@ -65,6 +130,7 @@ def test_predict_writes_json_and_overlay(tmp_path, capsys):
 BAD_INPUT_CASES = [
     (["predict", "missing.png", "--box", "1,1,10,10", "--object", "8"], "image not found"),
     (["predict", "{bad}", "--box", "1,1,10,10", "--object", "8"], "cannot read image"),
+    (["predict", "{truncated}", "--box", "1,1,10,10", "--object", "8"], "truncated PNG"),
     (["predict", "{frame}", "--box", "900,1,10,10", "--object", "8"], "outside"),
     (["predict", "{frame}", "--box", "1,1,10", "--object", "8"], "x,y,w,h"),
     (["predict", "{frame}", "--box", "1,1,10,10", "--object", "3"], "object id 3"),
@@ -239,6 +305,8 @@ def test_every_bad_input_class_in_a_subprocess(tmp_path):
 def _bad_input_argv(tmp_path, argv):
     bad = tmp_path / "bad.png"
     bad.write_bytes(b"not a png")
+    truncated = tmp_path / "truncated.png"  # half a PNG: libpng would print its own line first
+    truncated.write_bytes(FRAME.read_bytes()[: FRAME.stat().st_size // 2])
     files = {
         "boxes_empty": "[]",
         "boxes_dict": "{}",
@@ -268,7 +336,10 @@ def _bad_input_argv(tmp_path, argv):
     (foreign / f"{FRAME.stem}_car.json").write_text("[]")
     paths["pickle"] = tmp_path / "code.pt"
     paths["pickle"].write_bytes(b"\x80\x04\x95\x10\x00cos\nsystem\n.")  # a pickle that would run code
-    return [a.format(frame=FRAME, bad=bad, tmp=tmp_path, sample=sample_dataset(), **paths) for a in argv]
+    return [
+        a.format(frame=FRAME, bad=bad, truncated=truncated, tmp=tmp_path, sample=sample_dataset(), **paths)
+        for a in argv
+    ]
 
 
 def test_console_errors_carry_no_traceback():
@@ -285,6 +356,20 @@ def test_console_errors_carry_no_traceback():
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "image not found" in proc.stderr
+
+
+def test_a_truncated_png_is_one_line_without_libpng(tmp_path, capfd):
+    """Half a PNG: exit 2 and our one line, nothing from libpng (which writes to fd 2 itself, so
+    capfd, not capsys), in process and as the console command."""
+    half = tmp_path / "half.png"
+    half.write_bytes(FRAME.read_bytes()[: FRAME.stat().st_size // 2])
+    argv = ["predict", str(half), "--out", str(tmp_path / "p")]
+    assert main(argv) == 2
+    err = capfd.readouterr().err
+    assert err.startswith(f"semkp: error: cannot read image {half}: truncated PNG") and "libpng" not in err
+    assert len(err.splitlines()) == 1
+    proc = subprocess.run([sys.executable, "-m", "semkp_rs.cli", *argv], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr == err and proc.stdout == ""
 
 
 def test_training_commands_without_torch_say_what_to_install(monkeypatch, capsys):

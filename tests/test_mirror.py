@@ -110,3 +110,16 @@ def test_on_another_keypoint_counts_swaps_not_plain_misses():
     truth = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
     pred = np.array([[10.2, 0.1], [10.0, 0.5], [30.0, 30.0]])  # a swap, a hit, a plain miss
     assert on_another_keypoint(pred, truth, radius=1.0).tolist() == [True, False, False]
+
+
+def test_a_class_without_mirror_pairs_is_never_flipped():
+    from types import SimpleNamespace
+
+    from semkp_rs.mirror import class_mirror_pairs
+
+    rng = np.random.default_rng(3)
+    lopsided = {f"{i:02d}": rng.normal(size=(5, 3)) + [[3, 0, 0]] * 5 for i in range(4)}
+    cars = {f"{i:02d}": m for i, m in enumerate(_symmetric_class(rng))}
+    rs = SimpleNamespace(classes={"blob": {"models": lopsided}, "car": {"models": cars}})
+    pairs = class_mirror_pairs([rs])
+    assert "blob" not in pairs and pairs["car"].tolist() == [1, 0, 3, 2, 4]

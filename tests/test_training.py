@@ -313,3 +313,23 @@ def test_a_second_run_into_a_runs_folder_is_refused_and_changes_nothing(tiny_run
     with pytest.raises(InvalidParameterError, match="--resume"):
         train(cfg, progress=False)
     assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
+
+
+def test_resuming_with_other_freezing_options_is_refused(lite0_run):
+    cfg, out, _ = lite0_run
+    for change in ({"frozen_blocks": 5}, {"encoder_lr_scale": 0.5}):
+        other = TrainConfig(**{**cfg.__dict__, **change, "steps": cfg.steps + 1})
+        with pytest.raises(InvalidParameterError, match=next(iter(change))):
+            train(other, resume=out / "last.pt", progress=False)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [{"width": 128.0}, {"stacks": 1.5}, {"width": 10**7}, {"seed": 2**64},
+     {"augmentation": {"flip_prob": float("nan")}}, {"augmentation": {"shift_prob": 0.5}},
+     {"augmentation": {"blur_prob": 2.0}}],
+)  # fmt: skip
+def test_option_types_and_bounds_are_refused_before_any_data_is_read(tmp_path, bad):
+    cfg = TrainConfig(dataset=str(tmp_path / "nowhere"), out=str(tmp_path / "o"), **bad)
+    with pytest.raises(InvalidParameterError):
+        train(cfg, progress=False)

@@ -15,7 +15,7 @@ import numpy as np
 
 import semkp_rs as sk
 from semkp_rs import limits
-from semkp_rs.files import asset_path
+from semkp_rs.files import asset_path, read_image
 from semkp_rs.pipeline import DIST_LENGTHS
 
 
@@ -57,14 +57,98 @@ def _print_table(summary: dict, variants=("fp", "epnp", "wp")) -> None:
     print("time per object (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in summary["stage_ms"].items()))
 
 
+#: What each fit variant in a table is (the legend prints those shown).
+VARIANT_LEGEND = {
+    "fp": "fp = full perspective fit with K",
+    "wp": "wp = weak perspective without K (rotation only, no metric translation)",
+    "epnp": "epnp = argmax keypoints + OpenCV EPnP baseline",
+    "fp-uniform": "fp-uniform = fp with uniform keypoint weights",
+}
+
+
+def _legend(variants, symmetric: list[str]) -> str:
+    """One line saying what the table's methods and its ADD(-S)@0.1d column are."""
+    closest = f" (closest-point for the symmetric {' and '.join(symmetric)})" if symmetric else ""
+    add = (
+        f"ADD(-S)@0.1d = share of poses whose mean model-point distance{closest} is under 10 % of the "
+        "object's diameter"
+    )
+    return "legend: " + "; ".join([*(VARIANT_LEGEND[v] for v in variants if v in VARIANT_LEGEND), add])
+
+
+def _baseline_comment(summary: dict, fit: str = "fp", baseline: str = "epnp") -> list[str]:
+    """Where the baseline beats the fit in ``summary``, per object and over all, on each column of
+    the table, as printed (rounded as the table rounds): lines computed from the numbers measured."""
+    table_fit, table_base = summary["variants"].get(fit), summary["variants"].get(baseline)
+    if table_fit is None or table_base is None:
+        return []
+    columns = (  # name, value as printed, higher is better, unit
+        ("ADD(-S)@0.1d", lambda r: None if r["add_01d"] is None else round(100 * r["add_01d"]), True, " %"),
+        ("median rotation error", lambda r: round(r["rot_median"], 1), False, "°"),
+        ("median translation error", lambda r: _rounded(r["trans_median"]), False, " mm"),
+    )
+    objects = [o for o in table_fit if o in table_base]
+    lines = []
+    for name, value, higher, unit in columns:
+        wins = []
+        for obj in objects:
+            f, b = value(table_fit[obj]), value(table_base[obj])
+            if f is not None and b is not None and (b > f if higher else b < f):
+                wins.append(f"{'all objects' if obj == 'all' else obj} ({b}{unit} vs {f}{unit})")
+        if wins:
+            lines.append(f"{baseline} beats {fit} on {name} for: {', '.join(wins)}")
+        else:
+            lines.append(f"{fit} is at least as good as {baseline} on {name} for every object and over all")
+    counts = [table_fit[o]["n"] for o in objects if o != "all" and table_fit[o]["n"] > 0]
+    if counts:
+        few = f"{min(counts)}" if min(counts) == max(counts) else f"{min(counts)}–{max(counts)}"
+        points = {round(100 / n) for n in (min(counts), max(counts))}
+        lines.append(
+            f"(n = {few} poses per object: one pose moves an object's ADD(-S) by "
+            f"{'–'.join(map(str, sorted(points)))} percentage points)"
+        )
+    return lines
+
+
+def _rounded(value: float | None) -> float | None:
+    return None if value is None else round(value, 1)
+
+
+def _demo_frames(estimator: sk.PoseEstimator) -> tuple[str, list[str]]:
+    """The bundled frames the demo scores (those with a target of the estimator's objects), in
+    words, and the names of its symmetric objects."""
+    from semkp_rs.datasets.bop import BopDataset
+
+    ds = BopDataset(sample_dataset(), targets_only=True)
+    targets = [i for i in ds.instances if i.obj_id in estimator.objects]
+    frames: dict[int, set[int]] = {}
+    for inst in targets:
+        frames.setdefault(inst.scene_id, set()).add(inst.im_id)
+    scenes = "; ".join(
+        f"scene {scene}, images {', '.join(map(str, sorted(ims)))}" for scene, ims in sorted(frames.items())
+    )
+    names = {o: m.name for o, m in estimator.detector.objects.items()}
+    symmetric = [names.get(o, str(o)) for o in sorted({i.obj_id for i in targets}) if ds.symmetries.get(o)]
+    then = ", then with the object detector's boxes" if estimator.object_detector is not None else ""
+    text = (
+        f"frames: LM-O test {scenes} ({len(targets)} object instances), held out from the shipped networks' "
+        f"training (ids < 750); first with the ground-truth boxes{then}"
+    )
+    return text, symmetric
+
+
 def demo(args: argparse.Namespace) -> int:
     """The shipped network and fits on the bundled LM-O frames: overlays, poses, errors against GT."""
     from semkp_rs.evaluation import evaluate
 
     estimator = sk.PoseEstimator.from_files(args.model, threads=args.threads, object_detector=args.detector)
+    frames, symmetric = _demo_frames(estimator)
     summary = evaluate(sample_dataset(), args.out, estimator, overlays=args.overlays)
-    print("With the ground-truth visible boxes:")
+    print(frames)
+    print(_legend(("fp", "epnp", "wp"), symmetric))
+    print("\nWith the ground-truth visible boxes:")
     _print_table(summary)
+    print("\n".join(_baseline_comment(summary)))
     print(f"overlays, results.csv, summary.md and error CDFs written to {args.out}/")
     if estimator.object_detector is None:
         return 0
@@ -73,30 +157,18 @@ def demo(args: argparse.Namespace) -> int:
     summary = evaluate(sample_dataset(), detected, estimator, boxes="detect", overlays=args.overlays)
     print("\nImage only (boxes from the object detector):")
     _print_table(summary)
+    print("\n".join(_baseline_comment(summary)))
     row = summary["detection"]["objects"]["all"]
     print(f"detection: mean AP@0.5 {100 * row['ap50']:.1f} %, recall {100 * row['recall']:.1f} %")
     print(f"the same files, detections.json and whole-image overlays written to {detected}/")
     return 0
 
 
-def _read_bgr(name: str) -> np.ndarray:
-    """An image file as OpenCV reads it (BGR), or a one-line error."""
-    import cv2
-
-    path = Path(name)
-    if not path.is_file():
-        raise UsageError(f"image not found: {path}")
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise UsageError(f"cannot read image {path} (not an image file?)")
-    return bgr
-
-
 def predict(args: argparse.Namespace) -> int:
     """Pose of the objects in the given boxes of one image (or of every object detected): the
     poses drawn, a table on stdout, the JSON in --out (and on stdout with --json -)."""
     path = Path(args.image)
-    bgr = _read_bgr(args.image)
+    bgr = read_image(args.image)
     n_box, n_obj = len(args.box or []), len(args.object or [])
     if n_box != n_obj:
         raise UsageError(f"give one --object per --box (got {n_box} boxes, {n_obj} objects)")
@@ -481,7 +553,7 @@ def predict_class(args: argparse.Namespace) -> int:
     from semkp_rs.viz import method_colour, overlay
 
     box = _floats(args.box, (4,), "--box x,y,w,h")
-    image = _read_bgr(args.image)[..., ::-1]
+    image = read_image(args.image, color="rgb")
     K = _intrinsics(args.K)
     est = ClassPoseEstimator(args.model, args.class_models, threads=args.threads)
     stem = Path(args.image).stem

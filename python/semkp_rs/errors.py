@@ -8,7 +8,8 @@ class ModelFileError(SemkpError):
 
 
 class InvalidImageError(SemkpError):
-    """An image is not an H×W×3 uint8 array, or names an unknown colour order."""
+    """An image is not an H×W×3 uint8 array, names an unknown colour order, or is a file that is
+    missing, truncated or not an image (the message names the file)."""
 
 
 class InvalidBoxError(SemkpError):

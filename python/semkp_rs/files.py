@@ -1,15 +1,20 @@
-"""File helpers every format shares: the package's shipped files, JSON reading with a typed error,
-and atomic writing."""
+"""File helpers every format shares: the package's shipped files, JSON and image reading with typed
+errors, and atomic writing."""
 
 from __future__ import annotations
 
 import json
 import os
 import tempfile
+import threading
+import zlib
+from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 
-from semkp_rs.errors import DatasetError
+import numpy as np
+
+from semkp_rs.errors import DatasetError, InvalidImageError
 
 
 def asset_path(*parts: str) -> Path:
@@ -48,3 +53,113 @@ def write_atomically(path: Path, write, binary: bool = False) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def read_image(path: str | Path, color: str = "bgr") -> np.ndarray:
+    """An image file as H×W×3 uint8 (``color``: 'bgr', OpenCV's order, or 'rgb'), decoded as
+    ``cv2.imread`` would (EXIF orientation applied); :class:`InvalidImageError` naming the file when
+    it is missing, unreadable, truncated or not an image, with nothing written to stderr.
+
+    Every image the package reads (inputs, dataset frames, textures) goes through here. libpng
+    prints its own line on stderr ("libpng error: …") before failing on a truncated or corrupt
+    PNG, so a PNG's chunk structure is checked first (:func:`_checked_png`) and such a file never
+    reaches libpng. Redirecting fd 2 around the decoder instead would also swallow, or capture, what
+    other threads write to stderr meanwhile; the check has no process-wide state. OpenCV's own log
+    lines for other formats' failures (e.g. a truncated BMP or TIFF) are muted while decoding (its
+    log level is process-wide: another thread's OpenCV log lines are muted meanwhile too, nothing
+    else)."""
+    import cv2
+
+    path = Path(path)
+    if color not in ("bgr", "rgb"):
+        raise InvalidImageError(f"color must be 'rgb' or 'bgr', got {color!r}")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise InvalidImageError(f"image not found: {path}") from None
+    except IsADirectoryError:
+        raise InvalidImageError(f"cannot read image {path}: it is a folder") from None
+    except OSError as e:
+        raise InvalidImageError(f"cannot read image {path}: {e.strerror or e}") from None
+    if not data:
+        raise InvalidImageError(f"cannot read image {path}: the file is empty")
+    if data.startswith(PNG_SIGNATURE):
+        data = _checked_png(data, path)
+    with _opencv_log_muted(cv2):
+        try:
+            image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        except cv2.error as e:  # e.g. more pixels than OpenCV allows
+            raise InvalidImageError(f"cannot read image {path}: OpenCV refuses it ({e.err})") from None
+    if image is None:
+        raise InvalidImageError(f"cannot read image {path} (not an image file, or a damaged one)")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB) if color == "rgb" else image
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _checked_png(data: bytes, path: Path) -> bytes:
+    """The bytes of a PNG to decode, or :class:`InvalidImageError` for what libpng would fail on
+    (and print): a chunk cut short, no IHDR first, no IDAT or IEND, a malformed chunk, a CRC error
+    in a critical chunk. Ancillary chunks with a CRC error are left out (libpng would warn on
+    stderr and skip them)."""
+
+    def bad(problem: str):
+        return InvalidImageError(f"cannot read image {path}: {problem}")
+
+    pos, seen, view, skipped = len(PNG_SIGNATURE), [], memoryview(data), []
+    while True:
+        if pos + 8 > len(data):
+            last = f"after chunk {seen[-1]} " if seen else ""
+            raise bad(f"truncated PNG ({len(data)} bytes: it ends {last}before its IEND chunk)")
+        length = int.from_bytes(view[pos : pos + 4], "big")
+        kind = bytes(view[pos + 4 : pos + 8])
+        if not kind.isalpha() or length >= 2**31:
+            raise bad(f"corrupt PNG (no valid chunk at byte {pos})")
+        name = kind.decode()
+        end = pos + 12 + length
+        if end > len(data):
+            raise bad(
+                f"truncated PNG (chunk {name} at byte {pos} ends at {end}, the file has {len(data)} bytes)"
+            )
+        if not seen and name != "IHDR":
+            raise bad(f"corrupt PNG (its first chunk is {name}, not IHDR)")
+        if zlib.crc32(view[pos + 4 : end - 4]) != int.from_bytes(view[end - 4 : end], "big"):
+            if name[0].isupper():  # critical
+                raise bad(f"corrupt PNG (CRC error in chunk {name} at byte {pos})")
+            skipped.append((pos, end))
+        seen.append(name)
+        if name == "IEND":
+            break
+        pos = end
+    if "IDAT" not in seen:
+        raise bad("corrupt PNG (no image data: no IDAT chunk)")
+    if not skipped:
+        return data
+    kept, start = [], 0
+    for a, b in skipped:
+        kept.append(view[start:a])
+        start = b
+    return b"".join([*kept, view[start:]])
+
+
+_MUTE_LOCK = threading.Lock()
+_muting = {"decodes": 0, "level": None}  # decodes in progress; the log level to restore after the last
+
+
+@contextmanager
+def _opencv_log_muted(cv2):
+    """OpenCV's log silent while any thread decodes: a count under a lock, so that overlapping
+    decodes in several threads restore the level the first one found, once the last one ends."""
+    log = cv2.utils.logging
+    with _MUTE_LOCK:
+        if _muting["decodes"] == 0:
+            _muting["level"] = log.setLogLevel(log.LOG_LEVEL_SILENT)
+        _muting["decodes"] += 1
+    try:
+        yield
+    finally:
+        with _MUTE_LOCK:
+            _muting["decodes"] -= 1
+            if _muting["decodes"] == 0:
+                log.setLogLevel(_muting["level"])

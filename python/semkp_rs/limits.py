@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import os
 
 #: Largest rendered image side. Mesa's software rasteriser allows 16384, but one 8192² frame with
@@ -43,8 +44,23 @@ def available_memory() -> int | None:
     return None
 
 
+#: Largest channel width of a network (hourglass, decoders): 1024 already makes an hourglass of
+#: ~90 M parameters, beyond any model file this package loads.
+MAX_NETWORK_WIDTH = 1024
+#: Most hourglass stacks (the paper uses 2, Newell et al. at most 8).
+MAX_STACKS = 8
+
+
 def _integer(value) -> bool:
-    return not isinstance(value, bool) and isinstance(value, int)
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def check_integer(value, error, name: str, lo: int, hi: int | None = None, why: str = "") -> None:
+    """``value`` an integer in [lo, hi] (no upper bound when ``hi`` is None); else ``error``
+    naming the option, the range and ``why`` that bound."""
+    if not _integer(value) or value < lo or (hi is not None and value > hi):
+        span = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+        raise error(f"invalid {name}: must be an integer {span}{f' ({why})' if why else ''}, got {value!r}")
 
 
 def check_threads(value, error, name: str = "threads") -> None:

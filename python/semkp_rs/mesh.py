@@ -11,10 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from semkp_rs.errors import DatasetError
+from semkp_rs.errors import DatasetError, InvalidImageError
+from semkp_rs.files import read_image
 
 _PLY_TYPES = {
     "float": "f4", "float32": "f4", "double": "f8", "float64": "f8", "uchar": "u1", "uint8": "u1",
@@ -175,10 +175,10 @@ def _read_ply_mesh(path: Path, data: bytes) -> Mesh:
 
 
 def _read_texture(mesh_path: Path, tex_path: Path) -> np.ndarray:
-    bgr = cv2.imread(str(tex_path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise DatasetError(f"{mesh_path}: cannot read texture {tex_path}")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    try:
+        return read_image(tex_path, color="rgb")
+    except InvalidImageError as e:  # a mesh's file: a dataset error, naming the mesh and the image
+        raise DatasetError(f"{mesh_path}: cannot read texture: {e}") from None
 
 
 def _uvs(cols, names: list[str]) -> np.ndarray | None:

@@ -71,10 +71,14 @@ def check_pairs(pairs, p: int) -> np.ndarray:
 
 
 def class_mirror_pairs(sets) -> dict[str, np.ndarray]:
-    """Each class's mirror pairs from the 3D keypoints of its CAD models in the class-render sets
-    ``sets`` (:class:`semkp_rs.render.class_renders.ClassRenderSet`)."""
+    """The mirror pairs of each class of the class-render sets ``sets``
+    (:class:`semkp_rs.render.class_renders.ClassRenderSet`) whose CAD models' keypoints have at
+    least one pair; a class without any (not laterally symmetric) is left out, so it is never
+    flipped: its mirror image is not an object of the class."""
     out = {}
     for cls in sorted({c for rs in sets for c in rs.classes}):
         models = [m for rs in sets if cls in rs.classes for m in rs.classes[cls]["models"].values()]
-        out[cls] = mirror_pairs(models)
+        pairs = mirror_pairs(models)
+        if np.any(pairs != np.arange(len(pairs))):
+            out[cls] = pairs
     return out

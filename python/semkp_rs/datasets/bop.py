@@ -12,13 +12,12 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from semkp_rs._core import project_to_so3
 from semkp_rs.camera import project
 from semkp_rs.errors import DatasetError
-from semkp_rs.files import asset_path
+from semkp_rs.files import asset_path, read_image
 from semkp_rs.symmetry import canonical_keypoints, load_symmetries
 
 #: Names of the LINEMOD objects (BOP ids), used by LM and LM-O; other datasets get ``obj_NNNNNN``.
@@ -144,7 +143,8 @@ def is_linemod(root: str | Path) -> bool:
 
 def keypoints_file_of(root: str | Path, keypoints_file: str | Path | None = None) -> Path:
     """The objects' 3D keypoints for a dataset: ``keypoints_file`` when given, else the dataset's
-    own ``kpts3d.json``, else for LM-O (a plain BOP download has none) the shipped LM-O keypoints;
+    own ``kpts3d.json``, else for LINEMOD data (a plain BOP download of LM-O or LM has none) the
+    shipped LINEMOD keypoints;
     a :class:`DatasetError` that says to give a file otherwise."""
     if keypoints_file is not None:
         path = Path(keypoints_file)
@@ -155,7 +155,7 @@ def keypoints_file_of(root: str | Path, keypoints_file: str | Path | None = None
     own = root / "kpts3d.json"
     if own.exists() or not root.is_dir():
         return own
-    if is_linemod(root):
+    if is_linemod(root):  # the shipped file has all 15 LINEMOD objects' keypoints (LM and LM-O)
         return shipped_lmo_keypoints()
     raise DatasetError(
         f"missing dataset file {own}: the objects' 3D keypoints (only LM-O's are shipped); give a "
@@ -298,11 +298,8 @@ class BopDataset:
 
     @staticmethod
     def load_rgb(path: Path) -> np.ndarray:
-        """An image file as H×W×3 uint8 RGB."""
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise DatasetError(f"cannot read image {path}")
-        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        """An image file as H×W×3 uint8 RGB (:class:`InvalidImageError` naming a missing or bad one)."""
+        return read_image(path, color="rgb")
 
     def split_by_image_id(self, val_fraction: float) -> tuple[list[BopInstance], list[BopInstance]]:
         """Train/validation split holding out the last ``val_fraction`` of each scene's image ids.

@@ -81,11 +81,9 @@ def check_config(cfg: DetectorTrainConfig) -> None:
         return InvalidParameterError(f"invalid {name}: {why}, got {getattr(cfg, name)!r}")
 
     check_optimisation(cfg)
-    for name in ("width", "height", "decoder_channels"):
-        v = getattr(cfg, name)
-        lo = 8 if name == "decoder_channels" else 32
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise bad(name, f"must be an integer >= {lo}")
+    limits.check_integer(
+        cfg.decoder_channels, InvalidParameterError, "decoder_channels", 8, limits.MAX_NETWORK_WIDTH
+    )
     for name in ("width", "height"):
         limits.check_side(getattr(cfg, name), InvalidParameterError, name, limits.MAX_NETWORK_INPUT, lower=32)
         if getattr(cfg, name) % STRIDE:
@@ -216,9 +214,10 @@ class DetectorTask:
             theirs = resume_state["detector_info"].classes
             if resume_state["model_config"] != model.config.to_dict() or theirs != info.classes:
                 raise ModelFileError(
-                    f"checkpoint {cfg.out} is of another detector ({resume_state['model_config']}, classes "
-                    f"{[c.name for c in theirs]}) than this run's"
+                    f"checkpoint {resume_state['path']} is of another detector "
+                    f"({resume_state['model_config']}, classes {[c.name for c in theirs]}) than this run's"
                 )
+            engine.check_resumable(resume_state, cfg, {"pretrained": True})
         elif cfg.pretrained:
             load_pretrained_encoder(model)
         # The stem is frozen only on ImageNet weights: frozen random filters would never learn.

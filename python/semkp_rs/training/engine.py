@@ -74,8 +74,8 @@ def check_optimisation(cfg) -> None:
     for name, lo in (("steps", 1), ("batch_size", 1), ("val_every", 1), ("warmup_steps", 0)):
         integer(name, lo)
     limits.check_threads(cfg.threads, InvalidParameterError)
-    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or cfg.seed < 0:
-        raise InvalidParameterError(f"invalid seed: must be an integer >= 0, got {cfg.seed!r}")
+    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or not 0 <= cfg.seed < 2**63:
+        raise InvalidParameterError(f"invalid seed: must be an integer in [0, 2⁶³), got {cfg.seed!r}")
     finite_non_negative(cfg, "lr")
     if cfg.lr <= 0:
         raise InvalidParameterError(f"invalid lr: must be > 0, got {cfg.lr!r}")
@@ -195,7 +195,26 @@ def read_checkpoint(path: str | Path, info_key: str, parse_info, what: str = "se
     except (KeyError, TypeError, json.JSONDecodeError) as e:
         raise ModelFileError(f"{path} is not a {what} ({type(e).__name__}: {e})") from None
     state[info_key] = parse_info(state[info_key])
+    state["path"] = str(path)
     return state
+
+
+def check_resumable(state: dict, cfg, defaults: dict) -> None:
+    """Resuming continues one run: the options that shape its optimiser's parameter groups (what
+    is frozen, what is pretrained, the groups' scales) must be the checkpoint's; ``defaults``
+    stand for options a checkpoint written before they existed does not record. Else
+    :class:`InvalidParameterError` naming each changed option."""
+    saved = state["train_config"]
+    changed = [
+        f"{name} {saved.get(name, default)!r} → {getattr(cfg, name)!r}"
+        for name, default in defaults.items()
+        if saved.get(name, default) != getattr(cfg, name)
+    ]
+    if changed:
+        raise InvalidParameterError(
+            f"checkpoint {state['path']} was trained with other options ({', '.join(changed)}): resume "
+            "with its options, or start a new run (--init to fine-tune from its weights)"
+        )
 
 
 def _write_json(path: Path, data) -> None:

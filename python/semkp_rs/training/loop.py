@@ -4,7 +4,7 @@ stages frozen, a lower learning rate for the encoder) architectures of :mod:`.mo
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -272,8 +272,28 @@ def check_options(cfg) -> None:
     if not isinstance(cfg.pretrained, bool):
         raise InvalidParameterError(f"invalid pretrained: must be True or False, got {cfg.pretrained!r}")
     finite_non_negative(cfg, "foreground_weight", "encoder_lr_scale")
+    limits.check_integer(cfg.width, InvalidParameterError, "width", 8, limits.MAX_NETWORK_WIDTH)
+    limits.check_integer(cfg.stacks, InvalidParameterError, "stacks", 1, limits.MAX_STACKS)
+    check_augmentation(cfg.augmentation)
     limits.check_side(cfg.input_size, InvalidParameterError, "input_size", limits.MAX_NETWORK_INPUT, lower=16)
     network_config_for(cfg, 1)  # input_size, width, stacks in the architecture's domain
+
+
+def check_augmentation(options) -> Augmentation:
+    """A config's augmentation dict as an :class:`Augmentation`: known fields, finite values,
+    probabilities in [0, 1]; else :class:`InvalidParameterError` naming the field."""
+    try:
+        aug = Augmentation(**options)
+    except TypeError as e:
+        raise InvalidParameterError(f"invalid augmentation: {e}") from None
+    limits.check_finite_fields(aug, InvalidParameterError)
+    for f in fields(aug):
+        v = getattr(aug, f.name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
+            raise InvalidParameterError(f"invalid augmentation {f.name}: must be a number >= 0, got {v!r}")
+        if f.name.endswith("_prob") and v > 1:
+            raise InvalidParameterError(f"invalid augmentation {f.name}: a probability in [0, 1], got {v!r}")
+    return aug
 
 
 class KeypointTask:
@@ -295,7 +315,13 @@ class KeypointTask:
         if cfg.init:
             _load_initial_weights(model, cfg.init, info)
         if resume_state is not None:
-            _check_same_network(resume_state, model, info, cfg.out)
+            _check_same_network(resume_state, model, info, resume_state["path"])
+            if cfg.arch == "lite0":
+                engine.check_resumable(
+                    resume_state,
+                    cfg,
+                    {"pretrained": True, "frozen_blocks": FROZEN_BLOCKS, "encoder_lr_scale": 0.3},
+                )
         self.encoder = getattr(model, "encoder", None)
         self.frozen = []
         if self.encoder is not None and cfg.pretrained:
