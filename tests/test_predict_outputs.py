@@ -164,7 +164,7 @@ def test_predict_rerun_over_an_older_runs_files_removes_them(tmp_path):
     """A folder from before files were listed: the older run's files go by their names."""
     out = tmp_path / "pred"
     out.mkdir()
-    (out / "000750.json").write_text(json.dumps({"image": "x", "K": None, "objects": []}))
+    (out / "000750.json").write_text(json.dumps({"image": "frames/000750.png", "K": None, "objects": []}))
     for name in ("000750_boxes.png", "000750_3_8.png", "000750_notes.txt"):
         (out / name).write_bytes(b"old")
     assert main(["predict", str(FRAME), *DRILLER, "--out", str(out)]) == 0
@@ -313,3 +313,17 @@ def test_weak_perspective_draws_as_it_projects():
     from semkp_rs.camera import project
 
     np.testing.assert_allclose(project(X, Rc, tc, Kc), uv, atol=1e-3)
+
+
+def test_predict_refuses_another_image_of_the_same_stem(tmp_path, capsys):
+    """a.png's outputs are not a.jpg's to replace: the two would share every file name."""
+    out = tmp_path / "pred"
+    png, jpg = tmp_path / "a.png", tmp_path / "a.jpg"
+    shutil.copy(FRAME, png)
+    cv2.imwrite(str(jpg), cv2.imread(str(FRAME)))
+    assert main(["predict", str(png), *DRILLER, "--out", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    capsys.readouterr()
+    assert main(["predict", str(jpg), *DRILLER, "--out", str(out)]) == 2
+    assert "outputs of a.png" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before

@@ -196,16 +196,16 @@ def test_lite0_trains_exports_and_predicts(lite0_run, tmp_path):
     assert all(np.all((r.confidences >= 0) & (r.confidences <= 1)) for r in res)
 
 
-def test_a_checkpoint_of_one_architecture_is_refused_by_the_other(lite0_run, tiny_run):
+def test_a_checkpoint_of_one_architecture_is_refused_by_the_other(lite0_run, tiny_run, tmp_path):
     lite0_cfg, lite0_out, _ = lite0_run
     hg_cfg, hg_out, _ = tiny_run
-    for cfg, other in ((lite0_cfg, hg_out), (hg_cfg, lite0_out)):
+    for k, (cfg, other) in enumerate(((lite0_cfg, hg_out), (hg_cfg, lite0_out))):
+        fresh = {**cfg.__dict__, "steps": cfg.steps + 1, "out": str(tmp_path / str(k))}
         with pytest.raises(InvalidParameterError, match="architecture"):
-            train(
-                TrainConfig(**{**cfg.__dict__, "steps": cfg.steps + 1}),
-                resume=other / "last.pt",
-                progress=False,
-            )
+            train(TrainConfig(**fresh), resume=other / "last.pt", progress=False)
+    # Resuming another folder's checkpoint into a folder that holds a run of its own is refused.
+    with pytest.raises(InvalidParameterError, match="already holds a training run"):
+        train(TrainConfig(**{**hg_cfg.__dict__, "steps": 50}), resume=lite0_out / "last.pt", progress=False)
 
 
 def test_frozen_stem_keeps_its_weights_and_statistics(bop_fixture, tmp_path):

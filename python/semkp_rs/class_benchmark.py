@@ -281,7 +281,7 @@ def _overlay_files(out: Path) -> list[Path]:
     """A class benchmark's overlays in ``out``: ``overlays/<class>_<n>.png``."""
     folder = out / "overlays"
     files = folder.glob("*_*.png") if folder.is_dir() else []
-    return sorted(f for f in files if f.stem.rpartition("_")[2].isdigit())
+    return sorted(f for f in files if f.stem.rpartition("_")[2].isdecimal())
 
 
 def written_outputs(out: str | Path) -> list[str]:

@@ -193,7 +193,7 @@ def predict(args: argparse.Namespace) -> int:
     names = {o: e.name for o, e in estimator.objects.items()}
     objects = _object_ids(args.object, names)
     mesh_files = po.resolve_meshes(args.mesh, names, objects, shipped=args.keypoints is None)
-    run = po.RunFiles(Path(args.out), f"{path.stem}.json", po.PREDICT_COMMAND)
+    run = po.RunFiles(Path(args.out), f"{path.stem}.json", po.PREDICT_COMMAND, image=str(path))
     run.previous()  # a foreign file of the JSON's name is refused before any work
     poses = estimator.estimate(
         bgr, boxes, objects if boxes is not None else None, color="bgr", K=K, dist=dist,
@@ -299,7 +299,7 @@ def _id_range(text: str | None, what: str) -> tuple[int, int] | None:
     if not text:
         return None
     parts = text.split(":")
-    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+    if len(parts) != 2 or not all(p.strip().isdecimal() for p in parts):
         raise UsageError(f"{what} takes an inclusive range of image ids lo:hi (e.g. 750:770), got '{text}'")
     lo, hi = (int(p) for p in parts)
     if lo > hi:
@@ -316,12 +316,12 @@ def _object_ids(given: list[str] | None, names: dict[int, str]) -> list[int] | N
     ids = []
     for text in given:
         key = text.strip()
-        if key.isdigit() and int(key) in names:
+        if key.isdecimal() and int(key) in names:
             ids.append(int(key))
         elif key.lower() in by_name:
             ids.append(by_name[key.lower()])
         else:
-            what = f"object id {int(key)}" if key.isdigit() else f"object {key!r}"
+            what = f"object id {int(key)}" if key.isdecimal() else f"object {key!r}"
             known = ", ".join(f"{o} {n}" for o, n in sorted(names.items()))
             raise sk.UnknownObjectError(
                 f"--object {text}: {what} is not in this model; it knows {known} (give an id or a name)"
@@ -557,7 +557,7 @@ def predict_class(args: argparse.Namespace) -> int:
     K = _intrinsics(args.K)
     est = ClassPoseEstimator(args.model, args.class_models, threads=args.threads)
     stem = Path(args.image).stem
-    run = po.RunFiles(Path(args.out), f"{stem}_{args.cls}.json", po.CLASS_COMMAND)
+    run = po.RunFiles(Path(args.out), f"{stem}_{args.cls}.json", po.CLASS_COMMAND, image=str(args.image))
     if args.cls in est.classes:  # an unknown class is the estimator's error, with the known ones
         run.previous()  # a foreign file of the JSON's name is refused before any work
     pose = est.estimate(image, box, args.cls, K, planar=args.planar, return_heatmaps=True)

@@ -192,7 +192,7 @@ def _model_info(root: Path) -> tuple[dict, Path | None]:
                 raise DatasetError(f"{path}: expected an object of objects' entries")
             for key, entry in info.items():
                 d = entry.get("diameter")
-                if not str(key).isdigit() or not (
+                if not str(key).isdecimal() or not (
                     isinstance(d, (int, float)) and not isinstance(d, bool) and np.isfinite(d) and d > 0
                 ):
                     raise DatasetError(

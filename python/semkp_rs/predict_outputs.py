@@ -43,7 +43,7 @@ def shipped_mesh_dir() -> Path:
 
 def _object_id(text: str, names: dict[int, str]) -> int | None:
     """The object id that ``text`` (a number or a name) names, or None if it names none."""
-    if text.strip().isdigit():
+    if text.strip().isdecimal():
         return int(text)
     by_name = {n: o for o, n in names.items()}
     return by_name.get(text.strip())
@@ -230,6 +230,7 @@ class RunFiles:
     out: Path
     json_name: str
     command: str
+    image: str | None = None  # the image this run is for: another image of the same stem is refused
 
     def previous(self) -> list[str] | None:
         """The files the earlier run for this image wrote (its JSON's list, the JSON included);
@@ -249,6 +250,12 @@ class RunFiles:
         if not ours:
             raise OutputFolderError(
                 f"{path} exists and was not written by {self.command}: give another --out"
+            )
+        theirs = data.get("image")
+        if self.image is not None and isinstance(theirs, str) and Path(theirs).name != Path(self.image).name:
+            raise OutputFolderError(
+                f"{path} holds the outputs of {Path(theirs).name}, whose name has this image's stem: "
+                "give another --out"
             )
         listed = data.get("files")
         stem = Path(self.json_name).stem

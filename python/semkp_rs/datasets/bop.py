@@ -69,7 +69,7 @@ def _dataset_key(raw) -> str | None:
     """The dataset key of a ``{"<dataset>": {...}}`` keypoint file (e.g. ``"lmo"``), else ``None``."""
     if isinstance(raw, dict) and len(raw) == 1:
         ((key, inner),) = raw.items()
-        if isinstance(inner, dict) and not key.lstrip("-").isdigit():
+        if isinstance(inner, dict) and not key.lstrip("-").isdecimal():
             return key
     return None
 
@@ -208,7 +208,7 @@ class BopDataset:
         self.object_ids = sorted({i.obj_id for i in self.instances})
 
     def _read_scene(self, scene_dir: Path, targets, min_visib: float) -> list[BopInstance]:
-        if not scene_dir.name.isdigit():
+        if not scene_dir.name.isdecimal():
             raise DatasetError(f"{scene_dir}: a BOP scene folder is named by its number")
         scene_id = int(scene_dir.name)
         cams = _read_json(scene_dir / "scene_camera.json")
@@ -216,7 +216,7 @@ class BopDataset:
         infos = _read_json(scene_dir / "scene_gt_info.json")
         if not all(isinstance(d, dict) for d in (cams, gts, infos)):
             raise DatasetError(f"{scene_dir}: scene_camera, scene_gt and scene_gt_info must be JSON objects")
-        if bad := [k for k in gts if not str(k).isdigit()]:
+        if bad := [k for k in gts if not str(k).isdecimal()]:
             raise DatasetError(f"{scene_dir}/scene_gt.json: image keys must be numbers, got {bad[0]!r}")
         out = []
         for im_key in sorted(gts, key=int):

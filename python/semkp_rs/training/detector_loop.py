@@ -197,7 +197,7 @@ def model_from_checkpoint(state: dict) -> CenterNetDetector:
     return model.eval()
 
 
-class DetectorTask:
+class DetectorTask(engine.TrainingTask):
     """The engine's view of the detector: frames drawn from ``samplers`` in proportions ``mix``,
     CenterNet's loss, AP@0.5 on ``val_sampler``."""
 
@@ -229,10 +229,7 @@ class DetectorTask:
         return torch.optim.AdamW(params, lr=self.cfg.lr, weight_decay=self.cfg.weight_decay)
 
     def batch(self, rng: np.random.Generator) -> tuple:
-        sources = rng.choice(len(self.samplers), size=self.cfg.batch_size, p=self.mix)
-        samples = [
-            self.samplers[k].sample(int(rng.integers(len(self.samplers[k]))), self.aug, rng) for k in sources
-        ]
+        samples = engine.draw_samples(self.samplers, self.mix, self.cfg.batch_size, self.aug, rng)
         x = torch.from_numpy(self.info.normalise(np.stack([s[0] for s in samples]))).to(self.device)
         targets = [torch.from_numpy(np.stack([s[i] for s in samples])).to(self.device) for i in range(1, 6)]
         return x.contiguous(memory_format=torch.channels_last), targets

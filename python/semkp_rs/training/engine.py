@@ -36,7 +36,7 @@ OPTIMISATION_FIELDS = ("steps", "batch_size", "lr", "warmup_steps", "val_every",
 CHECKPOINT_NAME = "last.pt"
 
 
-class TrainingTask(Protocol):
+class TrainingTask(Protocol):  # trainers subclass it, so help() shows these docstrings on theirs
     """What a trainer gives the engine. ``model`` is on the run's device; ``frozen`` modules stay
     in eval mode (their batch statistics fixed) while the rest trains; ``info`` is the model file's
     metadata, stored in checkpoints under ``info_key``."""
@@ -126,8 +126,8 @@ def check_out(out, resume) -> None:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InvalidParameterError(f"--out {out} is a file, not a folder")
-    if resume:
-        return
+    if resume and Path(resume).resolve().parent == out.resolve():
+        return  # continuing the run in its own folder
     held = [name for name in (CHECKPOINT_NAME, "history.json") if (out / name).exists()]
     if held:
         raise InvalidParameterError(
@@ -162,13 +162,7 @@ def write_checkpoint(path: Path, model, optimizer, step: int, cfg, info_key: str
         "torch_rng": torch.get_rng_state(),
         "history": json.dumps(history),
     }
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        torch.save(state, tmp)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_atomically(Path(path), lambda f: torch.save(state, f), binary=True)
 
 
 def read_checkpoint(path: str | Path, info_key: str, parse_info, what: str = "semkp checkpoint") -> dict:
@@ -254,7 +248,9 @@ def run(
     set_train()
     # The bar is closed before an error propagates, so the error's line comes after it.
     with tqdm(total=cfg.steps, initial=step, disable=not progress, desc=desc, unit="step") as bar:
-        t0, seen, last_val = time.perf_counter(), 0, None
+        # A finished run resumed gives its last validation back.
+        last_val = next((e["val"] for e in reversed(history) if "val" in e), None)
+        t0, seen = time.perf_counter(), 0
         while step < cfg.steps:
             batch = task.batch(rng)
             for g in optimizer.param_groups:
@@ -291,6 +287,13 @@ def run(
                                  rng, history)  # fmt: skip
                 _write_json(out / "history.json", history)
     return {"history": history, "val": last_val, "info": task.info}
+
+
+def draw_samples(samplers, p: np.ndarray, count: int, aug, rng: np.random.Generator) -> list:
+    """``count`` training samples: each from a source drawn with probabilities ``p``, then a
+    random item of it, augmented with ``aug`` (one draw order for every trainer: resume needs it)."""
+    sources = rng.choice(len(samplers), size=count, p=p)
+    return [samplers[k].sample(int(rng.integers(len(samplers[k]))), aug, rng) for k in sources]
 
 
 def param_groups(model: torch.nn.Module, scaled: torch.nn.Module | None, scale: float) -> list[dict]:

@@ -16,11 +16,13 @@ from semkp_rs.training.loop import load_checkpoint, model_from_checkpoint
 OPSET = 18
 
 
-def export_model(model: torch.nn.Module, info: KeypointModelInfo, out: str | Path) -> float:
+def export_model(
+    model: torch.nn.Module, info: KeypointModelInfo, out: str | Path, source="the network"
+) -> float:
     """Write ``model`` as ONNX with ``info`` in its metadata; returns max |ORT − PyTorch| on heatmaps."""
     out = Path(out)
     model = model.eval().float()
-    check_exportable(model, "the network")
+    check_exportable(model, source)
     size = info.input_size
     example = torch.randn(2, 3, size, size, generator=torch.Generator().manual_seed(0))
     program = torch.onnx.export(
@@ -53,4 +55,4 @@ def export_model(model: torch.nn.Module, info: KeypointModelInfo, out: str | Pat
 def export_onnx(checkpoint: str | Path, out: str | Path) -> float:
     """Export a training checkpoint; returns the parity figure of :func:`export_model`."""
     state = load_checkpoint(checkpoint)
-    return export_model(model_from_checkpoint(state), state["model_info"], out)
+    return export_model(model_from_checkpoint(state), state["model_info"], out, source=checkpoint)

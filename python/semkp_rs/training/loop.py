@@ -144,7 +144,8 @@ def _datasets(cfg: TrainConfig) -> tuple[list[BopDataset], list, BopDataset, lis
 def score_keypoints(
     model, sampler, device: torch.device, aug: Augmentation, truth, batch_size: int = 32
 ) -> dict:
-    """PCK@0.1 (of the box's longer side) and mean pixel error per object of ``sampler``'s items,
+    """PCK@0.1 (of the box's longer side), mean pixel error and the share of keypoints that land
+    on another keypoint (:func:`on_another_keypoint`) per object of ``sampler``'s items,
     on crops made with ``aug`` (un-augmented: ``Augmentation.none()`` or its whole-object-box
     variant). ``truth(i)`` gives item ``i``'s crop box and a function from the prediction to its
     true keypoints (a symmetric object's nearest copy). Only keypoints that fall inside the crop
@@ -296,7 +297,7 @@ def check_augmentation(options) -> Augmentation:
     return aug
 
 
-class KeypointTask:
+class KeypointTask(engine.TrainingTask):
     """The engine's view of a keypoint network (either architecture): crops drawn from
     ``samplers`` in proportion to ``weights``, the architecture's heatmap loss, ``validate_fn``."""
 
@@ -332,14 +333,13 @@ class KeypointTask:
         self.model = model.to(device).to(memory_format=torch.channels_last)
 
     def optimizer(self) -> torch.optim.Optimizer:
-        groups = param_groups(self.model, self.encoder, self.cfg.encoder_lr_scale)
+        # The lower rate keeps pretrained features; a random encoder learns at the decoder's.
+        scale = self.cfg.encoder_lr_scale if self.cfg.pretrained else 1.0
+        groups = param_groups(self.model, self.encoder, scale)
         return torch.optim.Adam(groups, lr=self.cfg.lr)
 
     def batch(self, rng: np.random.Generator) -> tuple:
-        sources = rng.choice(len(self.samplers), size=self.cfg.batch_size, p=self.weights)
-        samples = [
-            self.samplers[k].sample(int(rng.integers(len(self.samplers[k]))), self.aug, rng) for k in sources
-        ]
+        samples = engine.draw_samples(self.samplers, self.weights, self.cfg.batch_size, self.aug, rng)
         x = torch.from_numpy(self.info.normalise(np.stack([s[0] for s in samples]))).to(self.device)
         y = torch.from_numpy(np.stack([s[1] for s in samples])).to(self.device)
         return x.contiguous(memory_format=torch.channels_last), y

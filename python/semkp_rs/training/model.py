@@ -144,6 +144,7 @@ class StackedHourglass(nn.Module):
     def loss(
         self, outputs: list[torch.Tensor], targets: torch.Tensor, foreground_weight: float
     ) -> torch.Tensor:
+        """The training loss of :meth:`forward_all`'s outputs: :func:`weighted_l2_loss`."""
         return weighted_l2_loss(outputs, targets, foreground_weight)
 
 
@@ -230,6 +231,7 @@ class Lite0Keypoints(nn.Module):
     def loss(
         self, outputs: list[torch.Tensor], targets: torch.Tensor, foreground_weight: float
     ) -> torch.Tensor:
+        """The training loss of :meth:`forward_all`'s logits: :func:`weighted_bce_loss`."""
         return weighted_bce_loss(outputs, targets, foreground_weight)
 
 
