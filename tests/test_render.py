@@ -113,8 +113,10 @@ def test_bad_render_input_is_typed(renderer):
         renderer.render(np.eye(2), [])
     with pytest.raises(RenderError, match="finite"):
         renderer.render(K, [("cube", np.eye(3), np.array([0, np.nan, 300.0]))])
-    with pytest.raises(RenderError, match="size"):
+    with pytest.raises(RenderError, match="image width"):
         Renderer(0, 10)
+    with pytest.raises(RenderError, match="8192"):
+        Renderer(10, 100_000)
 
 
 def test_missing_egl_says_what_to_install(monkeypatch):
