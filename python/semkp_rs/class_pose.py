@@ -39,7 +39,7 @@ from semkp_rs.viewpoints import viewpoint_of
 #: How a planar shape's two poses are told apart.
 PLANAR_CHOICES = ("prior", "residual")
 #: The shipped class network (PASCAL3D+'s classes, trained on renders of the training CAD models).
-DEFAULT_CLASS_MODEL = "pascal3d_classes_hourglass.onnx"
+DEFAULT_CLASS_MODEL = "pascal3d_classes_keypoints.onnx"
 
 
 def default_class_model_path() -> Path:

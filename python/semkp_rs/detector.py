@@ -21,7 +21,7 @@ from semkp_rs.onnx_session import open_session
 NETWORK_CHUNK = 16
 
 #: The shipped model's file name inside ``semkp_rs/assets``.
-DEFAULT_MODEL = "lmo_hourglass.onnx"
+DEFAULT_MODEL = "lmo_keypoints.onnx"
 
 
 def default_model_path() -> Path:
