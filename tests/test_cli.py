@@ -231,6 +231,7 @@ TRAIN_BAD_INPUT_CASES = [
     (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--encoder-lr-scale", "nan"], "encoder_lr_scale"),
     (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--device", "nonsense"], "not a torch device"),
     (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--threads", "1000000"], "per CPU"),
+    (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--batch-size", "1000000"], "memory per crop"),
     (
         ["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--init", "{keypoint_model}"],
         "not a semkp checkpoint",

@@ -47,6 +47,9 @@ def available_memory() -> int | None:
 #: Largest channel width of a network (hourglass, decoders): 1024 already makes an hourglass of
 #: ~90 M parameters, beyond any model file this package loads.
 MAX_NETWORK_WIDTH = 1024
+#: Largest training batch: a 128-px lite0 or hourglass crop holds ~10 MB of activations under
+#: training, so 1024 crops already need ~10 GB.
+MAX_BATCH_SIZE = 1024
 #: Most hourglass stacks (the paper uses 2, Newell et al. at most 8).
 MAX_STACKS = 8
 

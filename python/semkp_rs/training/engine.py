@@ -71,8 +71,11 @@ def check_optimisation(cfg) -> None:
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise InvalidParameterError(f"invalid {name}: must be an integer >= {lo}, got {v!r}")
 
-    for name, lo in (("steps", 1), ("batch_size", 1), ("val_every", 1), ("warmup_steps", 0)):
+    for name, lo in (("steps", 1), ("val_every", 1), ("warmup_steps", 0)):
         integer(name, lo)
+    limits.check_integer(
+        cfg.batch_size, InvalidParameterError, "batch_size", 1, limits.MAX_BATCH_SIZE, "memory per crop"
+    )
     limits.check_threads(cfg.threads, InvalidParameterError)
     if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or not 0 <= cfg.seed < 2**63:
         raise InvalidParameterError(f"invalid seed: must be an integer in [0, 2⁶³), got {cfg.seed!r}")
