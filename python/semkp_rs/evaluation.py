@@ -236,7 +236,10 @@ def evaluate(
             raise InvalidParameterError(f"method must be among {labels}, got {m!r}")
     variants = [v for v in VARIANTS if methods is None or v[0] in methods]
     if boxes == "detect" and estimator.object_detector is None:
-        raise InvalidParameterError("--boxes detect needs an object detector (none is loaded)")
+        raise InvalidParameterError(
+            "--boxes detect needs an object detector: give --detector D.onnx (the shipped LM-O detector "
+            "comes only with the shipped keypoint network)"
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     _remove_stale_outputs(out)  # only once every option is known to be good
