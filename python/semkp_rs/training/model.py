@@ -29,8 +29,22 @@ from semkp_rs.training.encoder import Lite0Encoder, SeparableConv, pyramid_modul
 HEATMAP_STRIDE = 4
 
 
+class _ArchitectureConfig:
+    """What every keypoint architecture's config has: its heatmap size and its plain-data form
+    (``arch`` plus the dataclass fields), which checkpoints store."""
+
+    arch: ClassVar[str]
+
+    @property
+    def heatmap_size(self) -> int:
+        return self.input_size // HEATMAP_STRIDE
+
+    def to_dict(self) -> dict:
+        return {"arch": self.arch, **asdict(self)}
+
+
 @dataclass(frozen=True)
-class HourglassConfig:
+class HourglassConfig(_ArchitectureConfig):
     """Architecture. ``input_size`` must be 16·2ⁿ so the hourglass pools H/4 down to 4×4."""
 
     arch: ClassVar[str] = "hourglass"
@@ -49,16 +63,9 @@ class HourglassConfig:
             raise ValueError("num_heatmaps and stacks must be ≥ 1")
 
     @property
-    def heatmap_size(self) -> int:
-        return self.input_size // HEATMAP_STRIDE
-
-    @property
     def depth(self) -> int:
         """Poolings from H/4 to the 4×4 lowest resolution."""
         return int(math.log2(self.heatmap_size / 4))
-
-    def to_dict(self) -> dict:
-        return {"arch": self.arch, **asdict(self)}
 
 
 class Residual(nn.Module):
@@ -177,7 +184,7 @@ LITE0_HEATMAP_PRIOR = 0.01
 
 
 @dataclass(frozen=True)
-class Lite0KeypointConfig:
+class Lite0KeypointConfig(_ArchitectureConfig):
     """Architecture: EfficientNet-Lite0 encoder, a pyramid decoder of ``width`` channels from its
     strides 4–32 to stride 4, two separable 3×3 layers and a 1×1 head. ``input_size`` must be a
     multiple of 32 (the encoder's deepest stride)."""
@@ -196,15 +203,8 @@ class Lite0KeypointConfig:
             raise ValueError("num_heatmaps must be ≥ 1")
 
     @property
-    def heatmap_size(self) -> int:
-        return self.input_size // HEATMAP_STRIDE
-
-    @property
     def stacks(self) -> int:
         return 1
-
-    def to_dict(self) -> dict:
-        return {"arch": self.arch, **asdict(self)}
 
 
 class Lite0Keypoints(nn.Module):
