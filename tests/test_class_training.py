@@ -38,6 +38,50 @@ def trained(tmp_path_factory):
     return root, cad
 
 
+def test_lite0_with_a_viewpoint_head_trains_exports_and_predicts(trained):
+    """``--viewpoint-bins``: an azimuth classifier beside the heatmaps, trained on the renders'
+    azimuths, exported as the graph's second output (probabilities per bin), named in the
+    metadata; inference on the heatmaps is unchanged."""
+    import onnxruntime as ort
+
+    root, _ = trained
+    net, onnx_file = root / "net_view", root / "net_view.onnx"
+    assert main(["train-classes", "--renders", str(root / "train"), "--out", str(net), "--arch", "lite0",
+                 "--viewpoint-bins", "8", "--steps", "2", "--input-size", "64", "--width", "16",
+                 "--batch-size", "4", "--val-every", "2", "--val-fraction", "0.25", "--threads", "1"]) == 0  # fmt: skip
+    history = json.loads((net / "history.json").read_text())
+    view = history[-1]["val"]["viewpoint"]
+    assert 0.0 <= view["bin_accuracy"] <= 1.0 and 0.0 <= view["off_90"] <= 1.0
+    assert np.isfinite(history[-1]["viewpoint_loss"])
+    assert main(["export", str(net / "last.pt"), str(onnx_file)]) == 0
+    det = sk.KeypointDetector(onnx_file)
+    assert det.info.viewpoint_bins == 8 and det.info.arch == "lite0"
+    session = ort.InferenceSession(str(onnx_file), providers=["CPUExecutionProvider"])
+    assert [o.name for o in session.get_outputs()] == ["heatmaps", "viewpoint"]
+    heat, probs = session.run(None, {"image": np.zeros((2, 3, 64, 64), np.float32)})
+    assert heat.shape == (2, 14, 16, 16) and probs.shape == (2, 8)
+    assert np.allclose(probs.sum(axis=1), 1.0, atol=1e-5)
+    image = load_class_renders(root / "test").load_rgb(load_class_renders(root / "test").renders[0])
+    (out,) = det.detect(image, [[0, 0, image.shape[1], image.shape[0]]], [1], color="rgb")
+    assert out.keypoints.shape == (8, 2) and np.all(np.isfinite(out.keypoints))
+
+
+def test_a_viewpoint_head_needs_lite0(trained, capsys):
+    root, _ = trained
+    assert main(["train-classes", "--renders", str(root / "train"), "--out", str(root / "bad"),
+                 "--viewpoint-bins", "8", "--steps", "1"]) == 2  # fmt: skip
+    assert "viewpoint_bins needs arch lite0" in capsys.readouterr().err
+    for bins in ("-1", "361"):
+        assert main(["train-classes", "--renders", str(root / "train"), "--out", str(root / "bad"),
+                     "--arch", "lite0", "--viewpoint-bins", bins, "--steps", "1"]) == 2  # fmt: skip
+        assert "viewpoint_bins" in capsys.readouterr().err
+    assert main(["train-classes", "--renders", str(root / "train"), "--out", str(root / "bad"),
+                 "--arch", "lite0", "--viewpoint-bins", "8", "--viewpoint-weight", "nan",
+                 "--steps", "1"]) == 2  # fmt: skip
+    assert "viewpoint_weight" in capsys.readouterr().err
+    assert not (root / "bad").exists()
+
+
 def test_network_has_one_channel_range_per_class(trained):
     root, _ = trained
     det = sk.KeypointDetector(root / "net.onnx")

@@ -88,13 +88,15 @@ def test_the_flip_mirrors_the_crop_and_swaps_the_paired_channels_only():
     checked = 0
     for i, r in enumerate(sampler.renders):
         ch = info.object(next(o.id for o in info.objects if o.name == r.cls))
-        crop, targets, kp = sampler.sample(i, plain, np.random.default_rng(0))
-        crop_f, targets_f, kp_f = sampler.sample(i, flipped, np.random.default_rng(0))
+        crop, targets, kp, az = sampler.sample(i, plain, np.random.default_rng(0))
+        crop_f, targets_f, kp_f, az_f = sampler.sample(i, flipped, np.random.default_rng(0))
         assert np.array_equal(crop_f, crop[:, ::-1])
         p = pairs[r.cls]
         own = targets[ch.start : ch.stop]
         assert np.allclose(targets_f[ch.start : ch.stop], own[p][:, :, ::-1], atol=1e-6)
         assert np.allclose(kp_f[:, 1], kp[p, 1]) and np.allclose(kp_f[:, 0], info.heatmap_size - kp[p, 0])
+        assert az == pytest.approx(r.viewpoint[0])
+        assert az_f == pytest.approx((-r.viewpoint[0]) % 360.0)
         checked += int((p != np.arange(len(p))).any())
     assert checked >= 10  # most classes have pairs
     # Without pairs (an LM-O object, an unknown class) nothing is flipped.
@@ -123,3 +125,31 @@ def test_a_class_without_mirror_pairs_is_never_flipped():
     rs = SimpleNamespace(classes={"blob": {"models": lopsided}, "car": {"models": cars}})
     pairs = class_mirror_pairs([rs])
     assert "blob" not in pairs and pairs["car"].tolist() == [1, 0, 3, 2, 4]
+
+
+def test_the_mirrored_viewpoint_is_the_view_the_flipped_image_shows():
+    """For each class with mirror pairs: the flipped projection of the model's keypoints is the
+    projection at the mirrored viewpoint with the partners exchanged (the azimuth label of a
+    flipped crop is its true azimuth)."""
+    from semkp_rs.mirror import class_mirror_pairs
+    from semkp_rs.viewpoints import mirrored_viewpoint, viewpoint_rotation
+
+    rs = _fixture_renders()
+    pairs = class_mirror_pairs([rs])
+    rng = np.random.default_rng(3)
+    checked = 0
+    for cls, p in pairs.items():
+        for X in rs.classes[cls]["models"].values():
+            X = np.asarray(X, dtype=np.float64)
+            X = X - X.mean(axis=0)
+            mirrored = X * [-1.0, 1.0, 1.0]
+            # Only models whose mirror image is (nearly) themselves: the pairs map them onto it.
+            if np.abs(mirrored[p] - X).max() > 0.05 * np.abs(X).max():
+                continue
+            view = (rng.uniform(0, 360), rng.uniform(-10, 40), rng.uniform(-15, 15))
+            uv = (viewpoint_rotation(*view) @ X.T).T[:, :2]
+            uv_flipped = uv * [-1.0, 1.0]
+            uv_mirror_view = (viewpoint_rotation(*mirrored_viewpoint(*view)) @ X[p].T).T[:, :2]
+            assert np.allclose(uv_flipped, uv_mirror_view, atol=0.05 * np.abs(X).max())
+            checked += 1
+    assert checked >= 5

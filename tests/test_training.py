@@ -58,7 +58,7 @@ def test_crops_supervise_only_their_objects_channels(bop_fixture):
     assert [(o.id, o.start, o.stop) for o in info.objects] == [(1, 0, 5), (2, 5, 11)]
     sampler = CropSampler(ds, ds.instances[:2], info)
     rng = np.random.default_rng(0)
-    crop, targets, kp = sampler.sample(1, Augmentation(), rng)  # object 2
+    crop, targets, kp, _ = sampler.sample(1, Augmentation(), rng)  # object 2
     assert crop.shape == (64, 64, 3) and targets.shape == (11, 16, 16)
     assert targets[:5].max() == 0.0 and np.all(targets[5:].max(axis=(1, 2)) > 0.5)
     # Each target's peak is where the keypoint maps to in heatmap coordinates.

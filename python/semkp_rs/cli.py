@@ -512,7 +512,8 @@ def train_classes(args: argparse.Namespace) -> int:
     cfg = loop.ClassTrainConfig(
         renders=args.renders, out=args.out, val_fraction=args.val_fraction, steps=args.steps,
         batch_size=args.batch_size, lr=args.lr, val_every=args.val_every, seed=args.seed,
-        threads=args.threads, device=args.device, init=args.init, **_arch_options(args),
+        threads=args.threads, device=args.device, init=args.init,
+        viewpoint_bins=args.viewpoint_bins, viewpoint_weight=args.viewpoint_weight, **_arch_options(args),
     )  # fmt: skip
     result = loop.train_classes(cfg, resume=args.resume)
     if result["val"]:
@@ -882,6 +883,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tc.add_argument("--init", default=None, help="checkpoint whose weights start the run (fine-tuning)")
     _arch_args(tc)
+    tc.add_argument(
+        "--viewpoint-bins", type=int, default=0,
+        help="lite0: an azimuth classifier with this many bins beside the heatmaps (0: none)",
+    )  # fmt: skip
+    tc.add_argument(
+        "--viewpoint-weight", type=float, default=0.01,
+        help="weight of the azimuth classifier's cross-entropy against the heatmap loss (0.01)",
+    )  # fmt: skip
     tc.add_argument("--steps", type=int, default=12000, help="optimiser steps (default 12000)")
     tc.add_argument("--batch-size", type=int, default=16)
     tc.add_argument("--lr", type=float, default=1e-3, help="peak Adam learning rate (cosine decay)")

@@ -37,6 +37,10 @@ class ObjectChannels:
         return self.stop - self.start
 
 
+#: The most azimuth bins a viewpoint head may have (one per degree).
+MAX_VIEWPOINT_BINS = 360
+
+
 @dataclass(frozen=True)
 class KeypointModelInfo:
     """The network's contract: crops of ``input_size`` (box side × ``crop_margin``), heatmaps of
@@ -54,6 +58,9 @@ class KeypointModelInfo:
     mean: tuple[float, float, float] = IMAGENET_MEAN
     std: tuple[float, float, float] = IMAGENET_STD
     arch: str = "hourglass"
+    # Azimuth bins of the optional second output ``viewpoint`` (class networks): its softmax over
+    # ``viewpoint_bins`` equal bins of PASCAL3D+'s azimuth, the first centred on 0°; 0: none.
+    viewpoint_bins: int = 0
 
     @classmethod
     def for_objects(
@@ -64,13 +71,17 @@ class KeypointModelInfo:
         width: int,
         stacks: int,
         arch: str = "hourglass",
+        viewpoint_bins: int = 0,
     ) -> KeypointModelInfo:
         """Concatenate the objects' keypoints (id order) into one channel layout."""
         chans, start = [], 0
         for obj_id, name, names in sorted(objects):
             chans.append(ObjectChannels(obj_id, name, tuple(names), start, start + len(names)))
             start += len(names)
-        return cls(input_size, input_size // 4, crop_margin, tuple(chans), width, stacks, arch=arch)
+        return cls(
+            input_size, input_size // 4, crop_margin, tuple(chans), width, stacks,
+            arch=arch, viewpoint_bins=viewpoint_bins,
+        )  # fmt: skip
 
     @property
     def num_heatmaps(self) -> int:
@@ -120,6 +131,7 @@ class KeypointModelInfo:
                 mean=tuple(float(v) for v in d["mean"]),
                 std=tuple(float(v) for v in d["std"]),
                 arch=str(d.get("arch", "hourglass")),  # files written before lite0 name none
+                viewpoint_bins=int(d.get("viewpoint_bins", 0)),  # nor before the viewpoint head
             )
         except (ValueError, KeyError, TypeError, AttributeError) as e:
             raise ModelFileError(f"malformed semkp metadata: {e}") from None
@@ -139,6 +151,8 @@ class KeypointModelInfo:
             raise bad(
                 f"input_size {self.input_size} and heatmap_size {self.heatmap_size} are not a network's"
             )
+        if not 0 <= self.viewpoint_bins <= MAX_VIEWPOINT_BINS:
+            raise bad(f"viewpoint_bins must lie in [0, {MAX_VIEWPOINT_BINS}], got {self.viewpoint_bins}")
         if not self.objects:
             raise bad("no objects")
         ids = [o.id for o in self.objects]

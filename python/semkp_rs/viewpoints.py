@@ -45,4 +45,27 @@ def viewpoint_of(R: np.ndarray) -> tuple[float, float, float]:
     return a, e, th
 
 
-__all__ = ["viewpoint_of", "viewpoint_rotation"]
+def azimuth_bins(azimuth_deg: np.ndarray, bins: int) -> np.ndarray:
+    """The bin of each azimuth (degrees) among ``bins`` equal bins, the first centred on 0°; NaN
+    azimuths (no label) give −1, which the viewpoint loss ignores."""
+    az = np.asarray(azimuth_deg, dtype=np.float64)
+    out = np.full(az.shape, -1, dtype=np.int64)
+    ok = np.isfinite(az)
+    out[ok] = np.floor(np.mod(az[ok] + 180.0 / bins, 360.0) / (360.0 / bins)).astype(np.int64) % bins
+    return out
+
+
+def azimuth_bin_centres(bins: int) -> np.ndarray:
+    """The centre (degrees) of each of :func:`azimuth_bins`' bins."""
+    return np.arange(bins) * (360.0 / bins)
+
+
+def mirrored_viewpoint(
+    azimuth_deg: float, elevation_deg: float, inplane_deg: float
+) -> tuple[float, float, float]:
+    """The viewpoint of a laterally symmetric model (mirror plane x = 0) in the horizontally
+    flipped image: the azimuth and in-plane angle change sign."""
+    return (-azimuth_deg) % 360.0, elevation_deg, -inplane_deg
+
+
+__all__ = ["azimuth_bin_centres", "azimuth_bins", "mirrored_viewpoint", "viewpoint_of", "viewpoint_rotation"]

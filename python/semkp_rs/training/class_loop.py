@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from semkp_rs._core import InvalidParameterError
@@ -21,6 +22,7 @@ from semkp_rs.training import engine
 from semkp_rs.training.data import Augmentation, ClassCropSampler
 from semkp_rs.training.encoder import FROZEN_BLOCKS
 from semkp_rs.training.loop import check_options, info_for_objects, run_training, score_keypoints
+from semkp_rs.viewpoints import azimuth_bin_centres, azimuth_bins
 
 
 @dataclass
@@ -50,6 +52,10 @@ class ClassTrainConfig:
     threads: int | None = None
     device: str | None = None
     init: str | None = None
+    # lite0: an azimuth-bin classifier on the pooled deepest features (0: none), its
+    # cross-entropy weighed against the heatmap loss (≈ 0.03 at the start).
+    viewpoint_bins: int = 0
+    viewpoint_weight: float = 0.01
     # Benchmark boxes are whole-object boxes; half the crops train on them. Half the crops are
     # mirrored, with the geometric mirror pairs' channels exchanged (left/right confusions).
     augmentation: dict = field(default_factory=lambda: asdict(Augmentation(obj_box_prob=0.5, flip_prob=0.5)))
@@ -85,7 +91,31 @@ def validate_classes(model, sampler: ClassCropSampler, device: torch.device, bat
         return r.box, lambda pred: r.keypoints_2d
 
     whole_box = replace(Augmentation.none(), obj_box_prob=1.0)
-    return score_keypoints(model, sampler, device, whole_box, truth, batch_size)
+    result = score_keypoints(model, sampler, device, whole_box, truth, batch_size)
+    if getattr(model, "viewpoint", None) is not None:
+        result["viewpoint"] = score_viewpoints(model, sampler, device, whole_box, batch_size)
+    return result
+
+
+@torch.no_grad()
+def score_viewpoints(model, sampler: ClassCropSampler, device, aug: Augmentation, batch_size: int = 32) -> dict:
+    """The viewpoint head's azimuth-bin accuracy, and the share of predictions at least 90° off
+    (front/back and left/right confusions), on ``sampler``'s crops made with ``aug``."""
+    bins = model.config.viewpoint_bins
+    rng = np.random.default_rng(0)
+    hit, far = [], []
+    model.eval()
+    for b0 in range(0, len(sampler), batch_size):
+        samples = [sampler.sample(i, aug, rng) for i in range(b0, min(len(sampler), b0 + batch_size))]
+        x = torch.from_numpy(sampler.info.normalise(np.stack([s[0] for s in samples])))
+        _, logits = model.logits(x.to(device).contiguous(memory_format=torch.channels_last))
+        pred = logits.argmax(dim=1).cpu().numpy()
+        truth = azimuth_bins(np.array([s[3] for s in samples]), bins)
+        hit += (pred == truth).tolist()
+        gap = np.abs(azimuth_bin_centres(bins)[pred] - np.array([s[3] for s in samples])) % 360.0
+        far += (np.minimum(gap, 360.0 - gap) >= 90.0).tolist()
+    model.train()
+    return {"bin_accuracy": float(np.mean(hit)), "off_90": float(np.mean(far))}
 
 
 def train_classes(cfg: ClassTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
@@ -109,4 +139,7 @@ def train_classes(cfg: ClassTrainConfig, resume: str | Path | None = None, progr
     return run_training(cfg, info, samplers, weights, val_sampler, validate_classes, resume, progress)
 
 
-__all__ = ["ClassTrainConfig", "class_model_info", "split_renders", "train_classes", "validate_classes"]
+__all__ = [
+    "ClassTrainConfig", "class_model_info", "score_viewpoints", "split_renders", "train_classes",
+    "validate_classes",
+]  # fmt: skip

@@ -15,6 +15,7 @@ from semkp_rs.crop import CropTransform
 from semkp_rs.datasets.bop import BopDataset, BopInstance
 from semkp_rs.heatmaps import gaussian_heatmaps
 from semkp_rs.model_info import KeypointModelInfo
+from semkp_rs.viewpoints import mirrored_viewpoint
 
 
 @dataclass(frozen=True)
@@ -55,9 +56,13 @@ class CropSource:
         keypoints: list,
         channels: list,
         mirrors: list | None = None,
+        azimuths: list | None = None,
     ):
+        """``mirrors``: per item its keypoints' mirror partners (None: never flipped);
+        ``azimuths``: per item the viewpoint azimuth in degrees (None: unlabelled)."""
         self.info = info
         self._mirrors = mirrors if mirrors is not None else [None] * len(image_of)
+        self._azimuths = azimuths if azimuths is not None else [None] * len(image_of)
         self._images = images
         self._image_of = image_of
         self._boxes = boxes
@@ -68,7 +73,8 @@ class CropSource:
         return len(self._image_of)
 
     def sample(self, index: int, aug: Augmentation, rng: np.random.Generator):
-        """One training example: crop (S,S,3) uint8 RGB, targets (K,h,w) float32, keypoints (p,2)."""
+        """One training example: crop (S,S,3) uint8 RGB, targets (K,h,w) float32, keypoints (p,2)
+        in heatmap coordinates, and the azimuth (degrees) the crop shows (NaN: unlabelled)."""
         info = self.info
         box_obj, box_visib = self._boxes[index]
         box = box_obj if rng.random() < aug.obj_box_prob else box_visib
@@ -85,6 +91,8 @@ class CropSource:
         crop = crop_tf.warp(self._images[self._image_of[index]])
         kp_heat = crop_tf.to_crop(self._keypoints[index]) / info.stride
         pairs = self._mirrors[index]
+        azimuth = self._azimuths[index]
+        azimuth = float("nan") if azimuth is None else float(azimuth)
         if aug.flip_prob and pairs is not None and rng.random() < aug.flip_prob:
             # The mirror image: x → S − x (pixel j covers [j, j+1)), and each channel is taught
             # where its mirror partner went.
@@ -92,11 +100,12 @@ class CropSource:
             kp_heat = kp_heat.copy()
             kp_heat[:, 0] = info.heatmap_size - kp_heat[:, 0]
             kp_heat = kp_heat[pairs]
+            azimuth = mirrored_viewpoint(azimuth, 0.0, 0.0)[0]
         crop = self._photometric(crop, aug, rng)
         chans = self._channels[index]
         targets = np.zeros((info.num_heatmaps, info.heatmap_size, info.heatmap_size), np.float32)
         targets[chans.start : chans.stop] = gaussian_heatmaps(kp_heat, (info.heatmap_size, info.heatmap_size))
-        return crop, targets, kp_heat
+        return crop, targets, kp_heat, azimuth
 
     def _photometric(self, crop: np.ndarray, aug: Augmentation, rng: np.random.Generator) -> np.ndarray:
         if aug.occluder_prob and rng.random() < aug.occluder_prob:
@@ -153,6 +162,7 @@ class ClassCropSampler(CropSource):
             [r.keypoints_2d for r in self.renders],
             [by_name[r.cls] for r in self.renders],
             [pairs.get(r.cls) for r in self.renders],
+            [r.viewpoint[0] for r in self.renders],
         )
 
 

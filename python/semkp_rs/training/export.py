@@ -19,19 +19,22 @@ OPSET = 18
 def export_model(
     model: torch.nn.Module, info: KeypointModelInfo, out: str | Path, source="the network"
 ) -> float:
-    """Write ``model`` as ONNX with ``info`` in its metadata; returns max |ORT − PyTorch| on heatmaps."""
+    """Write ``model`` as ONNX with ``info`` in its metadata; returns max |ORT − PyTorch| over its
+    outputs (the heatmaps, and the azimuth bins' probabilities of a viewpoint head)."""
     out = Path(out)
     model = model.eval().float()
     check_exportable(model, source)
     size = info.input_size
     example = torch.randn(2, 3, size, size, generator=torch.Generator().manual_seed(0))
+    graph = _Exported(model).eval()
+    names = ["heatmaps", "viewpoint"][: len(graph(example))]
     program = torch.onnx.export(
-        model,
+        graph,
         (example,),
         dynamo=True,
         opset_version=OPSET,
         input_names=["image"],
-        output_names=["heatmaps"],
+        output_names=names,
         dynamic_shapes={"x": {0: torch.export.Dim("batch")}},
         external_data=False,
         verbose=False,
@@ -46,10 +49,22 @@ def export_model(
 
     probe = torch.randn(3, 3, size, size, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
-        expected = model(probe).numpy()
+        expected = [o.numpy() for o in graph(probe)]
     session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
-    got = session.run(None, {"image": probe.numpy()})[0]
-    return check_parity(float(np.abs(got - expected).max()), out)
+    got = session.run(None, {"image": probe.numpy()})
+    return check_parity(max(float(np.abs(g - e).max()) for g, e in zip(got, expected)), out)
+
+
+class _Exported(torch.nn.Module):
+    """The graph's outputs as a tuple: the heatmaps, then whatever else the network exports."""
+
+    def __init__(self, model: torch.nn.Module):
+        super().__init__()
+        self.model = model
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        exported = getattr(self.model, "forward_exported", None)
+        return exported(x) if exported is not None else (self.model(x),)
 
 
 def export_onnx(checkpoint: str | Path, out: str | Path) -> float:

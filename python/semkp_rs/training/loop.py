@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from semkp_rs import limits
 from semkp_rs._core import InvalidParameterError
@@ -16,7 +17,7 @@ from semkp_rs.crop import CropTransform
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, nearest_copy
 from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.heatmaps import decode_heatmaps
-from semkp_rs.model_info import KeypointModelInfo
+from semkp_rs.model_info import MAX_VIEWPOINT_BINS, KeypointModelInfo
 from semkp_rs.training import engine
 from semkp_rs.training.data import Augmentation, CropSampler
 from semkp_rs.training.encoder import FROZEN_BLOCKS, NUM_BLOCKS, freeze_stem, load_pretrained_encoder
@@ -28,6 +29,7 @@ from semkp_rs.training.engine import (
     write_checkpoint,
 )
 from semkp_rs.training.model import ARCHITECTURES, build_network, network_config
+from semkp_rs.viewpoints import azimuth_bins
 
 #: PCK threshold, as a fraction of the box's longer side.
 PCK_ALPHA = 0.1
@@ -98,6 +100,11 @@ def network_config_for(cfg, num_heatmaps: int):
     }
     if cfg.arch == "hourglass":
         fields["stacks"] = cfg.stacks
+    bins = getattr(cfg, "viewpoint_bins", 0)  # class networks only
+    if bins:
+        if cfg.arch != "lite0":
+            raise InvalidParameterError(f"viewpoint_bins needs arch lite0, not {cfg.arch}")
+        fields["viewpoint_bins"] = bins
     try:
         return network_config(fields)
     except (ValueError, TypeError) as e:
@@ -108,8 +115,9 @@ def info_for_objects(cfg, triples) -> KeypointModelInfo:
     """The model file's metadata for ``(id, name, keypoint names)`` objects under ``cfg``'s network."""
     net = network_config_for(cfg, max(1, sum(len(names) for _, _, names in triples)))
     return KeypointModelInfo.for_objects(
-        cfg.input_size, cfg.crop_margin, triples, cfg.width, net.stacks, arch=cfg.arch
-    )
+        cfg.input_size, cfg.crop_margin, triples, cfg.width, net.stacks, arch=cfg.arch,
+        viewpoint_bins=getattr(net, "viewpoint_bins", 0),
+    )  # fmt: skip
 
 
 def _datasets(cfg: TrainConfig) -> tuple[list[BopDataset], list, BopDataset, list, list[float]]:
@@ -273,6 +281,9 @@ def check_options(cfg) -> None:
     if not isinstance(cfg.pretrained, bool):
         raise InvalidParameterError(f"invalid pretrained: must be True or False, got {cfg.pretrained!r}")
     finite_non_negative(cfg, "foreground_weight", "encoder_lr_scale")
+    if hasattr(cfg, "viewpoint_bins"):
+        limits.check_integer(cfg.viewpoint_bins, InvalidParameterError, "viewpoint_bins", 0, MAX_VIEWPOINT_BINS)
+        finite_non_negative(cfg, "viewpoint_weight")
     limits.check_integer(cfg.width, InvalidParameterError, "width", 8, limits.MAX_NETWORK_WIDTH)
     limits.check_integer(cfg.stacks, InvalidParameterError, "stacks", 1, limits.MAX_STACKS)
     check_augmentation(cfg.augmentation)
@@ -342,11 +353,21 @@ class KeypointTask(engine.TrainingTask):
         samples = engine.draw_samples(self.samplers, self.weights, self.cfg.batch_size, self.aug, rng)
         x = torch.from_numpy(self.info.normalise(np.stack([s[0] for s in samples]))).to(self.device)
         y = torch.from_numpy(np.stack([s[1] for s in samples])).to(self.device)
-        return x.contiguous(memory_format=torch.channels_last), y
+        azimuths = np.array([s[3] for s in samples])
+        return x.contiguous(memory_format=torch.channels_last), y, azimuths
 
     def loss(self, batch: tuple) -> tuple[torch.Tensor, dict]:
-        x, y = batch
-        return self.model.loss(self.model.forward_all(x), y, self.cfg.foreground_weight), {}
+        x, y, azimuths = batch
+        bins = getattr(self.model.config, "viewpoint_bins", 0)
+        if not bins:
+            return self.model.loss(self.model.forward_all(x), y, self.cfg.foreground_weight), {}
+        heat, view = self.model.logits(x)
+        loss = self.model.loss([heat], y, self.cfg.foreground_weight)
+        labels = torch.from_numpy(azimuth_bins(azimuths, bins)).to(self.device)
+        if not bool((labels >= 0).any()):  # no labelled crop in this batch: no viewpoint term
+            return loss, {}
+        view_loss = F.cross_entropy(view, labels, ignore_index=-1)
+        return loss + self.cfg.viewpoint_weight * view_loss, {"viewpoint_loss": view_loss.item()}
 
     def validate(self) -> dict | None:
         if self.val_sampler is None:
@@ -354,10 +375,14 @@ class KeypointTask(engine.TrainingTask):
         return self.validate_fn(self.model, self.val_sampler, self.device)
 
     def describe(self, val: dict) -> str:
-        return (
+        text = (
             f"val PCK@0.1 {val['pck']:.3f}, error {val['px_error']:.2f} px, "
             f"{val['on_other_keypoint']:.1%} on another keypoint"
         )
+        if "viewpoint" in val:
+            v = val["viewpoint"]
+            text += f", azimuth bin {v['bin_accuracy']:.1%} right, {v['off_90']:.1%} ≥ 90° off"
+        return text
 
 
 def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:

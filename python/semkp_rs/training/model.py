@@ -23,7 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from semkp_rs.training.encoder import Lite0Encoder, SeparableConv, pyramid_modules, top_down
+from semkp_rs.model_info import MAX_VIEWPOINT_BINS
+from semkp_rs.training.encoder import LITE0_STAGES, Lite0Encoder, SeparableConv, pyramid_modules, top_down
 
 #: Heatmap stride of every architecture: S/4 × S/4 heatmaps for S × S crops.
 HEATMAP_STRIDE = 4
@@ -187,12 +188,15 @@ LITE0_HEATMAP_PRIOR = 0.01
 class Lite0KeypointConfig(_ArchitectureConfig):
     """Architecture: EfficientNet-Lite0 encoder, a pyramid decoder of ``width`` channels from its
     strides 4–32 to stride 4, two separable 3×3 layers and a 1×1 head. ``input_size`` must be a
-    multiple of 32 (the encoder's deepest stride)."""
+    multiple of 32 (the encoder's deepest stride). ``viewpoint_bins`` > 0 adds a head on the
+    pooled deepest features that classifies the azimuth into that many bins (a global
+    orientation cue for class networks, whose keypoints alone confuse front, back, left, right)."""
 
     arch: ClassVar[str] = "lite0"
     num_heatmaps: int
     input_size: int = 128
     width: int = 128
+    viewpoint_bins: int = 0
 
     def __post_init__(self):
         if self.input_size < 64 or self.input_size % 32:
@@ -201,6 +205,10 @@ class Lite0KeypointConfig(_ArchitectureConfig):
             raise ValueError(f"width must be ≥ 8, got {self.width}")
         if self.num_heatmaps < 1:
             raise ValueError("num_heatmaps must be ≥ 1")
+        if not 0 <= self.viewpoint_bins <= MAX_VIEWPOINT_BINS:
+            raise ValueError(
+                f"viewpoint_bins must lie in [0, {MAX_VIEWPOINT_BINS}], got {self.viewpoint_bins}"
+            )
 
     @property
     def stacks(self) -> int:
@@ -219,14 +227,31 @@ class Lite0Keypoints(nn.Module):
         self.head = nn.Sequential(SeparableConv(d), SeparableConv(d))
         self.heatmap = nn.Conv2d(d, config.num_heatmaps, 1)
         nn.init.constant_(self.heatmap.bias, -math.log((1 - LITE0_HEATMAP_PRIOR) / LITE0_HEATMAP_PRIOR))
+        bins = config.viewpoint_bins
+        self.viewpoint = nn.Linear(LITE0_STAGES[-1][3], bins) if bins else None
+
+    def logits(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(heatmap logits, azimuth-bin logits or None without a viewpoint head), one encoder pass."""
+        features = self.encoder(x)
+        heat = self.heatmap(self.head(top_down(features, self.lateral, self.smooth)))
+        view = self.viewpoint(features[-1].mean(dim=(2, 3))) if self.viewpoint is not None else None
+        return heat, view
 
     def forward_all(self, x: torch.Tensor) -> list[torch.Tensor]:
         """The heatmap logits, as a one-element list (the trainer's interface)."""
-        return [self.heatmap(self.head(top_down(self.encoder(x), self.lateral, self.smooth)))]
+        return [self.logits(x)[0]]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Heatmaps in [0, 1]: what inference uses (a peak's value is the keypoint's confidence)."""
         return torch.sigmoid(self.forward_all(x)[0])
+
+    def forward_exported(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The ONNX graph's outputs: the heatmaps, then (with a viewpoint head) the azimuth bins'
+        probabilities."""
+        heat, view = self.logits(x)
+        if view is None:
+            return (torch.sigmoid(heat),)
+        return torch.sigmoid(heat), torch.softmax(view, dim=1)
 
     def loss(
         self, outputs: list[torch.Tensor], targets: torch.Tensor, foreground_weight: float
