@@ -48,7 +48,8 @@ def test_lite0_with_a_viewpoint_head_trains_exports_and_predicts(trained):
     net, onnx_file = root / "net_view", root / "net_view.onnx"
     assert main(["train-classes", "--renders", str(root / "train"), "--out", str(net), "--arch", "lite0",
                  "--viewpoint-bins", "8", "--steps", "2", "--input-size", "64", "--width", "16",
-                 "--batch-size", "4", "--val-every", "2", "--val-fraction", "0.25", "--threads", "1"]) == 0  # fmt: skip
+                 "--batch-size", "4", "--val-every", "2", "--val-fraction", "0.25",
+                 "--threads", "1"]) == 0  # fmt: skip
     history = json.loads((net / "history.json").read_text())
     view = history[-1]["val"]["viewpoint"]
     assert 0.0 <= view["bin_accuracy"] <= 1.0 and 0.0 <= view["off_90"] <= 1.0

@@ -98,7 +98,9 @@ def validate_classes(model, sampler: ClassCropSampler, device: torch.device, bat
 
 
 @torch.no_grad()
-def score_viewpoints(model, sampler: ClassCropSampler, device, aug: Augmentation, batch_size: int = 32) -> dict:
+def score_viewpoints(
+    model, sampler: ClassCropSampler, device, aug: Augmentation, batch_size: int = 32
+) -> dict:
     """The viewpoint head's azimuth-bin accuracy, and the share of predictions at least 90° off
     (front/back and left/right confusions), on ``sampler``'s crops made with ``aug``."""
     bins = model.config.viewpoint_bins

@@ -282,7 +282,8 @@ def check_options(cfg) -> None:
         raise InvalidParameterError(f"invalid pretrained: must be True or False, got {cfg.pretrained!r}")
     finite_non_negative(cfg, "foreground_weight", "encoder_lr_scale")
     if hasattr(cfg, "viewpoint_bins"):
-        limits.check_integer(cfg.viewpoint_bins, InvalidParameterError, "viewpoint_bins", 0, MAX_VIEWPOINT_BINS)
+        bins = cfg.viewpoint_bins
+        limits.check_integer(bins, InvalidParameterError, "viewpoint_bins", 0, MAX_VIEWPOINT_BINS)
         finite_non_negative(cfg, "viewpoint_weight")
     limits.check_integer(cfg.width, InvalidParameterError, "width", 8, limits.MAX_NETWORK_WIDTH)
     limits.check_integer(cfg.stacks, InvalidParameterError, "stacks", 1, limits.MAX_STACKS)
