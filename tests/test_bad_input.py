@@ -20,17 +20,16 @@ def scene(rng):
 
 
 def test_hierarchy():
-    for exc in (sk.FitError, sk.ShapeModelError):
+    """Argument errors (the caller's) apart from fit failures (the data's)."""
+    for exc in (sk.FitError, sk.ArgumentError, sk.ShapeModelError):
         assert issubclass(exc, sk.SemkpError) and issubclass(exc, ValueError)
-    for exc in (
-        sk.InvalidInputError,
-        sk.InvalidWeightsError,
-        sk.DegenerateInputError,
-        sk.InvalidIntrinsicsError,
-        sk.InvalidParameterError,
-    ):
-        assert issubclass(exc, sk.FitError)
-    assert sk.FitError.__module__ == "semkp_rs"
+    arguments = (sk.InvalidInputError, sk.InvalidIntrinsicsError, sk.InvalidParameterError,
+                 sk.InvalidImageError, sk.InvalidBoxError, sk.UnknownObjectError)  # fmt: skip
+    for exc in arguments:
+        assert issubclass(exc, sk.ArgumentError) and not issubclass(exc, sk.FitError)
+    for exc in (sk.InvalidWeightsError, sk.DegenerateInputError):
+        assert issubclass(exc, sk.FitError) and not issubclass(exc, sk.ArgumentError)
+    assert sk.FitError.__module__ == "semkp_rs" and sk.ArgumentError.__module__ == "semkp_rs"
 
 
 @pytest.mark.parametrize(
@@ -96,11 +95,9 @@ def test_bad_keypoints_and_weights(scene, mutate, exc, match):
     ],
 )
 def test_bad_intrinsics(scene, bad_k, match):
+    """Every malformed K, its shape and NaN included, is the one InvalidIntrinsicsError."""
     m, uv = scene
-    exc = (
-        sk.InvalidInputError if bad_k.shape != (3, 3) or np.isnan(bad_k).any() else sk.InvalidIntrinsicsError
-    )
-    with pytest.raises(exc, match=match):
+    with pytest.raises(sk.InvalidIntrinsicsError, match=match):
         sk.fit_full_perspective(uv, bad_k, m)
 
 

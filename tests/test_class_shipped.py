@@ -70,7 +70,7 @@ def test_class_estimator_errors(estimator, renders):
         estimator.estimate(image, r.box, ["car"])
     with pytest.raises(sk.InvalidBoxError):
         estimator.estimate(image, [0, 0, 10], r.cls)
-    with pytest.raises(sk.InvalidInputError, match="K must have shape"):
+    with pytest.raises(sk.InvalidIntrinsicsError, match="K must have shape"):
         estimator.estimate(image, r.box, r.cls, K=np.eye(2))
     with pytest.raises(sk.InvalidIntrinsicsError):
         estimator.estimate(image, r.box, r.cls, K=np.diag([-100.0, 100.0, 1.0]))

@@ -70,7 +70,7 @@ def estimator():
 @pytest.mark.parametrize(
     "boxes, ids, error, message",
     [
-        ([[10, 10, 50, 50]], "abc", sk.UnknownObjectError, "integers"),
+        ([[10, 10, 50, 50]], "abc", sk.UnknownObjectError, "no object .abc. in"),
         ([[10, 10, 50, 50]], [1.7], sk.UnknownObjectError, "integers"),
         ([[10, 10, 50, 50]], [None], sk.UnknownObjectError, "integers"),
         (None, [1], sk.InvalidBoxError, "shape"),

@@ -111,12 +111,12 @@ def test_predict_without_a_mesh_draws_the_model_box_and_takes_meshes_by_id_or_na
 
 
 def test_failed_fit_is_null_and_a_reason_in_strict_json(tmp_path, capsys, monkeypatch):
-    import semkp_rs.pipeline as pipeline
+    import semkp_rs.fitting as fitting
 
     def fails(*args, **kwargs):
         raise sk.FitError("forced failure")
 
-    monkeypatch.setattr(pipeline, "fit_full_perspective", fails)
+    monkeypatch.setattr(fitting, "fit_full_perspective", fails)
     out = tmp_path / "pred"
     assert main(["predict", str(FRAME), *DRILLER, "--K", K_ARG, "--out", str(out)]) == 0
     printed = capsys.readouterr().out

@@ -19,9 +19,11 @@ result says why it stopped in ``status``, and a planar shape's second solution i
 """
 
 from semkp_rs._core import (
+    ArgumentError,
     BatchResult,
     DegenerateInputError,
     FitError,
+    FitOptions,
     FullPerspectiveResult,
     InvalidInputError,
     InvalidIntrinsicsError,
@@ -59,6 +61,7 @@ from semkp_rs.pipeline import PoseEstimator
 from semkp_rs.poses import Method, MetricPose, ObjectPose, WeakPerspectivePose, Weighting
 
 __all__ = [
+    "ArgumentError",
     "BatchResult",
     "BopDataset",
     "BopInstance",
@@ -71,6 +74,7 @@ __all__ = [
     "Detection",
     "DetectorModelInfo",
     "FitError",
+    "FitOptions",
     "FullPerspectiveResult",
     "InvalidBoxError",
     "InvalidImageError",

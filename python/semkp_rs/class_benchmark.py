@@ -31,17 +31,17 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from semkp_rs._core import InvalidParameterError, SemkpError, ShapeModel, rotation_error_deg
+from semkp_rs._core import InvalidParameterError, ShapeModel, rotation_error_deg
 from semkp_rs.camera import project
 from semkp_rs.class_models import ClassModel, build_class_model
-from semkp_rs.class_pose import ViewpointPrior, choose_solution, default_class_model_path, fit_class
+from semkp_rs.class_pose import ClassPoseEstimator, ViewpointPrior, default_class_model_path
 from semkp_rs.datasets.pascal3d import common_keypoints, load_cad_keypoints
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.files import write_atomically
 from semkp_rs.mesh import load_mesh
 from semkp_rs.metrics import acc_pi_over_6
-from semkp_rs.poses import WeakPerspectivePose, ray_rotation
+from semkp_rs.poses import ray_rotation
 from semkp_rs.registry import align_shape_model
 from semkp_rs.render.class_renders import ClassRenderSet, load_class_renders, split_models
 
@@ -180,39 +180,41 @@ def evaluate_classes(
     per_render = []
     drawn = {c: 0 for c in classes}
     net_ms = []
+    # The entry points users call: ClassPoseEstimator.estimate for the network's keypoints on
+    # the PCA basis, its fit() for the other rows (given keypoints, the CAD basis).
+    pca_est = ClassPoseEstimator(detector, {c: pca_models[c] for c in classes}, prior=prior)
+    cad_est: dict[tuple[str, str], ClassPoseEstimator] = {}
     for r in tqdm(rs.renders, disable=not progress, desc="classes", unit="image"):
         image = rs.load_rgb(r)
         t0 = time.perf_counter()
-        det = detector.detect(image, [r.box], [by_name[r.cls].id], color="rgb", return_heatmaps=True)[0]
+        user = pca_est.estimate(image, r.box, r.cls, return_heatmaps=True)
         net_ms.append(1000 * (time.perf_counter() - t0))
         centre = rs.keypoints_3d(r.cls, r.model).mean(0)
         R_view = viewpoint_truth(r.R, r.t, r.K, centre)
         noisy, w_noisy = corruption.apply(rng, r.keypoints_2d, r.box)
-        inputs = {"network": (det.keypoints, det.confidences), "gt_corrupted": (noisy, w_noisy)}
+        inputs = {"network": (user.keypoints, user.confidences), "gt_corrupted": (noisy, w_noisy)}
+        key = (r.cls, r.model)
+        if key not in cad_est:
+            cad_est[key] = ClassPoseEstimator(detector, {r.cls: cad_models[key]}, prior=prior)
         row = {"index": r.index, "cls": r.cls, "model": r.model}
-        fits, raw = {}, {}
+        fits = {}
         for source, (uv, conf) in inputs.items():
             for name, basis, weighting, method, planar in VARIANTS:
-                shape = cad_models[(r.cls, r.model)] if basis == "cad" else pca_models[r.cls]
-                w = conf if weighting == "confidence" else np.ones(len(conf))
+                est = cad_est[key] if basis == "cad" else pca_est
                 K = r.K if method == "fp" else None
-                try:
-                    # The variants that differ in the planar choice alone share one fit.
-                    same = (source, basis, weighting, method)
-                    if same in raw:
-                        fit = choose_solution(raw[same], K, planar, prior)
-                    else:
-                        fit = fit_class(uv, shape, w, K, planar, prior)
-                        raw[same] = fit.result
-                except SemkpError as e:  # e.g. fewer than 4 keypoints with weight: a failure
+                if (source, name) == ("network", "pca_wp"):
+                    pose = user  # exactly what a user of the estimator gets
+                else:
+                    pose = est.fit(r.cls, uv, conf, K, weighting=weighting, planar=planar)
+                if pose.pose is None:  # e.g. fewer than 4 keypoints with weight: a failure
                     failures[source][name][r.cls] += 1
-                    row[f"{source}/{name}"] = f"failed: {e}"
+                    row[f"{source}/{name}"] = f"failed: {pose.failure}"
                     errors[source][name][r.cls].append(FAILED_DEG)
                     continue
-                err = rotation_error_deg(fit.R, R_view if method == "wp" else r.R)
+                err = rotation_error_deg(pose.R, R_view if method == "wp" else r.R)
                 errors[source][name][r.cls].append(err)
                 row[f"{source}/{name}"] = err
-                fits[(source, name)] = fit
+                fits[(source, name)] = pose
         per_render.append(row)
         if drawn[r.cls] < overlays_per_class:
             drawn[r.cls] += 1
@@ -223,17 +225,14 @@ def evaluate_classes(
                 f = fits.get(("network", name))
                 if f is None:
                     continue
-                if name.endswith("wp"):
-                    pose = WeakPerspectivePose(f.R, f.scale, f.t).to_camera(r.K)
-                    R_draw, t_draw = pose.R, pose.t
-                else:
-                    R_draw, t_draw = f.R, f.t
+                placed = f.camera_pose(r.K)
+                R_draw, t_draw = placed.R, placed.t
                 e = row[f"network/{name}"]
                 posed = draw_mesh(truth, mesh.vertices, mesh.faces, R_draw, t_draw, r.K, method_colour(name))
                 posed = draw_mesh(posed, mesh.vertices, mesh.faces, r.R, r.t, r.K, GT_COLOUR, fill=False)
                 panels.append((f"{label}: {e:.1f} deg off GT (yellow)", posed))
             png = overlay(
-                image, r.box, det.keypoints, det.confidences, det.heatmaps, r.keypoints_2d, panels,
+                image, r.box, user.keypoints, user.confidences, user.heatmaps, r.keypoints_2d, panels,
                 title=r.cls, margin=detector.info.crop_margin,
             )  # fmt: skip
             save_png(out / "overlays" / f"{r.cls}_{drawn[r.cls]}.png", png)

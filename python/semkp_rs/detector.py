@@ -142,10 +142,16 @@ class KeypointDetector:
         if arr.ndim != 2 or arr.shape[1] != 4:
             raise InvalidBoxError(f"boxes must have shape (N, 4) or (4,), got {arr.shape}")
         raw = [obj_ids] if np.ndim(obj_ids) == 0 else list(np.asarray(obj_ids, dtype=object).ravel())
+        by_name = {o.name: o.id for o in self.objects.values()}
         ids = []
         for i in raw:
+            if isinstance(i, str):  # an object asked for by name
+                if i not in by_name:
+                    known = ", ".join(f"{o} {c.name}" for o, c in sorted(self.objects.items()))
+                    raise UnknownObjectError(f"no object {i!r} in this model (it knows {known})")
+                i = by_name[i]
             if isinstance(i, (bool, np.bool_)) or not isinstance(i, (numbers.Integral, np.integer)):
-                raise UnknownObjectError(f"object ids must be integers, got {i!r}")
+                raise UnknownObjectError(f"object ids must be integers or names, got {i!r}")
             if int(i) not in self.objects:
                 raise UnknownObjectError(
                     f"object id {int(i)} is not in this model (it knows {sorted(self.objects)})"

@@ -20,7 +20,7 @@ from semkp_rs.datasets.bop import BOP_MIN_VISIB, LMO_SYMMETRIC, BopDataset, BopI
 from semkp_rs.errors import DatasetError
 from semkp_rs.mesh import read_ply
 from semkp_rs.pipeline import PoseEstimator
-from semkp_rs.poses import ObjectPose, parse_method
+from semkp_rs.poses import Failure, ObjectPose, Status, parse_method
 from semkp_rs.symmetry import canonical_keypoints, symmetric_rotation_error_deg, symmetric_translation_error
 from semkp_rs.viz import GT_COLOUR, draw_boxes, draw_mesh, line_plot, method_colour, overlay, save_png
 
@@ -433,7 +433,7 @@ def _missed(obj_id: int, method: str, num_keypoints: int) -> ObjectPose:
     return ObjectPose(
         obj_id=obj_id, method=parse_method(method), pose=None, keypoints=empty,
         confidences=np.zeros(num_keypoints), weights=np.zeros(num_keypoints), residual=float("inf"),
-        status="failed", failure="not detected",
+        status=Status.FAILED, failure=Failure("NotDetected", "no box was found for it"),
     )  # fmt: skip
 
 

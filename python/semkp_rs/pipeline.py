@@ -2,51 +2,34 @@
 
 from __future__ import annotations
 
-import numbers
 import time
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from semkp_rs._core import (
-    FitError,
-    InvalidInputError,
-    InvalidIntrinsicsError,
-    InvalidParameterError,
-    ShapeModel,
-    check_intrinsics,
-    fit_full_perspective,
-    fit_weak_perspective,
-)
-from semkp_rs.camera import project
+from semkp_rs._core import FitOptions, InvalidInputError, InvalidParameterError, ShapeModel
+from semkp_rs.class_fit import DEFAULT_PRIOR, ViewpointPrior, check_planar, class_solution, class_viewpoint
 from semkp_rs.datasets.bop import load_keypoints
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import InvalidBoxError, ModelFileError, UnknownObjectError
 from semkp_rs.files import asset_path
-from semkp_rs.object_detector import ObjectDetector, default_detector_path
-from semkp_rs.poses import (
-    Method,
-    MetricPose,
-    ObjectPose,
-    WeakPerspectivePose,
-    Weighting,
-    parse_method,
-    parse_weighting,
-    ray_rotation,
+from semkp_rs.fitting import (
+    DIST_LENGTHS,
+    WEIGHT_FLOOR,
+    check_dist,
+    check_K,
+    check_method,
+    fit_object,
+    own_solution,
 )
-from semkp_rs.registry import build_registry
+from semkp_rs.fitting import fit_options as build_fit_options
+from semkp_rs.object_detector import ObjectDetector, default_detector_path
+from semkp_rs.poses import Method, ObjectPose, Weighting, ray_rotation
+from semkp_rs.registry import Catalogue, ObjectEntry, build_registry
 
 __all__ = ["DIST_LENGTHS", "WEIGHT_FLOOR", "ObjectPose", "PoseEstimator", "ray_rotation"]
-
-#: OpenCV's distortion vector lengths (k1,k2,p1,p2[,k3[,k4,k5,k6[,s1..s4[,τx,τy]]]]).
-DIST_LENGTHS = (4, 5, 8, 12, 14)
-
-#: Smallest weight, relative to the largest confidence of the object: keeps every keypoint in the
-#: fit (the fit needs ≥ 4 positive weights) while letting confident ones dominate.
-WEIGHT_FLOOR = 1e-3
 
 
 def default_keypoints_path() -> Path:
@@ -54,35 +37,17 @@ def default_keypoints_path() -> Path:
     return asset_path("lmo_sample", "kpts3d.json")
 
 
-def _is_real(x) -> bool:
-    """A real number (numpy scalars included), not a bool."""
-    return isinstance(x, numbers.Real) and not isinstance(x, (bool, np.bool_))
-
-
-def _check_K(K) -> np.ndarray:
-    """K by the core's rules (``check_intrinsics``), so a bad K fails the call, not each object."""
+def check_points(values, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """A finite float64 array of ``shape``, else :class:`InvalidInputError` naming it."""
     try:
-        return check_intrinsics(K)
-    except InvalidInputError as e:
-        raise InvalidIntrinsicsError(str(e)) from None
-
-
-def _check_dist(dist, K) -> np.ndarray | None:
-    if dist is None:
-        return None
-    if K is None:
-        raise InvalidIntrinsicsError("distortion coefficients need the intrinsics K")
-    d = np.asarray(dist, dtype=np.float64).ravel()
-    if d.size not in DIST_LENGTHS or not np.all(np.isfinite(d)):
-        raise InvalidIntrinsicsError(f"distortion must have 4, 5, 8, 12 or 14 finite values, got {d.size}")
-    return d
-
-
-def _check_options(method, weighting, K) -> tuple[Method, Weighting]:
-    m, w = parse_method(method), parse_weighting(weighting)
-    if K is None and m.needs_intrinsics:
-        raise InvalidIntrinsicsError(f"method '{m.value}' needs the intrinsics K")
-    return m, w
+        arr = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{name} must be numbers of shape {shape}, got {values!r}") from None
+    if arr.shape != shape:
+        raise InvalidInputError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(f"{name} contains a non-finite value (NaN or inf)")
+    return arr
 
 
 class PoseEstimator:
@@ -92,10 +57,15 @@ class PoseEstimator:
 
     ``shape_models`` maps object ids to shape models of the network's objects; their keypoints
     are matched to the network's channels by name (``ShapeModel.keypoint_names``; a model without
-    names is taken in channel order), see :mod:`semkp_rs.registry`.
+    names is taken in channel order), see :mod:`semkp_rs.registry`. Or give a ``catalogue``
+    (:func:`semkp_rs.registry.class_catalogue` for a class network): its class entries are posed
+    with the class rules — ``planar`` and the viewpoint ``prior`` choose among a planar shape's
+    solutions, and each pose carries its ``viewpoint`` (:class:`ClassPoseEstimator` is this
+    estimator over the classes). Objects are asked for by id or by name.
 
     ``lam`` (None: estimated, see ``fit_full_perspective``), ``robust`` and ``robust_scale`` are
-    passed to the fits; the robust loss is on by default, decided on LM-O's held-out frames
+    the fits' options, checked once here into a :class:`FitOptions` (``fit_options``; or give
+    one as ``fit_options``); the robust loss is on by default, decided on LM-O's held-out frames
     (docs/evaluation.md).
 
     ``object_detector`` finds the boxes when :meth:`estimate` is given none; each of its classes
@@ -105,13 +75,24 @@ class PoseEstimator:
     def __init__(
         self,
         detector: KeypointDetector,
-        shape_models: dict[int, ShapeModel],
+        shape_models: dict[int, ShapeModel] | None = None,
         lam: float | None = None,
-        robust: bool = True,
+        robust: bool | None = None,
         robust_scale: float | None = None,
         object_detector: ObjectDetector | None = None,
+        fit_options: FitOptions | None = None,
+        *,
+        catalogue: Catalogue | None = None,
+        prior: ViewpointPrior = DEFAULT_PRIOR,
     ):
-        registry = build_registry(detector.info, shape_models)
+        # Checked once here (by the core), so a bad value is an error, not every object's failure.
+        self.fit_options = build_fit_options(fit_options, lam=lam, robust=robust, robust_scale=robust_scale)
+        if (shape_models is None) == (catalogue is None):
+            raise InvalidParameterError("give either shape_models or a catalogue")
+        if not isinstance(prior, ViewpointPrior):
+            raise InvalidParameterError(f"prior must be a ViewpointPrior, got {type(prior).__name__}")
+        self.prior = prior
+        registry = catalogue if catalogue is not None else build_registry(detector.info, shape_models)
         if object_detector is not None:
             for c in object_detector.info.classes:
                 known = detector.objects.get(c.id)
@@ -127,20 +108,6 @@ class PoseEstimator:
         self.objects = registry
         #: Each object's shape model, its keypoints in the network's channel order.
         self.shape_models = {o: e.shape_model for o, e in registry.items()}
-        # Checked once here, so a bad value is an error, not a failure of every object.
-        if lam is not None and not (_is_real(lam) and np.isfinite(lam) and lam >= 0):
-            raise InvalidParameterError(f"invalid lam: must be None or a finite number >= 0, got {lam!r}")
-        if robust_scale is not None and not (
-            _is_real(robust_scale) and np.isfinite(robust_scale) and robust_scale > 0
-        ):
-            raise InvalidParameterError(f"invalid robust_scale: must be None or > 0 px, got {robust_scale!r}")
-        if robust_scale is not None and not robust:
-            raise InvalidParameterError(
-                "invalid robust_scale: given with robust=False, where it has no effect"
-            )
-        if not isinstance(robust, (bool, np.bool_)):
-            raise InvalidParameterError(f"invalid robust: must be True or False, got {robust!r}")
-        self.fit_options = dict(lam=lam, robust=bool(robust), robust_scale=robust_scale)
 
     @classmethod
     def from_files(
@@ -156,7 +123,7 @@ class PoseEstimator:
 
         Defaults: the shipped LM-O network and LM-O's keypoints; with the shipped network, also the
         shipped LM-O detector (another network gets a detector only when one is named).
-        ``fit_options``: ``lam``, ``robust``, ``robust_scale`` (see the class).
+        ``fit_options``: ``lam``, ``robust``, ``robust_scale`` or ``fit_options`` (see the class).
         """
         detector = KeypointDetector(model, threads=threads)
         points, names = load_keypoints(Path(keypoints) if keypoints else default_keypoints_path())
@@ -181,23 +148,25 @@ class PoseEstimator:
         weighting: str = "confidence",
         return_heatmaps: bool = False,
         score_threshold: float | None = None,
+        planar: str = "prior",
     ) -> list[ObjectPose]:
-        """Poses of the objects in ``boxes`` ([x, y, w, h] each, with their ``obj_ids``) of one
-        image; with neither, of every object the object detector finds (best score first).
+        """Poses of the objects in ``boxes`` ([x, y, w, h] each, with their ``obj_ids``: ids or
+        names) of one image; with neither, of every object the object detector finds (best score
+        first).
 
         ``method`` defaults to ``fp`` when ``K`` is given, else ``wp``. ``dist``: OpenCV distortion
         coefficients; the keypoints are undistorted before the fit. ``weighting='uniform'`` gives
         every keypoint weight 1 (the paper's ablation). ``score_threshold``: the detector's
-        operating score (default: the detector model's own).
+        operating score (default: the detector model's own). ``planar``: how a class's planar
+        solutions are told apart (:mod:`semkp_rs.class_fit`).
 
         Timing: ``timing_ms`` holds each object's stages and their ``total``; with detection,
         also ``detect``, the whole image's detector time (the same on every pose of the image,
         not in ``total``).
         """
-        method = method or ("fp" if K is not None else "wp")
         return self.estimate_variants(
             image, boxes, obj_ids, color=color, K=K, dist=dist, variants=[(method, weighting)],
-            return_heatmaps=return_heatmaps, score_threshold=score_threshold,
+            return_heatmaps=return_heatmaps, score_threshold=score_threshold, planar=planar,
         )[0]  # fmt: skip
 
     def estimate_variants(
@@ -212,6 +181,7 @@ class PoseEstimator:
         dist=None,
         return_heatmaps: bool = False,
         score_threshold: float | None = None,
+        planar: str = "prior",
     ) -> list[list[ObjectPose]]:
         """:meth:`estimate` for several fits of the same keypoints: one detection and network pass,
         then per ``(method, weighting)`` of ``variants`` the poses of every box (evaluation
@@ -219,9 +189,10 @@ class PoseEstimator:
         variant's poses."""
         if not variants:
             raise InvalidParameterError("variants must name at least one (method, weighting)")
-        variants = [_check_options(method, weighting, K) for method, weighting in variants]
-        K = _check_K(K) if K is not None else None
-        dist = _check_dist(dist, K)
+        K = check_K(K)
+        variants = [check_method(method, weighting, K) for method, weighting in variants]
+        dist = check_dist(dist, K)
+        planar = check_planar(planar)
         scores: list[float | None] | None = None
         detect_ms = None
         if boxes is None and obj_ids is None:
@@ -247,6 +218,7 @@ class PoseEstimator:
             )
         elif obj_ids is None:
             raise UnknownObjectError("obj_ids is None beside boxes: give both, or neither to detect")
+        obj_ids = self.objects.ids_of(obj_ids)
         image, boxes, ids = self.detector.check_inputs(image, boxes, obj_ids, color=color)
         if scores is None:
             scores = [None] * len(ids)
@@ -260,7 +232,8 @@ class PoseEstimator:
             poses = []
             for det, box, score in zip(dets, boxes, scores):
                 f0 = time.perf_counter()
-                pose = self._fit(det.obj_id, det.keypoints, det.confidences, K, dist, method, weighting)
+                entry = self.objects[det.obj_id]
+                pose = self._fit(entry, det.keypoints, det.confidences, K, dist, method, weighting, planar)
                 timing = {**det.timing_ms, "fit": (time.perf_counter() - f0) * 1e3}
                 timing["total"] = sum(timing.values())
                 if detect_ms is not None:
@@ -272,68 +245,40 @@ class PoseEstimator:
 
     def fit(
         self,
-        obj_id: int,
+        obj_id,
         keypoints: np.ndarray,
         confidences: np.ndarray,
         *,
         K=None,
         dist=None,
-        method: str = "fp",
+        method: str | None = None,
         weighting: str = "confidence",
+        planar: str = "prior",
     ) -> ObjectPose:
-        """The pose from detected keypoints (image pixels) and their confidences, without timing.
-
-        A failed fit is reported in ``failure``, not raised.
-        """
-        method, weighting = _check_options(method, weighting, K)
-        K = _check_K(K) if K is not None else None
-        return self._fit(obj_id, keypoints, confidences, K, _check_dist(dist, K), method, weighting)
+        """The pose of object (or class) ``obj_id`` (an id or a name) from keypoints (image
+        pixels, one per keypoint of the object) and their confidences, without timing; ``method``
+        defaults as in :meth:`estimate`. A failed fit is reported in ``failure``, not raised."""
+        entry = self.objects.resolve(obj_id)
+        K = check_K(K)
+        method, weighting = check_method(method, weighting, K)
+        dist, planar = check_dist(dist, K), check_planar(planar)
+        p = entry.num_keypoints
+        keypoints = check_points(keypoints, (p, 2), "keypoints")
+        confidences = check_points(confidences, (p,), "confidences")
+        return self._fit(entry, keypoints, confidences, K, dist, method, weighting, planar)
 
     def _fit(
-        self, obj_id, keypoints, confidences, K, dist, method: Method, weighting: Weighting
-    ) -> ObjectPose:
-        """:meth:`fit` on validated options (``K``, ``dist``: arrays or None)."""
-        model = self.shape_models[obj_id]
-        if weighting is Weighting.UNIFORM or method is Method.EPNP:
-            weights = np.ones(len(confidences))
-        else:
-            weights = np.maximum(confidences, WEIGHT_FLOOR * max(float(confidences.max()), 1e-12))
-        pts = keypoints
-        if dist is not None:
-            pts = cv2.undistortPoints(keypoints.reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
-        common = dict(
-            obj_id=obj_id, method=method, keypoints=keypoints, confidences=confidences, weights=weights, K=K
-        )
-        try:
-            if method is Method.FP:
-                r = fit_full_perspective(pts, K, model, weights=weights, **self.fit_options)
-                return ObjectPose(
-                    pose=MetricPose(r.R, r.t),
-                    residual=r.residual,
-                    status=r.status,
-                    inliers=r.inliers,
-                    **common,
-                )
-            if method is Method.WP:
-                r = fit_weak_perspective(pts, model, weights=weights, **self.fit_options)
-                return ObjectPose(
-                    pose=WeakPerspectivePose(r.R, r.scale, r.t), residual=r.residual, status=r.status,
-                    inliers=r.inliers, **common,
-                )  # fmt: skip
-            ok, rvec, tvec = cv2.solvePnP(model.mean, pts, K, None, flags=cv2.SOLVEPNP_EPNP)
-            if not ok:
-                raise FitError("OpenCV's EPnP found no pose")
-            R = cv2.Rodrigues(rvec)[0]
-            res = 0.5 * float(((project(model.mean, R, tvec.ravel(), K) - pts) ** 2).sum())
-            return ObjectPose(
-                pose=MetricPose(R, tvec.ravel()), residual=res, status="epnp",
-                inliers=np.ones(len(pts), dtype=bool), **common,
-            )  # fmt: skip
-        except (FitError, cv2.error) as e:
-            return ObjectPose(
-                pose=None,
-                residual=float("inf"),
-                status="failed",
-                failure=f"{type(e).__name__}: {e}",
-                **common,
-            )
+        self, entry: ObjectEntry, keypoints, confidences, K, dist, method: Method, weighting: Weighting,
+        planar: str,
+    ) -> ObjectPose:  # fmt: skip
+        """:meth:`fit` on validated arguments (``K``, ``dist``: arrays or None)."""
+        solution = class_solution(planar, self.prior) if entry.is_class else own_solution
+        pose = fit_object(
+            entry.id, entry.shape_model, keypoints, confidences, K=K, dist=dist, method=method,
+            weighting=weighting, options=self.fit_options, name=entry.name, solution=solution,
+        )  # fmt: skip
+        if entry.is_class and pose.pose is not None:
+            metric = method is not Method.WP
+            view = class_viewpoint(pose.pose.R, pose.pose.t if metric else None, K if metric else None)
+            pose = replace(pose, viewpoint=view)
+        return pose

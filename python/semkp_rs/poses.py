@@ -27,6 +27,11 @@ class Method(str, Enum):
     WP = "wp"
     EPNP = "epnp"
 
+    def __str__(self) -> str:
+        return self.value
+
+    __format__ = str.__format__
+
     @property
     def needs_intrinsics(self) -> bool:
         return self is not Method.WP
@@ -37,6 +42,11 @@ class Weighting(str, Enum):
 
     CONFIDENCE = "confidence"
     UNIFORM = "uniform"
+
+    def __str__(self) -> str:
+        return self.value
+
+    __format__ = str.__format__
 
 
 def parse_method(value) -> Method:
@@ -99,14 +109,47 @@ class WeakPerspectivePose:
         return MetricPose(ray_rotation(u, v, K) @ self.R, depth * np.linalg.solve(K, np.array([u, v, 1.0])))
 
 
+class Status(str, Enum):
+    """Why a pose is what it is: the fit's stop reason, the EPnP baseline's mark, or a failure.
+
+    A ``str`` enum (``Status.CONVERGED == "converged"``), written as its value in every file."""
+
+    CONVERGED = "converged"
+    MAX_ITERATIONS = "max_iterations"
+    STALLED = "stalled"
+    NO_DESCENT = "no_descent"
+    POINTS_BEHIND_CAMERA = "points_behind_camera"
+    BASELINE = "epnp"  # OpenCV's EPnP: no iterations, no stop reason
+    FAILED = "failed"  # no pose: ``failure`` says why
+
+    def __str__(self) -> str:
+        return self.value
+
+    __format__ = str.__format__
+
+
+@dataclass(frozen=True)
+class Failure:
+    """Why there is no pose: the error's kind (its exception class, e.g. ``DegenerateInputError``,
+    or a reason such as ``NotDetected``) and its message."""
+
+    kind: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.kind}: {self.message}" if self.kind else self.message
+
+
 @dataclass(frozen=True)
 class ObjectPose:
-    """The pose of one box: ``pose`` is a :class:`MetricPose` (``fp``, ``epnp``), a
-    :class:`WeakPerspectivePose` (``wp``), or None when the fit failed (``failure`` says why).
+    """The pose of one box, of a known object or of an object class: ``pose`` is a
+    :class:`MetricPose` (``fp``, ``epnp``), a :class:`WeakPerspectivePose` (``wp``), or None when
+    the fit failed (``status`` is ``Status.FAILED`` and ``failure`` says why).
 
     ``R``, ``t``, ``scale`` and ``translation_2d`` read the pose: ``R`` is camera-frame whenever
     ``K`` was known (a ``wp`` fit's rotation turned onto its ray), ``t`` exists for metric poses
-    only."""
+    only (a class model is normalised: its ``t`` is in model units). A class pose also has its
+    ``viewpoint`` and shape ``coeffs``."""
 
     obj_id: int
     method: Method
@@ -115,13 +158,12 @@ class ObjectPose:
     confidences: np.ndarray  # (p,)
     weights: np.ndarray  # (p,) as given to the fit
     residual: float
-    #: Why the fit stopped ("converged", "max_iterations", "stalled", "no_descent",
-    #: "points_behind_camera"; "epnp" for the OpenCV baseline; "failed" with ``failure`` set).
-    status: str = "converged"
+    #: Why the fit stopped (:class:`Status`; ``FAILED`` with ``failure`` set).
+    status: Status = Status.CONVERGED
     #: Per keypoint: kept by the robust loss (all True with it off, or for ``epnp``).
     inliers: np.ndarray | None = None
     timing_ms: dict[str, float] = field(default_factory=dict)
-    failure: str | None = None
+    failure: Failure | None = None
     heatmaps: np.ndarray | None = None  # (p,h,w), when asked for
     #: The box the keypoints were found in ([x, y, w, h], image pixels), given or detected.
     box: np.ndarray | None = None
@@ -129,10 +171,32 @@ class ObjectPose:
     score: float | None = None
     #: The intrinsics of the fit, when known.
     K: np.ndarray | None = None
+    #: The object's (or class's) name in the keypoint network.
+    name: str | None = None
+    #: Shape coefficients of the model (empty for a rigid model or EPnP).
+    coeffs: np.ndarray | None = None
+    #: The fit's other solutions (a planar shape's mirror pose), as the fit gives them.
+    alternatives: tuple = ()
+    #: The reported solution is one of ``alternatives`` (the class estimator's viewpoint prior chose it).
+    chose_alternative: bool = False
+    #: Classes: azimuth, elevation, in-plane (degrees, PASCAL3D+'s) of the rotation seen along the
+    #: ray through the object; None for a known object.
+    viewpoint: tuple[float, float, float] | None = None
+
+    def __post_init__(self):
+        # Plain strings (files, older callers) become the enum and the typed failure.
+        object.__setattr__(self, "status", Status(self.status))
+        if isinstance(self.failure, str):
+            object.__setattr__(self, "failure", Failure("", self.failure))
+
+    @property
+    def cls(self) -> str | None:
+        """The class name of a class pose (the network object's name)."""
+        return self.name
 
     @property
     def converged(self) -> bool:
-        return self.status in ("converged", "epnp")
+        return self.status in (Status.CONVERGED, Status.BASELINE)
 
     @cached_property
     def R(self) -> np.ndarray | None:

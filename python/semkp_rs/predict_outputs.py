@@ -196,7 +196,7 @@ def dumps(data) -> str:
 def record(pose, name: str) -> dict:
     """The JSON record of one :class:`~semkp_rs.poses.ObjectPose`; a failed fit has null pose
     fields and its reason in ``failure``."""
-    failure = pose.failure
+    failure = None if pose.failure is None else str(pose.failure)
     if failure is None and not (pose.R is not None and math.isfinite(pose.residual)):
         failure = "the fit gave no finite pose"
     return {
@@ -213,7 +213,7 @@ def record(pose, name: str) -> dict:
         "confidences": pose.confidences,
         "residual_px2": pose.residual if math.isfinite(pose.residual) else None,
         "converged": pose.converged,
-        "status": pose.status,
+        "status": str(pose.status),
         "inliers": pose.inliers,
         "failure": failure,
         "timing_ms": pose.timing_ms,

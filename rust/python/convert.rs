@@ -8,7 +8,7 @@ use numpy::{
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyFloat, PyInt};
 
-use super::errors::{to_py, InvalidInputError, InvalidParameterError};
+use super::errors::{to_py, InvalidInputError, InvalidIntrinsicsError, InvalidParameterError};
 use crate::{FitOptions, Prior, Robust};
 
 /// A real numeric array (or nested sequence) as float64 values in C order, with its shape.
@@ -96,6 +96,16 @@ pub(super) fn points3(data: &[f64]) -> Vec<Vector3<f64>> {
     data.chunks_exact(3)
         .map(|c| Vector3::new(c[0], c[1], c[2]))
         .collect()
+}
+
+/// Intrinsics K: a valid pinhole (3, 3) matrix. Every malformed K — a wrong shape, NaN, a
+/// negative focal length — is an `InvalidIntrinsicsError`, from every function that takes one.
+#[allow(non_snake_case)]
+pub(super) fn intrinsics_arg(py: Python<'_>, K: &Bound<'_, PyAny>) -> PyResult<Matrix3<f64>> {
+    let k = matrix3(py, K, "K")
+        .map_err(|e| InvalidIntrinsicsError::new_err(e.value(py).to_string()))?;
+    crate::camera::Intrinsics::from_matrix(&k).map_err(to_py)?;
+    Ok(k)
 }
 
 pub(super) fn matrix3(

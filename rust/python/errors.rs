@@ -18,11 +18,24 @@ create_exception!(
     SemkpError,
     "A shape model that cannot be built or used."
 );
-create_exception!(semkp_rs, FitError, SemkpError, "A fit rejected its input.");
+create_exception!(
+    semkp_rs,
+    ArgumentError,
+    SemkpError,
+    "The caller's mistake (an array's shape, an option, the intrinsics, an image, a box): raised at \
+     once, checked once per call or batch."
+);
+create_exception!(
+    semkp_rs,
+    FitError,
+    SemkpError,
+    "No fit can be made from this data (weights, degenerate keypoints): the pipeline reports it per \
+     object."
+);
 create_exception!(
     semkp_rs,
     InvalidInputError,
-    FitError,
+    ArgumentError,
     "An array of the wrong shape or dtype, or with NaN/inf."
 );
 create_exception!(
@@ -40,13 +53,13 @@ create_exception!(
 create_exception!(
     semkp_rs,
     InvalidIntrinsicsError,
-    FitError,
+    ArgumentError,
     "K is not a valid pinhole camera matrix."
 );
 create_exception!(
     semkp_rs,
     InvalidParameterError,
-    FitError,
+    ArgumentError,
     "A scalar option (lam, tol, max_iter, R0, ...) out of its domain."
 );
 

@@ -4,10 +4,11 @@ use nalgebra::Vector2;
 use pyo3::prelude::*;
 
 use super::convert::{
-    checked_array, lam_arg, matrix3, max_iter_arg, optional_weights, options, points2, robust_arg,
-    robust_scale_arg, tol_arg,
+    checked_array, intrinsics_arg, lam_arg, matrix3, max_iter_arg, optional_weights, points2,
+    robust_arg, robust_scale_arg, tol_arg,
 };
 use super::errors::to_py;
+use super::options::{resolve, PyFitOptions};
 use super::results::{BatchFits, PyBatchResult, PyFullPerspectiveResult, PyWeakPerspectiveResult};
 use super::shape_model::PyShapeModel;
 use crate::batch::{fit_full_perspective_batch, fit_weak_perspective_batch};
@@ -24,7 +25,8 @@ macro_rules! options_doc {
     robust: drop keypoints no pose explains (truncated quadratic by graduated non-convexity;
         the kept ones are ``.inliers``); False for plain weighted least squares.
     robust_scale: the inlier threshold in px for a keypoint of weight 1 (None: 0.4 × the
-        keypoints' RMS spread)."
+        keypoints' RMS spread).
+    options: a FitOptions instead of the five above (which must then keep their defaults)."
     };
 }
 
@@ -35,7 +37,8 @@ macro_rules! raises_doc {
     InvalidInputError: an array of the wrong shape or dtype, or with NaN/inf.
     InvalidWeightsError: negative weights, all zero, or fewer than 4 positive.
     DegenerateInputError: collinear keypoints or model points, or overflow.
-    InvalidParameterError: ``lam``, ``max_iter``, ``tol`` or ``robust_scale`` out of range."
+    InvalidParameterError: ``lam``, ``max_iter``, ``tol`` or ``robust_scale`` out of range, or
+        ``options`` given beside them."
     };
 }
 
@@ -61,7 +64,7 @@ fn model_shape(model: &ShapeModel) -> (usize, String) {
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 #[pyo3(name = "fit_weak_perspective")]
-#[pyo3(signature = (keypoints, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
+#[pyo3(signature = (keypoints, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None, options=None))]
 pub(super) fn fit_weak_perspective_py(
     py: Python<'_>,
     keypoints: &Bound<'_, PyAny>,
@@ -72,11 +75,12 @@ pub(super) fn fit_weak_perspective_py(
     #[pyo3(from_py_with = tol_arg)] tol: f64,
     #[pyo3(from_py_with = robust_arg)] robust: bool,
     #[pyo3(from_py_with = robust_scale_arg)] robust_scale: Option<f64>,
+    options: Option<PyRef<'_, PyFitOptions>>,
 ) -> PyResult<PyWeakPerspectiveResult> {
     let (p, describe) = model_shape(&model.inner);
     let (kp, _) = checked_array(py, keypoints, "keypoints", &[Some(p), Some(2)], &describe)?;
     let w = optional_weights(py, weights, &[Some(p)], &format!("({p},)"))?;
-    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
+    let opts = resolve(options, lam, max_iter, tol, robust, robust_scale)?;
     let pts = points2(&kp);
     let m = &model.inner;
     let fit = py
@@ -104,7 +108,7 @@ pub(super) fn fit_weak_perspective_py(
 ///     ShapeModelError: a model that cannot be used.
 #[pyfunction]
 #[pyo3(name = "fit_full_perspective")]
-#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, R0=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
+#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, R0=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None, options=None))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 pub(super) fn fit_full_perspective_py(
     py: Python<'_>,
@@ -118,16 +122,17 @@ pub(super) fn fit_full_perspective_py(
     #[pyo3(from_py_with = tol_arg)] tol: f64,
     #[pyo3(from_py_with = robust_arg)] robust: bool,
     #[pyo3(from_py_with = robust_scale_arg)] robust_scale: Option<f64>,
+    options: Option<PyRef<'_, PyFitOptions>>,
 ) -> PyResult<PyFullPerspectiveResult> {
     let (p, describe) = model_shape(&model.inner);
     let (kp, _) = checked_array(py, keypoints, "keypoints", &[Some(p), Some(2)], &describe)?;
-    let k = matrix3(py, K, "K")?;
+    let k = intrinsics_arg(py, K)?;
     let w = optional_weights(py, weights, &[Some(p)], &format!("({p},)"))?;
     let r0 = match R0 {
         Some(r) if !r.is_none() => Some(matrix3(py, r, "R0")?),
         _ => None,
     };
-    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
+    let opts = resolve(options, lam, max_iter, tol, robust, robust_scale)?;
     let pts = points2(&kp);
     let m = &model.inner;
     let fit = py
@@ -180,7 +185,7 @@ fn batch_inputs(
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 #[pyo3(name = "fit_weak_perspective_batch")]
-#[pyo3(signature = (keypoints, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
+#[pyo3(signature = (keypoints, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None, options=None))]
 pub(super) fn fit_weak_perspective_batch_py(
     py: Python<'_>,
     keypoints: &Bound<'_, PyAny>,
@@ -191,9 +196,10 @@ pub(super) fn fit_weak_perspective_batch_py(
     #[pyo3(from_py_with = tol_arg)] tol: f64,
     #[pyo3(from_py_with = robust_arg)] robust: bool,
     #[pyo3(from_py_with = robust_scale_arg)] robust_scale: Option<f64>,
+    options: Option<PyRef<'_, PyFitOptions>>,
 ) -> PyResult<PyBatchResult> {
     let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
-    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
+    let opts = resolve(options, lam, max_iter, tol, robust, robust_scale)?;
     let m = &model.inner;
     let fits = py
         .detach(|| fit_weak_perspective_batch(m, &pts, w.as_deref(), &opts))
@@ -222,7 +228,7 @@ pub(super) fn fit_weak_perspective_batch_py(
 ///     (Errors name the lowest failing instance: "instance i: ...".)
 #[pyfunction]
 #[pyo3(name = "fit_full_perspective_batch")]
-#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None))]
+#[pyo3(signature = (keypoints, K, model, weights=None, lam=None, max_iter=200, tol=1e-8, *, robust=true, robust_scale=None, options=None))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 pub(super) fn fit_full_perspective_batch_py(
     py: Python<'_>,
@@ -235,10 +241,12 @@ pub(super) fn fit_full_perspective_batch_py(
     #[pyo3(from_py_with = tol_arg)] tol: f64,
     #[pyo3(from_py_with = robust_arg)] robust: bool,
     #[pyo3(from_py_with = robust_scale_arg)] robust_scale: Option<f64>,
+    options: Option<PyRef<'_, PyFitOptions>>,
 ) -> PyResult<PyBatchResult> {
     let (pts, w) = batch_inputs(py, keypoints, &model.inner, weights)?;
-    let k = matrix3(py, K, "K")?;
-    let opts = options(lam, max_iter, tol, robust, robust_scale)?;
+    // One camera for the batch: a bad K is the call's error, not instance 0's.
+    let k = intrinsics_arg(py, K)?;
+    let opts = resolve(options, lam, max_iter, tol, robust, robust_scale)?;
     let m = &model.inner;
     let fits = py
         .detach(|| fit_full_perspective_batch(m, &pts, &k, w.as_deref(), &opts))

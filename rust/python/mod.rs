@@ -5,6 +5,7 @@
 mod convert;
 mod errors;
 mod fits;
+mod options;
 mod pickling;
 mod results;
 mod rotations;
@@ -13,13 +14,14 @@ mod shape_model;
 use pyo3::prelude::*;
 
 use errors::{
-    DegenerateInputError, FitError, InvalidInputError, InvalidIntrinsicsError,
+    ArgumentError, DegenerateInputError, FitError, InvalidInputError, InvalidIntrinsicsError,
     InvalidParameterError, InvalidWeightsError, SemkpError, ShapeModelError,
 };
 use fits::{
     fit_full_perspective_batch_py, fit_full_perspective_py, fit_weak_perspective_batch_py,
     fit_weak_perspective_py,
 };
+use options::PyFitOptions;
 use pickling::unpickle;
 use results::{PyBatchResult, PyFullPerspectiveResult, PyWeakPerspectiveResult};
 use rotations::{check_intrinsics, project_to_so3, rotation_error_deg};
@@ -32,6 +34,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyWeakPerspectiveResult>()?;
     m.add_class::<PyFullPerspectiveResult>()?;
     m.add_class::<PyBatchResult>()?;
+    m.add_class::<PyFitOptions>()?;
     m.add_function(wrap_pyfunction!(fit_weak_perspective_py, m)?)?;
     m.add_function(wrap_pyfunction!(fit_full_perspective_py, m)?)?;
     m.add_function(wrap_pyfunction!(fit_weak_perspective_batch_py, m)?)?;
@@ -42,6 +45,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(unpickle, m)?)?;
     m.add("SemkpError", py.get_type::<SemkpError>())?;
     m.add("ShapeModelError", py.get_type::<ShapeModelError>())?;
+    m.add("ArgumentError", py.get_type::<ArgumentError>())?;
     m.add("FitError", py.get_type::<FitError>())?;
     m.add("InvalidInputError", py.get_type::<InvalidInputError>())?;
     m.add("InvalidWeightsError", py.get_type::<InvalidWeightsError>())?;

@@ -3,8 +3,8 @@
 use numpy::PyArray2;
 use pyo3::prelude::*;
 
-use super::convert::{matrix3, matrix_to_py};
-use super::errors::{to_py, InvalidInputError};
+use super::convert::{intrinsics_arg, matrix3, matrix_to_py};
+use super::errors::InvalidInputError;
 use crate::rotation;
 
 /// Geodesic rotation error ``‖log(R1ᵀR2)‖_F / √2`` in degrees, in [0, 180].
@@ -50,16 +50,15 @@ pub(super) fn rotation_error_deg(
 ///     ndarray: K as float64.
 ///
 /// Raises:
-///     InvalidInputError: not 3×3 or NaN/inf.
-///     InvalidIntrinsicsError: not a pinhole intrinsics matrix (the message says why).
+///     InvalidIntrinsicsError: not 3×3, NaN/inf, or not a pinhole intrinsics matrix (the
+///         message says why) — the one error of every bad K.
 #[pyfunction]
 #[allow(non_snake_case)]
 pub(super) fn check_intrinsics<'py>(
     py: Python<'py>,
     K: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let k = matrix3(py, K, "K")?;
-    crate::camera::Intrinsics::from_matrix(&k).map_err(to_py)?;
+    let k = intrinsics_arg(py, K)?;
     Ok(matrix_to_py(py, &k))
 }
 
