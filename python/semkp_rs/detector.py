@@ -13,7 +13,6 @@ import numpy as np
 from semkp_rs.crop import CropTransform, check_box, check_image
 from semkp_rs.errors import InvalidBoxError, InvalidImageError, ModelFileError, UnknownObjectError
 from semkp_rs.files import asset_path
-from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import KeypointModelInfo, ObjectChannels
 from semkp_rs.onnx_session import open_session
 
@@ -116,7 +115,8 @@ class KeypointDetector:
     ) -> tuple[np.ndarray, list[CropTransform]]:
         """:meth:`crops` on inputs :meth:`check_inputs` has checked."""
         size = self.info.input_size
-        transforms = [CropTransform.from_box(box, size, self.info.crop_margin) for box in boxes]
+        codec = self.info.codec
+        transforms = [codec.crop(box) for box in boxes]
         crops = np.empty((len(boxes), size, size, 3), np.uint8)
         for k, tf in enumerate(transforms):
             crops[k] = tf.warp(image)
@@ -178,15 +178,16 @@ class KeypointDetector:
     ) -> list[Keypoints2D]:
         """Keypoints in image pixels from a :meth:`heatmaps` output and the crops' transforms."""
         out = []
+        codec = self.info.codec
         for obj_id, tf, h in zip(np.atleast_1d(obj_ids), transforms, heatmaps):
             ch = self.objects[int(obj_id)]
             maps = h[ch.start : ch.stop]
-            pos, conf = decode_heatmaps(maps)
+            keypoints, conf = codec.decode(tf, maps)
             out.append(
                 Keypoints2D(
                     obj_id=int(obj_id),
-                    keypoints=tf.to_image(pos * self.info.stride),
-                    confidences=np.clip(conf, 0.0, None),
+                    keypoints=keypoints,
+                    confidences=conf,
                     crop=tf,
                     heatmaps=maps.copy() if return_heatmaps else None,
                 )

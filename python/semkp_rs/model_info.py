@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from semkp_rs.codec import HeatmapCodec
 from semkp_rs.errors import ModelFileError
 from semkp_rs.onnx_session import METADATA_KEY, check_normalisation
 
@@ -90,6 +91,11 @@ class KeypointModelInfo:
     @property
     def stride(self) -> float:
         return self.input_size / self.heatmap_size
+
+    @property
+    def codec(self) -> HeatmapCodec:
+        """Crops, targets and decoding of this network (:class:`~semkp_rs.codec.HeatmapCodec`)."""
+        return HeatmapCodec.of(self)
 
     def normalise(self, crops: np.ndarray) -> np.ndarray:
         """uint8 crops (N,S,S,3) in the model's colour order → float32 network input (N,3,S,S)."""

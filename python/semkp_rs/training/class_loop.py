@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from semkp_rs._core import InvalidParameterError
+from semkp_rs.crop import DEFAULT_MARGIN
 from semkp_rs.errors import DatasetError
 from semkp_rs.mirror import class_mirror_pairs
 from semkp_rs.model_info import KeypointModelInfo
@@ -41,7 +42,7 @@ class ClassTrainConfig:
     pretrained: bool = True
     frozen_blocks: int = FROZEN_BLOCKS
     encoder_lr_scale: float = 0.3
-    crop_margin: float = 1.3
+    crop_margin: float = DEFAULT_MARGIN
     steps: int = 12000
     batch_size: int = 16
     lr: float = 1e-3

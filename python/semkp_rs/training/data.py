@@ -11,9 +11,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from semkp_rs.crop import CropTransform
 from semkp_rs.datasets.bop import BopDataset, BopInstance
-from semkp_rs.heatmaps import gaussian_heatmaps
 from semkp_rs.model_info import KeypointModelInfo
 from semkp_rs.viewpoints import mirrored_viewpoint
 
@@ -61,6 +59,7 @@ class CropSource:
         """``mirrors``: per item its keypoints' mirror partners (None: never flipped);
         ``azimuths``: per item the viewpoint azimuth in degrees (None: unlabelled)."""
         self.info = info
+        self.codec = info.codec
         self._mirrors = mirrors if mirrors is not None else [None] * len(image_of)
         self._azimuths = azimuths if azimuths is not None else [None] * len(image_of)
         self._images = images
@@ -72,16 +71,18 @@ class CropSource:
     def __len__(self) -> int:
         return len(self._image_of)
 
+    def channels_of(self, index: int):
+        """The network channels (:class:`~semkp_rs.model_info.ObjectChannels`) of item ``index``."""
+        return self._channels[index]
+
     def sample(self, index: int, aug: Augmentation, rng: np.random.Generator):
         """One training example: crop (S,S,3) uint8 RGB, targets (K,h,w) float32, keypoints (p,2)
         in heatmap coordinates, and the azimuth (degrees) the crop shows (NaN: unlabelled)."""
-        info = self.info
+        info, codec = self.info, self.codec
         box_obj, box_visib = self._boxes[index]
         box = box_obj if rng.random() < aug.obj_box_prob else box_visib
-        crop_tf = CropTransform.from_box(
+        crop_tf = codec.crop(
             box,
-            info.input_size,
-            margin=info.crop_margin,
             rotation_deg=rng.uniform(-aug.rotation_deg, aug.rotation_deg)
             if rng.random() < aug.rotation_prob
             else 0.0,
@@ -89,7 +90,7 @@ class CropSource:
             shift=tuple(rng.normal(0.0, aug.shift, size=2)) if aug.shift else (0.0, 0.0),
         )
         crop = crop_tf.warp(self._images[self._image_of[index]])
-        kp_heat = crop_tf.to_crop(self._keypoints[index]) / info.stride
+        kp_heat = codec.to_heatmap(crop_tf, self._keypoints[index])
         pairs = self._mirrors[index]
         azimuth = self._azimuths[index]
         azimuth = float("nan") if azimuth is None else float(azimuth)
@@ -104,7 +105,7 @@ class CropSource:
         crop = self._photometric(crop, aug, rng)
         chans = self._channels[index]
         targets = np.zeros((info.num_heatmaps, info.heatmap_size, info.heatmap_size), np.float32)
-        targets[chans.start : chans.stop] = gaussian_heatmaps(kp_heat, (info.heatmap_size, info.heatmap_size))
+        targets[chans.start : chans.stop] = codec.targets(kp_heat)
         return crop, targets, kp_heat, azimuth
 
     def _photometric(self, crop: np.ndarray, aug: Augmentation, rng: np.random.Generator) -> np.ndarray:

@@ -13,10 +13,9 @@ import torch.nn.functional as F
 
 from semkp_rs import limits
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.crop import CropTransform
+from semkp_rs.crop import DEFAULT_MARGIN
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, nearest_copy
 from semkp_rs.errors import DatasetError, ModelFileError
-from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.model_info import MAX_VIEWPOINT_BINS, KeypointModelInfo
 from semkp_rs.training import engine
 from semkp_rs.training.data import Augmentation, CropSampler
@@ -60,7 +59,7 @@ class TrainConfig:
     pretrained: bool = True  # lite0: start from the ImageNet encoder (the efficientnet-lite0 wheel)
     frozen_blocks: int = FROZEN_BLOCKS  # lite0 with pretrained: stem and first blocks frozen
     encoder_lr_scale: float = 0.3  # lite0: the encoder's learning rate relative to lr
-    crop_margin: float = 1.3
+    crop_margin: float = DEFAULT_MARGIN
     steps: int = 4000
     batch_size: int = 16
     lr: float = 1e-3
@@ -158,7 +157,7 @@ def score_keypoints(
     variant). ``truth(i)`` gives item ``i``'s crop box and a function from the prediction to its
     true keypoints (a symmetric object's nearest copy). Only keypoints that fall inside the crop
     count: the network cannot place the others. Both trainers validate with it."""
-    info = sampler.info
+    info, codec = sampler.info, sampler.info.codec
     model.eval()
     per_obj: dict[tuple[int, str], dict[str, list]] = {}
     rng = np.random.default_rng(0)
@@ -167,14 +166,12 @@ def score_keypoints(
         x = torch.from_numpy(info.normalise(np.stack([sampler.sample(i, aug, rng)[0] for i in idx])))
         heat = model(x.to(device).contiguous(memory_format=torch.channels_last)).float().cpu().numpy()
         for i, h in zip(idx, heat):
-            ch = sampler._channels[i]
-            pos, _ = decode_heatmaps(h[ch.start : ch.stop])
+            ch = sampler.channels_of(i)
             box, truth_of = truth(i)
-            crop_tf = CropTransform.from_box(box, info.input_size, margin=info.crop_margin)
-            pred = crop_tf.to_image(pos * info.stride)
+            crop_tf = codec.crop(box)
+            pred, _ = codec.decode(crop_tf, h[ch.start : ch.stop])
             gt = truth_of(pred)
-            kp_gt = crop_tf.to_crop(gt) / info.stride
-            inside = np.all((kp_gt >= 0) & (kp_gt < info.heatmap_size), axis=1)
+            inside = codec.inside(codec.to_heatmap(crop_tf, gt))
             radius = PCK_ALPHA * np.max(box[2:])
             err = np.linalg.norm(pred - gt, axis=1)[inside]
             d = per_obj.setdefault((ch.id, ch.name), {"err": [], "hit": [], "other": []})
