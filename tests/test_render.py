@@ -464,3 +464,23 @@ def test_ctrl_c_while_the_workers_start_is_one_line(renderer, tmp_path):
     err = (seen + rest).decode(errors="replace")
     assert proc.returncode == 130 and "Traceback" not in err and "KeyboardInterrupt" not in err, err
     assert err.strip().splitlines()[-1] == "semkp: interrupted"
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [("{not json", "not valid JSON"), ('{"0": [{"obj_id": 1}]}', "malformed annotation of image 0"),
+     ('{"0": 5}', "malformed annotation of image 0")],
+)  # fmt: skip
+def test_real_backgrounds_with_a_malformed_scene_gt_are_a_dataset_error(tmp_path, text, match):
+    """The renderer reads real frames through the datasets' one BOP reader: a malformed
+    ``scene_gt.json`` is a DatasetError naming the file, not a traceback."""
+    import shutil
+
+    from semkp_rs.render.synthesis import _real_frames
+
+    real = tmp_path / "real"
+    shutil.copytree(SAMPLE, real)
+    scene = next((real / "test").iterdir())
+    (scene / "scene_gt.json").write_text(text)
+    with pytest.raises(DatasetError, match=match):
+        _real_frames(real, None)

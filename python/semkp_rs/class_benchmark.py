@@ -35,6 +35,7 @@ from semkp_rs._core import InvalidParameterError, ShapeModel, rotation_error_deg
 from semkp_rs.camera import project
 from semkp_rs.class_models import ClassModel, build_class_model
 from semkp_rs.class_pose import ClassPoseEstimator, ViewpointPrior, default_class_model_path
+from semkp_rs.datasets.class_renders import ClassRenderSet, load_class_renders, split_models
 from semkp_rs.datasets.pascal3d import common_keypoints, load_cad_keypoints
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import DatasetError, ModelFileError
@@ -43,7 +44,6 @@ from semkp_rs.mesh import load_mesh
 from semkp_rs.metrics import acc_pi_over_6
 from semkp_rs.poses import ray_rotation
 from semkp_rs.registry import align_shape_model
-from semkp_rs.render.class_renders import ClassRenderSet, load_class_renders, split_models
 
 #: The paper's Table II (ICRA 2017), median rotation error in degrees on PASCAL3D+ photos with
 #: ground-truth boxes; its ten classes (no motorbike, no diningtable).

@@ -17,6 +17,7 @@ from semkp_rs.bop_results import Detection as BopDetection
 from semkp_rs.bop_results import Estimate, read_detections, write_atomically, write_detections, write_results
 from semkp_rs.camera import project
 from semkp_rs.datasets.bop import BOP_MIN_VISIB, LMO_SYMMETRIC, BopDataset, BopInstance, find_split
+from semkp_rs.datasets.bop_scenes import ModelsInfo
 from semkp_rs.errors import DatasetError
 from semkp_rs.mesh import read_ply
 from semkp_rs.pipeline import PoseEstimator
@@ -179,29 +180,6 @@ def written_outputs(out: str | Path) -> list[str]:
     return sorted({f.name for pattern in OUTPUT_FILES for f in out.glob(pattern) if f.is_file()})
 
 
-def _model_info(root: Path) -> tuple[dict, Path | None]:
-    """``models_info.json`` (diameters, symmetries) and its folder, checked; ({}, None) if absent."""
-    for folder in ("models_eval", "models"):
-        path = root / folder / "models_info.json"
-        if path.exists():
-            try:
-                info = json.loads(path.read_text())
-            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-                raise DatasetError(f"{path}: not a readable JSON file ({e})") from None
-            if not isinstance(info, dict) or not all(isinstance(v, dict) for v in info.values()):
-                raise DatasetError(f"{path}: expected an object of objects' entries")
-            for key, entry in info.items():
-                d = entry.get("diameter")
-                if not str(key).isdecimal() or not (
-                    isinstance(d, (int, float)) and not isinstance(d, bool) and np.isfinite(d) and d > 0
-                ):
-                    raise DatasetError(
-                        f"{path}: object {key!r} needs a numeric id and a diameter > 0, got {d!r}"
-                    )
-            return info, root / folder
-    return {}, None
-
-
 def evaluate(
     dataset: str | Path,
     out: str | Path,
@@ -256,7 +234,8 @@ def evaluate(
     known = [i for i in targets if i.obj_id in estimator.objects]
     if not known:
         raise DatasetError(f"no target instance of {dataset} is an object of this model")
-    info, mesh_dir = _model_info(ds.root)
+    info = ds.models_info
+    mesh_dir = info.folder
     meshes = {}
     images = sorted({(i.scene_id, i.im_id) for i in known})
     detections, detection_summary, detect_s = None, None, {}
@@ -415,15 +394,13 @@ def read_summary(path: str | Path) -> dict:
     return check_summary(summary, str(path))
 
 
-def _facts(obj_id: int, ds: BopDataset, info: dict, estimator: PoseEstimator) -> tuple[float, bool]:
+def _facts(obj_id: int, ds: BopDataset, info: ModelsInfo, estimator: PoseEstimator) -> tuple[float, bool]:
     """The object's diameter (models_info, else its keypoints' extent) and whether it is symmetric
     (models_info's symmetries, else the dataset's constants)."""
-    oinfo = info.get(str(obj_id), {})
     points = estimator.objects[obj_id].keypoints_3d
-    diameter = float(oinfo.get("diameter", np.ptp(points, axis=0).max()))
-    symmetric = bool(oinfo.get("symmetries_discrete") or oinfo.get("symmetries_continuous")) or (
-        obj_id in LMO_SYMMETRIC and ds.root.name.lower().startswith("lm")
-    )
+    diameter = info.diameters.get(obj_id, float(np.ptp(points, axis=0).max()))
+    linemod = ds.root.name.lower().startswith("lm")
+    symmetric = obj_id in info.symmetric or (obj_id in LMO_SYMMETRIC and linemod)
     return diameter, symmetric
 
 

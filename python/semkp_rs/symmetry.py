@@ -10,13 +10,11 @@ side nearest a fixed reference direction, so the label is a function of the appe
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from semkp_rs._core import project_to_so3, rotation_error_deg
-from semkp_rs.errors import DatasetError
+from semkp_rs._core import rotation_error_deg
 
 #: Direction in the model frame that canonical labels see the object from (generic: not on any
 #: usual symmetry axis or plane, so no two symmetric copies tie).
@@ -26,27 +24,11 @@ Symmetries = list[tuple[np.ndarray, np.ndarray]]  # (R_k (3,3), t_k (3,)), ident
 
 
 def load_symmetries(root: str | Path) -> dict[int, Symmetries]:
-    """The discrete symmetries per object id from a BOP dataset's ``models*/models_info.json``."""
-    root = Path(root)
-    for folder in ("models", "models_eval"):
-        path = root / folder / "models_info.json"
-        if path.exists():
-            break
-    else:
-        return {}
-    try:
-        info = json.loads(path.read_text())
-        out = {}
-        for key, entry in info.items():
-            syms = []
-            for m in entry.get("symmetries_discrete", []):
-                T = np.asarray(m, dtype=np.float64).reshape(4, 4)
-                syms.append((project_to_so3(T[:3, :3]), T[:3, 3].copy()))
-            if syms:
-                out[int(key)] = syms
-        return out
-    except (ValueError, TypeError, AttributeError, json.JSONDecodeError) as e:
-        raise DatasetError(f"{path}: malformed symmetries ({e})") from None
+    """The discrete symmetries per object id from a BOP dataset's ``models_info.json``
+    (:func:`semkp_rs.datasets.bop_scenes.read_models_info`, the one reader of that file)."""
+    from semkp_rs.datasets.bop_scenes import read_models_info
+
+    return read_models_info(Path(root)).symmetries
 
 
 def canonical_keypoints(

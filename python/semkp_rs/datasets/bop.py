@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from semkp_rs._core import project_to_so3
 from semkp_rs.camera import project
+from semkp_rs.datasets.bop_scenes import image_path, read_json, read_models_info, read_scene, scene_folders
 from semkp_rs.errors import DatasetError
 from semkp_rs.files import asset_path, read_image
-from semkp_rs.symmetry import canonical_keypoints, load_symmetries
+from semkp_rs.symmetry import canonical_keypoints
 
 #: Names of the LINEMOD objects (BOP ids), used by LM and LM-O; other datasets get ``obj_NNNNNN``.
 LINEMOD_NAMES = {
@@ -55,16 +55,6 @@ class BopInstance:
     visib_fract: float
 
 
-def _read_json(path: Path):
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except FileNotFoundError:
-        raise DatasetError(f"missing dataset file {path}") from None
-    except json.JSONDecodeError as e:
-        raise DatasetError(f"{path} is not valid JSON: {e}") from None
-
-
 def _dataset_key(raw) -> str | None:
     """The dataset key of a ``{"<dataset>": {...}}`` keypoint file (e.g. ``"lmo"``), else ``None``."""
     if isinstance(raw, dict) and len(raw) == 1:
@@ -72,12 +62,6 @@ def _dataset_key(raw) -> str | None:
         if isinstance(inner, dict) and not key.lstrip("-").isdecimal():
             return key
     return None
-
-
-def _finite(values: np.ndarray, name: str) -> np.ndarray:
-    if not np.all(np.isfinite(values)):
-        raise ValueError(f"{name} has a non-finite value: {values.tolist()}")
-    return values
 
 
 def find_split(root: str | Path) -> str:
@@ -100,7 +84,7 @@ def load_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[st
 
 def _read_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[str]], str | None]:
     """:func:`load_keypoints`, plus the file's dataset key (e.g. ``"lmo"``) when it has one."""
-    raw = _read_json(path)
+    raw = read_json(path)
     key = _dataset_key(raw)
     if key is not None:
         (raw,) = raw.values()
@@ -193,80 +177,46 @@ class BopDataset:
         #: The 3D keypoints read: the file given, the dataset's kpts3d.json, or LM-O's shipped ones.
         self.keypoints_file = kp_path = keypoints_file_of(self.root, keypoints_file or None)
         self.keypoints_3d, self.keypoint_names, self._keypoints_dataset = _read_keypoints(kp_path)
-        self.symmetries = load_symmetries(self.root)
+        #: Diameters and symmetries (``models_info.json``), read once.
+        self.models_info = read_models_info(self.root)
+        self.symmetries = self.models_info.symmetries
         targets = None
         if targets_only and (self.root / "test_targets_bop19.json").exists():
             targets = {
                 (t["scene_id"], t["im_id"], t["obj_id"])
-                for t in _read_json(self.root / "test_targets_bop19.json")
+                for t in read_json(self.root / "test_targets_bop19.json")
             }
         self.instances: list[BopInstance] = []
-        for scene_dir in sorted(p for p in (self.root / split).iterdir() if p.is_dir()):
+        for scene_dir in scene_folders(self.root / split):
             self.instances += self._read_scene(scene_dir, targets, min_visib)
         if not self.instances:
             raise DatasetError(f"no annotated instances with keypoints in {self.root / split}")
         self.object_ids = sorted({i.obj_id for i in self.instances})
 
     def _read_scene(self, scene_dir: Path, targets, min_visib: float) -> list[BopInstance]:
-        if not scene_dir.name.isdecimal():
-            raise DatasetError(f"{scene_dir}: a BOP scene folder is named by its number")
-        scene_id = int(scene_dir.name)
-        cams = _read_json(scene_dir / "scene_camera.json")
-        gts = _read_json(scene_dir / "scene_gt.json")
-        infos = _read_json(scene_dir / "scene_gt_info.json")
-        if not all(isinstance(d, dict) for d in (cams, gts, infos)):
-            raise DatasetError(f"{scene_dir}: scene_camera, scene_gt and scene_gt_info must be JSON objects")
-        if bad := [k for k in gts if not str(k).isdecimal()]:
-            raise DatasetError(f"{scene_dir}/scene_gt.json: image keys must be numbers, got {bad[0]!r}")
+        """The join: the scene's annotated instances (:func:`read_scene`) of objects with 3D
+        keypoints, kept when BOP would score them (targets, visibility)."""
         out = []
-        for im_key in sorted(gts, key=int):
-            im_id = int(im_key)
-            image_path = self._image_path(scene_dir, im_id)
-            n_gt, n_info = len(gts[im_key]), len(infos.get(im_key, []))
-            if n_gt != n_info:
-                # zip() would silently score only the first instances.
-                raise DatasetError(
-                    f"{scene_dir}: image {im_id} has {n_gt} instances in scene_gt.json but {n_info} "
-                    "in scene_gt_info.json"
-                )
-            try:
-                K = np.array(cams[im_key]["cam_K"], dtype=np.float64).reshape(3, 3)
-                for gt_index, (gt, info) in enumerate(zip(gts[im_key], infos[im_key])):
-                    obj_id = int(gt["obj_id"])
-                    if obj_id not in self.keypoints_3d:
-                        continue
-                    if targets is not None and (scene_id, im_id, obj_id) not in targets:
-                        continue
-                    if info["visib_fract"] < min_visib or min(info["bbox_visib"][2:]) <= 0:
-                        continue
-                    out.append(
-                        BopInstance(
-                            scene_id=scene_id,
-                            im_id=im_id,
-                            gt_index=gt_index,
-                            obj_id=obj_id,
-                            image_path=image_path,
-                            K=K,
-                            # Stored to 8 digits: re-orthonormalise so rotation checks hold.
-                            R=project_to_so3(np.array(gt["cam_R_m2c"], dtype=np.float64).reshape(3, 3)),
-                            t=_finite(np.array(gt["cam_t_m2c"], dtype=np.float64).reshape(3), "cam_t_m2c"),
-                            bbox_obj=np.array(info["bbox_obj"], dtype=np.float64),
-                            bbox_visib=np.array(info["bbox_visib"], dtype=np.float64),
-                            visib_fract=float(info["visib_fract"]),
-                        )
+        for frame in read_scene(scene_dir):
+            for gt in frame.gts:
+                if gt.obj_id not in self.keypoints_3d:
+                    continue
+                if targets is not None and (frame.scene_id, frame.im_id, gt.obj_id) not in targets:
+                    continue
+                if gt.visib_fract < min_visib or min(gt.bbox_visib[2:]) <= 0:
+                    continue
+                out.append(
+                    BopInstance(
+                        scene_id=frame.scene_id, im_id=frame.im_id, gt_index=gt.index, obj_id=gt.obj_id,
+                        image_path=frame.image_path, K=frame.K, R=gt.R, t=gt.t, bbox_obj=gt.bbox_obj,
+                        bbox_visib=gt.bbox_visib, visib_fract=gt.visib_fract,
                     )
-            except (KeyError, ValueError, TypeError) as e:
-                raise DatasetError(f"{scene_dir}: malformed annotation of image {im_id} ({e})") from None
+                )  # fmt: skip
         return out
 
     @staticmethod
     def _image_path(scene_dir: Path, im_id: int) -> Path:
-        for folder in ("rgb", "gray"):
-            for ext in (".png", ".jpg", ".tif"):
-                p = scene_dir / folder / f"{im_id:06d}{ext}"
-                if p.exists():
-                    return p
-        raise DatasetError(f"no image for id {im_id} in {scene_dir}/rgb")
+        return image_path(scene_dir, im_id)
 
     def object_name(self, obj_id: int) -> str:
         """LINEMOD's names for LM / LM-O (by folder name or the keypoint file's dataset key)."""

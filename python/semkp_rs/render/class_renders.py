@@ -20,25 +20,35 @@ the same for any number of worker processes.
 
 from __future__ import annotations
 
-import json
 import math
 import shutil
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from semkp_rs import limits
-from semkp_rs.datasets.bop import BopDataset
+from semkp_rs.datasets.class_renders import (
+    FORMAT,
+    HOLD_OUT_EVERY,
+    INDEX_FILE,
+    ClassRender,
+    ClassRenderConfig,
+    ClassRenderSet,
+    check_class_renders,
+    load_class_renders,
+    save_class_renders,
+    split_models,
+)
 from semkp_rs.datasets.pascal3d import KEYPOINT_FILE, common_keypoints, load_cad_keypoints
 from semkp_rs.errors import DatasetError, RenderError
-from semkp_rs.files import read_json, write_atomically
+from semkp_rs.files import read_image
 from semkp_rs.mesh import Mesh, load_mesh
 from semkp_rs.render.renderer import Renderer, check_size
 from semkp_rs.render.synthesis import (
-    _bbox,
-    _find_photos,
+    bbox_of_mask,
+    find_photos,
     paste_occluders,
     procedural_texture,
     random_light,
@@ -48,41 +58,8 @@ from semkp_rs.render.synthesis import (
 )
 from semkp_rs.viewpoints import viewpoint_of, viewpoint_rotation
 
-FORMAT = "semkp-class-renders/1"
-INDEX_FILE = "class_renders.json"
-#: Every ``HOLD_OUT_EVERY``-th CAD model of a class (sorted by name, counting from 1) is held out.
-HOLD_OUT_EVERY = 4
 #: Colour variants painted on each model's vertices (one of them plain grey), picked per image.
 COLOUR_VARIANTS = 6
-
-
-def split_models(models: list[str]) -> tuple[list[str], list[str]]:
-    """(training, held-out) CAD models of one class: the 4th, 8th, … model in name order is held
-    out — one of 4–7 models, two of 8–11 — so every class keeps ≥ 3 models for its PCA basis."""
-    names = sorted(models)
-    test = [m for i, m in enumerate(names) if (i + 1) % HOLD_OUT_EVERY == 0]
-    return [m for m in names if m not in test], test
-
-
-@dataclass
-class ClassRenderConfig:
-    """What the images look like; ranges are sampled uniformly per image."""
-
-    size: int = 224  # square images
-    azimuth_deg: tuple[float, float] = (0.0, 360.0)
-    elevation_deg: tuple[float, float] = (-10.0, 40.0)
-    inplane_deg: tuple[float, float] = (-15.0, 15.0)
-    distance_radii: tuple[float, float] = (2.5, 10.0)  # camera distance in model radii
-    fill: tuple[float, float] = (0.45, 0.75)  # the box's longer side over the image side
-    centre_jitter: float = 0.06  # box centre offset from the image centre, share of the side (σ)
-    background_photo_prob: float = 0.8  # the rest: procedural textures
-    occluder_prob: float = 0.5
-    occluders: tuple[int, int] = (1, 2)
-    occluder_radius: tuple[float, float] = (0.08, 0.25)  # share of the image side
-    tint_range: tuple[float, float] = (0.35, 1.35)  # per-channel albedo factor
-    noise_sigma: tuple[float, float] = (0.0, 6.0)
-    blur_prob: float = 0.3
-    jpeg_quality: tuple[int, int] = (70, 98)
 
 
 def check_render_config(cfg: ClassRenderConfig) -> None:
@@ -131,51 +108,6 @@ def colour_variants(mesh: Mesh, rng: np.random.Generator, n: int = COLOUR_VARIAN
     return out
 
 
-@dataclass(frozen=True)
-class ClassRender:
-    """One rendered image and what is true of it."""
-
-    index: int
-    image: str  # path relative to the set's folder
-    cls: str
-    model: str
-    K: np.ndarray  # (3, 3)
-    R: np.ndarray  # model → camera
-    t: np.ndarray  # model units
-    keypoints_2d: np.ndarray  # (p, 2) pixels, the class's keypoints in its order
-    self_occluded: np.ndarray  # (p,) bool: hidden by the model itself (still annotated)
-    box: np.ndarray  # (4,) x, y, w, h of the whole object (BOP's convention)
-    box_visib: np.ndarray  # (4,) of its part left visible by occluders
-    visib_fract: float
-    viewpoint: tuple[float, float, float]  # azimuth, elevation, in-plane (degrees)
-
-
-@dataclass
-class ClassRenderSet:
-    """A folder of class renders: the images, the classes' keypoints and CAD models, the config."""
-
-    root: Path
-    classes: dict[str, dict]  # class → {"keypoint_names": [...], "models": {model: (p, 3)}}
-    renders: list[ClassRender]
-    config: dict
-    seed: int
-
-    def keypoint_names(self, cls: str) -> list[str]:
-        return list(self.classes[cls]["keypoint_names"])
-
-    def keypoints_3d(self, cls: str, model: str) -> np.ndarray:
-        return self.classes[cls]["models"][model]
-
-    def mesh_path(self, cls: str, model: str) -> Path:
-        return self.root / "meshes" / cls / f"{model}.off"
-
-    def load_rgb(self, render: ClassRender) -> np.ndarray:
-        return BopDataset.load_rgb(self.root / render.image)
-
-    def of_class(self, cls: str) -> list[ClassRender]:
-        return [r for r in self.renders if r.cls == cls]
-
-
 class _ClassRenderer:
     """Renders images of a set of CAD models (one per process: it owns an OpenGL context)."""
 
@@ -184,7 +116,7 @@ class _ClassRenderer:
         self.seed = seed
         self.keys = sorted(meshes)
         self.keypoints = keypoints  # (cls, model) → (p, 3)
-        self.photos = [BopDataset.load_rgb(p) for p in photos]
+        self.photos = [read_image(p, color="rgb") for p in photos]
         loaded = {k: load_mesh(p) for k, p in meshes.items()}
         self.radius = {
             k: float(np.linalg.norm(m.vertices - m.vertices.mean(0), axis=1).max()) for k, m in loaded.items()
@@ -263,8 +195,8 @@ class _ClassRenderer:
             "t": t.tolist(),
             "keypoints_2d": uv.tolist(),
             "self_occluded": hidden.tolist(),
-            "box": _bbox(full),
-            "box_visib": _bbox(visible > 0) if n_vis else [0, 0, 0, 0],
+            "box": bbox_of_mask(full),
+            "box_visib": bbox_of_mask(visible > 0) if n_vis else [0, 0, 0, 0],
             "visib_fract": n_vis / n_all if n_all else 0.0,
             "viewpoint": list(view),
         }
@@ -371,7 +303,7 @@ def write_class_renders(
             points[(c, m)] = np.stack([cad[c][m][n] for n in keypoint_names[c]])
     if not meshes:
         raise RenderError(f"no CAD models in split {split!r} of {classes}")
-    photos = _find_photos(backgrounds) if backgrounds else []
+    photos = find_photos(backgrounds) if backgrounds else []
     _ClassRenderer(meshes, points, cfg, photos, seed).close()  # fail here, not in each worker
     (out / "images").mkdir(parents=True, exist_ok=True)
     for (c, m), path in meshes.items():
@@ -408,95 +340,10 @@ def _shares_keypoints(models) -> bool:
         return False
 
 
-def save_class_renders(root: str | Path, raw: dict) -> Path:
-    """Write a set's index (checked first), atomically."""
-    root = Path(root)
-    check_class_renders(json.loads(json.dumps(raw)), root, check_files=False)
-    return write_atomically(root / INDEX_FILE, lambda f: json.dump(raw, f))
-
-
-def load_class_renders(root: str | Path) -> ClassRenderSet:
-    """A class-render folder, checked (:func:`check_class_renders`); :class:`DatasetError` otherwise."""
-    root = Path(root)
-    raw = read_json(root / INDEX_FILE, f"{root}: no {INDEX_FILE} (not a class-render folder)")
-    return check_class_renders(raw, root)
-
-
-def check_class_renders(raw, root: Path, check_files: bool = True) -> ClassRenderSet:
-    """The set a parsed index describes; :class:`DatasetError` naming the first fault (format,
-    classes, a render's fields and shapes, and with ``check_files`` its image and meshes)."""
-    where = Path(root) / INDEX_FILE
-    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
-        raise DatasetError(f"{where}: not a {FORMAT} file")
-    try:
-        classes = {}
-        for c, e in raw["classes"].items():
-            names = [str(n) for n in e["keypoint_names"]]
-            models = {}
-            for m, pts in e["models"].items():
-                arr = np.asarray(pts, dtype=np.float64)
-                if arr.shape != (len(names), 3) or not np.all(np.isfinite(arr)):
-                    raise ValueError(f"class {c} model {m}: keypoints are not ({len(names)}, 3) finite")
-                models[str(m)] = arr
-            classes[str(c)] = {"keypoint_names": names, "models": models}
-        renders = []
-        for k, r in enumerate(raw["renders"]):
-            c, m = str(r["cls"]), str(r["model"])
-            if c not in classes or m not in classes[c]["models"]:
-                raise ValueError(f"render {k}: unknown class/model {c}/{m}")
-            p = len(classes[c]["keypoint_names"])
-            fields = {
-                "K": ((3, 3), r["K"]),
-                "R": ((3, 3), r["R"]),
-                "t": ((3,), r["t"]),
-                "keypoints_2d": ((p, 2), r["keypoints_2d"]),
-                "box": ((4,), r["box"]),
-                "box_visib": ((4,), r["box_visib"]),
-            }
-            arrays = {}
-            for name, (shape, value) in fields.items():
-                arr = np.asarray(value, dtype=np.float64)
-                if arr.shape != shape or not np.all(np.isfinite(arr)):
-                    raise ValueError(f"render {k}: {name} is not a finite array of shape {shape}")
-                arrays[name] = arr
-            hidden = np.asarray(r["self_occluded"], dtype=bool)
-            if hidden.shape != (p,):
-                raise ValueError(f"render {k}: self_occluded needs {p} flags")
-            view = tuple(float(v) for v in r["viewpoint"])
-            if len(view) != 3:
-                raise ValueError(f"render {k}: viewpoint needs azimuth, elevation, in-plane")
-            renders.append(
-                ClassRender(
-                    int(r["index"]), str(r["image"]), c, m, arrays["K"], arrays["R"], arrays["t"],
-                    arrays["keypoints_2d"], hidden, arrays["box"], arrays["box_visib"],
-                    float(r["visib_fract"]), view,
-                )
-            )  # fmt: skip
-        config = dict(raw["config"])
-        ClassRenderConfig(**config)  # every field known
-        for name in ("elevation_deg", "inplane_deg", "fill"):
-            lo, hi = (float(v) for v in config[name])
-            if not lo <= hi:
-                raise ValueError(f"config {name} is not a range low ≤ high: {config[name]}")
-        for r in renders:
-            p = Path(r.image)
-            if p.is_absolute() or ".." in p.parts:
-                raise ValueError(f"render {r.index}: image {r.image!r} is not a path inside the folder")
-        rs = ClassRenderSet(Path(root), classes, renders, config, int(raw["seed"]))
-    except (KeyError, TypeError, ValueError, AttributeError) as e:
-        raise DatasetError(f"{where}: malformed ({type(e).__name__}: {e})") from None
-    if check_files:
-        for c, e in rs.classes.items():
-            for m in e["models"]:
-                if not rs.mesh_path(c, m).is_file():
-                    raise DatasetError(f"{where}: mesh {rs.mesh_path(c, m)} is missing")
-        for r in rs.renders:
-            if not (rs.root / r.image).is_file():
-                raise DatasetError(f"{where}: image {rs.root / r.image} is missing")
-    return rs
-
-
 __all__ = [
+    "FORMAT",
+    "HOLD_OUT_EVERY",
+    "INDEX_FILE",
     "ClassRender",
     "ClassRenderConfig",
     "ClassRenderSet",

@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from semkp_rs import limits
 from semkp_rs.datasets.bop import BopDataset, find_split, load_keypoints
+from semkp_rs.datasets.bop_scenes import read_scene, scene_folders
 from semkp_rs.errors import DatasetError, RenderError
 from semkp_rs.mesh import load_mesh
 from semkp_rs.render.renderer import Light, Renderer, check_intrinsics, check_size
@@ -329,8 +330,8 @@ class SceneSynthesizer:
                     "obj_id": o,
                     "cam_R_m2c": R.reshape(-1).tolist(),
                     "cam_t_m2c": t.tolist(),
-                    "bbox_obj": _bbox(full),
-                    "bbox_visib": _bbox(vis),
+                    "bbox_obj": bbox_of_mask(full),
+                    "bbox_visib": bbox_of_mask(vis),
                     "px_count_all": n_all,
                     "px_count_valid": n_all,
                     "px_count_visib": n_vis,
@@ -389,7 +390,7 @@ def sensor_effects(
     return np.clip(f, 0, 255).astype(np.uint8)
 
 
-def _bbox(mask: np.ndarray) -> list[int]:
+def bbox_of_mask(mask: np.ndarray) -> list[int]:
     """A mask's box as the BOP toolkit writes it (``calc_2d_bbox``): ``[x_min, y_min, x_max - x_min,
     y_max - y_min]`` over pixel indices — one pixel narrower than the pixels' extent, kept so that
     rendered and real BOP annotations agree; ``[-1, -1, -1, -1]`` when empty, as the toolkit writes."""
@@ -549,7 +550,7 @@ def write_dataset(
         raise RenderError(f"{out} exists and is not an empty folder: give a new --out")
     points, _ = load_keypoints(Path(keypoints_file))
     meshes = _find_meshes(models_dir, points, object_ids)
-    photos = _find_photos(backgrounds) if backgrounds else []
+    photos = find_photos(backgrounds) if backgrounds else []
     real, real_meshes = _real_frames(real_dataset, real_image_ids) if real_dataset else (None, None)
     # Fail here, with the reason, rather than in every worker process.
     SceneSynthesizer(meshes, cfg, photos, real, real_meshes).close()
@@ -593,7 +594,7 @@ def _find_meshes(models_dir: Path, points: dict, object_ids: list[int] | None) -
     return meshes
 
 
-def _find_photos(folder: str | Path) -> list[Path]:
+def find_photos(folder: str | Path) -> list[Path]:
     folder = Path(folder)
     if not folder.is_dir():
         raise DatasetError(f"background folder {folder} does not exist")
@@ -608,25 +609,10 @@ def _real_frames(root, ids: tuple[int, int] | None) -> tuple[list[RealFrame], di
     root = Path(root)
     split = find_split(root)
     frames = []
-    for scene_dir in sorted(p for p in (root / split).iterdir() if (p / "scene_gt.json").exists()):
-        gts = json.loads((scene_dir / "scene_gt.json").read_text())
-        cams = json.loads((scene_dir / "scene_camera.json").read_text())
-        for im_key in sorted(gts, key=int):
-            if ids is not None and not ids[0] <= int(im_key) <= ids[1]:
-                continue
-            try:
-                objects = tuple(
-                    (
-                        int(g["obj_id"]),
-                        np.array(g["cam_R_m2c"], float).reshape(3, 3),
-                        np.array(g["cam_t_m2c"], float),
-                    )
-                    for g in gts[im_key]
-                )
-                K = np.array(cams[im_key]["cam_K"], float).reshape(3, 3)
-            except (KeyError, ValueError, TypeError) as e:
-                raise DatasetError(f"{scene_dir}: malformed annotation of image {im_key} ({e})") from None
-            frames.append(RealFrame(BopDataset._image_path(scene_dir, int(im_key)), K, objects))
+    for scene_dir in scene_folders(root / split):
+        for frame in read_scene(scene_dir, with_info=False, image_ids=ids):
+            objects = tuple((gt.obj_id, gt.R, gt.t) for gt in frame.gts)
+            frames.append(RealFrame(frame.image_path, frame.K, objects))
     if not frames:
         raise DatasetError(f"no real frames in {root / split} with image ids {ids}")
     wanted = sorted({o for f in frames for o, _, _ in f.objects})

@@ -15,10 +15,10 @@ import torch
 
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.crop import DEFAULT_MARGIN
+from semkp_rs.datasets.class_renders import ClassRenderSet, load_class_renders
 from semkp_rs.errors import DatasetError
 from semkp_rs.mirror import class_mirror_pairs
 from semkp_rs.model_info import KeypointModelInfo
-from semkp_rs.render.class_renders import ClassRenderSet, load_class_renders
 from semkp_rs.training import engine
 from semkp_rs.training.data import Augmentation, ClassCropSampler
 from semkp_rs.training.encoder import FROZEN_BLOCKS
