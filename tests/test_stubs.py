@@ -55,3 +55,17 @@ def test_every_exposed_function_documents_its_arguments_returns_and_errors():
     for name in ("ShapeModel", "ShapeModel.from_instances"):
         obj = core.ShapeModel if name == "ShapeModel" else core.ShapeModel.from_instances
         assert "Args:" in (obj.__doc__ or "") and "Raises:" in (obj.__doc__ or ""), name
+
+
+def test_import_semkp_rs_does_not_load_the_image_stack():
+    """A fit-only user does not pay for ONNX Runtime and OpenCV: they load on first use."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, semkp_rs as sk; assert sk.fit_weak_perspective and sk.FitOptions(); "
+        "print(','.join(m for m in ('onnxruntime', 'cv2', 'torch') if m in sys.modules)); "
+        "sk.PoseEstimator; print('onnxruntime' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split("\n")[:2] == ["", "True"]

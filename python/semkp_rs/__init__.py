@@ -41,11 +41,6 @@ from semkp_rs._core import (
     project_to_so3,
     rotation_error_deg,
 )
-from semkp_rs.class_models import ClassModel, load_class_model, load_class_models
-from semkp_rs.class_pose import ClassPose, ClassPoseEstimator, default_class_model_path
-from semkp_rs.crop import CropTransform
-from semkp_rs.datasets import BopDataset, BopInstance
-from semkp_rs.detector import KeypointDetector, Keypoints2D, default_model_path
 from semkp_rs.errors import (
     DatasetError,
     InvalidBoxError,
@@ -54,11 +49,43 @@ from semkp_rs.errors import (
     RenderError,
     UnknownObjectError,
 )
-from semkp_rs.heatmaps import decode_heatmaps
-from semkp_rs.model_info import KeypointModelInfo, ObjectChannels
-from semkp_rs.object_detector import Detection, DetectorModelInfo, ObjectDetector, default_detector_path
-from semkp_rs.pipeline import PoseEstimator
-from semkp_rs.poses import Method, MetricPose, ObjectPose, WeakPerspectivePose, Weighting
+
+#: The image side, imported on first use (PEP 562): ``import semkp_rs`` for the fits alone does
+#: not load ONNX Runtime or OpenCV. Name → the module that defines it.
+_LAZY = {
+    "ClassModel": "class_models", "load_class_model": "class_models", "load_class_models": "class_models",
+    "ClassPose": "class_pose", "ClassPoseEstimator": "class_pose", "default_class_model_path": "class_pose",
+    "CropTransform": "crop",
+    "BopDataset": "datasets", "BopInstance": "datasets",
+    "KeypointDetector": "detector", "Keypoints2D": "detector", "default_model_path": "detector",
+    "decode_heatmaps": "heatmaps",
+    "KeypointModelInfo": "model_info", "ObjectChannels": "model_info",
+    "Detection": "object_detector", "DetectorModelInfo": "object_detector",
+    "ObjectDetector": "object_detector", "default_detector_path": "object_detector",
+    "PoseEstimator": "pipeline",
+    "Method": "poses", "MetricPose": "poses", "ObjectPose": "poses", "Status": "poses", "Failure": "poses",
+    "WeakPerspectivePose": "poses", "Weighting": "poses",
+}  # fmt: skip
+
+
+def __getattr__(name: str):
+    import importlib
+
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f"semkp_rs.{_LAZY[name]}"), name)
+        globals()[name] = value  # the next lookup is a plain attribute
+        return value
+    try:  # a submodule, e.g. semkp_rs.files
+        return importlib.import_module(f"semkp_rs.{name}")
+    except ModuleNotFoundError as e:
+        if e.name != f"semkp_rs.{name}":
+            raise
+        raise AttributeError(f"module 'semkp_rs' has no attribute {name!r}") from None
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "ArgumentError",
@@ -92,6 +119,8 @@ __all__ = [
     "ObjectDetector",
     "ObjectPose",
     "PoseEstimator",
+    "Failure",
+    "Status",
     "RenderError",
     "SemkpError",
     "ShapeModel",
