@@ -27,9 +27,18 @@ pub mod weak_perspective;
 #[cfg(feature = "python")]
 mod python;
 
+pub use batch::{fit_full_perspective_batch, fit_weak_perspective_batch, BatchError};
+pub use camera::Intrinsics;
 pub use error::{FitError, Result};
+pub use full_perspective::{
+    fit_full_perspective, fit_full_perspective_with, FullPerspectiveAlternative,
+    FullPerspectiveFit, FullPerspectiveScratch,
+};
 pub use observations::{FitOptions, Prior, Robust};
 pub use rotation::{project_to_so3, rotation_error_deg};
 pub use shape::{Components, ShapeModel};
 pub use status::FitStatus;
-pub use weak_perspective::{fit_weak_perspective, WeakPerspectiveFit};
+pub use weak_perspective::{
+    fit_weak_perspective, fit_weak_perspective_with, WeakPerspectiveAlternative,
+    WeakPerspectiveFit, WeakPerspectiveScratch,
+};

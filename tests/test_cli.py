@@ -12,7 +12,8 @@ import pytest
 
 import semkp_rs as sk
 from semkp_rs import viz
-from semkp_rs.cli import _baseline_comment, _legend, main, sample_dataset
+from semkp_rs.cli import main, sample_dataset
+from semkp_rs.cli.instances import _baseline_comment, _legend
 
 FRAME = sample_dataset() / "test" / "000002" / "rgb" / "000750.png"
 K_ARG = "572.4114,573.57043,325.2611,242.04899"

@@ -9,7 +9,8 @@ import sys
 import pytest
 
 import semkp_rs as sk
-from semkp_rs.cli import _object_ids, main, sample_dataset
+from semkp_rs.cli import main, sample_dataset
+from semkp_rs.cli.common import parse_object_ids
 from semkp_rs.datasets.bop import BopDataset, is_linemod, shipped_lmo_keypoints
 
 FRAME = sample_dataset() / "test" / "000002" / "rgb" / "000750.png"
@@ -102,11 +103,11 @@ NAMES = {1: "ape", 8: "driller", 12: "holepuncher"}
 
 
 def test_objects_are_ids_or_names():
-    assert _object_ids(["8", "driller", "Holepuncher", " 1 "], NAMES) == [8, 8, 12, 1]
-    assert _object_ids(None, NAMES) is None
+    assert parse_object_ids(["8", "driller", "Holepuncher", " 1 "], NAMES) == [8, 8, 12, 1]
+    assert parse_object_ids(None, NAMES) is None
     for bad, what in (("drill", "object 'drill'"), ("3", "object id 3"), ("8.0", "object '8.0'")):
         with pytest.raises(sk.UnknownObjectError, match=what) as err:
-            _object_ids([bad], NAMES)
+            parse_object_ids([bad], NAMES)
         assert "it knows 1 ape, 8 driller, 12 holepuncher" in str(err.value)
 
 
