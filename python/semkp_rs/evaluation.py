@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -180,6 +180,80 @@ def written_outputs(out: str | Path) -> list[str]:
     return sorted({f.name for pattern in OUTPUT_FILES for f in out.glob(pattern) if f.is_file()})
 
 
+@dataclass
+class _Run:
+    """One evaluation's frames: each is posed once per fit variant and scored into ``results``
+    (one :class:`InstanceResult` per target and variant), its stage times into ``stage_ms``,
+    and its overlays drawn."""
+
+    ds: BopDataset
+    estimator: PoseEstimator
+    variants: list
+    box_of: dict
+    detections: list | None
+    detect_s: dict
+    out: Path
+    info: ModelsInfo
+    drawn_keys: set
+    drawn_images: set
+    results: list = field(default_factory=list)
+    stage_ms: dict = field(default_factory=dict)
+    meshes: dict = field(default_factory=dict)
+
+    def mesh(self, obj_id: int):
+        """The object's mesh (vertices, faces) from the models folder, read once; None without one."""
+        if obj_id not in self.meshes and self.info.folder is not None:
+            self.meshes[obj_id] = read_ply(self.info.folder / f"obj_{obj_id:06d}.ply")
+        return self.meshes.get(obj_id)
+
+    def frame(self, key: tuple[int, int], insts: list[BopInstance]) -> None:
+        ds, estimator, variants, box_of = self.ds, self.estimator, self.variants, self.box_of
+        image = ds.load_rgb(insts[0].image_path)
+        K = insts[0].K
+        facts = {i.obj_id: _facts(i.obj_id, ds, self.info, estimator) for i in insts}
+        boxed = [i for i in insts if _key(i) in box_of]
+        # An instance without a box (not detected) is a failure of every variant, not left out.
+        for inst in (i for i in insts if _key(i) not in box_of):
+            for label, method, _ in variants:
+                pose = _missed(inst.obj_id, method, estimator.objects[inst.obj_id].num_keypoints)
+                self.results.append(_score(inst, label, pose, None, K, *facts[inst.obj_id], [], 0.0))
+        found = None
+        if key in self.drawn_images:
+            found = [d for d in self.detections if (d.scene_id, d.im_id) == key]
+        if key in self.detect_s:
+            self.stage_ms.setdefault("detect (per image)", []).append(self.detect_s[key] * 1e3)
+        if not boxed and found is None:
+            return
+        specs = [(method, weighting) for _, method, weighting in variants]
+        poses_by_variant = estimator.estimate_variants(
+            image, [box_of[_key(i)][0] for i in boxed], [i.obj_id for i in boxed], color="rgb", K=K,
+            variants=specs, return_heatmaps=any(_key(i) in self.drawn_keys for i in boxed),
+        ) if boxed else [[] for _ in variants]  # fmt: skip
+        scene_poses = []
+        for k, inst in enumerate(boxed):
+            score = box_of[_key(inst)][1]
+            mesh = self.mesh(inst.obj_id)
+            verts = mesh[0] if mesh is not None else estimator.objects[inst.obj_id].keypoints_3d
+            syms = ds.symmetries.get(inst.obj_id, [])
+            per_variant = {}
+            for (label, _, _), poses in zip(variants, poses_by_variant):
+                pose = replace(poses[k], score=score)
+                per_variant[label] = pose
+                time_s = pose.timing_ms["total"] / 1e3
+                self.results.append(_score(inst, label, pose, verts, K, *facts[inst.obj_id], syms, time_s))
+            first = per_variant[variants[0][0]]
+            for stage, ms in first.timing_ms.items():
+                if stage != "total":
+                    self.stage_ms.setdefault(stage, []).append(ms)
+            if mesh is not None:
+                scene_poses.append((first, mesh))
+                if _key(inst) in self.drawn_keys:  # heatmaps ride on the first variant's poses
+                    _write_overlay(self.out, inst, estimator, per_variant, first, mesh, image, K, syms)
+        if found is not None:
+            truth = [(i, self.mesh(i.obj_id)) for i in insts if self.mesh(i.obj_id) is not None]
+            _write_scene_overlay(self.out, key, image, K, found, insts, scene_poses, estimator, truth)
+
+
 def evaluate(
     dataset: str | Path,
     out: str | Path,
@@ -235,8 +309,6 @@ def evaluate(
     if not known:
         raise DatasetError(f"no target instance of {dataset} is an object of this model")
     info = ds.models_info
-    mesh_dir = info.folder
-    meshes = {}
     images = sorted({(i.scene_id, i.im_id) for i in known})
     detections, detection_summary, detect_s = None, None, {}
     if boxes == "detect":
@@ -259,72 +331,19 @@ def evaluate(
     box_of = _boxes(known, boxes, jitter, seed, detections)
     if boxes != "detect" and not any((i.scene_id, i.im_id, i.gt_index) in box_of for i in known):
         raise DatasetError(f"no target instance of {dataset} has a box in {boxes!r}")
-    results: list[InstanceResult] = []
-    stage_ms: dict[str, list[float]] = {}
     by_image: dict[tuple[int, int], list[BopInstance]] = {}
     for i in known:
         by_image.setdefault((i.scene_id, i.im_id), []).append(i)
-    specs = [(method, weighting) for _, method, weighting in variants]
     # Overlays spread over the frames (every instance with a box, in image order), not the first.
     boxed_keys = [_key(i) for _, im in sorted(by_image.items()) for i in im if _key(i) in box_of]
-    drawn_keys = set(spread(boxed_keys, overlays))
-    drawn_images = set(spread(sorted(by_image), overlays)) if boxes == "detect" else set()
-    for (scene_id, im_id), insts in tqdm(
-        sorted(by_image.items()), desc="evaluate", unit="image", disable=not progress
-    ):
-        image = ds.load_rgb(insts[0].image_path)
-        K = insts[0].K
-        facts = {i.obj_id: _facts(i.obj_id, ds, info, estimator) for i in insts}
-        boxed = [i for i in insts if (i.scene_id, i.im_id, i.gt_index) in box_of]
-        # An instance without a box (not detected) is a failure of every variant, not left out.
-        for inst in (i for i in insts if (i.scene_id, i.im_id, i.gt_index) not in box_of):
-            for label, method, _ in variants:
-                pose = _missed(inst.obj_id, method, estimator.objects[inst.obj_id].num_keypoints)
-                results.append(_score(inst, label, pose, None, K, *facts[inst.obj_id], [], 0.0))
-        found = None
-        if (scene_id, im_id) in drawn_images:
-            found = [d for d in detections if (d.scene_id, d.im_id) == (scene_id, im_id)]
-        if (scene_id, im_id) in detect_s:
-            stage_ms.setdefault("detect (per image)", []).append(detect_s[(scene_id, im_id)] * 1e3)
-        if not boxed and found is None:
-            continue
-        poses_by_variant = estimator.estimate_variants(
-            image, [box_of[(i.scene_id, i.im_id, i.gt_index)][0] for i in boxed], [i.obj_id for i in boxed],
-            color="rgb", K=K, variants=specs, return_heatmaps=any(_key(i) in drawn_keys for i in boxed),
-        ) if boxed else [[] for _ in variants]  # fmt: skip
-        scene_poses = []
-        for k, inst in enumerate(boxed):
-            score = box_of[(inst.scene_id, inst.im_id, inst.gt_index)][1]
-            if inst.obj_id not in meshes and mesh_dir is not None:
-                meshes[inst.obj_id] = read_ply(mesh_dir / f"obj_{inst.obj_id:06d}.ply")
-            verts = (
-                meshes[inst.obj_id][0]
-                if inst.obj_id in meshes
-                else estimator.objects[inst.obj_id].keypoints_3d
-            )
-            syms = ds.symmetries.get(inst.obj_id, [])
-            per_variant = {}
-            for (label, _, _), poses in zip(variants, poses_by_variant):
-                pose = replace(poses[k], score=score)
-                per_variant[label] = pose
-                time_s = pose.timing_ms["total"] / 1e3
-                results.append(_score(inst, label, pose, verts, K, *facts[inst.obj_id], syms, time_s))
-            first = per_variant[variants[0][0]]
-            for stage, ms in first.timing_ms.items():
-                if stage != "total":
-                    stage_ms.setdefault(stage, []).append(ms)
-            if inst.obj_id in meshes:
-                scene_poses.append((first, meshes[inst.obj_id]))
-            if _key(inst) in drawn_keys and mesh_dir is not None:
-                # Heatmaps ride on the first variant's poses.
-                _write_overlay(out, inst, estimator, per_variant, first, meshes[inst.obj_id], image, K, syms)
-        if found is not None:
-            for i in insts:
-                if i.obj_id not in meshes and mesh_dir is not None:
-                    meshes[i.obj_id] = read_ply(mesh_dir / f"obj_{i.obj_id:06d}.ply")
-            truth = [(i, meshes[i.obj_id]) for i in insts if i.obj_id in meshes]
-            key = (scene_id, im_id)
-            _write_scene_overlay(out, key, image, K, found, insts, scene_poses, estimator, truth)
+    run = _Run(
+        ds=ds, estimator=estimator, variants=variants, box_of=box_of, detections=detections,
+        detect_s=detect_s, out=out, info=info, drawn_keys=set(spread(boxed_keys, overlays)),
+        drawn_images=set(spread(sorted(by_image), overlays)) if boxes == "detect" else set(),
+    )  # fmt: skip
+    for key, insts in tqdm(sorted(by_image.items()), desc="evaluate", unit="image", disable=not progress):
+        run.frame(key, insts)
+    results, stage_ms = run.results, run.stage_ms
     names = {o: c.name for o, c in estimator.detector.objects.items()}
     summary = _summarise(results, names, stage_ms, variants)
     if detection_summary is not None:
