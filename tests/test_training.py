@@ -303,7 +303,7 @@ def test_export_refuses_non_finite_weights_and_inference_refuses_non_finite_heat
     broken = tmp_path / "broken.onnx"
     onnx.save(proto, str(broken))
     det = KeypointDetector(broken, threads=1)
-    with pytest.raises(ModelFileError, match="non-finite heatmaps"):
+    with pytest.raises(ModelFileError, match="non-finite outputs"):
         det.detect(np.zeros((60, 80, 3), np.uint8), [10, 10, 30, 30], 1, color="rgb")
 
 

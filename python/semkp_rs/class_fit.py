@@ -140,6 +140,30 @@ def class_solution(planar: str, prior: ViewpointPrior):
     return pick
 
 
+def symmetric_swaps(mean: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The keypoint permutations a class network confuses a view with — left ↔ right (mirror
+    pairs across the lateral plane x = 0), front ↔ back (across y = 0, PASCAL3D+'s front being
+    −y) and both — found from the class's mean shape; only those that move a keypoint."""
+    from semkp_rs.mirror import mirror_pairs
+
+    lateral, longitudinal = mirror_pairs([mean], axis=0), mirror_pairs([mean], axis=1)
+    out = []
+    for perm in (lateral, longitudinal, lateral[longitudinal]):
+        if (perm != np.arange(len(perm))).any() and not any(np.array_equal(perm, q) for q in out):
+            out.append(perm)
+    return tuple(out)
+
+
+def azimuth_probability(probs: np.ndarray, azimuth_deg: float) -> float:
+    """The viewpoint head's probability of ``azimuth_deg``, interpolated between the two nearest
+    bin centres (bins of :func:`semkp_rs.viewpoints.azimuth_bins`, the first centred on 0°)."""
+    bins = len(probs)
+    x = (azimuth_deg % 360.0) / (360.0 / bins)
+    lo = int(np.floor(x)) % bins
+    frac = x - np.floor(x)
+    return float((1.0 - frac) * probs[lo] + frac * probs[(lo + 1) % bins])
+
+
 def check_planar(planar) -> str:
     """``planar`` when it is one of :data:`PLANAR_CHOICES`, else :class:`InvalidParameterError`."""
     if not isinstance(planar, str) or planar not in PLANAR_CHOICES:
@@ -154,6 +178,7 @@ def class_viewpoint(R: np.ndarray, t: np.ndarray, K: np.ndarray | None) -> tuple
 
 
 __all__ = [
-    "DEFAULT_PRIOR", "PLANAR_CHOICES", "ClassFit", "ViewpointPrior", "check_planar", "choose_solution",
-    "class_solution", "class_viewpoint", "fit_class", "viewpoint_rotation_of",
+    "DEFAULT_PRIOR", "PLANAR_CHOICES", "ClassFit", "ViewpointPrior", "azimuth_probability", "check_planar",
+    "choose_solution", "class_solution", "class_viewpoint", "fit_class", "symmetric_swaps",
+    "viewpoint_rotation_of",
 ]  # fmt: skip

@@ -38,6 +38,8 @@ class Keypoints2D:
     crop: CropTransform
     heatmaps: np.ndarray | None = None  # (p,h,w) float32, when asked for
     timing_ms: dict[str, float] = field(default_factory=dict)  # per box: crop, network, decode
+    #: A class network's azimuth-bin probabilities (``info.viewpoint_bins``), if it has that output.
+    azimuth_probs: np.ndarray | None = None
 
 
 def _is_detection(obj) -> bool:
@@ -86,7 +88,15 @@ class KeypointDetector:
         self._session, meta = open_session(self.path, providers, threads, "keypoint model")
         self.info = KeypointModelInfo.from_json(meta)
         # The metadata must describe this graph: a lie would give wrong or NaN keypoints silently.
-        self.info.check_network(self._session.get_inputs()[0].shape, self._session.get_outputs()[0].shape)
+        outputs = self._session.get_outputs()
+        self.info.check_network(self._session.get_inputs()[0].shape, outputs[0].shape)
+        if self.info.viewpoint_bins and (
+            len(outputs) < 2 or outputs[1].shape[-1] not in (None, self.info.viewpoint_bins)
+        ):
+            raise ModelFileError(
+                f"the metadata names {self.info.viewpoint_bins} azimuth bins, but the network has no "
+                "such second output"
+            )
         #: The objects this model knows, by id.
         self.objects: dict[int, ObjectChannels] = {o.id: o for o in self.info.objects}
         self._input = self._session.get_inputs()[0].name
@@ -165,13 +175,20 @@ class KeypointDetector:
         """Raw network output (N, all channels, h, w) for an input batch from :meth:`crops`;
         :class:`ModelFileError` when it is not finite (the weights are broken, e.g. by a diverged
         training run), never NaN keypoints."""
-        out = self._session.run(None, {self._input: batch})[0]
-        if not np.isfinite(out).all():
-            raise ModelFileError(
-                f"the keypoint network {self.path} gave non-finite heatmaps (NaN/inf): its weights are "
-                "broken (a diverged training run?)"
-            )
-        return out
+        return self._network(batch)[0]
+
+    def _network(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """The heatmaps and, for a class network with a viewpoint head, the azimuth-bin
+        probabilities (N, bins) of a batch; both checked finite."""
+        outs = self._session.run(None, {self._input: batch})
+        azimuths = outs[1] if self.info.viewpoint_bins and len(outs) > 1 else None
+        for out in (outs[0], azimuths if azimuths is not None else outs[0]):
+            if not np.isfinite(out).all():
+                raise ModelFileError(
+                    f"the keypoint network {self.path} gave non-finite outputs (NaN/inf): its weights "
+                    "are broken (a diverged training run?)"
+                )
+        return outs[0], azimuths
 
     def decode(
         self, heatmaps: np.ndarray, transforms: list[CropTransform], obj_ids, *, return_heatmaps: bool = False
@@ -219,11 +236,14 @@ class KeypointDetector:
             t0 = time.perf_counter()
             batch, transforms = self._crops(image, boxes[lo : lo + NETWORK_CHUNK], color)
             t1 = time.perf_counter()
-            heat = self.heatmaps(batch)
+            heat, azimuths = self._network(batch)
             t2 = time.perf_counter()
-            dets += self.decode(
+            chunk = self.decode(
                 heat, transforms, ids[lo : lo + NETWORK_CHUNK], return_heatmaps=return_heatmaps
             )
+            if azimuths is not None:
+                chunk = [replace(d, azimuth_probs=a.astype(np.float64)) for d, a in zip(chunk, azimuths)]
+            dets += chunk
             t3 = time.perf_counter()
             for key, dt in (("crop", t1 - t0), ("network", t2 - t1), ("decode", t3 - t2)):
                 spent[key] += dt

@@ -10,7 +10,14 @@ from pathlib import Path
 import numpy as np
 
 from semkp_rs._core import FitOptions, InvalidInputError, InvalidParameterError, ShapeModel
-from semkp_rs.class_fit import DEFAULT_PRIOR, ViewpointPrior, check_planar, class_solution, class_viewpoint
+from semkp_rs.class_fit import (
+    DEFAULT_PRIOR,
+    ViewpointPrior,
+    azimuth_probability,
+    check_planar,
+    class_solution,
+    class_viewpoint,
+)
 from semkp_rs.datasets.bop import load_keypoints
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import InvalidBoxError, ModelFileError, UnknownObjectError
@@ -22,7 +29,6 @@ from semkp_rs.fitting import (
     check_K,
     check_method,
     fit_object,
-    own_solution,
 )
 from semkp_rs.fitting import fit_options as build_fit_options
 from semkp_rs.object_detector import ObjectDetector, default_detector_path
@@ -69,7 +75,9 @@ class PoseEstimator:
     (docs/evaluation.md).
 
     ``object_detector`` finds the boxes when :meth:`estimate` is given none; each of its classes
-    must be an object of the keypoint model, under the same name.
+    must be an object of the keypoint model, under the same name. ``viewpoint_cue``: for a class
+    network with an azimuth head, resolve its left/right and front/back confusions by that head
+    (see :meth:`_fit`).
     """
 
     def __init__(
@@ -84,6 +92,7 @@ class PoseEstimator:
         *,
         catalogue: Catalogue | None = None,
         prior: ViewpointPrior = DEFAULT_PRIOR,
+        viewpoint_cue: bool = True,
     ):
         # Checked once here (by the core), so a bad value is an error, not every object's failure.
         self.fit_options = build_fit_options(fit_options, lam=lam, robust=robust, robust_scale=robust_scale)
@@ -91,7 +100,9 @@ class PoseEstimator:
             raise InvalidParameterError("give either shape_models or a catalogue")
         if not isinstance(prior, ViewpointPrior):
             raise InvalidParameterError(f"prior must be a ViewpointPrior, got {type(prior).__name__}")
-        self.prior = prior
+        if not isinstance(viewpoint_cue, (bool, np.bool_)):
+            raise InvalidParameterError(f"viewpoint_cue must be True or False, got {viewpoint_cue!r}")
+        self.prior, self.viewpoint_cue = prior, bool(viewpoint_cue)
         registry = catalogue if catalogue is not None else build_registry(detector.info, shape_models)
         if object_detector is not None:
             for c in object_detector.info.classes:
@@ -233,7 +244,17 @@ class PoseEstimator:
             for det, box, score in zip(dets, boxes, scores):
                 f0 = time.perf_counter()
                 entry = self.objects[det.obj_id]
-                pose = self._fit(entry, det.keypoints, det.confidences, K, dist, method, weighting, planar)
+                pose = self._fit(
+                    entry,
+                    det.keypoints,
+                    det.confidences,
+                    K,
+                    dist,
+                    method,
+                    weighting,
+                    planar,
+                    det.azimuth_probs,
+                )
                 timing = {**det.timing_ms, "fit": (time.perf_counter() - f0) * 1e3}
                 timing["total"] = sum(timing.values())
                 if detect_ms is not None:
@@ -269,16 +290,39 @@ class PoseEstimator:
 
     def _fit(
         self, entry: ObjectEntry, keypoints, confidences, K, dist, method: Method, weighting: Weighting,
-        planar: str,
+        planar: str, azimuth_probs: np.ndarray | None = None,
     ) -> ObjectPose:  # fmt: skip
-        """:meth:`fit` on validated arguments (``K``, ``dist``: arrays or None)."""
-        solution = class_solution(planar, self.prior) if entry.is_class else own_solution
-        pose = fit_object(
-            entry.id, entry.shape_model, keypoints, confidences, K=K, dist=dist, method=method,
-            weighting=weighting, options=self.fit_options, name=entry.name, solution=solution,
-        )  # fmt: skip
-        if entry.is_class and pose.pose is not None:
-            metric = method is not Method.WP
-            view = class_viewpoint(pose.pose.R, pose.pose.t if metric else None, K if metric else None)
-            pose = replace(pose, viewpoint=view)
-        return pose
+        """:meth:`fit` on validated arguments (``K``, ``dist``: arrays or None). A class whose
+        network predicts the azimuth (``azimuth_probs``) is also fitted with its keypoints
+        permuted by each symmetric swap (a left/right or front/back confusion of the network),
+        and the pose whose viewpoint the azimuth head finds likeliest is kept."""
+        if not entry.is_class:
+            return fit_object(
+                entry.id, entry.shape_model, keypoints, confidences, K=K, dist=dist, method=method,
+                weighting=weighting, options=self.fit_options, name=entry.name,
+            )  # fmt: skip
+        solution = class_solution(planar, self.prior)
+        use_cue = self.viewpoint_cue and azimuth_probs is not None
+        best, best_p = None, -1.0
+        for perm in ((None,) + entry.swaps) if use_cue else (None,):
+            kp, conf = (keypoints, confidences) if perm is None else (keypoints[perm], confidences[perm])
+            pose = fit_object(
+                entry.id, entry.shape_model, kp, conf, K=K, dist=dist, method=method, weighting=weighting,
+                options=self.fit_options, name=entry.name, solution=solution,
+            )  # fmt: skip
+            if pose.pose is not None:
+                metric = method is not Method.WP
+                view = class_viewpoint(pose.pose.R, pose.pose.t if metric else None, K if metric else None)
+                if perm is not None:  # report the keypoints as detected, and the order they were fitted in
+                    inv = np.argsort(perm)
+                    pose = replace(
+                        pose, keypoints=keypoints, confidences=confidences, weights=pose.weights[inv],
+                        inliers=pose.inliers[inv], keypoint_order=perm,
+                    )  # fmt: skip
+                pose = replace(pose, viewpoint=view)
+                p = azimuth_probability(azimuth_probs, view[0]) if use_cue else 0.0
+                if best is None or best.pose is None or p > best_p:  # ties keep the keypoints as found
+                    best, best_p = pose, p
+            elif best is None:
+                best = pose
+        return best

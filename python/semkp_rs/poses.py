@@ -182,6 +182,10 @@ class ObjectPose:
     #: Classes: azimuth, elevation, in-plane (degrees, PASCAL3D+'s) of the rotation seen along the
     #: ray through the object; None for a known object.
     viewpoint: tuple[float, float, float] | None = None
+    #: Classes: the permutation of the detected keypoints the pose was fitted with — model keypoint
+    #: ``j`` taken at detected keypoint ``keypoint_order[j]`` (a left/right or front/back confusion
+    #: of the network, resolved by its azimuth head); None: as detected.
+    keypoint_order: np.ndarray | None = None
 
     def __post_init__(self):
         # Plain strings (files, older callers) become the enum and the typed failure.

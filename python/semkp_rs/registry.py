@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from semkp_rs._core import ShapeModel
+from semkp_rs.class_fit import symmetric_swaps
 from semkp_rs.errors import ModelFileError, UnknownObjectError
 from semkp_rs.model_info import KeypointModelInfo, ObjectChannels
 
@@ -35,6 +36,9 @@ class ObjectEntry:
     channels: ObjectChannels
     shape_model: ShapeModel
     is_class: bool = False
+    #: A class's keypoint permutations its network may confuse views with (left/right,
+    #: front/back; :func:`semkp_rs.class_fit.symmetric_swaps`); empty for known objects.
+    swaps: tuple = ()
 
     @property
     def keypoints_3d(self) -> np.ndarray:
@@ -137,7 +141,10 @@ def class_catalogue(info: KeypointModelInfo, class_models: Mapping[str, ShapeMod
     for o in info.objects:
         if o.name in class_models:
             aligned = align_shape_model(class_models[o.name], o.keypoint_names, f"class {o.name}")
-            entries.append(ObjectEntry(o.id, o.name, o.keypoint_names, o, aligned, is_class=True))
+            swaps = symmetric_swaps(aligned.mean)
+            entries.append(
+                ObjectEntry(o.id, o.name, o.keypoint_names, o, aligned, is_class=True, swaps=swaps)
+            )
     if not entries:
         raise ModelFileError(
             f"the network's classes {[o.name for o in info.objects]} have no class model among "
