@@ -122,6 +122,8 @@ def held_out_class_models(cad_root: str | Path, classes: list[str]) -> dict[str,
 VARIANTS = (
     ("cad_wp", "cad", "confidence", "wp", "prior"),
     ("pca_wp", "pca", "confidence", "wp", "prior"),
+    # The keypoints as detected: no azimuth cue (pca_wp uses it when the network has the head).
+    ("pca_wp_no_cue", "pca", "confidence", "wp", "prior"),
     ("pca_uniform_wp", "pca", "uniform", "wp", "prior"),
     ("cad_wp_no_planar", "cad", "confidence", "wp", "residual"),
     ("pca_wp_no_planar", "pca", "confidence", "wp", "residual"),

@@ -65,6 +65,7 @@ class ClassPoseEstimator:
         robust: bool | None = None,
         prior: ViewpointPrior = DEFAULT_PRIOR,
         fit_options: FitOptions | None = None,
+        viewpoint_cue: bool = True,
     ):
         if model is None:
             model = default_class_model_path()
@@ -74,7 +75,7 @@ class ClassPoseEstimator:
         #: The one estimator that poses instances and classes, here over the classes.
         self.estimator = PoseEstimator(
             detector, catalogue=class_catalogue(detector.info, shapes), robust=robust, prior=prior,
-            fit_options=fit_options,
+            fit_options=fit_options, viewpoint_cue=viewpoint_cue,
         )  # fmt: skip
         self.detector, self.prior = detector, prior
         self.fit_options = self.estimator.fit_options
