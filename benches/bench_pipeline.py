@@ -2,9 +2,11 @@
 
 Each frame's BOP'19 targets go through ``PoseEstimator.estimate`` as one call (one network batch),
 repeated; prints the median time per object and per stage, for ``fp`` and ``epnp``, and for
-ONNX Runtime on the given thread count.
+ONNX Runtime on the given thread count; then ``fp`` with pose hypotheses (``--hypotheses``, the
+counts to time) beside the single fit, interleaved in one run, as the added time per object and
+the ratio.
 
-    python benches/bench_pipeline.py [--threads 2] [--repeats 20]
+    python benches/bench_pipeline.py [--threads 2] [--repeats 20] [--hypotheses 32 128]
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--hypotheses", type=int, nargs="*", default=[32, 128])
     args = ap.parse_args()
     est = PoseEstimator.from_files(threads=args.threads)
     ds = BopDataset(sample_dataset(), targets_only=True)
@@ -49,6 +52,23 @@ def main() -> None:
             f"{len(frames)} frames, ORT {args.threads} threads) — stages: "
             + ", ".join(f"{k} {v:.2f}" for k, v in med.items())
         )
+    counts = [0, *args.hypotheses]
+    estimators = {h: PoseEstimator.from_files(threads=args.threads, hypotheses=h) for h in counts}
+    times: dict[int, list[float]] = {h: [] for h in counts}
+    for _ in range(args.repeats):
+        for im_id, insts in frames.items():
+            for h in counts:  # interleaved: the same load for every count
+                t0 = time.perf_counter()
+                estimators[h].estimate(
+                    images[im_id], [i.bbox_visib for i in insts], [i.obj_id for i in insts], color="rgb",
+                    K=insts[0].K,
+                )  # fmt: skip
+                times[h].append((time.perf_counter() - t0) * 1e3 / len(insts))
+    single = float(np.median(times[0]))
+    for h in args.hypotheses:
+        t = float(np.median(times[h]))
+        added = f"+{t - single:.2f} ms over the single fit ({t / single:.2f}×)"
+        print(f"fp, {h} hypotheses: {t:6.2f} ms/object, {added}")
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from semkp_rs import limits
 from semkp_rs._core import FitOptions, InvalidInputError, InvalidParameterError, ShapeModel
 from semkp_rs.class_fit import (
     DEFAULT_PRIOR,
@@ -31,6 +32,7 @@ from semkp_rs.fitting import (
     fit_object,
 )
 from semkp_rs.fitting import fit_options as build_fit_options
+from semkp_rs.hypotheses import hypothesis_fit
 from semkp_rs.object_detector import ObjectDetector, default_detector_path
 from semkp_rs.poses import Method, ObjectPose, Weighting, ray_rotation
 from semkp_rs.registry import Catalogue, ObjectEntry, build_registry
@@ -56,6 +58,10 @@ def check_points(values, shape: tuple[int, ...], name: str) -> np.ndarray:
     return arr
 
 
+#: The most pose hypotheses per object (each is a fit and a heatmap score, ≈ 30 µs).
+MAX_HYPOTHESES = 10_000
+
+
 class PoseEstimator:
     """The paper's pipeline: stacked-hourglass keypoints weighted by their confidences, then the
     shape fit (``fp``: full perspective from weak-perspective starts; ``wp``; or the ``epnp``
@@ -77,7 +83,9 @@ class PoseEstimator:
     ``object_detector`` finds the boxes when :meth:`estimate` is given none; each of its classes
     must be an object of the keypoint model, under the same name. ``viewpoint_cue``: for a class
     network with an azimuth head, resolve its left/right and front/back confusions by that head
-    (see :meth:`_fit`).
+    (see :meth:`_fit`). ``hypotheses``: for known objects (``fp``, ``wp``; no distortion), that
+    many sampled pose hypotheses beside the plain fit, scored against the heatmaps
+    (:mod:`semkp_rs.hypotheses`, deterministic given ``hypothesis_seed``); 0: the plain fit.
     """
 
     def __init__(
@@ -93,6 +101,8 @@ class PoseEstimator:
         catalogue: Catalogue | None = None,
         prior: ViewpointPrior = DEFAULT_PRIOR,
         viewpoint_cue: bool = True,
+        hypotheses: int = 0,
+        hypothesis_seed: int = 0,
     ):
         # Checked once here (by the core), so a bad value is an error, not every object's failure.
         self.fit_options = build_fit_options(fit_options, lam=lam, robust=robust, robust_scale=robust_scale)
@@ -103,6 +113,9 @@ class PoseEstimator:
         if not isinstance(viewpoint_cue, (bool, np.bool_)):
             raise InvalidParameterError(f"viewpoint_cue must be True or False, got {viewpoint_cue!r}")
         self.prior, self.viewpoint_cue = prior, bool(viewpoint_cue)
+        limits.check_integer(hypotheses, InvalidParameterError, "hypotheses", 0, MAX_HYPOTHESES)
+        limits.check_integer(hypothesis_seed, InvalidParameterError, "hypothesis_seed", 0, 2**63 - 1)
+        self.hypotheses, self.hypothesis_seed = int(hypotheses), int(hypothesis_seed)
         registry = catalogue if catalogue is not None else build_registry(detector.info, shape_models)
         if object_detector is not None:
             for c in object_detector.info.classes:
@@ -134,7 +147,8 @@ class PoseEstimator:
 
         Defaults: the shipped LM-O network and LM-O's keypoints; with the shipped network, also the
         shipped LM-O detector (another network gets a detector only when one is named).
-        ``fit_options``: ``lam``, ``robust``, ``robust_scale`` or ``fit_options`` (see the class).
+        ``fit_options``: ``lam``, ``robust``, ``robust_scale`` or ``fit_options``, and
+        ``hypotheses`` (see the class).
         """
         detector = KeypointDetector(model, threads=threads)
         points, names = load_keypoints(Path(keypoints) if keypoints else default_keypoints_path())
@@ -237,29 +251,27 @@ class PoseEstimator:
             if i not in self.objects:
                 raise ModelFileError(f"no shape model for object {i}")
 
-        dets = self.detector.detect_checked(image, boxes, ids, color, return_heatmaps)
+        use_maps = bool(self.hypotheses) and dist is None  # hypotheses need the heatmaps
+        dets = self.detector.detect_checked(image, boxes, ids, color, return_heatmaps or use_maps)
         out: list[list[ObjectPose]] = []
         for v, (method, weighting) in enumerate(variants):
             poses = []
             for det, box, score in zip(dets, boxes, scores):
                 f0 = time.perf_counter()
                 entry = self.objects[det.obj_id]
-                pose = self._fit(
-                    entry,
-                    det.keypoints,
-                    det.confidences,
-                    K,
-                    dist,
-                    method,
-                    weighting,
-                    planar,
-                    det.azimuth_probs,
-                )
+                pose = self._fit(entry, det.keypoints, det.confidences, K, dist, method, weighting, planar,
+                                 det.azimuth_probs)  # fmt: skip
+                if use_maps and method is not Method.EPNP and not entry.is_class:
+                    pose = hypothesis_fit(
+                        pose, entry.shape_model, det.heatmaps, det.crop, self.detector.info.codec, K=K,
+                        method=method, weighting=weighting, options=self.fit_options,
+                        samples=self.hypotheses, rng=np.random.default_rng(self.hypothesis_seed),
+                    )  # fmt: skip
                 timing = {**det.timing_ms, "fit": (time.perf_counter() - f0) * 1e3}
                 timing["total"] = sum(timing.values())
                 if detect_ms is not None:
                     timing["detect"] = detect_ms
-                heat = det.heatmaps if v == 0 else None
+                heat = det.heatmaps if v == 0 and return_heatmaps else None
                 poses.append(replace(pose, timing_ms=timing, heatmaps=heat, box=box, score=score))
             out.append(poses)
         return out

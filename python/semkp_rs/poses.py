@@ -186,6 +186,10 @@ class ObjectPose:
     #: ``j`` taken at detected keypoint ``keypoint_order[j]`` (a left/right or front/back confusion
     #: of the network, resolved by its azimuth head); None: as detected.
     keypoint_order: np.ndarray | None = None
+    #: With pose hypotheses: the pose's agreement with all its heatmaps, the mean over keypoints
+    #: of log(max(heatmap value at the reprojected keypoint, 0.02)) — 0 is perfect, log 0.02 the
+    #: worst (:mod:`semkp_rs.hypotheses`); not calibrated as a probability. None without.
+    heatmap_score: float | None = None
 
     def __post_init__(self):
         # Plain strings (files, older callers) become the enum and the typed failure.

@@ -43,9 +43,15 @@ def sample_dataset() -> Path:
 
 
 def add_robust_flag(p: argparse.ArgumentParser) -> None:
+    """The fit options of ``predict`` and ``evaluate``: the robust loss and pose hypotheses."""
     p.add_argument(
         "--robust", action=argparse.BooleanOptionalAction, default=True,
         help="robust loss that drops wrong keypoints (default: on; --no-robust for least squares)",
+    )  # fmt: skip
+    p.add_argument(
+        "--hypotheses", type=int, default=0,
+        help="pose hypotheses per object from keypoint subsets at the heatmaps' top peaks, scored "
+        "against all heatmaps (e.g. 128; default 0: one fit of the argmax keypoints)",
     )  # fmt: skip
 
 

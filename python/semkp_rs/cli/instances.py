@@ -159,7 +159,12 @@ def predict(args: argparse.Namespace) -> int:
             f"--json takes '-' (the JSON on stdout; the file is always in --out), not {args.json!r}"
         )
     estimator = sk.PoseEstimator.from_files(
-        args.model, args.keypoints, threads=args.threads, object_detector=args.detector, robust=args.robust
+        args.model,
+        args.keypoints,
+        threads=args.threads,
+        object_detector=args.detector,
+        robust=args.robust,
+        hypotheses=args.hypotheses,
     )
     if boxes is None and estimator.object_detector is None:
         raise UsageError("without --box, predict needs an object detector: give --detector")
@@ -235,7 +240,7 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     if args.detector and args.boxes != "detect":
         raise UsageError("--detector applies to --boxes detect")
     estimator = sk.PoseEstimator.from_files(
-        args.model, args.keypoints, threads=args.threads, robust=args.robust,
+        args.model, args.keypoints, threads=args.threads, robust=args.robust, hypotheses=args.hypotheses,
         object_detector=args.detector if args.boxes == "detect" else None,
     )  # fmt: skip
     summary = evaluate(
