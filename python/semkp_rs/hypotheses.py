@@ -41,6 +41,10 @@ PEAKS_PER_KEYPOINT = 3
 SUBSET_SIZE = 6
 #: A refined pose takes the peak nearest each reprojected keypoint within this distance (heatmap px).
 INLIER_RADIUS = 2.0
+#: The candidates' fits stop early: a candidate only has to be scored, and the best one is refit
+#: with the estimator's own options.
+MINIMAL_MAX_ITER = 30
+MINIMAL_TOL = 1e-5
 #: The refit on the best candidate's inliers is kept unless its score is lower by more than this.
 REFINE_TOLERANCE = 0.05
 
@@ -220,8 +224,9 @@ def hypothesis_fit(
     p = len(maps)
     peaks_heat, values = local_peaks(maps)
     peaks_img = np.stack([codec.to_image(crop, peaks_heat[:, i]) for i in range(peaks_heat.shape[1])], axis=1)
-    # Subsets are small and chosen to be right: plain least squares, the estimator's prior.
-    minimal = FitOptions(lam=options.lam, max_iter=options.max_iter, tol=options.tol, robust=False)
+    # Subsets are small and chosen to be right: plain least squares, the estimator's prior, a
+    # short iteration budget.
+    minimal = FitOptions(lam=options.lam, max_iter=MINIMAL_MAX_ITER, tol=MINIMAL_TOL, robust=False)
 
     def score(pose, coeffs) -> float:
         return float(heatmap_score(maps, codec.to_heatmap(crop, project_pose(pose, model, coeffs, K))))
