@@ -8,7 +8,10 @@ trains), measures:
   ``KeypointDetector.detect`` call per box (crop, network, decoding) at batch 1;
 - training images per second (forward, backward, Adam; channels_last; same process as the data).
 
-    python benches/bench_keypoints.py [--threads 2] [--repeats 30] [--train-steps 6]
+    python benches/bench_keypoints.py [--threads 2] [--repeats 30] [--train-steps 6] [--models A.onnx ...]
+
+``--models`` adds ONNX files to time beside them in the same run (e.g. the shipped class network
+and the one it replaced), ONNX Runtime only.
 """
 
 from __future__ import annotations
@@ -86,6 +89,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--train-steps", type=int, default=6)
+    ap.add_argument("--models", nargs="*", default=[], help="more .onnx files to time (ONNX Runtime only)")
     args = ap.parse_args()
 
     shipped = KeypointDetector(default_model_path())
@@ -127,6 +131,11 @@ def main() -> None:
         )
         mb = path.stat().st_size / 1e6
         print(f"{name:<26}{mb:>6.1f}{t['b1']:>12.1f}{t['b8']:>12.1f}{t['detect']:>11.1f}{rate:>13.1f}")
+    for given in map(Path, args.models):
+        t = onnx_times(given, args.threads, args.repeats)
+        mb = given.stat().st_size / 1e6
+        name = given.name[:25]
+        print(f"{name:<26}{mb:>6.1f}{t['b1']:>12.1f}{t['b8']:>12.1f}{t['detect']:>11.1f}{'–':>13}")
 
 
 if __name__ == "__main__":
