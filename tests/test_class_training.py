@@ -154,3 +154,27 @@ def test_predict_class_on_a_render(trained, tmp_path, capsys):
     assert "(fp, " in capsys.readouterr().out
     assert main([*args[:4], "--class", "sofa", *args[6:]]) == 2
     assert "no class 'sofa'" in capsys.readouterr().err
+
+
+def test_metadata_naming_azimuth_bins_without_the_output_is_refused(trained, tmp_path):
+    """A file whose metadata promises a viewpoint head the graph lacks is not loaded (the cue
+    would read a missing output)."""
+    import onnx
+
+    from semkp_rs.model_info import METADATA_KEY, KeypointModelInfo
+
+    root, _ = trained
+    proto = onnx.load(str(root / "net.onnx"))  # the hourglass: heatmaps only
+    entry = next(p for p in proto.metadata_props if p.key == METADATA_KEY)
+    info = KeypointModelInfo.from_json(entry.value)
+    from dataclasses import replace
+
+    entry.value = replace(info, viewpoint_bins=8).to_json()
+    forged = tmp_path / "forged.onnx"
+    onnx.save(proto, str(forged))
+    with pytest.raises(sk.ModelFileError, match="azimuth bins"):
+        sk.KeypointDetector(forged)
+    entry.value = entry.value.replace('"viewpoint_bins": 8', '"viewpoint_bins": -3')
+    onnx.save(proto, str(forged))
+    with pytest.raises(sk.ModelFileError, match="viewpoint_bins"):
+        sk.KeypointDetector(forged)
