@@ -46,9 +46,10 @@ def test_every_class_has_a_network_range_and_a_model(estimator, renders):
 
 
 def test_keypoints_and_viewpoints_on_held_out_renders(estimator, renders):
-    """The shipped network's keypoints on models it never saw: 43 % of them within 0.1 of the
-    box side when it shipped (a network or decoding that is off gets ~5 %). Its viewpoints are
-    far from the paper's (docs/class-models.md): the fits get valid rotations, not good ones."""
+    """The shipped network's keypoints on models it never saw: 55 % of them within 0.1 of the
+    box side when it shipped (the lite0 class network; the hourglass before it had 43 %; a
+    network or decoding that is off gets ~5 %). Its viewpoints are far from the paper's
+    (docs/class-models.md): the fits get valid rotations, not good ones."""
     hits = []
     for r in renders.renders:
         image = renders.load_rgb(r)
@@ -58,7 +59,7 @@ def test_keypoints_and_viewpoints_on_held_out_renders(estimator, renders):
         truth = viewpoint_truth(r.R, r.t, r.K, renders.keypoints_3d(r.cls, r.model).mean(0))
         assert 0.0 <= sk.rotation_error_deg(pose.R, truth) <= 180.0
         hits += list(np.linalg.norm(pose.keypoints - r.keypoints_2d, axis=1) < 0.1 * max(r.box[2:]))
-    assert np.mean(hits) >= 0.35, np.mean(hits)
+    assert np.mean(hits) >= 0.47, np.mean(hits)
 
 
 def test_class_estimator_errors(estimator, renders):

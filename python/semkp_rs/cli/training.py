@@ -49,7 +49,7 @@ def export(args: argparse.Namespace) -> int:
     if not Path(args.checkpoint).is_file():
         raise UsageError(f"checkpoint not found: {args.checkpoint}")
     diff = exporter.export_onnx(args.checkpoint, args.out)
-    print(f"wrote {args.out} (max |ONNX Runtime − PyTorch| on heatmaps: {diff:.2e})")
+    print(f"wrote {args.out} (max |ONNX Runtime − PyTorch| over its outputs: {diff:.2e})")
     return 0
 
 
@@ -85,7 +85,7 @@ def export_detector(args: argparse.Namespace) -> int:
     if not Path(args.checkpoint).is_file():
         raise UsageError(f"checkpoint not found: {args.checkpoint}")
     diff = loop.export_detector(args.checkpoint, args.out, score_threshold=args.score_threshold)
-    print(f"wrote {args.out} (max |ONNX Runtime − PyTorch| on heatmaps: {diff:.2e})")
+    print(f"wrote {args.out} (max |ONNX Runtime − PyTorch| over its outputs: {diff:.2e})")
     return 0
 
 
