@@ -275,9 +275,11 @@ def hypothesis_fit(
             return replace(refined, keypoints=base.keypoints, confidences=base.confidences, heatmap_score=s)
     if best_fit is None:  # an alternative of the plain fit: its own fields
         return replace(base, pose=best_pose, coeffs=np.asarray(best_coeffs), heatmap_score=best_score)
+    # A sampled candidate (the plain fit may have failed: it has a pose now, and no failure).
     return replace(
         base, pose=best_pose, coeffs=np.asarray(best_coeffs), residual=float(best_fit.residual),
-        status=best_fit.status, heatmap_score=best_score, alternatives=(),
+        status=best_fit.status, heatmap_score=best_score, alternatives=(), failure=None,
+        inliers=np.asarray(best_fit.inliers),
     )  # fmt: skip
 
 
