@@ -182,7 +182,7 @@ class KeypointDetector:
         probabilities (N, bins) of a batch; both checked finite."""
         outs = self._session.run(None, {self._input: batch})
         azimuths = outs[1] if self.info.viewpoint_bins and len(outs) > 1 else None
-        for out in (outs[0], azimuths if azimuths is not None else outs[0]):
+        for out in (outs[0],) if azimuths is None else (outs[0], azimuths):
             if not np.isfinite(out).all():
                 raise ModelFileError(
                     f"the keypoint network {self.path} gave non-finite outputs (NaN/inf): its weights "

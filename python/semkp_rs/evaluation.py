@@ -250,7 +250,7 @@ class _Run:
                 if _key(inst) in self.drawn_keys:  # heatmaps ride on the first variant's poses
                     _write_overlay(self.out, inst, estimator, per_variant, first, mesh, image, K, syms)
         if found is not None:
-            truth = [(i, self.mesh(i.obj_id)) for i in insts if self.mesh(i.obj_id) is not None]
+            truth = [(i, m) for i in insts if (m := self.mesh(i.obj_id)) is not None]
             _write_scene_overlay(self.out, key, image, K, found, insts, scene_poses, estimator, truth)
 
 

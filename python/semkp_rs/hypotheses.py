@@ -104,8 +104,8 @@ def heatmap_score(maps: np.ndarray, points_heat: np.ndarray):
 
 
 def project_poses(poses: list, coeffs: list, model: ShapeModel, K: np.ndarray | None) -> np.ndarray:
-    """:func:`project_pose` of n poses of one kind at once → (n, p, 2) image pixels (NaN behind
-    the camera)."""
+    """The shape's keypoints (n, p, 2) in image pixels under n poses of one kind (metric with K,
+    or weak perspective) with their coefficients; NaN behind the camera."""
     R = np.stack([q.R for q in poses])
     rigid = all(c is None or len(c) == 0 for c in coeffs)
     X = model.mean[None] if rigid else np.stack([model.shape(np.asarray(c)) for c in coeffs])
@@ -120,14 +120,9 @@ def project_poses(poses: list, coeffs: list, model: ShapeModel, K: np.ndarray | 
 
 
 def project_pose(pose, model: ShapeModel, coeffs, K: np.ndarray | None) -> np.ndarray:
-    """The shape's keypoints (p, 2) in image pixels under a metric (with K) or weak-perspective pose."""
-    X = model.mean if coeffs is None or len(coeffs) == 0 else model.shape(np.asarray(coeffs))
-    if isinstance(pose, MetricPose):
-        cam = X @ pose.R.T + pose.t
-        uvw = cam @ K.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(cam[:, 2:] > 0, uvw[:, :2] / uvw[:, 2:], np.nan)
-    return pose.scale * (X @ pose.R.T)[:, :2] + pose.translation_2d
+    """The shape's keypoints (p, 2) in image pixels under a metric (with K) or weak-perspective
+    pose (:func:`project_poses` of one)."""
+    return project_poses([pose], [coeffs], model, K)[0]
 
 
 def _refined_peak(heatmap: np.ndarray, peak: np.ndarray) -> np.ndarray:

@@ -243,7 +243,6 @@ class PoseEstimator:
             )
         elif obj_ids is None:
             raise UnknownObjectError("obj_ids is None beside boxes: give both, or neither to detect")
-        obj_ids = self.objects.ids_of(obj_ids)
         image, boxes, ids = self.detector.check_inputs(image, boxes, obj_ids, color=color)
         if scores is None:
             scores = [None] * len(ids)

@@ -111,15 +111,6 @@ class Catalogue(Mapping):
             raise UnknownObjectError(f"no {what} {key!r} in this model{why} (it knows {known})")
         return entry
 
-    def ids_of(self, keys):
-        """``keys`` (ids, names, or a mix; one or a list) with every name turned into its id; other
-        values pass unchanged for the detector's own checks of ids."""
-        if isinstance(keys, str):
-            return [self.resolve(keys).id]
-        if keys is None or isinstance(keys, (int, float)) or not hasattr(keys, "__iter__"):
-            return keys
-        return [self.resolve(k).id if isinstance(k, str) else k for k in keys]
-
 
 def build_registry(info: KeypointModelInfo, shape_models: Mapping[int, ShapeModel]) -> Catalogue:
     """The objects with both network channels and a shape model, keyed by id (see the module)."""
