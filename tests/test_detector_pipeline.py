@@ -91,7 +91,7 @@ def test_predict_without_a_box_detects_and_draws_the_boxes(tmp_path, capsys):
     assert main(argv) == 0
     result = json.loads(capsys.readouterr().out)
     assert len(result["objects"]) >= 4
-    assert all(0 < o["score"] <= 1 and len(o["box"]) == 4 for o in result["objects"])
+    assert all(0 < o["box_score"] <= 1 and len(o["box"]) == 4 for o in result["objects"])
     assert (out / "000750_poses.png").stat().st_size > 0
     assert len(list(out.glob("000750_*_*.png"))) == len(result["objects"])
 
@@ -113,9 +113,20 @@ def test_evaluate_with_detected_boxes_scores_detection_and_poses(estimator, tmp_
     assert detections and all(d.time > 0 for d in detections)
     best: dict = {}  # the pose of an object uses its best-scoring detection in the image
     for d in detections:
-        best[(d.im_id, d.obj_id)] = max(best.get((d.im_id, d.obj_id), 0.0), d.score)
+        if d.score > best.get((d.im_id, d.obj_id), (0.0,))[0]:
+            best[(d.im_id, d.obj_id)] = (d.score, d.bbox)
     rows = read_results(tmp_path / "results.csv")
-    assert rows and all(abs(e.score - best[(e.im_id, e.obj_id)]) < 1e-4 for e in rows)
+    # The score column is the pose's own score (of the pose from that box), not the box's.
+    frames = {i.im_id: i for i in BopDataset(SAMPLE, targets_only=True).instances}
+    assert rows
+    for e in rows:
+        box_score, box = best[(e.im_id, e.obj_id)]
+        frame = frames[e.im_id]
+        (pose,) = estimator.estimate(
+            BopDataset.load_rgb(frame.image_path), [box], [e.obj_id], color="rgb", K=frame.K
+        )
+        assert abs(e.score - pose.pose_score) < 1e-4 and 0.0 <= pose.pose_score <= 1.0
+    assert any(abs(e.score - best[(e.im_id, e.obj_id)][0]) > 1e-3 for e in rows)
     assert list((tmp_path / "overlays").glob("scene_*.png"))
 
 

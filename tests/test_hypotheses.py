@@ -9,6 +9,7 @@ import semkp_rs as sk
 from semkp_rs.codec import HeatmapCodec
 from semkp_rs.fitting import fit_object
 from semkp_rs.hypotheses import (
+    REFINE_TOLERANCE,
     draw_subsets,
     heatmap_score,
     hypothesis_fit,
@@ -110,10 +111,14 @@ def test_the_pipeline_with_hypotheses_is_deterministic_and_scored():
     def poses(**kw):
         return sk.PoseEstimator.from_files(threads=1, **kw).estimate(image, *args, color="rgb", K=insts[0].K)
 
-    a, b, plain = poses(hypotheses=16), poses(hypotheses=16), poses()
+    a, b, plain = poses(hypotheses=16), poses(hypotheses=16), poses(hypotheses=0)
     for p, q, r in zip(a, b, plain):
         assert np.array_equal(p.R, q.R) and p.heatmap_score == q.heatmap_score
-        assert np.log(0.02) <= p.heatmap_score <= 0.0 and r.heatmap_score is None and p.heatmaps is None
+        assert p.pose_score == q.pose_score and 0.0 <= p.pose_score <= 1.0 and p.heatmaps is None
+        # The best-scoring hypothesis explains the heatmaps at least as well as the plain fit
+        # (within the refit's tolerance), and every pose is scored.
+        assert np.log(0.02) <= r.heatmap_score <= 0.0 and 0.0 <= r.pose_score <= 1.0
+        assert p.heatmap_score >= r.heatmap_score - REFINE_TOLERANCE
 
 
 def test_cli_hypotheses_option(tmp_path, capsys):

@@ -47,7 +47,7 @@ def test_predict_draws_every_detected_pose_and_prints_a_short_table(tmp_path, ca
     assert len(lines) == len(objects) + 2 and "{" not in printed
     for o, line in zip(objects, lines[1:]):
         assert line.startswith(f"{o['object']} {o['name']}") and "° about (" in line
-        assert f"{o['t'][2]:.1f}" in line and f"{o['score']:.2f}" in line
+        assert f"{o['t'][2]:.1f}" in line and f"{o['box_score']:.2f}{o['pose_score']:6.2f}" in line
     assert lines[-1].startswith("wrote 000750.json, 000750_poses.png") and lines[-1].endswith(f"{out}/")
     # Every listed file exists; every pose is drawn on the whole image (the shipped meshes).
     assert sorted(data["files"]) == sorted(p.name for p in out.glob("000750_*.png"))
@@ -118,7 +118,8 @@ def test_failed_fit_is_null_and_a_reason_in_strict_json(tmp_path, capsys, monkey
 
     monkeypatch.setattr(fitting, "fit_full_perspective", fails)
     out = tmp_path / "pred"
-    assert main(["predict", str(FRAME), *DRILLER, "--K", K_ARG, "--out", str(out)]) == 0
+    # One fit per object (pose hypotheses would replace the failed fit with a sampled pose).
+    assert main(["predict", str(FRAME), *DRILLER, "--K", K_ARG, "--out", str(out), "--no-hypotheses"]) == 0
     printed = capsys.readouterr().out
     text = (out / "000750.json").read_text()
     assert "Infinity" not in text and "NaN" not in text

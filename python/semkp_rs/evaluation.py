@@ -237,7 +237,7 @@ class _Run:
             syms = ds.symmetries.get(inst.obj_id, [])
             per_variant = {}
             for (label, _, _), poses in zip(variants, poses_by_variant):
-                pose = replace(poses[k], score=score)
+                pose = replace(poses[k], box_score=score)
                 per_variant[label] = pose
                 time_s = pose.timing_ms["total"] / 1e3
                 self.results.append(_score(inst, label, pose, verts, K, *facts[inst.obj_id], syms, time_s))
@@ -500,7 +500,8 @@ def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, varian
         name = "results.csv" if label == "fp" else f"results_{label}.csv"
         rows = [r for r in results if r.variant == label and r.pose.R is not None]
         # BOP scores one running time per image: the image's whole time (detection included),
-        # shared by its estimates. The score is the detector's when it found the box.
+        # shared by its estimates. The score is the pose's own (ObjectPose.pose_score), so a
+        # reader can rank and reject poses; the detector's box score stays in the JSON records.
         image_time: dict[tuple[int, int], float] = dict(detect_s)
         for r in results:
             if r.variant == label:
@@ -511,7 +512,7 @@ def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, varian
             (
                 Estimate(
                     r.inst.scene_id, r.inst.im_id, r.inst.obj_id,
-                    float(np.mean(r.pose.confidences)) if r.pose.score is None else r.pose.score,
+                    r.pose.pose_score,
                     r.pose.R, r.pose.t, image_time[(r.inst.scene_id, r.inst.im_id)],
                 )
                 for r in rows

@@ -29,6 +29,7 @@ from semkp_rs.codec import HeatmapCodec
 from semkp_rs.crop import CropTransform
 from semkp_rs.fitting import fit_object
 from semkp_rs.heatmaps import decode_heatmaps
+from semkp_rs.pose_score import pose_features, uncalibrated_score
 from semkp_rs.poses import Method, MetricPose, ObjectPose, WeakPerspectivePose, Weighting
 
 #: Heatmap values below this count as this (log-score truncation): a keypoint the object hides
@@ -62,17 +63,19 @@ def local_peaks(maps: np.ndarray, k: int = PEAKS_PER_KEYPOINT) -> tuple[np.ndarr
     """The ``k`` largest 3×3 local maxima of each heatmap (p, h, w): positions (p, k, 2) at pixel
     centres in heatmap coordinates, values (p, k), best first (value 0 past the last maximum)."""
     p, h, w = maps.shape
-    pos = np.zeros((p, k, 2))
-    val = np.zeros((p, k))
+    m = maps.astype(np.float32)
     kernel = np.ones((3, 3), np.uint8)
-    for j in range(p):
-        m = maps[j].astype(np.float32)
-        is_max = (m >= cv2.dilate(m, kernel)) & (m > 0)
-        ys, xs = np.nonzero(is_max)
-        order = np.argsort(-m[ys, xs], kind="stable")[:k]
-        n = len(order)
-        pos[j, :n] = np.stack([xs[order] + 0.5, ys[order] + 0.5], axis=1)
-        val[j, :n] = m[ys[order], xs[order]]
+    around = np.stack([cv2.dilate(m[j], kernel) for j in range(p)])  # OpenCV: ≤ 128 channels at once
+    js, ys, xs = np.nonzero((m >= around) & (m > 0))
+    v = m[js, ys, xs]
+    # By map, then value (best first); equal values keep raster order. Each map's first k.
+    order = np.lexsort((-v, js))
+    js, ys, xs, v = js[order], ys[order], xs[order], v[order]
+    rank = np.arange(len(js)) - np.searchsorted(js, js)
+    top = rank < k
+    pos, val = np.zeros((p, k, 2)), np.zeros((p, k))
+    pos[js[top], rank[top]] = np.stack([xs[top] + 0.5, ys[top] + 0.5], axis=1)
+    val[js[top], rank[top]] = v[top]
     return pos, val
 
 
@@ -103,20 +106,55 @@ def heatmap_score(maps: np.ndarray, points_heat: np.ndarray):
     return np.mean(np.log(np.maximum(v, SCORE_FLOOR)), axis=-1)
 
 
+@dataclass(frozen=True)
+class PoseArrays:
+    """n poses of one kind as arrays: rotations ``R`` (n, 3, 3), translations ``t`` ((n, 3) in
+    the camera for metric poses, (n, 2) in pixels for weak perspective), ``scale`` (n,) for weak
+    perspective (None for metric poses) and shape coefficients ``coeffs`` (n, k)."""
+
+    R: np.ndarray
+    t: np.ndarray
+    scale: np.ndarray | None
+    coeffs: np.ndarray
+
+    @classmethod
+    def of(cls, poses: list, coeffs: list) -> PoseArrays:
+        metric = isinstance(poses[0], MetricPose)
+        k = max((len(c) for c in coeffs if c is not None), default=0)
+        c = np.array([np.zeros(k) if c is None or len(c) == 0 else np.asarray(c, float) for c in coeffs])
+        return cls(
+            np.stack([q.R for q in poses]),
+            np.stack([q.t if metric else q.translation_2d for q in poses]),
+            None if metric else np.array([q.scale for q in poses]),
+            c.reshape(len(poses), k),
+        )  # fmt: skip
+
+    @classmethod
+    def concat(cls, parts: list[PoseArrays]) -> PoseArrays:
+        scale = None if parts[0].scale is None else np.concatenate([a.scale for a in parts])
+        return cls(*(np.concatenate([getattr(a, f) for a in parts]) for f in ("R", "t")), scale,
+                   np.concatenate([a.coeffs for a in parts]))  # fmt: skip
+
+    def project(self, model: ShapeModel, K: np.ndarray | None) -> np.ndarray:
+        """The shape's keypoints (n, p, 2) in image pixels under each pose; NaN behind the camera."""
+        n = len(self.R)
+        if self.coeffs.shape[1] == 0 or not np.any(self.coeffs):
+            X = np.broadcast_to(model.mean, (n, *model.mean.shape))
+        else:
+            X = model.mean[None] + np.einsum("nk,kpj->npj", self.coeffs, model.basis)
+        rotated = np.einsum("nij,npj->npi", self.R, X)
+        if self.scale is None:
+            cam = rotated + self.t[:, None, :]
+            uvw = cam @ K.T
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return np.where(cam[..., 2:] > 0, uvw[..., :2] / uvw[..., 2:], np.nan)
+        return self.scale[:, None, None] * rotated[..., :2] + self.t[:, None, :]
+
+
 def project_poses(poses: list, coeffs: list, model: ShapeModel, K: np.ndarray | None) -> np.ndarray:
     """The shape's keypoints (n, p, 2) in image pixels under n poses of one kind (metric with K,
     or weak perspective) with their coefficients; NaN behind the camera."""
-    R = np.stack([q.R for q in poses])
-    rigid = all(c is None or len(c) == 0 for c in coeffs)
-    X = model.mean[None] if rigid else np.stack([model.shape(np.asarray(c)) for c in coeffs])
-    rotated = np.einsum("nij,npj->npi", R, np.broadcast_to(X, (len(poses), *X.shape[1:])))
-    if isinstance(poses[0], MetricPose):
-        cam = rotated + np.stack([q.t for q in poses])[:, None, :]
-        uvw = cam @ K.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(cam[..., 2:] > 0, uvw[..., :2] / uvw[..., 2:], np.nan)
-    scale = np.array([q.scale for q in poses])[:, None, None]
-    return scale * rotated[..., :2] + np.stack([q.translation_2d for q in poses])[:, None, :]
+    return PoseArrays.of(poses, coeffs).project(model, K)
 
 
 def project_pose(pose, model: ShapeModel, coeffs, K: np.ndarray | None) -> np.ndarray:
@@ -125,14 +163,62 @@ def project_pose(pose, model: ShapeModel, coeffs, K: np.ndarray | None) -> np.nd
     return project_poses([pose], [coeffs], model, K)[0]
 
 
-def _refined_peak(heatmap: np.ndarray, peak: np.ndarray) -> np.ndarray:
-    """A secondary peak's sub-pixel position (heatmap coordinates): the decoder's step on the map
-    with everything beyond :data:`INLIER_RADIUS` of the peak cleared."""
-    h, w = heatmap.shape
+def reprojected_keypoints(pose, model, K, dist) -> np.ndarray:
+    """A pose's model keypoints (p, 2) in the image as the camera saw them: projected with ``K``
+    (or placed by a weak-perspective pose), then distorted by ``dist`` when given; NaN behind the
+    camera."""
+    uv = project_pose(pose.pose, model, pose.coeffs, K)
+    if dist is None or K is None:
+        return uv
+    # Distort through the normalised image plane: OpenCV projects (x, y, 1) with K and dist.
+    ok = np.all(np.isfinite(uv), axis=1)
+    if ok.any():
+        norm = np.linalg.solve(K, np.c_[uv[ok], np.ones(int(ok.sum()))].T).T
+        zero = np.zeros(3)
+        uv = uv.copy()
+        uv[ok] = cv2.projectPoints(norm, zero, zero, K, np.asarray(dist, float))[0].reshape(-1, 2)
+    return uv
+
+
+def pose_agreement(pose, model, maps: np.ndarray, crop, codec, K, dist) -> tuple[float, np.ndarray]:
+    """A fitted pose's heatmap score and its :data:`~semkp_rs.pose_score.FEATURES` against the
+    object's heatmaps ``maps`` (p, h, w) of ``crop`` (``pose.box`` is the crop's box). A class
+    pose fitted with its keypoints reordered is compared with the heatmaps in that order."""
+    if pose.keypoint_order is not None:
+        maps = maps[pose.keypoint_order]
+    uv = reprojected_keypoints(pose, model, K, dist)
+    values = sample_heatmaps(maps, codec.to_heatmap(crop, uv))
+    log_agreement = float(np.mean(np.log(np.maximum(values, SCORE_FLOOR))))
+    peaks = maps.reshape(len(maps), -1).max(axis=1)
+    inliers = pose.inliers
+    if pose.keypoint_order is not None and inliers is not None:
+        inliers = inliers[pose.keypoint_order]
+    return log_agreement, pose_features(values, peaks, log_agreement, uv, pose.box, inliers)
+
+
+def score_pose(pose, model, maps: np.ndarray, crop, codec, K, dist, calibration):
+    """``pose`` with its ``heatmap_score`` and ``pose_score`` (:func:`pose_agreement`; the
+    calibration's probability, or without one the uncalibrated score); unchanged when the fit
+    failed."""
+    if pose.pose is None:
+        return pose
+    log_agreement, features = pose_agreement(pose, model, maps, crop, codec, K, dist)
+    if calibration is None:
+        score = uncalibrated_score(log_agreement)
+    else:
+        score = calibration.probability(features, pose.obj_id)
+    return replace(pose, heatmap_score=log_agreement, pose_score=score)
+
+
+def _refined_peaks(maps: np.ndarray, peaks: np.ndarray) -> np.ndarray:
+    """Secondary peaks' sub-pixel positions (heatmap coordinates): for each map ``maps[i]`` (n, h,
+    w), the decoder's step on it with everything beyond :data:`INLIER_RADIUS` of ``peaks[i]``
+    (n, 2) cleared — all in one decode."""
+    h, w = maps.shape[1:]
     ys, xs = np.mgrid[0:h, 0:w] + 0.5
-    near = (xs - peak[0]) ** 2 + (ys - peak[1]) ** 2 <= INLIER_RADIUS**2
-    pos, _ = decode_heatmaps(np.where(near, heatmap, 0.0)[None])
-    return pos[0:1]
+    near = (xs[None] - peaks[:, :1, None]) ** 2 + (ys[None] - peaks[:, 1:, None]) ** 2 <= INLIER_RADIUS**2
+    pos, _ = decode_heatmaps(np.where(near, maps, 0.0))
+    return pos
 
 
 def _candidate(model, pts, weights, K, method: Method, options: FitOptions):
@@ -169,33 +255,60 @@ def draw_subsets(values: np.ndarray, samples: int, rng: np.random.Generator) -> 
     return weights, pick
 
 
-def _sampled(base, model, peaks_img, values, K, method: Method, options: FitOptions, samples: int, rng):
-    """The poses of ``samples`` random subsets at random peaks, fitted in one batch (each
-    subset's keypoints at their drawn peaks, the rest weight 0); subsets with fewer than 4
-    keypoints are left out, and a batch the data refuse is fitted one by one."""
+def _sampled(model, peaks_img, values, K, method: Method, options: FitOptions, samples: int, rng):
+    """The fits of ``samples`` random subsets at random peaks, in one batch (each subset's
+    keypoints at their drawn peaks, the rest weight 0) → (their :class:`PoseArrays`, a function
+    from an index to that fit's result), or None when there are none. Subsets with fewer than 4
+    keypoints are left out; a batch the data refuse is fitted one by one."""
     p = len(values)
     if samples == 0 or p < 4:
-        return []
+        return None
     weights, pick = draw_subsets(values, samples, rng)
     keep = (weights > 0).sum(axis=1) >= 4
     weights, pick = weights[keep], pick[keep]
     if not len(weights):
-        return []
+        return None
     pts = peaks_img[np.arange(p)[None, :], pick]  # (n, p, 2)
     try:
         if method is Method.FP:
             fits = fit_full_perspective_batch(pts, K, model, weights=weights, options=options)
         else:
             fits = fit_weak_perspective_batch(pts, model, weights=weights, options=options)
-        results = [fits[i] for i in range(len(weights))]
     except FitError:  # one degenerate subset fails the batch: fit them singly, keep the others
-        results = [_candidate(model, pts[i], weights[i], K, method, options) for i in range(len(weights))]
-        return [r for r in results if r is not None]
-    out = []
-    for r in results:
-        pose = MetricPose(r.R, r.t) if method is Method.FP else WeakPerspectivePose(r.R, r.scale, r.t)
-        out.append((pose, r.coeffs, r))
-    return out
+        single = [_candidate(model, pts[i], weights[i], K, method, options) for i in range(len(weights))]
+        single = [r for r in single if r is not None]
+        if not single:
+            return None
+        arrays = PoseArrays.of([r[0] for r in single], [r[1] for r in single])
+        return arrays, lambda i: single[i][2]
+    coeffs = np.asarray(fits.coeffs).reshape(len(weights), -1)
+    if method is Method.FP:
+        arrays = PoseArrays(np.asarray(fits.R), np.asarray(fits.t), None, coeffs)
+    else:
+        arrays = PoseArrays(np.asarray(fits.R), np.asarray(fits.t), np.asarray(fits.scale), coeffs)
+    return arrays, fits.__getitem__
+
+
+def _refit_on_inliers(
+    base, model, maps, crop, codec, peaks_heat, values, uv_heat, K, method, weighting, options
+) -> ObjectPose:
+    """The fit of each keypoint at the peak nearest the pose's reprojection ``uv_heat`` (heatmap
+    coordinates) within :data:`INLIER_RADIUS` (its value the confidence; the argmax keeps the
+    decoder's sub-pixel position), the keypoints with none at weight 0."""
+    p = len(maps)
+    pts, conf = base.keypoints.copy(), np.zeros(p)
+    d = np.linalg.norm(peaks_heat - uv_heat[:, None, :], axis=2)
+    d[values <= 0] = np.inf
+    nearest = np.argmin(d, axis=1)
+    inlier = d[np.arange(p), nearest] <= INLIER_RADIUS
+    conf[inlier] = values[inlier, nearest[inlier]]
+    second = np.nonzero(inlier & (nearest > 0))[0]  # the argmax keeps the decoder's position
+    if len(second):
+        pts[second] = codec.to_image(crop, _refined_peaks(maps[second], peaks_heat[second, nearest[second]]))
+    return fit_object(
+        base.obj_id, model, pts, conf, K=K, dist=None, method=method, weighting=weighting,
+        options=options, name=base.name,
+    )  # fmt: skip
 
 
 def hypothesis_fit(
@@ -216,66 +329,62 @@ def hypothesis_fit(
     alternatives and ``samples`` fits of random keypoint subsets at random top peaks, refined on
     the peaks it explains; ``base`` itself when no candidate scores higher. ``maps`` are the
     object's heatmaps (p, h, w) of the crop ``crop``."""
-    p = len(maps)
     peaks_heat, values = local_peaks(maps)
-    peaks_img = np.stack([codec.to_image(crop, peaks_heat[:, i]) for i in range(peaks_heat.shape[1])], axis=1)
+    peaks_img = codec.to_image(crop, peaks_heat.reshape(-1, 2)).reshape(peaks_heat.shape)
     # Subsets are small and chosen to be right: plain least squares, the estimator's prior, a
     # short iteration budget.
     minimal = FitOptions(lam=options.lam, max_iter=MINIMAL_MAX_ITER, tol=MINIMAL_TOL, robust=False)
-
-    def score(pose, coeffs) -> float:
-        return float(heatmap_score(maps, codec.to_heatmap(crop, project_pose(pose, model, coeffs, K))))
-
-    cands = []  # (pose, coeffs, the fit's result or None for base's own)
+    own = []  # (pose, coeffs): the plain fit and its alternatives
     if base.pose is not None:
-        cands.append((base.pose, base.coeffs, None))
+        own.append((base.pose, base.coeffs))
         for alt in base.alternatives:
             R, t = np.asarray(alt["R"]), np.asarray(alt["t"])
             pose = MetricPose(R, t) if method is Method.FP else WeakPerspectivePose(R, float(alt["scale"]), t)
-            cands.append((pose, np.asarray(alt["coeffs"]), None))
-    cands += _sampled(base, model, peaks_img, values, K, method, minimal, samples, rng)
-    if not cands:
+            own.append((pose, np.asarray(alt["coeffs"])))
+    sampled = _sampled(model, peaks_img, values, K, method, minimal, samples, rng)
+    parts = ([PoseArrays.of([c[0] for c in own], [c[1] for c in own])] if own else []) + (
+        [sampled[0]] if sampled else []
+    )
+    if not parts:
         return base
-    uv = project_poses([c[0] for c in cands], [c[1] for c in cands], model, K)
+    cands = PoseArrays.concat(parts)
+    uv = cands.project(model, K)
     scores = heatmap_score(maps, codec.to_heatmap(crop, uv))  # every candidate at once
     k = int(np.argmax(scores))  # the first of equals: the plain fit wins ties
     best_score = float(scores[k])
-    best_pose, best_coeffs, best_fit = cands[k]
-    if base.pose is not None and best_pose is base.pose:
+    if own and k == 0:
         return replace(base, heatmap_score=best_score)
-    # Refine on the peaks the best pose explains: each keypoint at its nearest peak within the
-    # radius (its value the confidence), the rest at their argmax with the floor's weight.
-    uv_heat = codec.to_heatmap(crop, project_pose(best_pose, model, best_coeffs, K))
-    pts, conf_refined = base.keypoints.copy(), np.full(p, 0.0)
-    for j in range(p):
-        d = np.linalg.norm(peaks_heat[j] - uv_heat[j], axis=1)
-        d[values[j] <= 0] = np.inf
-        i = int(np.argmin(d))
-        if d[i] <= INLIER_RADIUS:
-            pts[j] = (
-                base.keypoints[j]
-                if i == 0
-                else codec.to_image(crop, _refined_peak(maps[j], peaks_heat[j, i]))
-            )
-            conf_refined[j] = values[j, i]
-    refined = fit_object(
-        base.obj_id, model, pts, conf_refined, K=K, dist=None, method=method, weighting=weighting,
-        options=options, name=base.name,
+    refined = _refit_on_inliers(
+        base, model, maps, crop, codec, peaks_heat, values, codec.to_heatmap(crop, uv[k]), K, method,
+        weighting, options,
     )  # fmt: skip
     if refined.pose is not None:
-        s = score(refined.pose, refined.coeffs)
+        uv_refined = project_pose(refined.pose, model, refined.coeffs, K)
+        s = float(heatmap_score(maps, codec.to_heatmap(crop, uv_refined)))
         # Sub-pixel peaks and all inliers make the refit the better geometry; it stands unless it
         # explains the heatmaps clearly worse than the candidate it came from.
         if s >= best_score - REFINE_TOLERANCE:
             return replace(refined, keypoints=base.keypoints, confidences=base.confidences, heatmap_score=s)
-    if best_fit is None:  # an alternative of the plain fit: its own fields
-        return replace(base, pose=best_pose, coeffs=np.asarray(best_coeffs), heatmap_score=best_score)
+    if k < len(own):  # an alternative of the plain fit: its own fields
+        return replace(base, pose=own[k][0], coeffs=np.asarray(own[k][1]), heatmap_score=best_score)
     # A sampled candidate (the plain fit may have failed: it has a pose now, and no failure).
+    fit = sampled[1](k - len(own))
+    pose = MetricPose(fit.R, fit.t) if method is Method.FP else WeakPerspectivePose(fit.R, fit.scale, fit.t)
     return replace(
-        base, pose=best_pose, coeffs=np.asarray(best_coeffs), residual=float(best_fit.residual),
-        status=best_fit.status, heatmap_score=best_score, alternatives=(), failure=None,
-        inliers=np.asarray(best_fit.inliers),
+        base, pose=pose, coeffs=np.asarray(fit.coeffs), residual=float(fit.residual),
+        status=fit.status, heatmap_score=best_score, alternatives=(), failure=None,
+        inliers=np.asarray(fit.inliers),
     )  # fmt: skip
 
 
-__all__ = ["hypothesis_fit", "heatmap_score", "local_peaks", "project_pose", "sample_heatmaps"]
+__all__ = [
+    "heatmap_score",
+    "hypothesis_fit",
+    "local_peaks",
+    "pose_agreement",
+    "project_pose",
+    "project_poses",
+    "reprojected_keypoints",
+    "sample_heatmaps",
+    "score_pose",
+]

@@ -20,6 +20,11 @@ MAX_NETWORK_INPUT = 2048
 #: contention (10⁶ ONNX Runtime threads took minutes and gigabytes; a torch conv step at 2000
 #: threads ran 13× slower).
 THREADS_PER_CPU = 4
+#: The most pose hypotheses per object (each is a fit and a heatmap score, ≈ 30 µs).
+MAX_HYPOTHESES = 10_000
+#: Pose hypotheses per object by default (the estimator's and the CLI's): past 64 the held-out
+#: gain flattens while the cost keeps growing (docs/evaluation.md, "Pose hypotheses").
+DEFAULT_HYPOTHESES = 64
 #: Memory one render worker holds (its OpenGL context, meshes, backgrounds), measured: ~370 MB.
 RENDER_WORKER_BYTES = 400 * 2**20
 

@@ -13,6 +13,7 @@ import numpy as np
 from semkp_rs.codec import HeatmapCodec
 from semkp_rs.errors import ModelFileError
 from semkp_rs.onnx_session import METADATA_KEY, check_normalisation
+from semkp_rs.pose_score import PoseScoreCalibration
 
 __all__ = ["FORMAT", "METADATA_KEY", "KeypointModelInfo", "ObjectChannels"]
 
@@ -62,6 +63,9 @@ class KeypointModelInfo:
     # Azimuth bins of the optional second output ``viewpoint`` (class networks): its softmax over
     # ``viewpoint_bins`` equal bins of PASCAL3D+'s azimuth, the first centred on 0°; 0: none.
     viewpoint_bins: int = 0
+    # How the pose score turns heatmap agreement into a probability (``semkp calibrate-score``);
+    # None: the file carries none, poses get the uncalibrated score (:mod:`semkp_rs.pose_score`).
+    pose_score: PoseScoreCalibration | None = None
 
     @classmethod
     def for_objects(
@@ -112,6 +116,10 @@ class KeypointModelInfo:
     def to_json(self) -> str:
         d = asdict(self)
         d["format"] = FORMAT
+        if self.pose_score is None:
+            del d["pose_score"]  # files without a calibration read as before
+        else:
+            d["pose_score"] = self.pose_score.to_dict()
         return json.dumps(d)
 
     @classmethod
@@ -138,6 +146,9 @@ class KeypointModelInfo:
                 std=tuple(float(v) for v in d["std"]),
                 arch=str(d.get("arch", "hourglass")),  # files written before lite0 name none
                 viewpoint_bins=int(d.get("viewpoint_bins", 0)),  # nor before the viewpoint head
+                pose_score=(
+                    None if d.get("pose_score") is None else PoseScoreCalibration.from_dict(d["pose_score"])
+                ),
             )
         except (ValueError, KeyError, TypeError, AttributeError) as e:
             raise ModelFileError(f"malformed semkp metadata: {e}") from None

@@ -32,7 +32,7 @@ from semkp_rs.fitting import (
     fit_object,
 )
 from semkp_rs.fitting import fit_options as build_fit_options
-from semkp_rs.hypotheses import hypothesis_fit
+from semkp_rs.hypotheses import hypothesis_fit, reprojected_keypoints, score_pose
 from semkp_rs.object_detector import ObjectDetector, default_detector_path
 from semkp_rs.poses import Method, ObjectPose, Weighting, ray_rotation
 from semkp_rs.registry import Catalogue, ObjectEntry, build_registry
@@ -58,8 +58,32 @@ def check_points(values, shape: tuple[int, ...], name: str) -> np.ndarray:
     return arr
 
 
-#: The most pose hypotheses per object (each is a fit and a heatmap score, ≈ 30 µs).
-MAX_HYPOTHESES = 10_000
+#: The second look's box: the box of the first pose's projected keypoints grown by this factor
+#: about its centre (keypoints lie on the surface, inside the silhouette) ...
+SECOND_LOOK_GROWTH = 1.15
+#: ... and at most this many times the first box's longer side (a wild first pose is not looked at
+#: again through a crop of the whole image).
+SECOND_LOOK_MAX_GROWTH = 3.0
+
+
+def projected_box(pose: ObjectPose, model: ShapeModel, K, dist, image_shape) -> np.ndarray | None:
+    """The second look's box ``[x, y, w, h]`` of a posed object (see :data:`SECOND_LOOK_GROWTH`),
+    or None when its keypoints do not all project in front of the camera, the box is degenerate,
+    misses the image or is far larger than the first."""
+    uv = reprojected_keypoints(pose, model, K, dist)
+    if not np.all(np.isfinite(uv)):
+        return None
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    size = (hi - lo) * SECOND_LOOK_GROWTH
+    centre = (lo + hi) / 2
+    h, w = image_shape[:2]
+    first = float(np.max(pose.box[2:]))
+    if np.min(size) < 2.0 or np.max(size) > SECOND_LOOK_MAX_GROWTH * first:
+        return None
+    box = np.r_[centre - size / 2, size]
+    if box[0] >= w or box[1] >= h or box[0] + box[2] <= 0 or box[1] + box[3] <= 0:
+        return None
+    return box
 
 
 class PoseEstimator:
@@ -85,7 +109,13 @@ class PoseEstimator:
     network with an azimuth head, resolve its left/right and front/back confusions by that head
     (see :meth:`_fit`). ``hypotheses``: for known objects (``fp``, ``wp``; no distortion), that
     many sampled pose hypotheses beside the plain fit, scored against the heatmaps
-    (:mod:`semkp_rs.hypotheses`, deterministic given ``hypothesis_seed``); 0: the plain fit.
+    (:mod:`semkp_rs.hypotheses`, deterministic given ``hypothesis_seed``; default
+    :data:`semkp_rs.limits.DEFAULT_HYPOTHESES`); 0: the plain fit. ``second_look``: look at each
+    known object again in the box its first pose projects, and keep the pose with the higher
+    ``pose_score`` (off by default: one more network pass per object for a small gain,
+    docs/evaluation.md).
+
+    Every pose has a ``heatmap_score`` and a ``pose_score`` (:mod:`semkp_rs.pose_score`).
     """
 
     def __init__(
@@ -101,8 +131,9 @@ class PoseEstimator:
         catalogue: Catalogue | None = None,
         prior: ViewpointPrior = DEFAULT_PRIOR,
         viewpoint_cue: bool = True,
-        hypotheses: int = 0,
+        hypotheses: int = limits.DEFAULT_HYPOTHESES,
         hypothesis_seed: int = 0,
+        second_look: bool = False,
     ):
         # Checked once here (by the core), so a bad value is an error, not every object's failure.
         self.fit_options = build_fit_options(fit_options, lam=lam, robust=robust, robust_scale=robust_scale)
@@ -113,9 +144,12 @@ class PoseEstimator:
         if not isinstance(viewpoint_cue, (bool, np.bool_)):
             raise InvalidParameterError(f"viewpoint_cue must be True or False, got {viewpoint_cue!r}")
         self.prior, self.viewpoint_cue = prior, bool(viewpoint_cue)
-        limits.check_integer(hypotheses, InvalidParameterError, "hypotheses", 0, MAX_HYPOTHESES)
+        limits.check_integer(hypotheses, InvalidParameterError, "hypotheses", 0, limits.MAX_HYPOTHESES)
         limits.check_integer(hypothesis_seed, InvalidParameterError, "hypothesis_seed", 0, 2**63 - 1)
         self.hypotheses, self.hypothesis_seed = int(hypotheses), int(hypothesis_seed)
+        if not isinstance(second_look, (bool, np.bool_)):
+            raise InvalidParameterError(f"second_look must be True or False, got {second_look!r}")
+        self.second_look = bool(second_look)
         registry = catalogue if catalogue is not None else build_registry(detector.info, shape_models)
         if object_detector is not None:
             for c in object_detector.info.classes:
@@ -250,29 +284,75 @@ class PoseEstimator:
             if i not in self.objects:
                 raise ModelFileError(f"no shape model for object {i}")
 
-        use_maps = bool(self.hypotheses) and dist is None  # hypotheses need the heatmaps
-        dets = self.detector.detect_checked(image, boxes, ids, color, return_heatmaps or use_maps)
+        # Every pose is scored against its heatmaps, so they are always kept.
+        dets = self.detector.detect_checked(image, boxes, ids, color, True)
         out: list[list[ObjectPose]] = []
         for v, (method, weighting) in enumerate(variants):
             poses = []
             for det, box, score in zip(dets, boxes, scores):
                 f0 = time.perf_counter()
-                entry = self.objects[det.obj_id]
-                pose = self._fit(entry, det.keypoints, det.confidences, K, dist, method, weighting, planar,
-                                 det.azimuth_probs)  # fmt: skip
-                if use_maps and method is not Method.EPNP and not entry.is_class:
-                    pose = hypothesis_fit(
-                        pose, entry.shape_model, det.heatmaps, det.crop, self.detector.info.codec, K=K,
-                        method=method, weighting=weighting, options=self.fit_options,
-                        samples=self.hypotheses, rng=np.random.default_rng(self.hypothesis_seed),
-                    )  # fmt: skip
+                pose = replace(self._pose_of(det, box, K, dist, method, weighting, planar), box_score=score)
                 timing = {**det.timing_ms, "fit": (time.perf_counter() - f0) * 1e3}
                 timing["total"] = sum(timing.values())
                 if detect_ms is not None:
                     timing["detect"] = detect_ms
                 heat = det.heatmaps if v == 0 and return_heatmaps else None
-                poses.append(replace(pose, timing_ms=timing, heatmaps=heat, box=box, score=score))
+                poses.append(replace(pose, timing_ms=timing, heatmaps=heat))
+            if self.second_look:
+                keep = v == 0 and return_heatmaps
+                poses = self._second_look(image, color, poses, K, dist, method, weighting, planar, keep)
             out.append(poses)
+        return out
+
+    def _pose_of(self, det, box, K, dist, method: Method, weighting: Weighting, planar: str) -> ObjectPose:
+        """One detection's pose: the fit of its keypoints (with hypotheses when asked for),
+        scored against its heatmaps."""
+        entry = self.objects[det.obj_id]
+        codec = self.detector.info.codec
+        pose = self._fit(
+            entry, det.keypoints, det.confidences, K, dist, method, weighting, planar, det.azimuth_probs
+        )
+        # The hypotheses are sampled on undistorted keypoints: with distortion, the plain fit.
+        if self.hypotheses and dist is None and method is not Method.EPNP and not entry.is_class:
+            pose = hypothesis_fit(
+                pose, entry.shape_model, det.heatmaps, det.crop, codec, K=K, method=method,
+                weighting=weighting, options=self.fit_options, samples=self.hypotheses,
+                rng=np.random.default_rng(self.hypothesis_seed),
+            )  # fmt: skip
+        pose = replace(pose, box=box)
+        calibration = self.detector.info.pose_score
+        return score_pose(pose, entry.shape_model, det.heatmaps, det.crop, codec, K, dist, calibration)
+
+    def _second_look(self, image, color, poses, K, dist, method, weighting, planar, keep_heatmaps):
+        """Each posed known object looked at again in the box its first pose projects (an occluded
+        object's visible box cuts keypoints off), refitted; the pose with the higher pose score
+        stands. The second look's time is its own stage, ``second_look``."""
+        looks = []
+        for k, pose in enumerate(poses):
+            if pose.pose is None or self.objects[pose.obj_id].is_class:
+                continue
+            box = projected_box(pose, self.objects[pose.obj_id].shape_model, K, dist, image.shape)
+            if box is not None:
+                looks.append((k, box))
+        if not looks:
+            return poses
+        t0 = time.perf_counter()
+        ids = [poses[k].obj_id for k, _ in looks]
+        dets = self.detector.detect_checked(image, np.array([b for _, b in looks]), ids, color, True)
+        per_look = (time.perf_counter() - t0) * 1e3 / len(looks)
+        out = list(poses)
+        for (k, box), det in zip(looks, dets):
+            f0 = time.perf_counter()
+            again = self._pose_of(det, box, K, dist, method, weighting, planar)
+            first = poses[k]
+            timing = dict(first.timing_ms)
+            timing["second_look"] = per_look + (time.perf_counter() - f0) * 1e3
+            timing["total"] = timing.get("total", 0.0) + timing["second_look"]
+            if again.pose is not None and again.pose_score > first.pose_score:
+                heat = det.heatmaps if keep_heatmaps else None
+                out[k] = replace(again, box_score=first.box_score, timing_ms=timing, heatmaps=heat)
+            else:
+                out[k] = replace(first, timing_ms=timing)
         return out
 
     def fit(

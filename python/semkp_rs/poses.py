@@ -168,7 +168,7 @@ class ObjectPose:
     #: The box the keypoints were found in ([x, y, w, h], image pixels), given or detected.
     box: np.ndarray | None = None
     #: The object detector's score of that box; None when the caller gave the box.
-    score: float | None = None
+    box_score: float | None = None
     #: The intrinsics of the fit, when known.
     K: np.ndarray | None = None
     #: The object's (or class's) name in the keypoint network.
@@ -186,16 +186,26 @@ class ObjectPose:
     #: ``j`` taken at detected keypoint ``keypoint_order[j]`` (a left/right or front/back confusion
     #: of the network, resolved by its azimuth head); None: as detected.
     keypoint_order: np.ndarray | None = None
-    #: With pose hypotheses: the pose's agreement with all its heatmaps, the mean over keypoints
-    #: of log(max(heatmap value at the reprojected keypoint, 0.02)) — 0 is perfect, log 0.02 the
-    #: worst (:mod:`semkp_rs.hypotheses`); not calibrated as a probability. None without.
+    #: The pose's agreement with all its heatmaps: the mean over keypoints of log(max(heatmap
+    #: value at the reprojected keypoint, 0.02)) — 0 is perfect, log 0.02 the worst
+    #: (:mod:`semkp_rs.hypotheses`). None when the fit failed or no heatmaps were at hand.
     heatmap_score: float | None = None
+    #: How likely the pose is right, in [0, 1]: the network's calibrated probability that its
+    #: ADD(-S) error is below a tenth of the object's diameter, from the heatmap agreement
+    #: (:mod:`semkp_rs.pose_score`); a network without a calibration gives the geometric mean of
+    #: its heatmaps at the reprojected keypoints instead. BOP results files carry it as ``score``.
+    pose_score: float | None = None
 
     def __post_init__(self):
         # Plain strings (files, older callers) become the enum and the typed failure.
         object.__setattr__(self, "status", Status(self.status))
         if isinstance(self.failure, str):
             object.__setattr__(self, "failure", Failure("", self.failure))
+
+    @property
+    def score(self) -> float | None:
+        """The detector's box score (:attr:`box_score`; the name before poses had their own)."""
+        return self.box_score
 
     @property
     def cls(self) -> str | None:

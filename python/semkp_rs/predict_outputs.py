@@ -149,13 +149,17 @@ def _box_text(box) -> str:
 
 
 def pose_table(rows: list[dict], metric: bool, units: str) -> list[str]:
-    """The lines of the terminal table of :func:`record` rows: object, box, score, status, the
-    rotation as an angle about an axis, and ``t`` (``metric``: K was given, else "needs --K")."""
-    head = f"{'object':<16}{'box x,y,w,h':<18}{'score':>6}  {'status':<15}{'R (angle about axis)':<35}"
-    head += f"t ({units})"
+    """The lines of the terminal table of :func:`record` rows: object, box, the detector's box
+    score and the pose score, status, the rotation as an angle about an axis, and ``t``
+    (``metric``: K was given, else "needs --K")."""
+
+    def number(v) -> str:
+        return "—" if v is None else f"{v:.2f}"
+
+    head = f"{'object':<16}{'box x,y,w,h':<18}{'box':>5}{'pose':>6}  {'status':<15}"
+    head += f"{'R (angle about axis)':<35}t ({units})"
     lines = [head]
     for r in rows:
-        score = "—" if r["score"] is None else f"{r['score']:.2f}"
         if r["R"] is None:
             rot, t = "—", "—"
         else:
@@ -163,7 +167,8 @@ def pose_table(rows: list[dict], metric: bool, units: str) -> list[str]:
             rot = f"{deg:5.1f}° about ({axis[0]:+.2f},{axis[1]:+.2f},{axis[2]:+.2f})"
             t = "needs --K" if not metric else "(" + ", ".join(f"{v:.1f}" for v in r["t"]) + ")"
         name = f"{r['object']} {r['name']}"
-        lines.append(f"{name:<16}{_box_text(r['box']):<18}{score:>6}  {r['status']:<15}{rot:<35}{t}")
+        scores = f"{number(r['box_score']):>5}{number(r['pose_score']):>6}"
+        lines.append(f"{name:<16}{_box_text(r['box']):<18}{scores}  {r['status']:<15}{rot:<35}{t}")
     for r in rows:
         if r["failure"]:
             lines.append(f"{r['object']} {r['name']}: fit failed ({r['failure']})")
@@ -203,7 +208,9 @@ def record(pose, name: str) -> dict:
         "object": pose.obj_id,
         "name": name,
         "box": pose.box,
-        "score": pose.score,
+        "box_score": pose.box_score,
+        "pose_score": pose.pose_score,
+        "heatmap_score": pose.heatmap_score,
         "method": getattr(pose.method, "value", pose.method),
         "R": pose.R,
         "t": pose.t,

@@ -49,9 +49,18 @@ def add_robust_flag(p: argparse.ArgumentParser) -> None:
         help="robust loss that drops wrong keypoints (default: on; --no-robust for least squares)",
     )  # fmt: skip
     p.add_argument(
-        "--hypotheses", type=int, default=0,
+        "--hypotheses", type=int, default=limits.DEFAULT_HYPOTHESES, metavar="N",
         help="pose hypotheses per object from keypoint subsets at the heatmaps' top peaks, scored "
-        "against all heatmaps (e.g. 128; default 0: one fit of the argmax keypoints)",
+        f"against all heatmaps (default {limits.DEFAULT_HYPOTHESES})",
+    )  # fmt: skip
+    p.add_argument(
+        "--no-hypotheses", dest="hypotheses", action="store_const", const=0,
+        help="one fit of the argmax keypoints per object (the paper's pipeline)",
+    )  # fmt: skip
+    p.add_argument(
+        "--second-look", action=argparse.BooleanOptionalAction, default=False,
+        help="look at each object again in the box its first pose projects and keep the better-"
+        "scoring pose (one more network pass per object; default: off)",
     )  # fmt: skip
 
 

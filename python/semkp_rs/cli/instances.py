@@ -165,6 +165,7 @@ def predict(args: argparse.Namespace) -> int:
         object_detector=args.detector,
         robust=args.robust,
         hypotheses=args.hypotheses,
+        second_look=args.second_look,
     )
     if boxes is None and estimator.object_detector is None:
         raise UsageError("without --box, predict needs an object detector: give --detector")
@@ -209,7 +210,7 @@ def _write_predictions(args, path: Path, bgr, K, estimator, poses, run, mesh_fil
             rgb, pose.box, pose.keypoints, pose.confidences, pose.heatmaps, meshes=[(label, drawn)],
             title=names[pose.obj_id], margin=estimator.detector.info.crop_margin,
         )  # fmt: skip
-    labels = [names[p.obj_id] + ("" if p.score is None else f" {p.score:.2f}") for p in poses]
+    labels = [names[p.obj_id] + ("" if p.pose_score is None else f" {p.pose_score:.2f}") for p in poses]
     images = {f"{path.stem}_poses.png": draw_boxes(scene, [p.box for p in poses], labels), **images}
     data = {"image": str(path), "K": K, "objects": records}
     written = run.write(data, images)
@@ -241,7 +242,7 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
         raise UsageError("--detector applies to --boxes detect")
     estimator = sk.PoseEstimator.from_files(
         args.model, args.keypoints, threads=args.threads, robust=args.robust, hypotheses=args.hypotheses,
-        object_detector=args.detector if args.boxes == "detect" else None,
+        second_look=args.second_look, object_detector=args.detector if args.boxes == "detect" else None,
     )  # fmt: skip
     summary = evaluate(
         args.dataset, args.out, estimator, boxes=args.boxes, jitter=args.jitter, split=args.split,

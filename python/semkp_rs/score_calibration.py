@@ -1,0 +1,180 @@
+"""Calibrating a keypoint network's pose score on a BOP dataset (``semkp calibrate-score``).
+
+The estimator poses every annotated instance of the chosen frames (given and/or detected boxes);
+each pose's :data:`~semkp_rs.pose_score.FEATURES` and whether its ADD(-S) error is below a tenth
+of the object's diameter feed :func:`~semkp_rs.pose_score.fit_calibration`; the calibration is
+written into a copy of the network file's metadata, so the file scores its own poses.
+Calibrate on frames the network was trained on or on any other frames, never on the frames you
+evaluate on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from semkp_rs._core import InvalidParameterError
+from semkp_rs.datasets.bop import BopDataset
+from semkp_rs.errors import DatasetError, ModelFileError
+from semkp_rs.files import write_atomically
+from semkp_rs.hypotheses import pose_agreement
+from semkp_rs.mesh import read_ply
+from semkp_rs.metrics import add_error, adds_error
+from semkp_rs.model_info import METADATA_KEY
+from semkp_rs.pose_score import PoseScoreCalibration, fit_calibration
+
+#: A pose is right when its ADD(-S) error is below this fraction of the object's diameter.
+CORRECT_FRACTION = 0.1
+#: Box sources a calibration may use: the annotated visible boxes, or the estimator's detector.
+BOX_SOURCES = ("visib", "detect")
+
+
+@dataclass(frozen=True)
+class ScoredPoses:
+    """The calibration data: per pose its features (n, 5), whether it is right (n,), its object
+    and frame ids (n,) and its box source (n,)."""
+
+    features: np.ndarray
+    correct: np.ndarray
+    obj_ids: np.ndarray
+    im_ids: np.ndarray
+    sources: np.ndarray
+
+
+def _detected_pairs(estimator, image, K, insts):
+    """The instances' poses from detected boxes: each instance gets the best-scoring detection of
+    its object (an object at most once per image, as in LM-O); an undetected one none."""
+    poses = estimator.estimate(image, color="rgb", K=K, return_heatmaps=True)
+    best = {}
+    for p in poses:  # best score first
+        best.setdefault(p.obj_id, p)
+    return [(i, best[i.obj_id]) for i in insts if i.obj_id in best]
+
+
+def collect(
+    dataset: str | Path,
+    estimator,
+    *,
+    boxes=BOX_SOURCES,
+    image_ids: tuple[int, int] | None = None,
+    progress: bool = True,
+) -> ScoredPoses:
+    """Pose every target instance of ``dataset`` (frames with ids in ``image_ids``, inclusive)
+    from each box source of ``boxes`` and record the poses' features and correctness; failed fits
+    are left out (they have no pose to score)."""
+    boxes = tuple(boxes)
+    if not boxes or any(b not in BOX_SOURCES for b in boxes):
+        raise InvalidParameterError(f"boxes must be some of {', '.join(BOX_SOURCES)}, got {boxes}")
+    if "detect" in boxes and estimator.object_detector is None:
+        raise InvalidParameterError("boxes 'detect' needs an estimator with an object detector")
+    ds = BopDataset(dataset, targets_only=True)
+    info, codec = ds.models_info, estimator.detector.info.codec
+    frames: dict[tuple[int, int], list] = {}
+    for inst in ds.instances:
+        if inst.obj_id in estimator.objects and (
+            image_ids is None or image_ids[0] <= inst.im_id <= image_ids[1]
+        ):
+            frames.setdefault((inst.scene_id, inst.im_id), []).append(inst)
+    if not frames:
+        raise DatasetError(f"{ds.root}: no target instances of the network's objects in the chosen frames")
+    missing = {i.obj_id for v in frames.values() for i in v if i.obj_id not in info.diameters}
+    if missing or info.folder is None:
+        raise DatasetError(f"{ds.root}: models_info.json lacks the diameters of objects {sorted(missing)}")
+    meshes: dict[int, np.ndarray] = {}
+    rows = []
+    for (_, im_id), insts in tqdm(sorted(frames.items()), desc="calibration frames", disable=not progress):
+        image, K = ds.load_rgb(insts[0].image_path), insts[0].K
+        for source in boxes:
+            if source == "detect":
+                pairs = _detected_pairs(estimator, image, K, insts)
+            else:
+                got = estimator.estimate(
+                    image, [i.bbox_visib for i in insts], [i.obj_id for i in insts], color="rgb", K=K,
+                    return_heatmaps=True,
+                )  # fmt: skip
+                pairs = list(zip(insts, got))
+            for inst, pose in pairs:
+                if pose.pose is None or pose.t is None:
+                    continue
+                if inst.obj_id not in meshes:
+                    meshes[inst.obj_id] = read_ply(info.folder / f"obj_{inst.obj_id:06d}.ply")[0]
+                error = (adds_error if inst.obj_id in info.symmetric else add_error)(
+                    meshes[inst.obj_id], pose.R, pose.t, inst.R, inst.t
+                )
+                model = estimator.shape_models[pose.obj_id]
+                crop = codec.crop(pose.box)
+                _, features = pose_agreement(pose, model, pose.heatmaps, crop, codec, K, None)
+                correct = error < CORRECT_FRACTION * info.diameters[inst.obj_id]
+                rows.append((features, correct, inst.obj_id, im_id, source))
+    if not rows:
+        raise DatasetError(f"{ds.root}: no pose to calibrate on (every fit failed or nothing was detected)")
+    return ScoredPoses(
+        np.array([r[0] for r in rows]), np.array([r[1] for r in rows]), np.array([r[2] for r in rows]),
+        np.array([r[3] for r in rows]), np.array([r[4] for r in rows]),
+    )  # fmt: skip
+
+
+def calibrate(data: ScoredPoses, calibrated_on: str) -> PoseScoreCalibration:
+    """The pose-score calibration of collected poses; DatasetError when they are all right or all
+    wrong (no calibration can be learnt from one kind)."""
+    try:
+        return fit_calibration(data.features, data.correct, data.obj_ids, calibrated_on)
+    except ValueError as e:
+        raise DatasetError(f"cannot calibrate the pose score: {e} ({len(data.correct)} poses)") from None
+
+
+def roc_auc(scores: np.ndarray, correct: np.ndarray) -> float:
+    """The probability that a right pose scores above a wrong one (ties count half); NaN when
+    either kind is missing."""
+    scores, correct = np.asarray(scores, float), np.asarray(correct, bool)
+    pos, neg = scores[correct], scores[~correct]
+    if not len(pos) or not len(neg):
+        return float("nan")
+    order = np.argsort(np.r_[pos, neg], kind="mergesort")
+    ranks = np.empty(len(order))
+    values = np.r_[pos, neg][order]
+    # Average ranks over ties (Mann–Whitney U).
+    i = 0
+    while i < len(values):
+        j = i
+        while j + 1 < len(values) and values[j + 1] == values[i]:
+            j += 1
+        ranks[order[i : j + 1]] = (i + j) / 2 + 1
+        i = j + 1
+    u = ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2
+    return float(u / (len(pos) * len(neg)))
+
+
+def write_calibrated_model(model: str | Path, out: str | Path, calibration: PoseScoreCalibration) -> Path:
+    """A copy of the keypoint network ``model`` at ``out`` (atomically; it may be ``model``
+    itself) whose metadata carries ``calibration``; the graph and weights are untouched."""
+    try:
+        import onnx
+    except ImportError:
+        raise ModelFileError(
+            "writing a model file needs the onnx package: pip install 'semkp[train]'"
+        ) from None
+    from semkp_rs.detector import KeypointDetector
+
+    info = KeypointDetector(model, threads=1).info  # validates the file first
+    proto = onnx.load(str(model))
+    kept = [p for p in proto.metadata_props if p.key != METADATA_KEY]
+    del proto.metadata_props[:]
+    proto.metadata_props.extend(kept)
+    entry = proto.metadata_props.add()
+    entry.key, entry.value = METADATA_KEY, replace(info, pose_score=calibration).to_json()
+    return write_atomically(Path(out), lambda f: f.write(proto.SerializeToString()), binary=True)
+
+
+__all__ = [
+    "BOX_SOURCES",
+    "CORRECT_FRACTION",
+    "ScoredPoses",
+    "calibrate",
+    "collect",
+    "roc_auc",
+    "write_calibrated_model",
+]
