@@ -1,12 +1,13 @@
 """Whole pipeline per object (crop, ONNX Runtime, decoding, fit) on the bundled LM-O frames.
 
 Each frame's BOP'19 targets go through ``PoseEstimator.estimate`` as one call (one network batch),
-repeated; prints the median time per object and per stage, for ``fp`` and ``epnp``, and for
-ONNX Runtime on the given thread count; then ``fp`` with pose hypotheses (``--hypotheses``, the
-counts to time) beside the single fit, interleaved in one run, as the added time per object and
-the ratio.
+repeated; prints the median time per object and per stage, for ``fp`` and ``epnp`` with one fit
+per object (``--no-hypotheses``), and for ONNX Runtime on the given thread count; then ``fp`` with
+pose hypotheses (``--hypotheses``, the counts to time; the default is 64) and with the default
+hypotheses plus the second look, beside the single fit, interleaved in one run, as the added time
+per object and the ratio. Every pose is scored against its heatmaps in every row.
 
-    python benches/bench_pipeline.py [--threads 2] [--repeats 20] [--hypotheses 32 128]
+    python benches/bench_pipeline.py [--threads 2] [--repeats 20] [--hypotheses 32 64 128]
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 
 from semkp_rs.cli import sample_dataset
 from semkp_rs.datasets import BopDataset
+from semkp_rs.limits import DEFAULT_HYPOTHESES
 from semkp_rs.pipeline import PoseEstimator
 
 
@@ -25,9 +27,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=20)
-    ap.add_argument("--hypotheses", type=int, nargs="*", default=[32, 128])
+    ap.add_argument("--hypotheses", type=int, nargs="*", default=[32, 64, 128])
     args = ap.parse_args()
-    est = PoseEstimator.from_files(threads=args.threads)
+    est = PoseEstimator.from_files(threads=args.threads, hypotheses=0)
     ds = BopDataset(sample_dataset(), targets_only=True)
     frames: dict[int, list] = {}
     for inst in ds.instances:
@@ -54,7 +56,10 @@ def main() -> None:
         )
     counts = [0, *args.hypotheses]
     estimators = {h: PoseEstimator.from_files(threads=args.threads, hypotheses=h) for h in counts}
-    times: dict[int, list[float]] = {h: [] for h in counts}
+    # The second look, with the default hypotheses (keyed by a label, not a count).
+    estimators["second look"] = PoseEstimator.from_files(threads=args.threads, second_look=True)
+    counts.append("second look")
+    times: dict[int | str, list[float]] = {h: [] for h in counts}
     for _ in range(args.repeats):
         for im_id, insts in frames.items():
             for h in counts:  # interleaved: the same load for every count
@@ -65,10 +70,11 @@ def main() -> None:
                 )  # fmt: skip
                 times[h].append((time.perf_counter() - t0) * 1e3 / len(insts))
     single = float(np.median(times[0]))
-    for h in args.hypotheses:
+    for h in counts[1:]:
         t = float(np.median(times[h]))
         added = f"+{t - single:.2f} ms over the single fit ({t / single:.2f}×)"
-        print(f"fp, {h} hypotheses: {t:6.2f} ms/object, {added}")
+        what = f"{h} hypotheses" if isinstance(h, int) else f"{DEFAULT_HYPOTHESES} hypotheses + second look"
+        print(f"fp, {what}: {t:6.2f} ms/object, {added}")
 
 
 if __name__ == "__main__":

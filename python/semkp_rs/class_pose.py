@@ -41,6 +41,11 @@ def default_class_model_path() -> Path:
     return asset_path(DEFAULT_CLASS_MODEL)
 
 
+#: Pose hypotheses per box of a class by default (each keypoint order the azimuth cue tries gets
+#: its own): measured on the held-out class renders (docs/class-models.md).
+CLASS_HYPOTHESES = 64
+
+
 #: A class pose is an :class:`ObjectPose` (with ``cls``, ``viewpoint`` and ``coeffs``); the
 #: name stays for the calls written before there was one pose type.
 ClassPose = ObjectPose
@@ -66,6 +71,8 @@ class ClassPoseEstimator:
         prior: ViewpointPrior = DEFAULT_PRIOR,
         fit_options: FitOptions | None = None,
         viewpoint_cue: bool = True,
+        hypotheses: int = CLASS_HYPOTHESES,
+        hypothesis_seed: int = 0,
     ):
         if model is None:
             model = default_class_model_path()
@@ -75,7 +82,8 @@ class ClassPoseEstimator:
         #: The one estimator that poses instances and classes, here over the classes.
         self.estimator = PoseEstimator(
             detector, catalogue=class_catalogue(detector.info, shapes), robust=robust, prior=prior,
-            fit_options=fit_options, viewpoint_cue=viewpoint_cue,
+            fit_options=fit_options, viewpoint_cue=viewpoint_cue, hypotheses=hypotheses,
+            hypothesis_seed=hypothesis_seed,
         )  # fmt: skip
         self.detector, self.prior = detector, prior
         self.fit_options = self.estimator.fit_options

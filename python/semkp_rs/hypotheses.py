@@ -27,7 +27,7 @@ from semkp_rs._core import (
 )
 from semkp_rs.codec import HeatmapCodec
 from semkp_rs.crop import CropTransform
-from semkp_rs.fitting import fit_object
+from semkp_rs.fitting import fit_object, own_solution
 from semkp_rs.heatmaps import decode_heatmaps
 from semkp_rs.pose_score import pose_features, uncalibrated_score
 from semkp_rs.poses import Method, MetricPose, ObjectPose, WeakPerspectivePose, Weighting
@@ -290,7 +290,7 @@ def _sampled(model, peaks_img, values, K, method: Method, options: FitOptions, s
 
 
 def _refit_on_inliers(
-    base, model, maps, crop, codec, peaks_heat, values, uv_heat, K, method, weighting, options
+    base, model, maps, crop, codec, peaks_heat, values, uv_heat, K, method, weighting, options, solution
 ) -> ObjectPose:
     """The fit of each keypoint at the peak nearest the pose's reprojection ``uv_heat`` (heatmap
     coordinates) within :data:`INLIER_RADIUS` (its value the confidence; the argmax keeps the
@@ -307,7 +307,7 @@ def _refit_on_inliers(
         pts[second] = codec.to_image(crop, _refined_peaks(maps[second], peaks_heat[second, nearest[second]]))
     return fit_object(
         base.obj_id, model, pts, conf, K=K, dist=None, method=method, weighting=weighting,
-        options=options, name=base.name,
+        options=options, name=base.name, solution=solution,
     )  # fmt: skip
 
 
@@ -324,11 +324,13 @@ def hypothesis_fit(
     options: FitOptions,
     samples: int,
     rng: np.random.Generator,
+    solution=own_solution,
 ) -> ObjectPose:
     """The best-scoring pose among ``base`` (the plain fit of the argmax keypoints), its
     alternatives and ``samples`` fits of random keypoint subsets at random top peaks, refined on
     the peaks it explains; ``base`` itself when no candidate scores higher. ``maps`` are the
-    object's heatmaps (p, h, w) of the crop ``crop``."""
+    object's heatmaps (p, h, w) of the crop ``crop``; ``solution`` chooses among a planar shape's
+    solutions in the refit, as in the plain fit (:func:`~semkp_rs.fitting.fit_object`)."""
     peaks_heat, values = local_peaks(maps)
     peaks_img = codec.to_image(crop, peaks_heat.reshape(-1, 2)).reshape(peaks_heat.shape)
     # Subsets are small and chosen to be right: plain least squares, the estimator's prior, a
@@ -356,7 +358,7 @@ def hypothesis_fit(
         return replace(base, heatmap_score=best_score)
     refined = _refit_on_inliers(
         base, model, maps, crop, codec, peaks_heat, values, codec.to_heatmap(crop, uv[k]), K, method,
-        weighting, options,
+        weighting, options, solution,
     )  # fmt: skip
     if refined.pose is not None:
         uv_refined = project_pose(refined.pose, model, refined.coeffs, K)

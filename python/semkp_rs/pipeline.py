@@ -30,6 +30,7 @@ from semkp_rs.fitting import (
     check_K,
     check_method,
     fit_object,
+    own_solution,
 )
 from semkp_rs.fitting import fit_options as build_fit_options
 from semkp_rs.hypotheses import hypothesis_fit, reprojected_keypoints, score_pose
@@ -310,15 +311,9 @@ class PoseEstimator:
         entry = self.objects[det.obj_id]
         codec = self.detector.info.codec
         pose = self._fit(
-            entry, det.keypoints, det.confidences, K, dist, method, weighting, planar, det.azimuth_probs
-        )
-        # The hypotheses are sampled on undistorted keypoints: with distortion, the plain fit.
-        if self.hypotheses and dist is None and method is not Method.EPNP and not entry.is_class:
-            pose = hypothesis_fit(
-                pose, entry.shape_model, det.heatmaps, det.crop, codec, K=K, method=method,
-                weighting=weighting, options=self.fit_options, samples=self.hypotheses,
-                rng=np.random.default_rng(self.hypothesis_seed),
-            )  # fmt: skip
+            entry, det.keypoints, det.confidences, K, dist, method, weighting, planar, det.azimuth_probs,
+            heat=(det.heatmaps, det.crop),
+        )  # fmt: skip
         pose = replace(pose, box=box)
         calibration = self.detector.info.pose_score
         return score_pose(pose, entry.shape_model, det.heatmaps, det.crop, codec, K, dist, calibration)
@@ -381,26 +376,39 @@ class PoseEstimator:
 
     def _fit(
         self, entry: ObjectEntry, keypoints, confidences, K, dist, method: Method, weighting: Weighting,
-        planar: str, azimuth_probs: np.ndarray | None = None,
+        planar: str, azimuth_probs: np.ndarray | None = None, heat: tuple | None = None,
     ) -> ObjectPose:  # fmt: skip
-        """:meth:`fit` on validated arguments (``K``, ``dist``: arrays or None). A class whose
-        network predicts the azimuth (``azimuth_probs``) is also fitted with its keypoints
-        permuted by each symmetric swap (a left/right or front/back confusion of the network),
-        and the pose whose viewpoint the azimuth head finds likeliest is kept."""
-        if not entry.is_class:
-            return fit_object(
-                entry.id, entry.shape_model, keypoints, confidences, K=K, dist=dist, method=method,
-                weighting=weighting, options=self.fit_options, name=entry.name,
+        """:meth:`fit` on validated arguments (``K``, ``dist``: arrays or None). With ``heat``
+        (the heatmaps and their crop) and :attr:`hypotheses`, the fit is the best of the pose
+        hypotheses (:func:`~semkp_rs.hypotheses.hypothesis_fit`; sampled on undistorted
+        keypoints, so not with ``dist``, nor for ``epnp``). A class whose network predicts the
+        azimuth (``azimuth_probs``) is also fitted with its keypoints permuted by each symmetric
+        swap (a left/right or front/back confusion of the network), and the pose whose viewpoint
+        the azimuth head finds likeliest is kept."""
+        sample = heat is not None and self.hypotheses and dist is None and method is not Method.EPNP
+
+        def fitted(kp, conf, maps, solution=own_solution) -> ObjectPose:
+            pose = fit_object(
+                entry.id, entry.shape_model, kp, conf, K=K, dist=dist, method=method, weighting=weighting,
+                options=self.fit_options, name=entry.name, solution=solution,
             )  # fmt: skip
+            if not sample:
+                return pose
+            return hypothesis_fit(
+                pose, entry.shape_model, maps, heat[1], self.detector.info.codec, K=K, method=method,
+                weighting=weighting, options=self.fit_options, samples=self.hypotheses,
+                rng=np.random.default_rng(self.hypothesis_seed), solution=solution,
+            )  # fmt: skip
+
+        if not entry.is_class:
+            return fitted(keypoints, confidences, heat[0] if sample else None)
         solution = class_solution(planar, self.prior)
         use_cue = self.viewpoint_cue and azimuth_probs is not None
         best, best_p = None, -1.0
         for perm in ((None,) + entry.swaps) if use_cue else (None,):
             kp, conf = (keypoints, confidences) if perm is None else (keypoints[perm], confidences[perm])
-            pose = fit_object(
-                entry.id, entry.shape_model, kp, conf, K=K, dist=dist, method=method, weighting=weighting,
-                options=self.fit_options, name=entry.name, solution=solution,
-            )  # fmt: skip
+            maps = None if not sample else heat[0] if perm is None else heat[0][perm]
+            pose = fitted(kp, conf, maps, solution)
             if pose.pose is not None:
                 metric = method is not Method.WP
                 view = class_viewpoint(pose.pose.R, pose.pose.t if metric else None, K if metric else None)

@@ -257,6 +257,45 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def calibrate_score(args: argparse.Namespace) -> int:
+    """Fit the pose score's calibration on a BOP dataset's frames and write a copy of the network
+    that carries it."""
+    from semkp_rs import score_calibration as sc
+    from semkp_rs.detector import default_model_path
+
+    ids = parse_id_range(args.image_ids, "--image-ids")
+    sources = tuple(s.strip() for s in args.boxes.split(","))
+    if not sources or any(s not in sc.BOX_SOURCES for s in sources) or len(set(sources)) != len(sources):
+        raise UsageError(
+            f"--boxes takes some of {','.join(sc.BOX_SOURCES)} separated by commas, got '{args.boxes}'"
+        )
+    out = Path(args.out)
+    if out.suffix != ".onnx" or out.is_dir():
+        raise UsageError(f"--out names the calibrated network file (.onnx), got '{args.out}'")
+    if args.detector and "detect" not in sources:
+        raise UsageError("--detector applies to --boxes with detect")
+    model = Path(args.model) if args.model else default_model_path()
+    estimator = sk.PoseEstimator.from_files(
+        args.model, args.keypoints, threads=args.threads, robust=args.robust, hypotheses=args.hypotheses,
+        second_look=args.second_look, object_detector=args.detector if "detect" in sources else None,
+    )  # fmt: skip
+    data = sc.collect(args.dataset, estimator, boxes=sources, image_ids=ids)
+    frames = "all frames" if ids is None else f"frames {ids[0]}-{ids[1]}"
+    what = (
+        f"{Path(args.dataset).name} {frames}, boxes {','.join(sources)}, fp with {args.hypotheses} pose "
+        f"hypotheses{', second look' if args.second_look else ''}, {len(data.correct)} poses, "
+        f"{100 * data.correct.mean():.0f} % right"
+    )
+    calibration = sc.calibrate(data, what)
+    scores = [calibration.probability(f, o) for f, o in zip(data.features, data.obj_ids)]
+    written = sc.write_calibrated_model(model, out, calibration)
+    print(f"calibrated on {what}")
+    print(f"ROC AUC on those poses (in-sample): {sc.roc_auc(scores, data.correct):.3f}; "
+          f"of the heatmap score alone: {sc.roc_auc(data.features[:, 0], data.correct):.3f}")  # fmt: skip
+    print(f"wrote {written}")
+    return 0
+
+
 def add_commands(sub) -> None:
     """Register this family's commands on the subparsers ``sub``."""
     d = sub.add_parser("demo", help="run the shipped model on bundled LM-O frames; overlays and errors vs GT")
@@ -330,3 +369,24 @@ def add_commands(sub) -> None:
     )
     add_model_args(e)
     e.set_defaults(func=evaluate_cmd)
+
+    c = sub.add_parser(
+        "calibrate-score",
+        help="calibrate the pose score on a BOP dataset: a copy of the network that carries it",
+    )
+    c.add_argument("--dataset", required=True, help="BOP dataset folder (as for evaluate)")
+    c.add_argument("--out", required=True, help="the calibrated network file to write (.onnx)")
+    c.add_argument(
+        "--boxes", default="visib,detect",
+        help="box sources, comma-separated: visib (GT visible-part boxes), detect (the object detector's); "
+        "default both",
+    )  # fmt: skip
+    c.add_argument(
+        "--image-ids", default=None,
+        help="only image ids lo:hi (inclusive): frames the network trained on or others, never those you "
+        "evaluate on",
+    )  # fmt: skip
+    add_detector_args(c)
+    add_robust_flag(c)
+    add_model_args(c)
+    c.set_defaults(func=calibrate_score)
