@@ -85,3 +85,23 @@ def test_class_estimator_errors(estimator, renders):
         sk.ClassPoseEstimator(class_models={})
     with pytest.raises(sk.InvalidParameterError, match="robust"):
         sk.ClassPoseEstimator(robust="yes")
+
+
+def test_class_pose_hypotheses_are_deterministic_scored_and_validated(renders):
+    """Hypotheses for classes (the default): deterministic, each pose scored, at least as well
+    explained by the heatmaps as the single fit where the keypoint order is the same."""
+    single = sk.ClassPoseEstimator(threads=1, hypotheses=0)
+    with_h = sk.ClassPoseEstimator(threads=1)
+    assert with_h.estimator.hypotheses == 64 and single.estimator.hypotheses == 0
+    for r in renders.renders[:6]:
+        image = renders.load_rgb(r)
+        a, b, plain = (e.estimate(image, r.box, r.cls) for e in (with_h, with_h, single))
+        assert np.array_equal(a.R, b.R) and a.pose_score == b.pose_score and 0 <= a.pose_score <= 1
+        same_order = (a.keypoint_order is None) == (plain.keypoint_order is None) and (
+            a.keypoint_order is None or np.array_equal(a.keypoint_order, plain.keypoint_order)
+        )
+        if same_order:
+            assert a.heatmap_score >= plain.heatmap_score - 0.05
+    for bad in (-1, 2.5, "8"):
+        with pytest.raises(sk.InvalidParameterError, match="hypotheses"):
+            sk.ClassPoseEstimator(threads=1, hypotheses=bad)

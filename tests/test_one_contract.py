@@ -162,6 +162,8 @@ def test_the_class_estimator_reports_a_failed_fit(classes, monkeypatch):
         return [replace(out[0], keypoints=line)]
 
     monkeypatch.setattr(cls_est.detector, "detect_checked", collinear)
+    # One fit per box: pose hypotheses from the heatmaps' peaks would replace the failed fit.
+    monkeypatch.setattr(cls_est.estimator, "hypotheses", 0)
     pose = cls_est.estimate(image, r.box, r.cls)
     assert pose.status == "failed" and pose.viewpoint is None and pose.cls == r.cls
     assert pose.failure.kind == "DegenerateInputError"

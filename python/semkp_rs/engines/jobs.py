@@ -1,0 +1,282 @@
+"""A batch pose job: the images (a folder, globs, files, or a BOP dataset's frames), the estimator
+every worker builds, the per-image records, and the job's output folder.
+
+The folder holds ``parts/`` — one JSON-lines file per finished block of images, each written
+atomically — and, once every image is done, ``results.jsonl`` (one record per image, in image
+order) and ``results.csv`` (BOP's format, poses with a metric translation), also atomic. A rerun
+skips the images its parts already hold, so a job cut off (Ctrl-C, a lost node) resumes where it
+stopped, and a finished job rerun writes nothing. The engines (:mod:`.local`, :mod:`.ray_engine`)
+only decide where :meth:`PoseWorker.run` runs.
+"""
+
+from __future__ import annotations
+
+import glob as globbing
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from semkp_rs._core import InvalidParameterError
+from semkp_rs.errors import DatasetError, SemkpError
+from semkp_rs.files import write_atomically
+
+#: Image files a folder contributes (lower-case suffixes).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+#: Images per part file (and per engine batch): small enough that a cut-off job loses little.
+BLOCK_SIZE = 8
+#: The job's files in its output folder.
+RESULTS_JSONL, RESULTS_CSV, PARTS, JOB_FILE = "results.jsonl", "results.csv", "parts", "job.json"
+
+
+@dataclass(frozen=True)
+class ImageTask:
+    """One image of a job: ``key`` orders and identifies it (unique in the job); ``K`` (3×3, as a
+    nested list so the task pickles and prints plainly) when known; BOP ids when it is a
+    dataset's frame, else ``scene_id`` 0 and ``im_id`` its place in the job."""
+
+    key: str
+    path: str
+    scene_id: int
+    im_id: int
+    K: list | None = None
+
+
+def image_tasks(sources: list[str], K: np.ndarray | None = None) -> list[ImageTask]:
+    """The images of folders (their image files, not recursive), globs and files, sorted by path,
+    each once; a source that names nothing is an :class:`InvalidParameterError`."""
+    paths: set[Path] = set()
+    for s in sources:
+        p = Path(s)
+        if p.is_dir():
+            found = [q for q in p.iterdir() if q.is_file() and q.suffix.lower() in IMAGE_SUFFIXES]
+        elif any(c in s for c in "*?["):
+            found = [Path(q) for q in globbing.glob(s) if Path(q).is_file()]
+        else:
+            found = [p]  # a file (a missing one is that image's error, reported in its record)
+        if not found:
+            raise InvalidParameterError(f"{s}: no images there")
+        paths.update(q.resolve() for q in found)
+    k = None if K is None else np.asarray(K, float).tolist()
+    return [ImageTask(f"{i:08d}", str(p), 0, i, k) for i, p in enumerate(sorted(paths))]
+
+
+def dataset_tasks(root: str | Path, split: str | None, image_ids: tuple[int, int] | None) -> list[ImageTask]:
+    """A BOP dataset's frames (every scene of the split, ids in ``image_ids`` when given) with
+    their cameras."""
+    from semkp_rs.datasets.bop import find_split
+    from semkp_rs.datasets.bop_scenes import read_scene, scene_folders
+
+    root = Path(root)
+    split_dir = root / (split or find_split(root))
+    tasks = []
+    for scene in scene_folders(split_dir):
+        for f in read_scene(scene, with_info=False, image_ids=image_ids):
+            key = f"{f.scene_id:06d}_{f.im_id:06d}"
+            tasks.append(ImageTask(key, str(f.image_path), f.scene_id, f.im_id, np.asarray(f.K).tolist()))
+    if not tasks:
+        raise DatasetError(f"{split_dir}: no frames" + (f" with ids in {image_ids}" if image_ids else ""))
+    return tasks
+
+
+@dataclass(frozen=True)
+class EstimatorSpec:
+    """What each worker builds its :class:`~semkp_rs.PoseEstimator` from (files and options, so
+    it pickles to other processes and machines), and how it fits."""
+
+    model: str | None = None
+    keypoints: str | None = None
+    detector: str | None = None
+    robust: bool = True
+    hypotheses: int | None = None
+    second_look: bool = False
+    method: str | None = None
+    weighting: str = "confidence"
+    score_threshold: float | None = None
+
+    def build(self, threads: int | None):
+        import semkp_rs as sk
+
+        options = {"robust": self.robust, "second_look": self.second_look}
+        if self.hypotheses is not None:
+            options["hypotheses"] = self.hypotheses
+        return sk.PoseEstimator.from_files(
+            self.model, self.keypoints, threads=threads, object_detector=self.detector, **options
+        )
+
+
+@dataclass
+class PoseWorker:
+    """Poses of the objects the detector finds in each image of a batch, one record per image.
+    An image that fails for its own reasons (missing, corrupt) gets a record with its error; any
+    other exception is the worker's and propagates (an engine retries it)."""
+
+    spec: EstimatorSpec
+    threads: int | None = None
+    #: Fault tests: the first batch that finds this file deletes it and kills its worker process.
+    crash_once: str | None = None
+    estimator: object = field(default=None, repr=False)
+
+    def __post_init__(self):
+        self.estimator = self.spec.build(self.threads)
+        if self.estimator.object_detector is None:
+            raise InvalidParameterError("a batch job detects the objects: give a detector with the model")
+
+    def run(self, task: ImageTask) -> dict:
+        from semkp_rs import predict_outputs as po
+        from semkp_rs.files import read_image
+
+        base = {"key": task.key, "image": task.path, "scene_id": task.scene_id, "im_id": task.im_id}
+        try:
+            image = read_image(task.path, color="rgb")
+            K = None if task.K is None else np.asarray(task.K, float)
+            poses = self.estimator.estimate(
+                image, color="rgb", K=K, method=self.spec.method, weighting=self.spec.weighting,
+                score_threshold=self.spec.score_threshold,
+            )  # fmt: skip
+        except (SemkpError, OSError) as e:
+            return {**base, "objects": [], "error": f"{type(e).__name__}: {e}"}
+        names = {o: e.name for o, e in self.estimator.objects.items()}
+        objects = []
+        for p in poses:
+            r = po.record(p, names[p.obj_id])
+            r.pop("timing_ms")  # a record says what was found, not how long it took
+            r["time_s"] = p.timing_ms.get("total", 0.0) / 1e3
+            objects.append(r)
+        detect_s = (poses[0].timing_ms.get("detect", 0.0) / 1e3) if poses else 0.0
+        return {**base, "objects": objects, "error": None, "detect_s": detect_s}
+
+    def __call__(self, batch: dict) -> dict:
+        """Ray Data's ``map_batches`` entry: a batch of tasks (as columns) → their records as JSON."""
+        if self.crash_once:
+            try:
+                os.remove(self.crash_once)
+            except FileNotFoundError:
+                pass
+            else:
+                os._exit(1)  # as a killed node would: no cleanup, no exception
+        tasks = [ImageTask(**json.loads(t)) for t in batch["task"]]
+        return {"key": [t.key for t in tasks], "record": [to_json(self.run(t)) for t in tasks]}
+
+
+def to_json(record: dict) -> str:
+    """A record as one strict JSON line (NaN and infinities become null, floats round-trip)."""
+    from semkp_rs.predict_outputs import finite_or_null
+
+    return json.dumps(finite_or_null(record), allow_nan=False, separators=(",", ":"))
+
+
+def task_json(task: ImageTask) -> str:
+    return json.dumps(asdict(task), separators=(",", ":"))
+
+
+class JobFolder:
+    """A job's output folder: its parts, what they hold, and the merged results."""
+
+    def __init__(self, out: str | Path, tasks: list[ImageTask], spec: EstimatorSpec):
+        self.out = Path(out)
+        if self.out.exists() and not self.out.is_dir():
+            raise InvalidParameterError(f"--out {self.out} exists and is not a folder")
+        self.tasks = tasks
+        keys = [t.key for t in tasks]
+        if len(set(keys)) != len(keys):
+            raise InvalidParameterError("the job names an image twice")
+        # A folder holds one job: its images and estimator, so a rerun with other settings does
+        # not mix their records.
+        self.identity = {"spec": asdict(spec), "images": hashlib.sha256("\n".join(
+            f"{t.key} {t.path}" for t in tasks).encode()).hexdigest()}  # fmt: skip
+        job = self.out / JOB_FILE
+        if job.is_file():
+            try:
+                before = json.loads(job.read_text())
+            except (OSError, ValueError):
+                before = None
+            if before != self.identity:
+                raise InvalidParameterError(
+                    f"{self.out} holds another job (other images or settings): give another --out"
+                )
+        elif self.out.is_dir() and any(self.out.iterdir()):
+            raise InvalidParameterError(f"{self.out} is not empty and holds no semkp job: give another --out")
+
+    def start(self) -> None:
+        (self.out / PARTS).mkdir(parents=True, exist_ok=True)
+        write_atomically(self.out / JOB_FILE, lambda f: json.dump(self.identity, f, indent=1))
+
+    def done(self) -> dict[str, str]:
+        """The records the parts hold, by key (a part is complete: it was written atomically)."""
+        out: dict[str, str] = {}
+        parts = self.out / PARTS
+        for p in sorted(parts.glob("*.jsonl")) if parts.is_dir() else []:
+            for line in p.read_text().splitlines():
+                out.setdefault(json.loads(line)["key"], line)
+        return out
+
+    def todo(self) -> list[ImageTask]:
+        done = self.done()
+        return [t for t in self.tasks if t.key not in done]
+
+    def write_part(self, records: list[str]) -> None:
+        """A block of finished records as one part file (named by its first key and a digest, so a
+        retried block rewrites the same name)."""
+        if not records:
+            return
+        keys = [json.loads(r)["key"] for r in records]
+        digest = hashlib.sha256("\n".join(sorted(keys)).encode()).hexdigest()[:12]
+        name = f"{min(keys)}_{digest}.jsonl"
+        write_atomically(self.out / PARTS / name, lambda f: f.write("\n".join(records) + "\n"))
+
+    def merge(self) -> bool:
+        """``results.jsonl`` and ``results.csv`` from the parts once every image is done (each
+        record once, in key order); False, writing nothing, when images are missing or the
+        results already hold exactly these records."""
+        from semkp_rs.bop_results import Estimate, write_results
+
+        done = self.done()
+        if any(t.key not in done for t in self.tasks):
+            return False
+        lines = [done[t.key] for t in self.tasks]
+        text = "\n".join(lines) + "\n"
+        merged = self.out / RESULTS_JSONL
+        if merged.is_file() and merged.read_text() == text and (self.out / RESULTS_CSV).is_file():
+            return False
+        estimates = []
+        for line in lines:
+            r = json.loads(line)
+            for o in r["objects"]:
+                if o["R"] is not None and o["t"] is not None:
+                    image_s = r.get("detect_s", 0.0) + sum(x["time_s"] for x in r["objects"])
+                    score = o["pose_score"] if o["pose_score"] is not None else 0.0
+                    estimates.append(Estimate(r["scene_id"], r["im_id"], o["object"], score,
+                                              np.asarray(o["R"]), np.asarray(o["t"]), image_s))  # fmt: skip
+        write_results(self.out / RESULTS_CSV, estimates)
+        write_atomically(merged, lambda f: f.write(text))
+        return True
+
+
+def worker_threads(cpus: float | int) -> int:
+    """ONNX Runtime threads of a worker that holds ``cpus`` CPUs (at least one)."""
+    return max(1, int(cpus))
+
+
+def available_cpus() -> int:
+    from semkp_rs import limits
+
+    return limits.cpu_count()
+
+
+__all__ = [
+    "BLOCK_SIZE",
+    "EstimatorSpec",
+    "ImageTask",
+    "JobFolder",
+    "PoseWorker",
+    "available_cpus",
+    "dataset_tasks",
+    "image_tasks",
+    "task_json",
+    "to_json",
+    "worker_threads",
+]

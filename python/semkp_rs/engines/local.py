@@ -1,0 +1,28 @@
+"""The local engine (the default): the job's images in this process, one part per block."""
+
+from __future__ import annotations
+
+from tqdm import tqdm
+
+from semkp_rs.engines.jobs import BLOCK_SIZE, EstimatorSpec, JobFolder, PoseWorker, available_cpus, to_json
+
+
+def run_local(job: JobFolder, spec: EstimatorSpec, threads: int | None = None, progress: bool = True) -> int:
+    """Pose every image the job still lacks with one worker on ``threads`` ONNX Runtime threads
+    (default: the machine's CPUs); returns the number of images posed."""
+    todo = job.todo()
+    if not todo:
+        return 0
+    worker = PoseWorker(spec, threads if threads is not None else available_cpus())
+    job.start()
+    block: list[str] = []
+    for task in tqdm(todo, desc="images", unit="image", disable=not progress):
+        block.append(to_json(worker.run(task)))
+        if len(block) == BLOCK_SIZE:
+            job.write_part(block)
+            block = []
+    job.write_part(block)
+    return len(todo)
+
+
+__all__ = ["run_local"]
