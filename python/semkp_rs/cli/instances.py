@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import semkp_rs as sk
+from semkp_rs.cli.batch import add_batch_args
 from semkp_rs.cli.common import (
     UsageError,
     add_detector_args,
@@ -141,9 +142,16 @@ def demo(args: argparse.Namespace) -> int:
 
 def predict(args: argparse.Namespace) -> int:
     """Pose of the objects in the given boxes of one image (or of every object detected): the
-    poses drawn, a table on stdout, the JSON in --out (and on stdout with --json -)."""
-    path = Path(args.image)
-    bgr = read_image(args.image)
+    poses drawn, a table on stdout, the JSON in --out (and on stdout with --json -). Several
+    images, a folder, a glob or --dataset: a batch job (:mod:`semkp_rs.cli.batch`)."""
+    from semkp_rs.cli.batch import is_batch, predict_batch
+
+    if is_batch(args):
+        return predict_batch(args)
+    if args.overlays:
+        raise UsageError("--overlays applies to batch jobs (one image is always drawn)")
+    path = Path(args.images[0])
+    bgr = read_image(path)
     n_box, n_obj = len(args.box or []), len(args.object or [])
     if n_box != n_obj:
         raise UsageError(f"give one --object per --box (got {n_box} boxes, {n_obj} objects)")
@@ -308,7 +316,10 @@ def add_commands(sub) -> None:
     p = sub.add_parser(
         "predict", help="pose of the objects in one image (detected, or in given boxes): JSON and PNGs"
     )
-    p.add_argument("image", help="image file (any format OpenCV reads)")
+    p.add_argument(
+        "images", nargs="*",
+        help="image file (any format OpenCV reads); several, a folder or a glob: a batch job",
+    )  # fmt: skip
     p.add_argument(
         "--box", action="append", help="x,y,w,h in pixels (repeat for more boxes; default: detect them)"
     )
@@ -338,6 +349,7 @@ def add_commands(sub) -> None:
         help="output folder (default: semkp-predict); a rerun on the same image replaces its files",
     )  # fmt: skip
     p.add_argument("--json", default=None, help="'-': also print the JSON on stdout (the table to stderr)")
+    add_batch_args(p)
     add_model_args(p)
     p.set_defaults(func=predict)
 

@@ -47,7 +47,9 @@ class ImageTask:
 
 def image_tasks(sources: list[str], K: np.ndarray | None = None) -> list[ImageTask]:
     """The images of folders (their image files, not recursive), globs and files, sorted by path,
-    each once; a source that names nothing is an :class:`InvalidParameterError`."""
+    each once; a source that names nothing is an :class:`InvalidParameterError`. Their ``im_id``
+    is the file name's number when every name is a distinct number (``000750.png``: BOP's
+    naming), else the image's place in the job."""
     paths: set[Path] = set()
     for s in sources:
         p = Path(s)
@@ -61,7 +63,11 @@ def image_tasks(sources: list[str], K: np.ndarray | None = None) -> list[ImageTa
             raise InvalidParameterError(f"{s}: no images there")
         paths.update(q.resolve() for q in found)
     k = None if K is None else np.asarray(K, float).tolist()
-    return [ImageTask(f"{i:08d}", str(p), 0, i, k) for i, p in enumerate(sorted(paths))]
+    ordered = sorted(paths)
+    stems = [p.stem for p in ordered]
+    numbered = all(s.isdecimal() for s in stems) and len({int(s) for s in stems}) == len(stems)
+    ids = [int(s) for s in stems] if numbered else list(range(len(ordered)))
+    return [ImageTask(f"{i:08d}", str(p), 0, im_id, k) for i, (p, im_id) in enumerate(zip(ordered, ids))]
 
 
 def dataset_tasks(root: str | Path, split: str | None, image_ids: tuple[int, int] | None) -> list[ImageTask]:

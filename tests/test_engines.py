@@ -1,0 +1,191 @@
+"""Batch pose jobs: image lists, the job folder (parts, resume, merge, refusals), the local engine,
+the Ray engine on a local cluster (same answers, a killed actor, a corrupt image), the CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import semkp_rs as sk
+from semkp_rs.bop_results import read_results
+from semkp_rs.cli import main, sample_dataset
+from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, image_tasks, jobs, run_local
+
+RGB = sample_dataset() / "test" / "000002" / "rgb"
+K_ARG = "572.4114,573.57043,325.2611,242.04899"
+SPEC = EstimatorSpec(hypotheses=8)
+
+
+def _poses(folder: Path) -> list[dict]:
+    """The records without their running times (which differ from run to run)."""
+    out = []
+    for line in (folder / "results.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        r.pop("detect_s", None)
+        for o in r["objects"]:
+            o.pop("time_s")
+        out.append(r)
+    return out
+
+
+@pytest.fixture()
+def images(tmp_path):
+    """The three sample frames and a file that claims to be a PNG but is not."""
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for p in sorted(RGB.iterdir()):
+        shutil.copy(p, folder / p.name)
+    (folder / "000999.png").write_bytes(b"\x89PNG\r\n\x1a\n not really")
+    return folder
+
+
+def test_image_lists(images, tmp_path):
+    tasks = image_tasks([str(images)])
+    assert [t.im_id for t in tasks] == [750, 801, 850, 999]  # BOP-style names give the ids
+    assert image_tasks([str(images / "*.png"), str(images / "000750.png")]) == tasks  # each once
+    (images / "a.png").write_bytes(b"x")
+    assert [t.im_id for t in image_tasks([str(images)])] == [0, 1, 2, 3, 4]  # else: the place
+    with pytest.raises(sk.InvalidParameterError, match="no images"):
+        image_tasks([str(tmp_path / "nothing*.png")])
+    frames = dataset_tasks(sample_dataset(), None, (800, 900))
+    assert [(t.scene_id, t.im_id) for t in frames] == [(2, 801), (2, 850)] and frames[0].K is not None
+    with pytest.raises(sk.DatasetError, match="no frames"):
+        dataset_tasks(sample_dataset(), None, (0, 10))
+
+
+def test_local_job_reports_a_corrupt_image_resumes_and_reruns_to_nothing(images, tmp_path, monkeypatch):
+    out = tmp_path / "job"
+    tasks = image_tasks([str(images)], K=np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]]))
+    # Ctrl-C after the first block: complete parts stay, no results file.
+    monkeypatch.setattr(jobs, "BLOCK_SIZE", 2)
+    monkeypatch.setattr("semkp_rs.engines.local.BLOCK_SIZE", 2)
+    real = jobs.PoseWorker.run
+    calls = []
+
+    def interrupted(self, task):
+        calls.append(task.key)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(self, task)
+
+    monkeypatch.setattr(jobs.PoseWorker, "run", interrupted)
+    job = JobFolder(out, tasks, SPEC)
+    with pytest.raises(KeyboardInterrupt):
+        run_local(job, SPEC, threads=1, progress=False)
+    assert not (out / "results.jsonl").exists() and len(job.done()) == 2 and not job.merge()
+    monkeypatch.setattr(jobs.PoseWorker, "run", real)
+    assert run_local(JobFolder(out, tasks, SPEC), SPEC, threads=1, progress=False) == 2  # the rest only
+    job = JobFolder(out, tasks, SPEC)
+    assert job.merge()
+    records = _poses(out)
+    assert [r["im_id"] for r in records] == [750, 801, 850, 999]
+    bad = records[-1]
+    assert bad["objects"] == [] and "InvalidImageError" in bad["error"] and "000999.png" in bad["error"]
+    assert all(r["error"] is None and len(r["objects"]) >= 4 for r in records[:3])
+    rows = read_results(out / "results.csv")
+    assert len(rows) == sum(len(r["objects"]) for r in records)
+    assert {(e.im_id, e.obj_id) for e in rows} == {
+        (r["im_id"], o["object"]) for r in records for o in r["objects"]
+    }
+    # A rerun: nothing to pose, nothing written.
+    stamp = {p: p.stat().st_mtime_ns for p in out.rglob("*")}
+    assert run_local(JobFolder(out, tasks, SPEC), SPEC, threads=1, progress=False) == 0
+    assert not JobFolder(out, tasks, SPEC).merge()
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*")} == stamp
+
+
+def test_a_job_folder_holds_one_job(images, tmp_path):
+    tasks = image_tasks([str(images)])
+    out = tmp_path / "job"
+    JobFolder(out, tasks, SPEC).start()
+    with pytest.raises(sk.InvalidParameterError, match="another job"):
+        JobFolder(out, tasks, EstimatorSpec(hypotheses=0))
+    with pytest.raises(sk.InvalidParameterError, match="another job"):
+        JobFolder(out, tasks[:2], SPEC)
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(sk.InvalidParameterError, match="holds no semkp job"):
+        JobFolder(foreign, tasks, SPEC)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(sk.InvalidParameterError, match="not a folder"):
+        JobFolder(tmp_path / "file", tasks, SPEC)
+
+
+def test_cli_batch_predict(images, tmp_path, capsys):
+    out = tmp_path / "cli"
+    args = ["predict", str(images), "--K", K_ARG, "--out", str(out), "--threads", "1", "--hypotheses", "8"]
+    assert main(args + ["--overlays", "2"]) == 0
+    printed = capsys.readouterr().out
+    assert "4 images (0 already done, 4 posed now)" in printed and "1 images failed" in printed
+    assert sorted(p.name for p in (out / "overlays").iterdir()) == ["00000000.png", "00000001.png"]
+    assert main(args) == 0 and "unchanged" in capsys.readouterr().out
+    assert main(["predict", "--dataset", str(sample_dataset()), "--out", str(tmp_path / "ds"),
+                 "--threads", "1", "--image-ids", "801:850", "--no-hypotheses"]) == 0  # fmt: skip
+    assert [r["im_id"] for r in _poses(tmp_path / "ds")] == [801, 850]
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["{images}", "--box", "1,2,3,4", "--object", "1"], "--box applies to one image"),
+        (["{images}", "--dataset", "{sample}"], "not both"),
+        (["--dataset", "{sample}", "--K", K_ARG], "--K applies to images"),
+        (["{images}", "--image-ids", "1:2"], "apply to --dataset"),
+        (["{images}", "--address", "x:1"], "--address applies"),
+        (["{images}", "--overlays", "-1"], "--overlays"),
+        (["{images}", "--json", "-"], "--json applies"),
+        (["{tmp}/none*.png"], "no images"),
+        (["--engine", "local"], "give images"),
+    ],
+)
+def test_cli_batch_predict_refuses_bad_arguments_in_one_line(images, tmp_path, capsys, extra, message):
+    extra = [e.format(images=images, sample=sample_dataset(), tmp=tmp_path) for e in extra]
+    assert main(["predict", *extra, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_engine_ray_without_ray_is_one_line(images, tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray → ImportError
+    assert main(["predict", str(images), "--engine", "ray", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "pip install 'semkp[ray]'" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r").exists()
+
+
+# --- the Ray engine on a local cluster ---------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_gives_the_local_answers_and_survives_a_killed_actor(cluster, images, tmp_path):
+    from semkp_rs.engines.ray_engine import run_ray
+
+    tasks = image_tasks([str(images)], K=np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]]))
+    local = JobFolder(tmp_path / "local", tasks, SPEC)
+    run_local(local, SPEC, threads=2, progress=False)
+    local.merge()
+    marker = tmp_path / "crash"
+    marker.write_text("the first actor to find this dies")
+    remote = JobFolder(tmp_path / "ray", tasks, SPEC)
+    assert run_ray(remote, SPEC, progress=False, crash_once=str(marker)) == len(tasks)
+    assert not marker.exists()  # an actor did die, and its batch was run again
+    assert remote.merge()
+    assert _poses(tmp_path / "ray") == _poses(tmp_path / "local")  # bit for bit: JSON floats round-trip
+    assert len(remote.done()) == len(tasks)  # every image exactly once
+    assert "InvalidImageError" in _poses(tmp_path / "ray")[-1]["error"]
+    assert run_ray(JobFolder(tmp_path / "ray", tasks, SPEC), SPEC, progress=False) == 0  # resumable
