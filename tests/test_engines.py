@@ -151,14 +151,23 @@ def test_cli_batch_predict_refuses_bad_arguments_in_one_line(images, tmp_path, c
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
-def test_engine_ray_without_ray_is_one_line(images, tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("command", ["predict", "evaluate"])
+def test_engine_ray_without_ray_is_one_line(images, tmp_path, capsys, monkeypatch, command):
     import sys
 
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray → ImportError
-    assert main(["predict", str(images), "--engine", "ray", "--out", str(tmp_path / "r")]) == 2
+    where = [str(images)] if command == "predict" else ["--dataset", str(sample_dataset())]
+    assert main([command, *where, "--engine", "ray", "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err
     assert "pip install 'semkp[ray]'" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "r").exists()
+    assert (
+        main(
+            ["evaluate", "--dataset", str(sample_dataset()), "--address", "h:1", "--out", str(tmp_path / "a")]
+        )
+        == 2
+    )
+    assert "--address applies" in capsys.readouterr().err
 
 
 # --- the Ray engine on a local cluster ---------------------------------------------------------
@@ -189,3 +198,26 @@ def test_ray_gives_the_local_answers_and_survives_a_killed_actor(cluster, images
     assert len(remote.done()) == len(tasks)  # every image exactly once
     assert "InvalidImageError" in _poses(tmp_path / "ray")[-1]["error"]
     assert run_ray(JobFolder(tmp_path / "ray", tasks, SPEC), SPEC, progress=False) == 0  # resumable
+
+
+def test_evaluate_on_ray_gives_the_local_figures(cluster, tmp_path):
+    from semkp_rs.evaluation import evaluate
+
+    spec = EstimatorSpec(hypotheses=8)
+    est = spec.build(threads=1)
+    kw = {"boxes": "detect", "overlays": 1, "progress": False, "methods": ("fp", "epnp")}
+    local = evaluate(sample_dataset(), tmp_path / "local", est, **kw)
+    remote = evaluate(sample_dataset(), tmp_path / "ray", est, engine="ray", spec=spec, **kw)
+    assert local["variants"] == remote["variants"] and local["detection"] == remote["detection"]
+    for name in ("results.csv", "results_epnp.csv"):
+        a, b = read_results(tmp_path / "local" / name), read_results(tmp_path / "ray" / name)
+        assert [(e.im_id, e.obj_id, e.score, e.R.tolist(), e.t.tolist()) for e in a] == [
+            (e.im_id, e.obj_id, e.score, e.R.tolist(), e.t.tolist()) for e in b
+        ]
+    assert sorted(p.name for p in (tmp_path / "ray" / "overlays").iterdir()) == sorted(
+        p.name for p in (tmp_path / "local" / "overlays").iterdir()
+    )
+    with pytest.raises(sk.InvalidParameterError, match="spec"):
+        evaluate(sample_dataset(), tmp_path / "x", est, engine="ray", **kw)
+    with pytest.raises(sk.InvalidParameterError, match="engine"):
+        evaluate(sample_dataset(), tmp_path / "x", est, engine="dask", **kw)

@@ -484,3 +484,51 @@ def test_real_backgrounds_with_a_malformed_scene_gt_are_a_dataset_error(tmp_path
     (scene / "scene_gt.json").write_text(text)
     with pytest.raises(DatasetError, match=match):
         _real_frames(real, None)
+
+
+def test_ray_renders_the_local_files_byte_for_byte(tmp_path):
+    """``engine="ray"``: the frames on Ray actors (a local cluster of 2 CPUs), every file the same
+    bytes as the local engine's."""
+    ray = pytest.importorskip("ray")
+    models, kp = _tiny_models(tmp_path)
+    local = write_dataset(tmp_path / "local", models, kp, 6, TINY, progress=False, seed=3)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    try:
+        remote = write_dataset(tmp_path / "ray", models, kp, 6, TINY, progress=False, seed=3, engine="ray")
+    finally:
+        ray.shutdown()
+    files = sorted(p.relative_to(local) for p in local.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(remote) for p in remote.rglob("*") if p.is_file())
+    assert len([f for f in files if f.suffix == ".jpg"]) == 6
+    for f in files:
+        assert (local / f).read_bytes() == (remote / f).read_bytes(), f
+    with pytest.raises(RenderError, match="engine"):
+        write_dataset(tmp_path / "x", models, kp, 2, TINY, progress=False, engine="spark")
+    assert not (tmp_path / "x").exists()  # refused before anything is written
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--engine", "ray", "--workers", "2"], "--workers applies"),
+        (["--address", "h:1"], "--address applies"),
+    ],
+)
+def test_render_engine_options_are_checked_in_one_line(tmp_path, capsys, extra, message):
+    from semkp_rs.cli import main
+
+    models, kp = _tiny_models(tmp_path)
+    args = [
+        "render",
+        "--models",
+        str(models),
+        "--keypoints",
+        str(kp),
+        "--frames",
+        "2",
+        "--out",
+        str(tmp_path / "o"),
+    ]
+    assert main(args + extra) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "o").exists()

@@ -84,20 +84,31 @@ def _boxes(
 
 
 def _detect(
-    instances: list[BopInstance], estimator: PoseEstimator, images: list[tuple[int, int]], progress: bool
-) -> tuple[list[BopDetection], list[BopDetection], dict[tuple[int, int], float]]:
-    """Run the object detector on each image: every detection above the AP floor
-    (:data:`semkp_rs.metrics.AP_SCORE_FLOOR`), those above the detector's operating threshold
-    (for the poses), and each image's detection time (s), found something or not."""
+    instances: list[BopInstance], estimator: PoseEstimator, images: list[tuple[int, int]], progress: bool,
+    engine: str = "local", address: str | None = None, spec=None,
+) -> tuple[list[BopDetection], list[BopDetection], dict[tuple[int, int], float]]:  # fmt: skip
+    """Run the object detector on each image (here, or on Ray's actors with ``engine="ray"``):
+    every detection above the AP floor (:data:`semkp_rs.metrics.AP_SCORE_FLOOR`), those above the
+    detector's operating threshold (for the poses), and each image's detection time (s), found
+    something or not."""
     detector = estimator.object_detector
     path_of = {(i.scene_id, i.im_id): i.image_path for i in instances}
     floor = min(metrics.AP_SCORE_FLOOR, detector.info.score_threshold)
+    if engine == "ray":
+        from semkp_rs.engines.ray_engine import map_frames
+
+        asked = [{"kind": "detect", "image": str(path_of[key]), "score_threshold": floor} for key in images]
+        answers = dict(zip(images, map_frames(asked, spec, address, progress, "detect")))
     every, kept, seconds = [], [], {}
-    for key in tqdm(images, desc="detect", unit="image", disable=not progress):
-        image = BopDataset.load_rgb(path_of[key])
-        t0 = time.perf_counter()
-        found = detector.detect(image, score_threshold=floor)
-        dt = seconds[key] = time.perf_counter() - t0
+    for key in tqdm(images, desc="detect", unit="image", disable=not progress or engine != "local"):
+        if engine == "ray":
+            found, dt = answers[key]
+        else:
+            image = BopDataset.load_rgb(path_of[key])
+            t0 = time.perf_counter()
+            found = detector.detect(image, score_threshold=floor)
+            dt = time.perf_counter() - t0
+        seconds[key] = dt
         for d in found:
             det = BopDetection(key[0], key[1], d.obj_id, d.box, d.score, dt)
             every.append(det)
@@ -199,6 +210,21 @@ class _Run:
     results: list = field(default_factory=list)
     stage_ms: dict = field(default_factory=dict)
     meshes: dict = field(default_factory=dict)
+    #: Each frame's poses per variant when another engine computed them (see :meth:`request`).
+    posed: dict | None = None
+
+    def request(self, key: tuple[int, int], insts: list[BopInstance]) -> dict | None:
+        """What posing this frame asks of the estimator (``estimate_variants``' arguments), or
+        None when no instance has a box."""
+        boxed = [i for i in insts if _key(i) in self.box_of]
+        if not boxed:
+            return None
+        return {
+            "image": str(insts[0].image_path), "K": insts[0].K,
+            "boxes": [self.box_of[_key(i)][0] for i in boxed], "ids": [i.obj_id for i in boxed],
+            "variants": [(m, w) for _, m, w in self.variants],
+            "return_heatmaps": any(_key(i) in self.drawn_keys for i in boxed),
+        }  # fmt: skip
 
     def mesh(self, obj_id: int):
         """The object's mesh (vertices, faces) from the models folder, read once; None without one."""
@@ -224,11 +250,16 @@ class _Run:
             self.stage_ms.setdefault("detect (per image)", []).append(self.detect_s[key] * 1e3)
         if not boxed and found is None:
             return
-        specs = [(method, weighting) for _, method, weighting in variants]
-        poses_by_variant = estimator.estimate_variants(
-            image, [box_of[_key(i)][0] for i in boxed], [i.obj_id for i in boxed], color="rgb", K=K,
-            variants=specs, return_heatmaps=any(_key(i) in self.drawn_keys for i in boxed),
-        ) if boxed else [[] for _ in variants]  # fmt: skip
+        asked = self.request(key, insts)
+        if asked is None:
+            poses_by_variant = [[] for _ in variants]
+        elif self.posed is not None:
+            poses_by_variant = self.posed[key]
+        else:
+            poses_by_variant = estimator.estimate_variants(
+                image, asked["boxes"], asked["ids"], color="rgb", K=K, variants=asked["variants"],
+                return_heatmaps=asked["return_heatmaps"],
+            )  # fmt: skip
         scene_poses = []
         for k, inst in enumerate(boxed):
             score = box_of[_key(inst)][1]
@@ -267,6 +298,9 @@ def evaluate(
     progress: bool = True,
     methods: tuple[str, ...] | None = None,
     keypoints: str | Path | None = None,
+    engine: str = "local",
+    address: str | None = None,
+    spec=None,
 ) -> dict:
     """Run every BOP'19 target of ``dataset`` (optionally image ids in ``[lo, hi]``) through the
     network once and every fit variant (or the ``methods`` among ``VARIANTS``' labels); write
@@ -279,7 +313,12 @@ def evaluate(
 
     ``keypoints``: the objects' 3D keypoints file (``kpts3d.json``) that says which objects are
     scored; default: the dataset's own, or for LM-O without one (a plain BOP download) the
-    shipped LM-O keypoints."""
+    shipped LM-O keypoints.
+
+    ``engine="ray"``: the network passes (detection, keypoints and fits) run on a Ray cluster's
+    actors (``address``; :func:`semkp_rs.engines.ray_engine.map_frames`), each building its
+    estimator from ``spec`` (an :class:`~semkp_rs.engines.EstimatorSpec` that describes
+    ``estimator``); scoring, files and overlays stay here. The figures are the local engine's."""
     labels = [v[0] for v in VARIANTS]
     if not (isinstance(jitter, (int, float)) and np.isfinite(jitter) and jitter >= 0):
         raise InvalidParameterError(f"invalid jitter: must be a finite fraction >= 0, got {jitter!r}")
@@ -287,6 +326,14 @@ def evaluate(
         if m not in labels:
             raise InvalidParameterError(f"method must be among {labels}, got {m!r}")
     variants = [v for v in VARIANTS if methods is None or v[0] in methods]
+    if engine not in ("local", "ray"):
+        raise InvalidParameterError(f"engine must be 'local' or 'ray', got {engine!r}")
+    if engine == "ray":
+        from semkp_rs.engines.ray_engine import import_ray
+
+        import_ray()
+        if spec is None:
+            raise InvalidParameterError("engine 'ray' needs the estimator's spec (EstimatorSpec)")
     if boxes == "detect" and estimator.object_detector is None:
         raise InvalidParameterError(
             "--boxes detect needs an object detector: give --detector D.onnx (the shipped LM-O detector "
@@ -317,7 +364,7 @@ def evaluate(
         if not known:
             raise DatasetError(f"no target instance of {dataset} is an object of the detector")
         images = sorted({(i.scene_id, i.im_id) for i in known})
-        every, detections, detect_s = _detect(known, estimator, images, progress)
+        every, detections, detect_s = _detect(known, estimator, images, progress, engine, address, spec)
         # Detection AP against every annotated instance of these images, not only the targets.
         everything = BopDataset(ds.root, split=ds.split, keypoints_file=ds.keypoints_file, min_visib=0.0)
         detection_summary = detection_scores(
@@ -341,7 +388,16 @@ def evaluate(
         detect_s=detect_s, out=out, info=info, drawn_keys=set(spread(boxed_keys, overlays)),
         drawn_images=set(spread(sorted(by_image), overlays)) if boxes == "detect" else set(),
     )  # fmt: skip
-    for key, insts in tqdm(sorted(by_image.items()), desc="evaluate", unit="image", disable=not progress):
+    frames = sorted(by_image.items())
+    if engine == "ray":
+        from semkp_rs.engines.ray_engine import map_frames
+
+        asked = {key: r for key, insts in frames if (r := run.request(key, insts)) is not None}
+        answers = map_frames(
+            [{"kind": "pose", **r} for r in asked.values()], spec, address, progress, "evaluate"
+        )
+        run.posed = dict(zip(asked, answers))
+    for key, insts in tqdm(frames, desc="score", unit="image", disable=not progress or engine != "local"):
         run.frame(key, insts)
     results, stage_ms = run.results, run.stage_ms
     names = {o: c.name for o, c in estimator.detector.objects.items()}

@@ -248,14 +248,23 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     ids = parse_id_range(args.image_ids, "--image-ids")
     if args.detector and args.boxes != "detect":
         raise UsageError("--detector applies to --boxes detect")
+    if args.address and args.engine != "ray":
+        raise UsageError("--address applies to --engine ray")
+    detector = args.detector if args.boxes == "detect" else None
     estimator = sk.PoseEstimator.from_files(
         args.model, args.keypoints, threads=args.threads, robust=args.robust, hypotheses=args.hypotheses,
-        second_look=args.second_look, object_detector=args.detector if args.boxes == "detect" else None,
+        second_look=args.second_look, object_detector=detector,
+    )  # fmt: skip
+    from semkp_rs.engines import EstimatorSpec
+
+    spec = EstimatorSpec(
+        model=args.model, keypoints=args.keypoints, detector=detector, robust=args.robust,
+        hypotheses=args.hypotheses, second_look=args.second_look,
     )  # fmt: skip
     summary = evaluate(
         args.dataset, args.out, estimator, boxes=args.boxes, jitter=args.jitter, split=args.split,
         image_ids=ids, overlays=args.overlays, methods=tuple(args.method) if args.method else None,
-        keypoints=args.keypoints,
+        keypoints=args.keypoints, engine=args.engine, address=args.address, spec=spec,
     )  # fmt: skip
     _print_table(summary, ("fp", "epnp", "fp-uniform", "wp"))
     if "detection" in summary:
@@ -379,6 +388,12 @@ def add_commands(sub) -> None:
         choices=["fp", "wp", "epnp", "fp-uniform"],
         help="evaluate only this fit variant (repeatable; default: all four, one network pass)",
     )
+    e.add_argument(
+        "--engine", choices=["local", "ray"], default="local",
+        help="local (this process, the default) or ray (the network passes on a Ray cluster's actors; "
+        "needs semkp[ray]); the same figures",
+    )  # fmt: skip
+    e.add_argument("--address", default=None, help="with --engine ray: the cluster (default: a new one here)")
     add_model_args(e)
     e.set_defaults(func=evaluate_cmd)
 

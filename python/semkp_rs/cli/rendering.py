@@ -17,6 +17,28 @@ from semkp_rs.cli.common import (
 )
 
 
+def add_engine_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--engine", choices=["local", "ray"], default="local",
+        help="local (worker processes here, the default) or ray (a Ray cluster's actors, one CPU each; "
+        "--out on a filesystem every node sees; needs semkp[ray]); the same files byte for byte",
+    )  # fmt: skip
+    p.add_argument("--address", default=None, help="with --engine ray: the cluster (default: a new one here)")
+
+
+def engine_options(args: argparse.Namespace) -> dict:
+    """The renderers' ``workers``/``engine``/``address`` from the command line."""
+    if args.address and args.engine != "ray":
+        raise UsageError("--address applies to --engine ray")
+    if args.engine == "ray":
+        if args.workers is not None:
+            raise UsageError("--workers applies to --engine local (Ray runs one actor per CPU)")
+        from semkp_rs.engines.ray_engine import import_ray
+
+        import_ray()  # the missing extra is a one-line error before any work
+    return {"workers": render_workers(args.workers), "engine": args.engine, "address": args.address}
+
+
 def render(args: argparse.Namespace) -> int:
     """Render a domain-randomised synthetic BOP dataset of a dataset's objects (needs semkp[render])."""
     from semkp_rs.render.synthesis import SynthesisConfig, dataset_like, write_dataset
@@ -55,7 +77,7 @@ def render(args: argparse.Namespace) -> int:
         args.out, models, keypoints, args.frames, cfg, backgrounds=args.backgrounds,
         real_dataset=args.real_backgrounds,
         real_image_ids=parse_id_range(args.real_image_ids, "--real-image-ids"),
-        object_ids=objects, workers=render_workers(args.workers), seed=args.seed,
+        object_ids=objects, seed=args.seed, **engine_options(args),
     )  # fmt: skip
     print(f"wrote {args.frames} frames to {args.out}/train (BOP format)")
     return 0
@@ -73,7 +95,7 @@ def render_classes(args: argparse.Namespace) -> int:
         cfg.elevation_deg = parse_pair(args.elevation, "--elevation (lo:hi degrees)")
     rs = write_class_renders(
         args.out, args.cad, args.per_model, cfg, classes=classes, split=args.split,
-        backgrounds=args.backgrounds, workers=render_workers(args.workers), seed=args.seed,
+        backgrounds=args.backgrounds, seed=args.seed, **engine_options(args),
     )  # fmt: skip
     models = sum(len(e["models"]) for e in rs.classes.values())
     print(f"wrote {len(rs.renders)} images of {models} CAD models ({len(rs.classes)} classes) to {args.out}")
@@ -120,6 +142,7 @@ def add_commands(sub) -> None:
     )
     r.add_argument("--workers", type=int, default=None, help="render processes (default: 2, or 1 on 1 CPU)")
     r.add_argument("--seed", type=int, default=0)
+    add_engine_args(r)
     r.set_defaults(func=render)
 
     rc = sub.add_parser(
@@ -141,4 +164,5 @@ def add_commands(sub) -> None:
     rc.add_argument("--elevation", default=None, help="camera elevations lo:hi degrees (default -10:40)")
     rc.add_argument("--workers", type=int, default=None, help="render processes (default: 2, or 1 on 1 CPU)")
     rc.add_argument("--seed", type=int, default=0)
+    add_engine_args(rc)
     rc.set_defaults(func=render_classes)

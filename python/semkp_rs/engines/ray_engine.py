@@ -7,6 +7,8 @@ fails for its own reasons is a record with its error, not a failure of the job."
 from __future__ import annotations
 
 import math
+import pickle
+from pathlib import Path
 
 from tqdm import tqdm
 
@@ -62,7 +64,8 @@ def run_ray(
         if not (isinstance(n, int) and 1 <= n):
             raise InvalidParameterError(f"actors must be a positive integer, got {actors!r}")
         items = [{"task": task_json(t)} for t in todo]
-        data = ray.data.from_items(items, override_num_blocks=max(1, math.ceil(len(items) / BLOCK_SIZE)))
+        blocks = min(len(items), max(n, math.ceil(len(items) / BLOCK_SIZE)))  # work for every actor
+        data = ray.data.from_items(items, override_num_blocks=blocks)
         worker = {"spec": spec, "threads": worker_threads(cpus_per_actor), "crash_once": crash_once}
         # An actor pool restarts a dead actor and reruns its batch (Ray Data's defaults for actors:
         # unlimited restarts and task retries).
@@ -87,4 +90,109 @@ def run_ray(
             ray.shutdown()
 
 
-__all__ = ["RayMissingError", "import_ray", "run_ray"]
+class FrameWorker:
+    """An actor of :func:`map_frames`: an estimator built from its spec (its ONNX sessions loaded
+    once), answering pickled requests — ``{"kind": "detect", "image", "score_threshold"}`` (the
+    object detector's detections and the time it took) or ``{"kind": "pose", "image", "K",
+    "boxes", "ids", "variants", "return_heatmaps"}`` (``estimate_variants``' poses)."""
+
+    def __init__(self, spec: EstimatorSpec, threads: int):
+        self.estimator = spec.build(threads)
+
+    def answer(self, request: dict):
+        import time
+
+        from semkp_rs.datasets.bop import BopDataset
+
+        image = BopDataset.load_rgb(Path(request["image"]))
+        if request["kind"] == "detect":
+            t0 = time.perf_counter()
+            found = self.estimator.object_detector.detect(image, score_threshold=request["score_threshold"])
+            return found, time.perf_counter() - t0
+        return self.estimator.estimate_variants(
+            image, request["boxes"], request["ids"], color="rgb", K=request["K"],
+            variants=request["variants"], return_heatmaps=request["return_heatmaps"],
+        )  # fmt: skip
+
+    def __call__(self, batch: dict) -> dict:
+        answers = [pickle.dumps(self.answer(pickle.loads(r))) for r in batch["request"]]
+        return {"index": batch["index"], "answer": answers}
+
+
+def map_frames(
+    requests: list[dict], spec: EstimatorSpec, address: str | None = None, progress: bool = True,
+    desc: str = "frames",
+) -> list:  # fmt: skip
+    """Each request's answer (:class:`FrameWorker`), in order, computed by an actor pool of one
+    actor per CPU of the cluster at ``address`` (None: the one this process is connected to, else
+    a new local one)."""
+    ray = import_ray()
+    if not requests:
+        return []
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    try:
+        from ray.data import DataContext
+
+        DataContext.get_current().enable_progress_bars = False
+        n = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        items = [{"index": k, "request": pickle.dumps(r)} for k, r in enumerate(requests)]
+        # At least one block per actor (while there are items), so every actor gets work.
+        blocks = min(len(items), max(n, math.ceil(len(items) / BLOCK_SIZE)))
+        answered = ray.data.from_items(items, override_num_blocks=blocks).map_batches(
+            FrameWorker, fn_constructor_kwargs={"spec": spec, "threads": 1}, batch_size=BLOCK_SIZE,
+            compute=ray.data.ActorPoolStrategy(size=n), num_cpus=1,
+        )  # fmt: skip
+        out: list = [None] * len(items)
+        with tqdm(total=len(items), desc=desc, unit="image", disable=not progress) as bar:
+            for batch in answered.iter_batches(batch_size=BLOCK_SIZE, batch_format="numpy"):
+                for k, a in zip(batch["index"], batch["answer"]):
+                    out[int(k)] = pickle.loads(a)
+                bar.update(len(batch["index"]))
+        return out
+    finally:
+        if started:
+            ray.shutdown()
+
+
+class _IndexedWorker:
+    """One actor of :func:`map_indices`: ``init(args)`` once (e.g. its own OpenGL context), then
+    ``job(i)`` per index."""
+
+    def __init__(self, init, args, job, close):
+        init(args)
+        self.job, self.close = job, close
+
+    def run(self, index: int):
+        return self.job(index)
+
+
+def map_indices(count: int, init, args, job, progress: bool, unit: str, address: str | None = None) -> dict:
+    """``job(i)`` → ``(i, result)`` for every ``i < count`` on Ray actors (one CPU each, as many as
+    the cluster's CPUs and ``count`` allow), each initialised by ``init(args)``; a dead actor is
+    restarted and its index run again. Returns ``{i: result}`` (the local engine's
+    ``render_in_workers`` with Ray for the processes): ``job`` must give the same result for the
+    same index wherever it runs."""
+    ray = import_ray()
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    try:
+        from ray.util import ActorPool
+
+        remote = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(_IndexedWorker)
+        n = max(1, min(count, int(ray.cluster_resources().get("CPU", 1))))
+        pool = ActorPool([remote.remote(init, args, job, None) for _ in range(n)])
+        results: dict = {}
+        with tqdm(total=count, disable=not progress, desc="render", unit=unit) as bar:
+            for i, result in pool.map_unordered(lambda actor, i: actor.run.remote(i), range(count)):
+                results[i] = result
+                bar.update(1)
+        return results
+    finally:
+        if started:
+            ray.shutdown()
+
+
+__all__ = ["FrameWorker", "RayMissingError", "import_ray", "map_frames", "map_indices", "run_ray"]

@@ -48,6 +48,7 @@ from semkp_rs.mesh import Mesh, load_mesh
 from semkp_rs.render.renderer import Renderer, check_size
 from semkp_rs.render.synthesis import (
     bbox_of_mask,
+    check_engine,
     find_photos,
     paste_occluders,
     procedural_texture,
@@ -275,11 +276,14 @@ def write_class_renders(
     workers: int = 1,
     seed: int = 0,
     progress: bool = True,
+    engine: str = "local",
+    address: str | None = None,
 ) -> ClassRenderSet:
     """Render ``per_model`` images of every CAD model of ``split`` of ``classes`` (default: every
     class whose models share a keypoint) into a new folder ``out``; returns the loaded set.
 
     ``cad_root`` is a PASCAL3D+ CAD folder (``<class>/<NN>.off`` and ``pascal3d_cad_keypoints.json``).
+    ``engine``/``address``: where the images render (:func:`~semkp_rs.render.synthesis.render_in_workers`).
     """
     cfg = cfg or ClassRenderConfig()
     out, cad_root = Path(out), Path(cad_root)
@@ -287,6 +291,7 @@ def write_class_renders(
     if isinstance(per_model, bool) or not isinstance(per_model, int) or per_model < 1:
         raise RenderError(f"per_model must be an integer ≥ 1, got {per_model!r}")
     limits.check_workers(workers, RenderError)
+    check_engine(engine)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise RenderError(f"{out} exists and is not an empty folder: give a new --out")
     cad = load_cad_keypoints(cad_root / KEYPOINT_FILE)
@@ -312,7 +317,7 @@ def write_class_renders(
     args = (meshes, points, cfg, photos, seed, out)
     total = per_model * len(meshes)
     results = render_in_workers(
-        total, workers, _init_worker, args, _render_one, _close_worker, progress, "image"
+        total, workers, _init_worker, args, _render_one, _close_worker, progress, "image", engine, address
     )
     raw = {
         "format": FORMAT,

@@ -451,10 +451,27 @@ def _sigint_ignored():
         signal.signal(signal.SIGINT, previous)
 
 
-def render_in_workers(count: int, workers: int, init, args, job, close, progress: bool, unit: str) -> dict:
+def check_engine(engine: str) -> None:
+    """``engine`` is one the renderers run on; else RenderError."""
+    if engine not in ("local", "ray"):
+        raise RenderError(f"engine must be 'local' or 'ray', got {engine!r}")
+
+
+def render_in_workers(
+    count: int, workers: int, init, args, job, close, progress: bool, unit: str, engine: str = "local",
+    address: str | None = None,
+) -> dict:  # fmt: skip
     """``job(i)`` → ``(i, result)`` for ``i < count``, in this process (``workers == 1``; ``init(args)``
     first and ``close()`` after) or in ``workers`` spawned processes, each with a fresh OpenGL
-    context (``init`` as their initializer); with a progress bar. Returns ``{i: result}``."""
+    context (``init`` as their initializer); with a progress bar. Returns ``{i: result}``. With
+    ``engine="ray"``, on a Ray cluster's actors instead (``address``; :func:`map_indices`), the
+    output folder on a filesystem every node sees: each frame depends only on the seed and its
+    index, so the files are the same byte for byte."""
+    check_engine(engine)
+    if engine == "ray":
+        from semkp_rs.engines.ray_engine import map_indices
+
+        return map_indices(count, init, args, job, progress, unit, address=address)
     results: dict = {}
     # Closed before an error propagates, so the error's line comes after the bar.
     with tqdm(total=count, disable=not progress, desc="render", unit=unit) as bar:
@@ -534,8 +551,11 @@ def write_dataset(
     workers: int = 1,
     seed: int = 0,
     progress: bool = True,
+    engine: str = "local",
+    address: str | None = None,
 ) -> Path:
     """Render ``frames`` frames into a new BOP dataset at ``out`` (``<split>/<scene>/…``); returns ``out``.
+    ``engine``/``address``: where the frames render (:func:`render_in_workers`).
 
     ``models_dir`` holds ``obj_NNNNNN.{ply,obj,off}`` (BOP's naming) and is copied with
     ``kpts3d.json`` into ``out``, so the result is a self-contained dataset. ``out`` must not exist
@@ -545,6 +565,7 @@ def write_dataset(
     if frames < 1:
         raise RenderError(f"frames must be ≥ 1, got {frames}")
     limits.check_workers(workers, RenderError)
+    check_engine(engine)
     check_config(cfg, real_frames=real_dataset is not None)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise RenderError(f"{out} exists and is not an empty folder: give a new --out")
@@ -561,7 +582,7 @@ def write_dataset(
     _copy_assets(out, models_dir, keypoints_file, meshes)
     args = (meshes, cfg, photos, real, real_meshes, split_dir, seed)
     results = render_in_workers(
-        frames, workers, _init_worker, args, _render_one, _close_worker, progress, "frame"
+        frames, workers, _init_worker, args, _render_one, _close_worker, progress, "frame", engine, address
     )
     _write_annotations(split_dir, results, np.asarray(cfg.K, float))
     with open(out / "synthesis.json", "w") as f:
