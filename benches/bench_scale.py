@@ -15,25 +15,14 @@ times). ``--two-nodes`` also runs the job on a simulated two-node cluster
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import time
 from pathlib import Path
 
 from semkp_rs import limits
 from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, run_local
+from semkp_rs.engines.jobs import read_records
 from semkp_rs.engines.ray_engine import import_ray, run_ray
-
-
-def _records(folder: Path) -> list[dict]:
-    out = []
-    for line in (folder / "results.jsonl").read_text().splitlines():
-        r = json.loads(line)
-        r.pop("detect_s", None)
-        for o in r["objects"]:
-            o.pop("time_s")
-        out.append(r)
-    return out
 
 
 def _timed(run) -> float:
@@ -62,7 +51,7 @@ def main() -> None:
         t_ray = _timed(lambda: run_ray(remote, spec, progress=False))
         remote.merge()
         ray.shutdown()
-        same = _records(Path(tmp) / "ray") == _records(Path(tmp) / "local")
+        same = read_records(Path(tmp) / "ray", False) == read_records(Path(tmp) / "local", False)
         n = len(tasks)
         print(f"{n} images, {cpus} CPUs: local {n / t_local:.2f} images/s ({t_local:.1f} s), "
               f"ray {n / t_ray:.2f} images/s ({t_ray:.1f} s, {cpus} actors): ratio {t_local / t_ray:.2f}; "
@@ -80,7 +69,7 @@ def main() -> None:
             two.merge()
             ray.shutdown()
             cluster.shutdown()
-            same2 = _records(Path(tmp) / "two") == _records(Path(tmp) / "local")
+            same2 = read_records(Path(tmp) / "two", False) == read_records(Path(tmp) / "local", False)
             died = "it died" if not marker.exists() else "none died"
             print(f"two nodes of 1 CPU, one actor killed ({died}): "
                   f"{n / t_two:.2f} images/s ({t_two:.1f} s), every image once: {len(two.done()) == n}, "

@@ -3,7 +3,6 @@ the Ray engine on a local cluster (same answers, a killed actor, a corrupt image
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
@@ -22,14 +21,7 @@ SPEC = EstimatorSpec(hypotheses=8)
 
 def _poses(folder: Path) -> list[dict]:
     """The records without their running times (which differ from run to run)."""
-    out = []
-    for line in (folder / "results.jsonl").read_text().splitlines():
-        r = json.loads(line)
-        r.pop("detect_s", None)
-        for o in r["objects"]:
-            o.pop("time_s")
-        out.append(r)
-    return out
+    return jobs.read_records(folder, times=False)
 
 
 @pytest.fixture()
@@ -221,3 +213,30 @@ def test_evaluate_on_ray_gives_the_local_figures(cluster, tmp_path):
         evaluate(sample_dataset(), tmp_path / "x", est, engine="ray", **kw)
     with pytest.raises(sk.InvalidParameterError, match="engine"):
         evaluate(sample_dataset(), tmp_path / "x", est, engine="dask", **kw)
+
+
+def test_a_task_that_raises_is_retried_and_a_persistent_error_stops_the_job(images, tmp_path, monkeypatch):
+    from semkp_rs.pipeline import PoseEstimator
+
+    tasks = image_tasks([str(images / "000750.png")])
+    real, failures = PoseEstimator.estimate, []
+
+    def flaky(self, *args, **kwargs):
+        if len(failures) < jobs.TASK_RETRIES:
+            failures.append(1)
+            raise RuntimeError("transient")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(PoseEstimator, "estimate", flaky)
+    job = JobFolder(tmp_path / "flaky", tasks, SPEC)
+    assert run_local(job, SPEC, threads=1, progress=False) == 1 and job.merge()
+    assert _poses(tmp_path / "flaky")[0]["error"] is None and len(failures) == jobs.TASK_RETRIES
+
+    def broken(self, *args, **kwargs):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr(PoseEstimator, "estimate", broken)
+    job = JobFolder(tmp_path / "broken", tasks, SPEC)
+    with pytest.raises(RuntimeError, match="a bug"):
+        run_local(job, SPEC, threads=1, progress=False)
+    assert not (tmp_path / "broken" / "results.jsonl").exists()

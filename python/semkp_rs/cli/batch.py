@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from semkp_rs.cli.common import UsageError, parse_id_range, parse_intrinsics
+from semkp_rs.cli.common import UsageError, add_engine_args, check_address, parse_id_range, parse_intrinsics
 
 
 def is_batch(args: argparse.Namespace) -> bool:
@@ -35,8 +35,7 @@ def predict_batch(args: argparse.Namespace) -> int:
         raise UsageError("--split and --image-ids apply to --dataset")
     if args.dataset and args.K:
         raise UsageError("--K applies to images; a dataset's frames have their own cameras")
-    if args.address and args.engine != "ray":
-        raise UsageError("--address applies to --engine ray")
+    check_address(args)
     if args.overlays < 0:
         raise UsageError(f"--overlays must be >= 0, got {args.overlays}")
     if args.dataset:
@@ -106,11 +105,5 @@ def add_batch_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", default=None, help="a BOP dataset: pose every frame of its split (batch job)")
     p.add_argument("--split", default=None, help="with --dataset: the split folder (default: its only one)")
     p.add_argument("--image-ids", default=None, help="with --dataset: only image ids lo:hi (inclusive)")
-    p.add_argument(
-        "--engine", choices=["local", "ray"], default=None,
-        help="batch jobs: local (this process, the default) or ray (a Ray cluster; needs semkp[ray])",
-    )  # fmt: skip
-    p.add_argument(
-        "--address", default=None, help="with --engine ray: the cluster (default: a new local one)"
-    )
+    add_engine_args(p, "batch jobs on a Ray cluster's actors; the same answers", default=None)
     p.add_argument("--overlays", type=int, default=0, help="batch jobs: draw the first N images' poses")

@@ -124,6 +124,20 @@ def training_module(name: str, what: str):
         raise sk.SemkpError(f"{what} needs PyTorch and onnx: pip install 'semkp[train]' ({exc})") from None
 
 
+def add_engine_args(p: argparse.ArgumentParser, what: str, default: str | None = "local") -> None:
+    """``--engine local|ray`` and ``--address``; ``what`` says what runs where on Ray."""
+    p.add_argument(
+        "--engine", choices=["local", "ray"], default=default,
+        help=f"local (this machine, the default) or ray ({what}; needs semkp[ray])",
+    )  # fmt: skip
+    p.add_argument("--address", default=None, help="with --engine ray: the cluster (default: a new one here)")
+
+
+def check_address(args: argparse.Namespace) -> None:
+    if args.address and args.engine != "ray":
+        raise UsageError("--address applies to --engine ray")
+
+
 def add_model_args(p: argparse.ArgumentParser, keypoints: bool = True) -> None:
     p.add_argument("--model", default=None, help="keypoint network .onnx (default: the shipped LM-O model)")
     if keypoints:

@@ -11,8 +11,10 @@ from semkp_rs.cli.batch import add_batch_args
 from semkp_rs.cli.common import (
     UsageError,
     add_detector_args,
+    add_engine_args,
     add_model_args,
     add_robust_flag,
+    check_address,
     parse_floats,
     parse_id_range,
     parse_intrinsics,
@@ -248,8 +250,7 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     ids = parse_id_range(args.image_ids, "--image-ids")
     if args.detector and args.boxes != "detect":
         raise UsageError("--detector applies to --boxes detect")
-    if args.address and args.engine != "ray":
-        raise UsageError("--address applies to --engine ray")
+    check_address(args)
     detector = args.detector if args.boxes == "detect" else None
     estimator = sk.PoseEstimator.from_files(
         args.model, args.keypoints, threads=args.threads, robust=args.robust, hypotheses=args.hypotheses,
@@ -388,12 +389,7 @@ def add_commands(sub) -> None:
         choices=["fp", "wp", "epnp", "fp-uniform"],
         help="evaluate only this fit variant (repeatable; default: all four, one network pass)",
     )
-    e.add_argument(
-        "--engine", choices=["local", "ray"], default="local",
-        help="local (this process, the default) or ray (the network passes on a Ray cluster's actors; "
-        "needs semkp[ray]); the same figures",
-    )  # fmt: skip
-    e.add_argument("--address", default=None, help="with --engine ray: the cluster (default: a new one here)")
+    add_engine_args(e, "the network passes on a Ray cluster's actors; the same figures")
     add_model_args(e)
     e.set_defaults(func=evaluate_cmd)
 

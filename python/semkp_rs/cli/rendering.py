@@ -9,6 +9,8 @@ import numpy as np
 
 from semkp_rs.cli.common import (
     UsageError,
+    add_engine_args,
+    check_address,
     parse_floats,
     parse_id_range,
     parse_intrinsics,
@@ -16,20 +18,13 @@ from semkp_rs.cli.common import (
     render_workers,
 )
 
-
-def add_engine_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--engine", choices=["local", "ray"], default="local",
-        help="local (worker processes here, the default) or ray (a Ray cluster's actors, one CPU each; "
-        "--out on a filesystem every node sees; needs semkp[ray]); the same files byte for byte",
-    )  # fmt: skip
-    p.add_argument("--address", default=None, help="with --engine ray: the cluster (default: a new one here)")
+#: ``--engine ray`` for the renderers.
+RENDER_ON_RAY = "a Ray cluster's actors, one CPU each, --out on a filesystem every node sees; the same files"
 
 
 def engine_options(args: argparse.Namespace) -> dict:
     """The renderers' ``workers``/``engine``/``address`` from the command line."""
-    if args.address and args.engine != "ray":
-        raise UsageError("--address applies to --engine ray")
+    check_address(args)
     if args.engine == "ray":
         if args.workers is not None:
             raise UsageError("--workers applies to --engine local (Ray runs one actor per CPU)")
@@ -142,7 +137,7 @@ def add_commands(sub) -> None:
     )
     r.add_argument("--workers", type=int, default=None, help="render processes (default: 2, or 1 on 1 CPU)")
     r.add_argument("--seed", type=int, default=0)
-    add_engine_args(r)
+    add_engine_args(r, RENDER_ON_RAY)
     r.set_defaults(func=render)
 
     rc = sub.add_parser(
@@ -164,5 +159,5 @@ def add_commands(sub) -> None:
     rc.add_argument("--elevation", default=None, help="camera elevations lo:hi degrees (default -10:40)")
     rc.add_argument("--workers", type=int, default=None, help="render processes (default: 2, or 1 on 1 CPU)")
     rc.add_argument("--seed", type=int, default=0)
-    add_engine_args(rc)
+    add_engine_args(rc, RENDER_ON_RAY)
     rc.set_defaults(func=render_classes)

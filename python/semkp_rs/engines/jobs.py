@@ -28,6 +28,8 @@ from semkp_rs.files import write_atomically
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 #: Images per part file (and per engine batch): small enough that a cut-off job loses little.
 BLOCK_SIZE = 8
+#: Tries again of an image whose posing raised something that is not the image's own error.
+TASK_RETRIES = 2
 #: The job's files in its output folder.
 RESULTS_JSONL, RESULTS_CSV, PARTS, JOB_FILE = "results.jsonl", "results.csv", "parts", "job.json"
 
@@ -136,15 +138,22 @@ class PoseWorker:
         from semkp_rs.files import read_image
 
         base = {"key": task.key, "image": task.path, "scene_id": task.scene_id, "im_id": task.im_id}
-        try:
-            image = read_image(task.path, color="rgb")
-            K = None if task.K is None else np.asarray(task.K, float)
-            poses = self.estimator.estimate(
-                image, color="rgb", K=K, method=self.spec.method, weighting=self.spec.weighting,
-                score_threshold=self.spec.score_threshold,
-            )  # fmt: skip
-        except (SemkpError, OSError) as e:
-            return {**base, "objects": [], "error": f"{type(e).__name__}: {e}"}
+        for attempt in range(1 + TASK_RETRIES):
+            try:
+                image = read_image(task.path, color="rgb")
+                K = None if task.K is None else np.asarray(task.K, float)
+                poses = self.estimator.estimate(
+                    image, color="rgb", K=K, method=self.spec.method, weighting=self.spec.weighting,
+                    score_threshold=self.spec.score_threshold,
+                )  # fmt: skip
+                break
+            except (SemkpError, OSError) as e:  # the image's own: reported, not retried
+                return {**base, "objects": [], "error": f"{type(e).__name__}: {e}"}
+            except Exception:
+                # Anything else is the worker's (a transient runtime error): tried again, and
+                # raised when it persists (the job stops with it rather than hide a bug).
+                if attempt == TASK_RETRIES:
+                    raise
         names = {o: e.name for o, e in self.estimator.objects.items()}
         objects = []
         for p in poses:
@@ -262,6 +271,20 @@ class JobFolder:
         return True
 
 
+def read_records(out: str | Path, times: bool = True) -> list[dict]:
+    """A finished job's records (``results.jsonl``), in image order; without ``times``, without
+    the running times, which differ from run to run (to compare two runs' answers)."""
+    records = []
+    for line in (Path(out) / RESULTS_JSONL).read_text().splitlines():
+        r = json.loads(line)
+        if not times:
+            r.pop("detect_s", None)
+            for o in r["objects"]:
+                o.pop("time_s", None)
+        records.append(r)
+    return records
+
+
 def worker_threads(cpus: float | int) -> int:
     """ONNX Runtime threads of a worker that holds ``cpus`` CPUs (at least one)."""
     return max(1, int(cpus))
@@ -282,6 +305,7 @@ __all__ = [
     "available_cpus",
     "dataset_tasks",
     "image_tasks",
+    "read_records",
     "task_json",
     "to_json",
     "worker_threads",
