@@ -136,3 +136,18 @@ def test_cli_hypotheses_option(tmp_path, capsys):
     assert main(["evaluate", "--dataset", str(sample_dataset()), "--out", str(tmp_path / "e"),
                  "--hypotheses", "8", "--method", "fp", "--overlays", "0"]) == 0  # fmt: skip
     assert (tmp_path / "e" / "results.csv").is_file()
+
+
+def test_hypotheses_and_the_second_look_give_the_serial_results_on_more_threads():
+    frame = sk.BopDataset(sk.files.asset_path("lmo_sample"), split="test")
+    insts = [i for i in frame.instances if i.im_id == frame.instances[0].im_id]
+    image = frame.load_rgb(insts[0].image_path)
+    runs = [
+        sk.PoseEstimator.from_files(threads=t, second_look=True).estimate(
+            image, [i.bbox_visib for i in insts], [i.obj_id for i in insts], color="rgb", K=insts[0].K
+        )
+        for t in (1, 2)
+    ]
+    for a, b in zip(*runs):
+        assert np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t) and np.array_equal(a.box, b.box)
+        assert a.pose_score == b.pose_score and a.heatmap_score == b.heatmap_score

@@ -73,6 +73,7 @@ class ClassPoseEstimator:
         viewpoint_cue: bool = True,
         hypotheses: int = CLASS_HYPOTHESES,
         hypothesis_seed: int = 0,
+        second_look: bool = False,
     ):
         if model is None:
             model = default_class_model_path()
@@ -83,7 +84,7 @@ class ClassPoseEstimator:
         self.estimator = PoseEstimator(
             detector, catalogue=class_catalogue(detector.info, shapes), robust=robust, prior=prior,
             fit_options=fit_options, viewpoint_cue=viewpoint_cue, hypotheses=hypotheses,
-            hypothesis_seed=hypothesis_seed,
+            hypothesis_seed=hypothesis_seed, second_look=second_look,
         )  # fmt: skip
         self.detector, self.prior = detector, prior
         self.fit_options = self.estimator.fit_options

@@ -319,12 +319,12 @@ class PoseEstimator:
         return score_pose(pose, entry.shape_model, det.heatmaps, det.crop, codec, K, dist, calibration)
 
     def _second_look(self, image, color, poses, K, dist, method, weighting, planar, keep_heatmaps):
-        """Each posed known object looked at again in the box its first pose projects (an occluded
+        """Each posed object looked at again in the box its first pose projects (an occluded
         object's visible box cuts keypoints off), refitted; the pose with the higher pose score
         stands. The second look's time is its own stage, ``second_look``."""
         looks = []
         for k, pose in enumerate(poses):
-            if pose.pose is None or self.objects[pose.obj_id].is_class:
+            if pose.pose is None:
                 continue
             box = projected_box(pose, self.objects[pose.obj_id].shape_model, K, dist, image.shape)
             if box is not None:
