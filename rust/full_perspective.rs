@@ -18,13 +18,13 @@ use crate::robust::{
     polish_prior, refine_inliers, tightened_threshold, truncated_cost, weighted_residuals,
     RobustScratch,
 };
-use crate::rotation::{exp_so3, is_rotation, project_to_so3, rotation_error_deg, skew};
+use crate::rotation::{exp_so3, is_rotation, project_to_so3, skew};
 use crate::shape::ShapeModel;
+use crate::starts::{distinct, good_fit, within_rival, Ranking, Scored};
 use crate::status::FitStatus;
 use crate::weak_perspective::{
-    good_fit, inlier_threshold, is_planar, set_rotation_start, solve_normalised,
-    starts as weak_starts, NormalisedOutcome, WeakPerspectiveScratch, DISTINCT_DEG, NEAR_TOL,
-    PRIOR_PASSES, RIVAL_RATIO,
+    inlier_threshold, is_planar, set_rotation_start, solve_normalised, starts as weak_starts,
+    NormalisedOutcome, WeakPerspectiveScratch, NEAR_TOL, PRIOR_PASSES,
 };
 
 /// Result of a full-perspective fit, in the model's units (translation) and pixels (residual).
@@ -55,7 +55,7 @@ pub struct FullPerspectiveFit {
     pub robust_scale: Option<f64>,
     /// The other refined start (the planar or depth-reversal ambiguity) when its objective is
     /// within a factor of 4 of the winner's (always for planar shapes) and its rotation differs by
-    /// more than [`crate::weak_perspective::DISTINCT_DEG`]; empty otherwise.
+    /// more than [`crate::starts::DISTINCT_DEG`]; empty otherwise.
     pub alternatives: Vec<FullPerspectiveAlternative>,
 }
 
@@ -190,14 +190,16 @@ pub fn fit_full_perspective_with(
         lam: wp_out.lam,
     };
     // The winner and the runner-up, ranked at the first start's λ.
-    let mut best: Option<Scored> = None;
-    let mut runner_up: Option<Scored> = None;
-    let mut common_lam: Option<f64> = None;
+    let mut ranking = Ranking::default();
     let mut c2 = wp_out.c2;
     // The threshold tightens once, on the first start, so every start is scored with the same one.
     let mut tightened = false;
     for (start, start_eff) in weak_starts(wp) {
-        if !planar && best.is_some_and(|b| good_fit(b.cost, obs.weight_sum)) {
+        if !planar
+            && ranking
+                .best
+                .is_some_and(|b| good_fit(b.cost, obs.weight_sum))
+        {
             break;
         }
         let [winner, current, trial] = &mut *states;
@@ -283,7 +285,7 @@ pub fn fit_full_perspective_with(
         // Its own objective (the residual it reports), and a score at one common λ for ranking.
         let cost = truncated_cost(&problem, d, eff_cur, current, c2, &mut robust.r2);
         let own_lam = problem.lam;
-        problem.lam = *common_lam.get_or_insert(own_lam);
+        problem.lam = ranking.common_lam(own_lam);
         let score = truncated_cost(&problem, d, eff_cur, current, c2, &mut robust.r2);
         problem.lam = own_lam;
         let this = Scored {
@@ -293,13 +295,9 @@ pub fn fit_full_perspective_with(
             iterations: used,
             lam: own_lam,
         };
-        if best.is_none_or(|b| score < b.score) {
-            runner_up = best;
-            best = Some(this);
+        if ranking.offer(this) {
             std::mem::swap(winner, current);
             std::mem::swap(eff_win, eff_cur);
-        } else {
-            runner_up = Some(this);
         }
     }
     let Scored {
@@ -308,7 +306,7 @@ pub fn fit_full_perspective_with(
         status,
         iterations,
         lam,
-    } = best.unwrap_or(Scored {
+    } = ranking.best.unwrap_or(Scored {
         score: f64::INFINITY,
         cost: f64::INFINITY,
         status: FitStatus::NoDescent,
@@ -333,10 +331,10 @@ pub fn fit_full_perspective_with(
     // The runner-up is an alternative when it is a rival (always for planar shapes), a distinct
     // solution and finite.
     let alt = &states[1];
-    let alternatives = match runner_up {
+    let alternatives = match ranking.runner_up {
         Some(other)
-            if (planar || other.score < RIVAL_RATIO * score + 1e-14 * obs.weight_sum)
-                && rotation_error_deg(&winner.r, &alt.r) > DISTINCT_DEG
+            if (planar || within_rival(other.score, score, obs.weight_sum))
+                && distinct(&winner.r, &alt.r)
                 && alt
                     .r
                     .iter()
@@ -379,16 +377,6 @@ pub fn fit_full_perspective_with(
         return Err(FitError::IllConditioned("full perspective"));
     }
     Ok(fit)
-}
-
-/// A finished start: its score at the common λ (for ranking), its own objective, why it stopped.
-#[derive(Debug, Clone, Copy)]
-struct Scored {
-    score: f64,
-    cost: f64,
-    status: FitStatus,
-    iterations: usize,
-    lam: f64,
 }
 
 /// Push the object along the optical axis until every weighted keypoint is in front of the camera.

@@ -21,6 +21,7 @@ mod robust;
 pub mod rotation;
 pub mod shape;
 mod spd;
+mod starts;
 pub mod status;
 pub mod weak_perspective;
 

@@ -21,6 +21,7 @@ use crate::robust::{
 };
 use crate::rotation::{exp_so3, skew};
 use crate::shape::{Axes, ShapeModel};
+use crate::starts::{distinct, good_fit, rivals, within_rival};
 use crate::status::FitStatus;
 
 /// Result of a weak-perspective fit, in the caller's pixel units.
@@ -83,23 +84,12 @@ pub(crate) const PRIOR_PASSES: usize = 3;
 /// Alternation sweeps before the joint finish: enough to settle the coupled scale and shape.
 const SWEEPS: usize = 3;
 
-/// A second start is refined when its cost is within this factor of the first's.
-pub(crate) const RIVAL_RATIO: f64 = 4.0;
-
-/// Two solutions closer than this (degrees) are one: a second start that converged back to the
-/// winner is not reported as an alternative.
-pub const DISTINCT_DEG: f64 = 1.0;
+pub use crate::starts::DISTINCT_DEG;
 
 /// Shapes thinner than this (smallest over middle axis of their weighted keypoints) are treated as
 /// planar: their depth reversal fits weak-perspective keypoints (nearly) as well as the truth, so
 /// both solutions are always refined and reported.
 pub const PLANAR_THICKNESS: f64 = 0.1;
-
-/// A fit whose RMS residual is below 1% of the keypoint spread explains the keypoints: further
-/// starts are for escaping wrong local minima, whose residuals are far larger.
-pub(crate) fn good_fit(normalised_cost: f64, weight_sum: f64) -> bool {
-    (2.0 * normalised_cost / weight_sum).sqrt() < 0.01
-}
 
 /// Buffers of a fit, reused across fits (see [`crate::batch`]).
 #[derive(Debug, Default, Clone)]
@@ -310,8 +300,11 @@ pub(crate) fn solve_normalised(
     problem.alternate(eff_a, candidate, 1, bufs.ridge, bufs.rhs);
     let near_tie = planar
         || (!good_fit(run_a.0.cost, eff_sum)
-            && truncated_cost(&problem, d, d, candidate, c2, &mut bufs.robust.r2)
-                < RIVAL_RATIO * costs[0] + 1e-14 * obs.weight_sum);
+            && within_rival(
+                truncated_cost(&problem, d, d, candidate, c2, &mut bufs.robust.r2),
+                costs[0],
+                obs.weight_sum,
+            ));
     *starts = 1;
     let mut run_b = run_a;
     if near_tie {
@@ -362,9 +355,7 @@ pub(crate) fn solve_normalised(
             std::mem::swap(&mut run_a, &mut run_b);
         }
         // A second start that is no rival, or that came back to the winner, is no alternative.
-        let rival = planar || a.max(b) < RIVAL_RATIO * a.min(b) + 1e-14 * obs.weight_sum;
-        let distinct = crate::rotation::rotation_error_deg(&best.r, &candidate.r) > DISTINCT_DEG;
-        if !(rival && distinct) {
+        if !(rivals(planar, a, b, obs.weight_sum) && distinct(&best.r, &candidate.r)) {
             *starts = 1;
         }
     }
