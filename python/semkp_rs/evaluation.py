@@ -326,14 +326,7 @@ def evaluate(
         if m not in labels:
             raise InvalidParameterError(f"method must be among {labels}, got {m!r}")
     variants = [v for v in VARIANTS if methods is None or v[0] in methods]
-    if engine not in ("local", "ray"):
-        raise InvalidParameterError(f"engine must be 'local' or 'ray', got {engine!r}")
-    if engine == "ray":
-        from semkp_rs.engines.ray_engine import import_ray
-
-        import_ray()
-        if spec is None:
-            raise InvalidParameterError("engine 'ray' needs the estimator's spec (EstimatorSpec)")
+    _check_engine(engine, spec)
     if boxes == "detect" and estimator.object_detector is None:
         raise InvalidParameterError(
             "--boxes detect needs an object detector: give --detector D.onnx (the shipped LM-O detector "
@@ -390,13 +383,7 @@ def evaluate(
     )  # fmt: skip
     frames = sorted(by_image.items())
     if engine == "ray":
-        from semkp_rs.engines.ray_engine import map_frames
-
-        asked = {key: r for key, insts in frames if (r := run.request(key, insts)) is not None}
-        answers = map_frames(
-            [{"kind": "pose", **r} for r in asked.values()], spec, address, progress, "evaluate"
-        )
-        run.posed = dict(zip(asked, answers))
+        run.posed = _posed_on_ray(run, frames, spec, address, progress)
     for key, insts in tqdm(frames, desc="score", unit="image", disable=not progress or engine != "local"):
         run.frame(key, insts)
     results, stage_ms = run.results, run.stage_ms
@@ -406,6 +393,27 @@ def evaluate(
         summary["detection"] = detection_summary
     _write_outputs(out, results, summary, boxes, jitter, estimator, variants, detect_s)
     return summary
+
+
+def _check_engine(engine: str, spec) -> None:
+    """``engine`` is one :func:`evaluate` runs on, with what it needs."""
+    if engine not in ("local", "ray"):
+        raise InvalidParameterError(f"engine must be 'local' or 'ray', got {engine!r}")
+    if engine == "ray":
+        from semkp_rs.engines.ray_engine import import_ray
+
+        import_ray()
+        if spec is None:
+            raise InvalidParameterError("engine 'ray' needs the estimator's spec (EstimatorSpec)")
+
+
+def _posed_on_ray(run: _Run, frames, spec, address, progress: bool) -> dict:
+    """Every frame's poses per variant (what :meth:`_Run.frame` would compute) from Ray's actors."""
+    from semkp_rs.engines.ray_engine import map_frames
+
+    asked = {key: r for key, insts in frames if (r := run.request(key, insts)) is not None}
+    answers = map_frames([{"kind": "pose", **r} for r in asked.values()], spec, address, progress, "evaluate")
+    return dict(zip(asked, answers))
 
 
 #: The keys of one row of ``summary.json`` (one object, or "all", of one fit variant).
