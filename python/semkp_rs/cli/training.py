@@ -12,6 +12,39 @@ from semkp_rs.cli.common import (
     training_module,
 )
 
+#: The optimisation options every trainer takes, once: (option, type, help); a trainer gives its
+#: own defaults for ``steps`` and ``val_every`` (the rest are shared). Each trainer's config checks
+#: them with :func:`semkp_rs.training.engine.check_optimisation` before any data is loaded.
+OPTIMISATION_OPTIONS = (
+    ("--steps", int, "optimiser steps"),
+    ("--batch-size", int, "crops (keypoints) or frames (detector) per step"),
+    ("--lr", float, "peak {optimiser} learning rate (cosine decay)"),
+    ("--val-every", int, "validate and checkpoint every N steps"),
+    ("--seed", int, "seed of the sampling, augmentation and initial weights"),
+    ("--threads", int, "torch CPU threads (default: torch's)"),
+    ("--device", str, "cpu, cuda, … (default: CUDA when present)"),
+)
+#: Their shared defaults.
+OPTIMISATION_DEFAULTS = {"batch_size": 16, "lr": 1e-3, "seed": 0, "threads": None, "device": None}
+
+
+def add_optimisation_args(p: argparse.ArgumentParser, steps: int, val_every: int, optimiser: str) -> None:
+    """The :data:`OPTIMISATION_OPTIONS` on a trainer's parser, and ``--resume``."""
+    defaults = {**OPTIMISATION_DEFAULTS, "steps": steps, "val_every": val_every}
+    for option, kind, text in OPTIMISATION_OPTIONS:
+        default = defaults[option[2:].replace("-", "_")]
+        shown = "" if default is None else f" (default {default})"
+        p.add_argument(option, type=kind, default=default, help=text.format(optimiser=optimiser) + shown)
+    p.add_argument("--resume", default=None, help="checkpoint to resume from (its step and optimiser)")
+
+
+def optimisation_options(args: argparse.Namespace) -> dict:
+    """The trainer config's optimisation fields from the parsed :data:`OPTIMISATION_OPTIONS`."""
+    return {
+        option[2:].replace("-", "_"): getattr(args, option[2:].replace("-", "_"))
+        for option, _, _ in OPTIMISATION_OPTIONS
+    }
+
 
 def train(args: argparse.Namespace) -> int:
     """Train the keypoint network on a BOP-format dataset (needs the ``train`` extra)."""
@@ -27,14 +60,8 @@ def train(args: argparse.Namespace) -> int:
         val_dataset=args.val_dataset,
         init=args.init,
         val_fraction=args.val_fraction,
-        steps=args.steps,
-        batch_size=args.batch_size,
-        lr=args.lr,
         foreground_weight=args.foreground_weight,
-        val_every=args.val_every,
-        seed=args.seed,
-        threads=args.threads,
-        device=args.device,
+        **optimisation_options(args),
         **_arch_options(args),
     )
     result = loop.train(cfg, resume=args.resume)
@@ -70,8 +97,7 @@ def train_detector(args: argparse.Namespace) -> int:
     cfg = loop.DetectorTrainConfig(
         datasets=args.dataset, out=args.out, image_ids=ranges, mix=mix, val_dataset=args.val_dataset,
         val_image_ids=args.val_image_ids, width=args.width, height=args.height, pretrained=args.pretrained,
-        steps=args.steps, batch_size=args.batch_size, lr=args.lr, val_every=args.val_every, seed=args.seed,
-        threads=args.threads, device=args.device,
+        **optimisation_options(args),
     )  # fmt: skip
     result = loop.train_detector(cfg, resume=args.resume)
     if result["val"]:
@@ -93,9 +119,8 @@ def train_classes(args: argparse.Namespace) -> int:
     """Train the class-level keypoint network on class renders (needs the ``train`` extra)."""
     loop = training_module("class_loop", "training")
     cfg = loop.ClassTrainConfig(
-        renders=args.renders, out=args.out, val_fraction=args.val_fraction, steps=args.steps,
-        batch_size=args.batch_size, lr=args.lr, val_every=args.val_every, seed=args.seed,
-        threads=args.threads, device=args.device, init=args.init,
+        renders=args.renders, out=args.out, val_fraction=args.val_fraction, init=args.init,
+        **optimisation_options(args),
         viewpoint_bins=args.viewpoint_bins, viewpoint_weight=args.viewpoint_weight, **_arch_options(args),
     )  # fmt: skip
     result = loop.train_classes(cfg, resume=args.resume)
@@ -161,20 +186,13 @@ def add_commands(sub) -> None:
     )
     t.add_argument("--init", default=None, help="checkpoint whose weights start the run (fine-tuning)")
     _arch_args(t)
-    t.add_argument("--steps", type=int, default=4000, help="optimiser steps (default 4000)")
-    t.add_argument("--batch-size", type=int, default=16)
-    t.add_argument("--lr", type=float, default=1e-3, help="peak Adam learning rate (cosine decay)")
     t.add_argument(
         "--foreground-weight",
         type=float,
         default=20.0,
         help="α of the per-pixel L2 weight 1 + α·target (0: plain mean squared error; default 20)",
     )
-    t.add_argument("--val-every", type=int, default=500, help="validate and checkpoint every N steps")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
-    t.add_argument("--device", default=None, help="cpu, cuda, … (default: CUDA when present)")
-    t.add_argument("--resume", default=None, help="checkpoint to resume from (its step and optimiser)")
+    add_optimisation_args(t, steps=4000, val_every=500, optimiser="Adam")
     t.set_defaults(func=train)
 
     x = sub.add_parser("export", help="export a checkpoint to ONNX with its metadata (needs semkp[train])")
@@ -205,14 +223,7 @@ def add_commands(sub) -> None:
         "--no-pretrained", dest="pretrained", action="store_false",
         help="start the encoder from random weights, not ImageNet's",
     )  # fmt: skip
-    td.add_argument("--steps", type=int, default=4800, help="optimiser steps (default 4800)")
-    td.add_argument("--batch-size", type=int, default=16)
-    td.add_argument("--lr", type=float, default=1e-3, help="peak AdamW learning rate (cosine decay)")
-    td.add_argument("--val-every", type=int, default=400, help="validate and checkpoint every N steps")
-    td.add_argument("--seed", type=int, default=0)
-    td.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
-    td.add_argument("--device", default=None, help="cpu, cuda, … (default: CUDA when present)")
-    td.add_argument("--resume", default=None, help="checkpoint to resume from")
+    add_optimisation_args(td, steps=4800, val_every=400, optimiser="AdamW")
     td.set_defaults(func=train_detector)
 
     xd = sub.add_parser("export-detector", help="export a detector checkpoint to ONNX (needs semkp[train])")
@@ -239,12 +250,5 @@ def add_commands(sub) -> None:
         "--viewpoint-weight", type=float, default=0.01,
         help="weight of the azimuth classifier's cross-entropy against the heatmap loss (0.01)",
     )  # fmt: skip
-    tc.add_argument("--steps", type=int, default=12000, help="optimiser steps (default 12000)")
-    tc.add_argument("--batch-size", type=int, default=16)
-    tc.add_argument("--lr", type=float, default=1e-3, help="peak Adam learning rate (cosine decay)")
-    tc.add_argument("--val-every", type=int, default=1000, help="validate and checkpoint every N steps")
-    tc.add_argument("--seed", type=int, default=0)
-    tc.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
-    tc.add_argument("--device", default=None, help="cpu, cuda, … (default: CUDA when present)")
-    tc.add_argument("--resume", default=None, help="checkpoint to resume from")
+    add_optimisation_args(tc, steps=12000, val_every=1000, optimiser="Adam")
     tc.set_defaults(func=train_classes)
