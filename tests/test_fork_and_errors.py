@@ -144,8 +144,9 @@ def test_shape_models_and_results_pickle_and_cross_a_spawn_pool(rng):
     with mp.get_context("spawn").Pool(1) as pool:
         (remote,) = pool.map(_fit_in_worker, [(model, uv)])
     assert np.array_equal(remote.R, wp.R) and remote.residual == wp.residual
-    with pytest.raises(sk.InvalidInputError, match="not a pickled"):
-        sk._core._unpickle("ShapeModel", b"\x00")
+    for cls in (sk.ShapeModel, sk.WeakPerspectiveResult, sk.BatchResult):
+        with pytest.raises(sk.InvalidInputError, match="not a pickled"):
+            cls._from_pickle(b"\x00")
 
 
 @pytest.mark.parametrize(

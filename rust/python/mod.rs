@@ -22,7 +22,6 @@ use fits::{
     fit_weak_perspective_py,
 };
 use options::PyFitOptions;
-use pickling::unpickle;
 use results::{PyBatchResult, PyFullPerspectiveResult, PyWeakPerspectiveResult};
 use rotations::{check_intrinsics, project_to_so3, rotation_error_deg};
 use shape_model::PyShapeModel;
@@ -42,7 +41,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rotation_error_deg, m)?)?;
     m.add_function(wrap_pyfunction!(project_to_so3, m)?)?;
     m.add_function(wrap_pyfunction!(check_intrinsics, m)?)?;
-    m.add_function(wrap_pyfunction!(unpickle, m)?)?;
     m.add("SemkpError", py.get_type::<SemkpError>())?;
     m.add("ShapeModelError", py.get_type::<ShapeModelError>())?;
     m.add("ArgumentError", py.get_type::<ArgumentError>())?;

@@ -7,7 +7,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use super::convert::matrix_to_py;
-use super::pickling::{reduce, Reduced};
+use super::pickling::{decode, reduce, Reduced};
 use crate::full_perspective::FullPerspectiveFit;
 use crate::weak_perspective::WeakPerspectiveFit;
 
@@ -22,8 +22,13 @@ macro_rules! pose_result {
 
         #[pymethods]
         impl $class {
-            fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Reduced<'py>> {
-                reduce(py, $name, &self.fit)
+            fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Reduced<'py>> {
+                reduce(slf.as_any(), $name, &slf.get().fit)
+            }
+            /// Rebuild a pickled result (the inverse of ``__reduce__``).
+            #[staticmethod]
+            fn _from_pickle(data: &[u8]) -> PyResult<Self> {
+                Ok(Self { fit: decode($name, data)? })
             }
             #[getter(R)]
             fn rotation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
@@ -207,6 +212,7 @@ macro_rules! impl_pose_fit {
 impl_pose_fit!(WeakPerspectiveFit);
 impl_pose_fit!(FullPerspectiveFit);
 
+#[derive(serde::Serialize, serde::Deserialize)]
 pub(super) enum BatchFits {
     Weak(Vec<WeakPerspectiveFit>),
     Full(Vec<FullPerspectiveFit>),
@@ -245,11 +251,17 @@ impl PyBatchResult {
 
 #[pymethods]
 impl PyBatchResult {
-    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Reduced<'py>> {
-        match &self.fits {
-            BatchFits::Weak(f) => reduce(py, "BatchResult:weak", f),
-            BatchFits::Full(f) => reduce(py, "BatchResult:full", f),
-        }
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Reduced<'py>> {
+        // The kind of fit travels with the fits (serde's enum tag).
+        reduce(slf.as_any(), "BatchResult", &slf.get().fits)
+    }
+
+    /// Rebuild a pickled batch (the inverse of ``__reduce__``).
+    #[staticmethod]
+    fn _from_pickle(data: &[u8]) -> PyResult<Self> {
+        Ok(Self {
+            fits: decode("BatchResult", data)?,
+        })
     }
 
     fn __len__(&self) -> usize {

@@ -6,7 +6,7 @@ use pyo3::prelude::*;
 
 use super::convert::{checked_array, points3, real_array, shape_str};
 use super::errors::{to_py, ShapeModelError};
-use super::pickling::{reduce, Reduced};
+use super::pickling::{decode, reduce, Reduced};
 use crate::{Components, ShapeModel};
 
 /// A deformable shape model ``S(c) = mean + Σ c_i basis[i]``.
@@ -28,8 +28,16 @@ pub struct PyShapeModel {
 
 #[pymethods]
 impl PyShapeModel {
-    fn __reduce__<'py>(&self, py: Python<'py>) -> PyResult<Reduced<'py>> {
-        reduce(py, "ShapeModel", &self.inner)
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Reduced<'py>> {
+        reduce(slf.as_any(), "ShapeModel", &slf.get().inner)
+    }
+
+    /// Rebuild a pickled model (the inverse of ``__reduce__``), checked again.
+    #[staticmethod]
+    fn _from_pickle(data: &[u8]) -> PyResult<Self> {
+        let inner: ShapeModel = decode("ShapeModel", data)?;
+        inner.check().map_err(to_py)?;
+        Ok(Self { inner })
     }
 
     /// The same model with its keypoints in another order.
