@@ -64,7 +64,7 @@ fn single(c: &mut Criterion) {
                     i = (i + 1) % 256;
                     i
                 },
-                |i| fit_weak_perspective(&sc.model, &sc.keypoints[i * p..(i + 1) * p], None, &opts),
+                |i| fit_weak_perspective(&sc.keypoints[i * p..(i + 1) * p], &sc.model, None, &opts),
                 BatchSize::SmallInput,
             )
         });
@@ -76,9 +76,9 @@ fn single(c: &mut Criterion) {
                 },
                 |i| {
                     fit_full_perspective(
-                        &sc.model,
                         &sc.keypoints[i * p..(i + 1) * p],
                         &sc.k,
+                        &sc.model,
                         None,
                         None,
                         &opts,
@@ -100,10 +100,10 @@ fn batch(c: &mut Criterion) {
         g.sample_size(10);
         g.throughput(Throughput::Elements(n as u64));
         g.bench_function("weak perspective", |b| {
-            b.iter(|| fit_weak_perspective_batch(&sc.model, &sc.keypoints, None, &opts))
+            b.iter(|| fit_weak_perspective_batch(&sc.keypoints, &sc.model, None, &opts))
         });
         g.bench_function("full perspective", |b| {
-            b.iter(|| fit_full_perspective_batch(&sc.model, &sc.keypoints, &sc.k, None, &opts))
+            b.iter(|| fit_full_perspective_batch(&sc.keypoints, &sc.k, &sc.model, None, &opts))
         });
         g.finish();
     }

@@ -97,8 +97,8 @@ fn first_error<T>(
 /// Weak-perspective fits of `n` instances: `keypoints` is `n × p` points, `weights` `n × p`.
 /// Every instance is fitted; the failure of the lowest index is returned as the error.
 pub fn fit_weak_perspective_batch(
-    model: &ShapeModel,
     keypoints: &[Vector2<f64>],
+    model: &ShapeModel,
     weights: Option<&[f64]>,
     opts: &FitOptions,
 ) -> std::result::Result<Vec<WeakPerspectiveFit>, BatchError> {
@@ -110,7 +110,7 @@ pub fn fit_weak_perspective_batch(
             .into_par_iter()
             .map_init(WeakPerspectiveScratch::default, |scratch, i| {
                 let w = weights.map(|w| &w[i * p..(i + 1) * p]);
-                fit_weak_perspective_with(scratch, model, &keypoints[i * p..(i + 1) * p], w, opts)
+                fit_weak_perspective_with(scratch, &keypoints[i * p..(i + 1) * p], model, w, opts)
                     .map_err(|error| BatchError { index: i, error })
             })
             .collect()
@@ -120,9 +120,9 @@ pub fn fit_weak_perspective_batch(
 
 /// Full-perspective fits of `n` instances seen by one camera `k`.
 pub fn fit_full_perspective_batch(
-    model: &ShapeModel,
     keypoints: &[Vector2<f64>],
     k: &Matrix3<f64>,
+    model: &ShapeModel,
     weights: Option<&[f64]>,
     opts: &FitOptions,
 ) -> std::result::Result<Vec<FullPerspectiveFit>, BatchError> {
@@ -136,9 +136,9 @@ pub fn fit_full_perspective_batch(
                 let w = weights.map(|w| &w[i * p..(i + 1) * p]);
                 fit_full_perspective_with(
                     scratch,
-                    model,
                     &keypoints[i * p..(i + 1) * p],
                     k,
+                    model,
                     w,
                     None,
                     opts,

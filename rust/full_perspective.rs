@@ -101,18 +101,18 @@ pub(crate) struct FpState {
 
 /// Fit `model` to `keypoints` (p, pixels) seen by a camera with intrinsics `k`.
 pub fn fit_full_perspective(
-    model: &ShapeModel,
     keypoints: &[Vector2<f64>],
     k: &Matrix3<f64>,
+    model: &ShapeModel,
     weights: Option<&[f64]>,
     r0: Option<&Matrix3<f64>>,
     opts: &FitOptions,
 ) -> Result<FullPerspectiveFit> {
     fit_full_perspective_with(
         &mut FullPerspectiveScratch::default(),
-        model,
         keypoints,
         k,
+        model,
         weights,
         r0,
         opts,
@@ -122,9 +122,9 @@ pub fn fit_full_perspective(
 /// [`fit_full_perspective`] with caller-owned buffers.
 pub fn fit_full_perspective_with(
     scratch: &mut FullPerspectiveScratch,
-    model: &ShapeModel,
     keypoints: &[Vector2<f64>],
     k: &Matrix3<f64>,
+    model: &ShapeModel,
     weights: Option<&[f64]>,
     r0: Option<&Matrix3<f64>>,
     opts: &FitOptions,

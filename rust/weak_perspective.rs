@@ -118,15 +118,15 @@ pub(crate) struct WpState {
 
 /// Fit `model` to `keypoints` (p, pixels) with optional `weights` (p, ≥ 0).
 pub fn fit_weak_perspective(
-    model: &ShapeModel,
     keypoints: &[Vector2<f64>],
+    model: &ShapeModel,
     weights: Option<&[f64]>,
     opts: &FitOptions,
 ) -> Result<WeakPerspectiveFit> {
     fit_weak_perspective_with(
         &mut WeakPerspectiveScratch::default(),
-        model,
         keypoints,
+        model,
         weights,
         opts,
     )
@@ -135,8 +135,8 @@ pub fn fit_weak_perspective(
 /// [`fit_weak_perspective`] with caller-owned buffers.
 pub fn fit_weak_perspective_with(
     scratch: &mut WeakPerspectiveScratch,
-    model: &ShapeModel,
     keypoints: &[Vector2<f64>],
+    model: &ShapeModel,
     weights: Option<&[f64]>,
     opts: &FitOptions,
 ) -> Result<WeakPerspectiveFit> {

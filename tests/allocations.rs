@@ -58,15 +58,15 @@ fn iteration_count_does_not_change_allocations() {
     let mut wp = WeakPerspectiveScratch::default();
     let mut fp = FullPerspectiveScratch::default();
     // Warm the reusable buffers once.
-    fit_weak_perspective_with(&mut wp, &model, &uv, None, &long).unwrap();
-    fit_full_perspective_with(&mut fp, &model, &uv, &cam, None, None, &long).unwrap();
-    let wp_short = count(|| fit_weak_perspective_with(&mut wp, &model, &uv, None, &short).unwrap());
-    let wp_long = count(|| fit_weak_perspective_with(&mut wp, &model, &uv, None, &long).unwrap());
+    fit_weak_perspective_with(&mut wp, &uv, &model, None, &long).unwrap();
+    fit_full_perspective_with(&mut fp, &uv, &cam, &model, None, None, &long).unwrap();
+    let wp_short = count(|| fit_weak_perspective_with(&mut wp, &uv, &model, None, &short).unwrap());
+    let wp_long = count(|| fit_weak_perspective_with(&mut wp, &uv, &model, None, &long).unwrap());
     let fp_short = count(|| {
-        fit_full_perspective_with(&mut fp, &model, &uv, &cam, None, None, &short).unwrap()
+        fit_full_perspective_with(&mut fp, &uv, &cam, &model, None, None, &short).unwrap()
     });
     let fp_long =
-        count(|| fit_full_perspective_with(&mut fp, &model, &uv, &cam, None, None, &long).unwrap());
+        count(|| fit_full_perspective_with(&mut fp, &uv, &cam, &model, None, None, &long).unwrap());
     assert_eq!(wp_short, wp_long);
     assert_eq!(fp_short, fp_long);
 }

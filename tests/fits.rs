@@ -26,7 +26,7 @@ fn weak_perspective_is_exact_on_scaled_orthographic_data() {
             let s = rng.range(20.0, 200.0);
             let t = Vector2::new(rng.range(0.0, 640.0), rng.range(0.0, 480.0));
             let fit =
-                fit_weak_perspective(&model, &project_weak(&model, &c, &r, s, t), None, &EXACT)
+                fit_weak_perspective(&project_weak(&model, &c, &r, s, t), &model, None, &EXACT)
                     .unwrap();
             if rotation_error_deg(&fit.rotation, &r) < 0.01 {
                 exact += 1;
@@ -68,9 +68,9 @@ fn full_perspective_is_exact_on_perspective_data() {
                 rng.range(8.0, 16.0),
             );
             let fit = fit_full_perspective(
-                &model,
                 &project_full(&model, &c, &r, &t, &cam),
                 &cam,
+                &model,
                 None,
                 None,
                 &EXACT,
@@ -100,14 +100,14 @@ fn batches_equal_single_fits() {
         kps.extend(uv);
     }
     let opts = FitOptions::default();
-    let fp = fit_full_perspective_batch(&model, &kps, &cam, None, &opts).unwrap();
-    let wp = fit_weak_perspective_batch(&model, &kps, None, &opts).unwrap();
+    let fp = fit_full_perspective_batch(&kps, &cam, &model, None, &opts).unwrap();
+    let wp = fit_weak_perspective_batch(&kps, &model, None, &opts).unwrap();
     for i in [0, 31, 63] {
-        let one = fit_full_perspective(&model, &kps[i * 10..(i + 1) * 10], &cam, None, None, &opts)
+        let one = fit_full_perspective(&kps[i * 10..(i + 1) * 10], &cam, &model, None, None, &opts)
             .unwrap();
         assert_eq!(one, fp[i]);
         assert_eq!(
-            fit_weak_perspective(&model, &kps[i * 10..(i + 1) * 10], None, &opts).unwrap(),
+            fit_weak_perspective(&kps[i * 10..(i + 1) * 10], &model, None, &opts).unwrap(),
             wp[i]
         );
     }

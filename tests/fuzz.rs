@@ -72,7 +72,7 @@ proptest! {
         let opts = FitOptions { lam: Prior::Fixed(lam), robust: Robust::Off, max_iter: 60, tol: 1e-8 };
         let defaults = FitOptions { max_iter: 60, ..FitOptions::default() };
         for o in [&opts, &defaults] {
-            if let Ok(fit) = fit_weak_perspective(&model, &kp, w.as_deref(), o) {
+            if let Ok(fit) = fit_weak_perspective(&kp, &model, w.as_deref(), o) {
                 prop_assert!(finite_matrix(&fit.rotation) && fit.scale.is_finite() && fit.residual.is_finite());
                 prop_assert!((fit.rotation.determinant() - 1.0).abs() < 1e-9);
                 prop_assert!(fit.lam.is_finite() && fit.iterations <= 60);
@@ -80,7 +80,7 @@ proptest! {
         }
         let k = Matrix3::new(kv[0], kv[1], kv[2], 0.0, kv[3], kv[4], 0.0, 0.0, 1.0);
         for o in [&opts, &defaults] {
-            if let Ok(fit) = fit_full_perspective(&model, &kp, &k, w.as_deref(), None, o) {
+            if let Ok(fit) = fit_full_perspective(&kp, &k, &model, w.as_deref(), None, o) {
                 prop_assert!(finite_matrix(&fit.rotation) && fit.translation.iter().all(|v| v.is_finite()));
                 prop_assert!(fit.depths.iter().all(|v| v.is_finite()) && fit.residual.is_finite());
                 prop_assert!(fit.iterations <= 60);
@@ -88,9 +88,9 @@ proptest! {
         }
         // A plausible camera too, so the fits get past K validation.
         let good_k = Matrix3::new(500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0);
-        let _ = fit_full_perspective(&model, &kp, &good_k, w.as_deref(), Some(&Matrix3::identity()), &opts);
+        let _ = fit_full_perspective(&kp, &good_k, &model, w.as_deref(), Some(&Matrix3::identity()), &opts);
         let doubled: Vec<Vector2<f64>> = kp.iter().chain(&kp).copied().collect();
-        let _ = fit_full_perspective_batch(&model, &doubled, &good_k, None, &opts);
+        let _ = fit_full_perspective_batch(&doubled, &good_k, &model, None, &opts);
     }
 
     #[test]

@@ -72,7 +72,7 @@ fn robust_fits_drop_confident_outliers_and_flag_them() {
     for _ in 0..trials {
         let sc = outlier_scene(&mut rng, 2);
         let fit = |uv: &[Vector2<f64>], o: &FitOptions| {
-            fit_full_perspective(&sc.model, uv, &cam, None, None, o).unwrap()
+            fit_full_perspective(uv, &cam, &sc.model, None, None, o).unwrap()
         };
         let clean = fit(&sc.clean, &defaults);
         let robust = fit(&sc.uv, &defaults);
@@ -97,7 +97,7 @@ fn robust_fits_drop_confident_outliers_and_flag_them() {
         add_noise(&mut rng, &mut uvw, 1.0);
         let before = uvw.clone();
         anywhere_in_box(&mut rng, &mut uvw, &sc.outliers);
-        let wp = fit_weak_perspective(&sc.model, &uvw, None, &defaults).unwrap();
+        let wp = fit_weak_perspective(&uvw, &sc.model, None, &defaults).unwrap();
         let sw = spread(&before);
         for &j in &sc.outliers {
             if (uvw[j] - before[j]).norm() > sw {
@@ -145,7 +145,7 @@ fn defaults_are_exact_on_noiseless_data() {
                 rng.range(8.0, 16.0),
             );
             let uv = project_full(&model, &c, &r, &t, &cam);
-            let fit = fit_full_perspective(&model, &uv, &cam, None, None, &FitOptions::default())
+            let fit = fit_full_perspective(&uv, &cam, &model, None, None, &FitOptions::default())
                 .unwrap();
             assert!(
                 fit.inliers.iter().all(|&x| x),
@@ -161,7 +161,7 @@ fn defaults_are_exact_on_noiseless_data() {
             }
             let s = 100.0;
             let uvw = project_weak(&model, &c, &r, s, Vector2::new(320.0, 240.0));
-            let wp = fit_weak_perspective(&model, &uvw, None, &FitOptions::default()).unwrap();
+            let wp = fit_weak_perspective(&uvw, &model, None, &FitOptions::default()).unwrap();
             assert!(wp.inliers.iter().all(|&x| x));
         }
         assert!(
@@ -189,8 +189,8 @@ fn coefficient_spread_is_the_prior_unit() {
     let mut uv = project_weak(&model, &c, &r, 80.0, Vector2::new(300.0, 200.0));
     add_noise(&mut rng, &mut uv, 2.0);
     let opts = FitOptions::least_squares(4.0);
-    let f1 = fit_weak_perspective(&model, &uv, None, &opts).unwrap();
-    let f2 = fit_weak_perspective(&scaled, &uv, None, &opts).unwrap();
+    let f1 = fit_weak_perspective(&uv, &model, None, &opts).unwrap();
+    let f2 = fit_weak_perspective(&uv, &scaled, None, &opts).unwrap();
     let angle = rotation_error_deg(&f1.rotation, &f2.rotation);
     assert!(angle < 1e-4, "{angle}°");
     for (x, y) in f1.coeffs.iter().zip(&f2.coeffs) {
@@ -226,17 +226,17 @@ fn every_fit_says_why_it_stopped() {
         tol: 0.0,
         ..FitOptions::default()
     };
-    let fit = fit_full_perspective(&model, &uv, &camera(), None, None, &capped).unwrap();
+    let fit = fit_full_perspective(&uv, &camera(), &model, None, None, &capped).unwrap();
     assert_eq!(fit.status, FitStatus::MaxIterations);
     assert!(!fit.converged() && fit.iterations <= 1);
-    let wp = fit_weak_perspective(&model, &uv, None, &capped).unwrap();
+    let wp = fit_weak_perspective(&uv, &model, None, &capped).unwrap();
     assert!(matches!(
         wp.status,
         FitStatus::MaxIterations | FitStatus::Stalled
     ));
     assert!(!wp.converged() && wp.iterations <= 1);
     let fine =
-        fit_full_perspective(&model, &uv, &camera(), None, None, &FitOptions::default()).unwrap();
+        fit_full_perspective(&uv, &camera(), &model, None, None, &FitOptions::default()).unwrap();
     assert_eq!(fine.status, FitStatus::Converged);
     assert!(fine.converged() && fine.iterations <= 200);
     assert_eq!(
@@ -271,7 +271,7 @@ fn planar_shapes_return_both_solutions_and_perspective_picks_the_truth() {
             rng.range(1.5, 3.0),
         );
         let uv = project_full(&model, &[], &r, &t, &cam);
-        let Ok(fp) = fit_full_perspective(&model, &uv, &cam, None, None, &FitOptions::default())
+        let Ok(fp) = fit_full_perspective(&uv, &cam, &model, None, None, &FitOptions::default())
         else {
             continue; // an edge-on view projects the corners onto a line
         };
@@ -284,7 +284,7 @@ fn planar_shapes_return_both_solutions_and_perspective_picks_the_truth() {
         }
         // Weak perspective on the scaled-orthographic image: the reversal is an exact tie.
         let uvw = project_weak(&model, &[], &r, 300.0, Vector2::new(320.0, 240.0));
-        let wp = fit_weak_perspective(&model, &uvw, None, &FitOptions::default()).unwrap();
+        let wp = fit_weak_perspective(&uvw, &model, None, &FitOptions::default()).unwrap();
         if near(&wp.rotation) || wp.alternatives.iter().any(|a| near(&a.rotation)) {
             wp_found += 1;
         }
@@ -317,13 +317,13 @@ fn invalid_robust_scale_is_rejected() {
             robust: Robust::Scale(c),
             ..FitOptions::default()
         };
-        assert!(fit_weak_perspective(&model, &uv, None, &opts).is_err());
+        assert!(fit_weak_perspective(&uv, &model, None, &opts).is_err());
     }
     let opts = FitOptions {
         lam: Prior::Fixed(-1.0),
         ..FitOptions::default()
     };
-    assert!(fit_weak_perspective(&model, &uv, None, &opts).is_err());
+    assert!(fit_weak_perspective(&uv, &model, None, &opts).is_err());
 }
 
 #[test]
@@ -343,8 +343,8 @@ fn no_fit_spends_more_than_max_iter() {
                 tol: 0.0,
                 ..FitOptions::default()
             };
-            let wp = fit_weak_perspective(&model, &uv, None, &opts).unwrap();
-            let fp = fit_full_perspective(&model, &uv, &cam, None, None, &opts).unwrap();
+            let wp = fit_weak_perspective(&uv, &model, None, &opts).unwrap();
+            let fp = fit_full_perspective(&uv, &cam, &model, None, None, &opts).unwrap();
             assert!(
                 wp.iterations <= max_iter,
                 "WP {} > {max_iter}",

@@ -84,7 +84,7 @@ pub(super) fn fit_weak_perspective_py(
     let pts = points2(&kp);
     let m = &model.inner;
     let fit = py
-        .detach(|| fit_weak_perspective(m, &pts, w.as_deref(), &opts))
+        .detach(|| fit_weak_perspective(&pts, m, w.as_deref(), &opts))
         .map_err(to_py)?;
     Ok(PyWeakPerspectiveResult { fit })
 }
@@ -136,7 +136,7 @@ pub(super) fn fit_full_perspective_py(
     let pts = points2(&kp);
     let m = &model.inner;
     let fit = py
-        .detach(|| fit_full_perspective(m, &pts, &k, w.as_deref(), r0.as_ref(), &opts))
+        .detach(|| fit_full_perspective(&pts, &k, m, w.as_deref(), r0.as_ref(), &opts))
         .map_err(to_py)?;
     Ok(PyFullPerspectiveResult { fit })
 }
@@ -202,7 +202,7 @@ pub(super) fn fit_weak_perspective_batch_py(
     let opts = resolve(options, lam, max_iter, tol, robust, robust_scale)?;
     let m = &model.inner;
     let fits = py
-        .detach(|| fit_weak_perspective_batch(m, &pts, w.as_deref(), &opts))
+        .detach(|| fit_weak_perspective_batch(&pts, m, w.as_deref(), &opts))
         .map_err(|e| to_py_batch(e.index, e.error))?;
     Ok(PyBatchResult {
         fits: BatchFits::Weak(fits),
@@ -249,7 +249,7 @@ pub(super) fn fit_full_perspective_batch_py(
     let opts = resolve(options, lam, max_iter, tol, robust, robust_scale)?;
     let m = &model.inner;
     let fits = py
-        .detach(|| fit_full_perspective_batch(m, &pts, &k, w.as_deref(), &opts))
+        .detach(|| fit_full_perspective_batch(&pts, &k, m, w.as_deref(), &opts))
         .map_err(|e| to_py_batch(e.index, e.error))?;
     Ok(PyBatchResult {
         fits: BatchFits::Full(fits),
