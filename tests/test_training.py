@@ -233,8 +233,12 @@ def test_frozen_stem_keeps_its_weights_and_statistics(bop_fixture, tmp_path):
     ],
 )  # fmt: skip
 def test_bad_network_options_are_refused_before_training(bop_fixture, tmp_path, bad):
-    cfg = TrainConfig(dataset=str(bop_fixture), out=str(tmp_path), steps=1, threads=1, **bad)
-    with pytest.raises(InvalidParameterError):
+    with pytest.raises(InvalidParameterError):  # when the config is made ...
+        TrainConfig(dataset=str(bop_fixture), out=str(tmp_path), steps=1, threads=1, **bad)
+    cfg = TrainConfig(dataset=str(bop_fixture), out=str(tmp_path), steps=1, threads=1)
+    for name, value in bad.items():
+        setattr(cfg, name, value)
+    with pytest.raises(InvalidParameterError):  # ... and when a config changed since starts a run
         train(cfg, progress=False)
 
 
@@ -330,6 +334,5 @@ def test_resuming_with_other_freezing_options_is_refused(lite0_run):
      {"augmentation": {"blur_prob": 2.0}}],
 )  # fmt: skip
 def test_option_types_and_bounds_are_refused_before_any_data_is_read(tmp_path, bad):
-    cfg = TrainConfig(dataset=str(tmp_path / "nowhere"), out=str(tmp_path / "o"), **bad)
     with pytest.raises(InvalidParameterError):
-        train(cfg, progress=False)
+        TrainConfig(dataset=str(tmp_path / "nowhere"), out=str(tmp_path / "o"), **bad)

@@ -61,6 +61,10 @@ class ClassTrainConfig:
     # mirrored, with the geometric mirror pairs' channels exchanged (left/right confusions).
     augmentation: dict = field(default_factory=lambda: asdict(Augmentation(obj_box_prob=0.5, flip_prob=0.5)))
 
+    def __post_init__(self):
+        # Checked when made (and again when a run starts: a config may be changed in between).
+        check_options(self)
+
 
 def class_model_info(sets: list[ClassRenderSet], cfg: ClassTrainConfig) -> KeypointModelInfo:
     """The network's objects: the classes of ``sets`` (ids 1, 2, … in name order)."""

@@ -73,6 +73,10 @@ class DetectorTrainConfig:
     device: str | None = None
     augmentation: dict = field(default_factory=lambda: asdict(DetectorAugmentation()))
 
+    def __post_init__(self):
+        # Checked when made (and again when a run starts: a config may be changed in between).
+        check_config(self)
+
 
 def check_config(cfg: DetectorTrainConfig) -> None:
     """Every option in its domain, before any data is loaded; else :class:`InvalidParameterError`."""

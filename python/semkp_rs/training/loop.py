@@ -71,6 +71,10 @@ class TrainConfig:
     device: str | None = None  # None: CUDA when present, else CPU
     augmentation: dict = field(default_factory=lambda: asdict(Augmentation()))
 
+    def __post_init__(self):
+        # Checked when made (and again when a run starts: a config may be changed in between).
+        check_options(self)
+
 
 def model_info_for(datasets: BopDataset | list[BopDataset], cfg: TrainConfig) -> KeypointModelInfo:
     """The network's objects: the union over ``datasets``, whose keypoints must agree by name and place."""
