@@ -162,6 +162,24 @@ def test_engine_ray_without_ray_is_one_line(images, tmp_path, capsys, monkeypatc
     assert "--address applies" in capsys.readouterr().err
 
 
+def test_an_address_nobody_answers_at_is_one_line_at_once(images, tmp_path, capsys):
+    pytest.importorskip("ray")
+    args = [
+        "predict",
+        str(images),
+        "--engine",
+        "ray",
+        "--address",
+        "127.0.0.1:1",
+        "--out",
+        str(tmp_path / "r"),
+    ]
+    assert main(args) == 2  # (Ray itself would retry for minutes)
+    err = capsys.readouterr().err
+    assert "no Ray cluster answers at 127.0.0.1:1" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r").exists()
+
+
 # --- the Ray engine on a local cluster ---------------------------------------------------------
 
 
@@ -240,3 +258,12 @@ def test_a_task_that_raises_is_retried_and_a_persistent_error_stops_the_job(imag
     with pytest.raises(RuntimeError, match="a bug"):
         run_local(job, SPEC, threads=1, progress=False)
     assert not (tmp_path / "broken" / "results.jsonl").exists()
+
+
+def test_a_part_file_that_is_not_one_is_named(images, tmp_path):
+    tasks = image_tasks([str(images / "000750.png")])
+    job = JobFolder(tmp_path / "j", tasks, SPEC)
+    job.start()
+    (tmp_path / "j" / "parts" / "x.jsonl").write_text("{not json\n")
+    with pytest.raises(sk.DatasetError, match="not a semkp part file"):
+        JobFolder(tmp_path / "j", tasks, SPEC).todo()

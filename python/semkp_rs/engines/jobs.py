@@ -225,8 +225,13 @@ class JobFolder:
         out: dict[str, str] = {}
         parts = self.out / PARTS
         for p in sorted(parts.glob("*.jsonl")) if parts.is_dir() else []:
-            for line in p.read_text().splitlines():
-                out.setdefault(json.loads(line)["key"], line)
+            try:
+                for line in p.read_text().splitlines():
+                    out.setdefault(json.loads(line)["key"], line)
+            except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as e:
+                raise DatasetError(
+                    f"{p} is not a semkp part file ({e}): remove it to pose its images again"
+                ) from None
         return out
 
     def todo(self) -> list[ImageTask]:

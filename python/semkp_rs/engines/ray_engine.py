@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 import pickle
+import socket
+from contextlib import contextmanager
 from pathlib import Path
 
 from tqdm import tqdm
@@ -19,6 +21,38 @@ from semkp_rs.errors import SemkpError
 
 class RayMissingError(SemkpError):
     """``--engine ray`` without Ray installed."""
+
+
+class ClusterUnreachableError(SemkpError):
+    """``--address`` names no Ray cluster this machine can reach."""
+
+
+#: Seconds to wait for a cluster's head before calling it unreachable (Ray itself retries for
+#: minutes, printing a line every few seconds).
+CONNECT_TIMEOUT_S = 10.0
+
+
+@contextmanager
+def connected(ray, address: str | None):
+    """This process connected to the Ray cluster at ``address`` for the block: the one it is
+    already connected to, else a new local cluster (``address`` None) or the one there, which is
+    left at the end. A ``host:port`` nobody answers at is :class:`ClusterUnreachableError` at
+    once rather than Ray's endless retries."""
+    if ray.is_initialized():
+        yield
+        return
+    if address is not None:
+        host, sep, port = address.rpartition(":")
+        if sep and port.isdecimal() and "://" not in address:
+            try:
+                socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+            except OSError as e:
+                raise ClusterUnreachableError(f"no Ray cluster answers at {address}: {e}") from None
+    ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    try:
+        yield
+    finally:
+        ray.shutdown()
 
 
 def import_ray():
@@ -51,10 +85,7 @@ def run_ray(
     todo = job.todo()
     if not todo:
         return 0
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
-    try:
+    with connected(ray, address):
         from ray.data import DataContext
 
         context = DataContext.get_current()
@@ -85,9 +116,6 @@ def run_ray(
                 done += len(records)
                 bar.update(len(records))
         return done
-    finally:
-        if started:
-            ray.shutdown()
 
 
 class FrameWorker:
@@ -129,10 +157,7 @@ def map_frames(
     ray = import_ray()
     if not requests:
         return []
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
-    try:
+    with connected(ray, address):
         from ray.data import DataContext
 
         DataContext.get_current().enable_progress_bars = False
@@ -151,9 +176,6 @@ def map_frames(
                     out[int(k)] = pickle.loads(a)
                 bar.update(len(batch["index"]))
         return out
-    finally:
-        if started:
-            ray.shutdown()
 
 
 class _IndexedWorker:
@@ -175,10 +197,7 @@ def map_indices(count: int, init, args, job, progress: bool, unit: str, address:
     ``render_in_workers`` with Ray for the processes): ``job`` must give the same result for the
     same index wherever it runs."""
     ray = import_ray()
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
-    try:
+    with connected(ray, address):
         from ray.util import ActorPool
 
         remote = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(_IndexedWorker)
@@ -190,9 +209,15 @@ def map_indices(count: int, init, args, job, progress: bool, unit: str, address:
                 results[i] = result
                 bar.update(1)
         return results
-    finally:
-        if started:
-            ray.shutdown()
 
 
-__all__ = ["FrameWorker", "RayMissingError", "import_ray", "map_frames", "map_indices", "run_ray"]
+__all__ = [
+    "ClusterUnreachableError",
+    "FrameWorker",
+    "RayMissingError",
+    "connected",
+    "import_ray",
+    "map_frames",
+    "map_indices",
+    "run_ray",
+]
