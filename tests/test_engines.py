@@ -3,6 +3,7 @@ the Ray engine on a local cluster (same answers, a killed actor, a corrupt image
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -267,3 +268,47 @@ def test_a_part_file_that_is_not_one_is_named(images, tmp_path):
     (tmp_path / "j" / "parts" / "x.jsonl").write_text("{not json\n")
     with pytest.raises(sk.DatasetError, match="not a semkp part file"):
         JobFolder(tmp_path / "j", tasks, SPEC).todo()
+
+
+def test_a_job_is_its_cameras_too_and_its_arguments_are_checked_once(images, tmp_path, capsys):
+    out = tmp_path / "k"
+    base = ["predict", str(images / "000750.png"), str(images / "000801.png"), "--out", str(out),
+            "--threads", "1", "--hypotheses", "8"]  # fmt: skip
+    assert main(base + ["--K", K_ARG]) == 0
+    capsys.readouterr()
+    assert main(base + ["--K", "600,600,320,240"]) == 2  # other cameras: another job
+    assert "another job" in capsys.readouterr().err
+    fresh = tmp_path / "fp"
+    assert main(base[:4] + [str(fresh), "--method", "fp"]) == 2  # fp needs K: the job's mistake
+    err = capsys.readouterr().err
+    assert "K" in err and len(err.strip().splitlines()) == 1 and not fresh.exists()
+
+
+def test_merge_leaves_failed_and_non_finite_poses_out_of_the_bop_file(images, tmp_path):
+    tasks = image_tasks([str(images / "000750.png")], K=np.eye(3))
+    job = JobFolder(tmp_path / "m", tasks, SPEC)
+    job.start()
+    pose = {"object": 1, "name": "ape", "R": np.eye(3).tolist(), "t": [1.0, 2.0, 3.0], "pose_score": 0.5,
+            "failure": None, "time_s": 0.01}  # fmt: skip
+    objects = [pose, {**pose, "object": 5, "t": [1.0, None, 3.0]}, {**pose, "object": 6, "failure": "no"}]
+    record = {"key": tasks[0].key, "image": tasks[0].path, "scene_id": 0, "im_id": 750, "objects": objects,
+              "error": None, "detect_s": 0.0}  # fmt: skip
+    job.write_part([json.dumps(record)])
+    assert job.merge()
+    assert [e.obj_id for e in read_results(tmp_path / "m" / "results.csv")] == [1]
+
+
+def test_a_frame_that_fails_on_ray_raises_the_local_error(cluster, tmp_path):
+    from semkp_rs.evaluation import evaluate
+
+    data = tmp_path / "lmo"
+    shutil.copytree(sample_dataset(), data)
+    (data / "test" / "000002" / "rgb" / "000801.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
+    spec = EstimatorSpec(hypotheses=0)
+    est = spec.build(threads=1)
+    with pytest.raises(sk.InvalidImageError, match="000801"):
+        evaluate(data, tmp_path / "l", est, progress=False, methods=("fp",), overlays=0)
+    with pytest.raises(sk.InvalidImageError, match="000801"):
+        evaluate(
+            data, tmp_path / "r", est, progress=False, methods=("fp",), overlays=0, engine="ray", spec=spec
+        )

@@ -46,7 +46,7 @@ def predict_batch(args: argparse.Namespace) -> int:
         model=args.model, keypoints=args.keypoints, detector=args.detector, robust=args.robust,
         hypotheses=args.hypotheses, second_look=args.second_look, method=args.method,
         weighting=args.weighting, score_threshold=args.score_threshold,
-    )  # fmt: skip
+    ).resolved()  # fmt: skip
     job = JobFolder(args.out, tasks, spec)
     before = len(tasks) - len(job.todo())
     if args.engine == "ray":

@@ -261,7 +261,7 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     spec = EstimatorSpec(
         model=args.model, keypoints=args.keypoints, detector=detector, robust=args.robust,
         hypotheses=args.hypotheses, second_look=args.second_look,
-    )  # fmt: skip
+    ).resolved()  # fmt: skip
     summary = evaluate(
         args.dataset, args.out, estimator, boxes=args.boxes, jitter=args.jitter, split=args.split,
         image_ids=ids, overlays=args.overlays, methods=tuple(args.method) if args.method else None,

@@ -15,13 +15,13 @@ import glob as globbing
 import hashlib
 import json
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.errors import DatasetError, SemkpError
+from semkp_rs.errors import DatasetError, InvalidImageError, SemkpError
 from semkp_rs.files import write_atomically
 
 #: Image files a folder contributes (lower-case suffixes).
@@ -78,7 +78,7 @@ def dataset_tasks(root: str | Path, split: str | None, image_ids: tuple[int, int
     from semkp_rs.datasets.bop import find_split
     from semkp_rs.datasets.bop_scenes import read_scene, scene_folders
 
-    root = Path(root)
+    root = Path(root).resolve()  # workers elsewhere (Ray actors) read the frames by this path
     split_dir = root / (split or find_split(root))
     tasks = []
     for scene in scene_folders(split_dir):
@@ -104,6 +104,33 @@ class EstimatorSpec:
     method: str | None = None
     weighting: str = "confidence"
     score_threshold: float | None = None
+
+    def resolved(self) -> EstimatorSpec:
+        """The spec with its files as absolute paths (workers elsewhere read them by these)."""
+
+        def absolute(p):
+            return None if p is None else str(Path(p).resolve())
+
+        return replace(self, model=absolute(self.model), keypoints=absolute(self.keypoints),
+                       detector=absolute(self.detector))  # fmt: skip
+
+    def fingerprint(self) -> dict:
+        """A digest of each file the estimator is built from (the shipped ones where none is
+        named), so a job folder notices a model replaced in place."""
+        from semkp_rs.detector import default_model_path
+        from semkp_rs.object_detector import default_detector_path
+        from semkp_rs.pipeline import default_keypoints_path
+
+        files = {
+            "model": self.model or default_model_path(),
+            "keypoints": self.keypoints or default_keypoints_path(),
+            "detector": self.detector or (default_detector_path() if self.model is None else None),
+        }
+        out = {}
+        for name, path in files.items():
+            if path is not None and Path(path).is_file():
+                out[name] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        return out
 
     def build(self, threads: int | None):
         import semkp_rs as sk
@@ -133,6 +160,23 @@ class PoseWorker:
         if self.estimator.object_detector is None:
             raise InvalidParameterError("a batch job detects the objects: give a detector with the model")
 
+    def check_arguments(self, tasks: list[ImageTask]) -> None:
+        """The job's own arguments against every camera of its images, once (a worker meeting
+        them per image would fail every image the same way): the method with or without K, the
+        intrinsics, the detection threshold."""
+        from semkp_rs.fitting import check_K, check_method
+
+        for K in {json.dumps(t.K) for t in tasks}:
+            given = json.loads(K)
+            check_method(
+                self.spec.method, self.spec.weighting, check_K(None if given is None else np.asarray(given))
+            )
+        thr = self.spec.score_threshold
+        if thr is not None and (
+            isinstance(thr, bool) or not isinstance(thr, (int, float)) or not 0 < thr < 1
+        ):
+            raise InvalidParameterError(f"score_threshold must lie in (0, 1), got {thr!r}")
+
     def run(self, task: ImageTask) -> dict:
         from semkp_rs import predict_outputs as po
         from semkp_rs.files import read_image
@@ -147,8 +191,10 @@ class PoseWorker:
                     score_threshold=self.spec.score_threshold,
                 )  # fmt: skip
                 break
-            except (SemkpError, OSError) as e:  # the image's own: reported, not retried
+            except (InvalidImageError, DatasetError, OSError) as e:  # the image's own: reported
                 return {**base, "objects": [], "error": f"{type(e).__name__}: {e}"}
+            except SemkpError:  # the job's arguments (an option, K): the whole job's mistake
+                raise
             except Exception:
                 # Anything else is the worker's (a transient runtime error): tried again, and
                 # raised when it persists (the job stops with it rather than hide a bug).
@@ -201,8 +247,11 @@ class JobFolder:
             raise InvalidParameterError("the job names an image twice")
         # A folder holds one job: its images and estimator, so a rerun with other settings does
         # not mix their records.
-        self.identity = {"spec": asdict(spec), "images": hashlib.sha256("\n".join(
-            f"{t.key} {t.path}" for t in tasks).encode()).hexdigest()}  # fmt: skip
+        images = "\n".join(f"{t.key} {t.path} {t.K}" for t in tasks)
+        self.identity = {
+            "spec": asdict(spec), "files": spec.fingerprint(),
+            "images": hashlib.sha256(images.encode()).hexdigest(),
+        }  # fmt: skip
         job = self.out / JOB_FILE
         if job.is_file():
             try:
@@ -266,7 +315,7 @@ class JobFolder:
         for line in lines:
             r = json.loads(line)
             for o in r["objects"]:
-                if o["R"] is not None and o["t"] is not None:
+                if _metric_pose(o):
                     image_s = r.get("detect_s", 0.0) + sum(x["time_s"] for x in r["objects"])
                     score = o["pose_score"] if o["pose_score"] is not None else 0.0
                     estimates.append(Estimate(r["scene_id"], r["im_id"], o["object"], score,
@@ -288,6 +337,14 @@ def read_records(out: str | Path, times: bool = True) -> list[dict]:
                 o.pop("time_s", None)
         records.append(r)
     return records
+
+
+def _metric_pose(o: dict) -> bool:
+    """A record's object has a pose for BOP's format: a fit that did not fail, R and t all finite
+    (a record writes a non-finite number as null)."""
+    if o["failure"] is not None or o["R"] is None or o["t"] is None:
+        return False
+    return all(v is not None for row in o["R"] for v in row) and all(v is not None for v in o["t"])
 
 
 def worker_threads(cpus: float | int) -> int:

@@ -14,6 +14,7 @@ def run_local(job: JobFolder, spec: EstimatorSpec, threads: int | None = None, p
     if not todo:
         return 0
     worker = PoseWorker(spec, threads if threads is not None else available_cpus())
+    worker.check_arguments(job.tasks)
     job.start()
     block: list[str] = []
     for task in tqdm(todo, desc="images", unit="image", disable=not progress):

@@ -10,6 +10,7 @@ import math
 import pickle
 import socket
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm import tqdm
@@ -85,6 +86,9 @@ def run_ray(
     todo = job.todo()
     if not todo:
         return 0
+    # Built here once first: a bad file or argument is this process's one-line error, not each
+    # actor's death.
+    PoseWorker(spec, threads=1).check_arguments(job.tasks)
     with connected(ray, address):
         from ray.data import DataContext
 
@@ -143,8 +147,21 @@ class FrameWorker:
         )  # fmt: skip
 
     def __call__(self, batch: dict) -> dict:
-        answers = [pickle.dumps(self.answer(pickle.loads(r))) for r in batch["request"]]
+        answers = []
+        for r in batch["request"]:
+            try:
+                answer = self.answer(pickle.loads(r))
+            except SemkpError as e:  # a frame's own error: raised again by the driver, as locally
+                answer = _Failed(e)
+            answers.append(pickle.dumps(answer))
         return {"index": batch["index"], "answer": answers}
+
+
+@dataclass(frozen=True)
+class _Failed:
+    """A :class:`FrameWorker` request that raised a :class:`~semkp_rs.SemkpError`."""
+
+    error: Exception
 
 
 def map_frames(
@@ -174,6 +191,8 @@ def map_frames(
             for batch in answered.iter_batches(batch_size=BLOCK_SIZE, batch_format="numpy"):
                 for k, a in zip(batch["index"], batch["answer"]):
                     out[int(k)] = pickle.loads(a)
+                    if isinstance(out[int(k)], _Failed):
+                        raise out[int(k)].error
                 bar.update(len(batch["index"]))
         return out
 
