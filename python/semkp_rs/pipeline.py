@@ -108,13 +108,13 @@ class PoseEstimator:
     ``object_detector`` finds the boxes when :meth:`estimate` is given none; each of its classes
     must be an object of the keypoint model, under the same name. ``viewpoint_cue``: for a class
     network with an azimuth head, resolve its left/right and front/back confusions by that head
-    (see :meth:`_fit`). ``hypotheses``: for known objects (``fp``, ``wp``; no distortion), that
-    many sampled pose hypotheses beside the plain fit, scored against the heatmaps
-    (:mod:`semkp_rs.hypotheses`, deterministic given ``hypothesis_seed``; default
-    :data:`semkp_rs.limits.DEFAULT_HYPOTHESES`); 0: the plain fit. ``second_look``: look at each
-    known object again in the box its first pose projects, and keep the pose with the higher
-    ``pose_score`` (off by default: one more network pass per object for a small gain,
-    docs/evaluation.md).
+    (see :meth:`_fit`). ``hypotheses``: that many sampled pose hypotheses beside the plain fit,
+    scored against the heatmaps (:mod:`semkp_rs.hypotheses`; ``fp`` and ``wp``, not with
+    distortion; a class's for each keypoint order the cue tries; deterministic given
+    ``hypothesis_seed``; default :data:`semkp_rs.limits.DEFAULT_HYPOTHESES`); 0: the plain fit.
+    ``second_look``: look at each object again in the box its first pose projects, and keep the
+    pose with the higher ``pose_score`` (off by default: one more network pass per object for a
+    small gain, docs/evaluation.md).
 
     Every pose has a ``heatmap_score`` and a ``pose_score`` (:mod:`semkp_rs.pose_score`).
     """
