@@ -397,8 +397,9 @@ def evaluate(
 
 def _check_engine(engine: str, spec) -> None:
     """``engine`` is one :func:`evaluate` runs on, with what it needs."""
-    if engine not in ("local", "ray"):
-        raise InvalidParameterError(f"engine must be 'local' or 'ray', got {engine!r}")
+    from semkp_rs.engines import check_engine
+
+    check_engine(engine, InvalidParameterError)
     if engine == "ray":
         from semkp_rs.engines.ray_engine import import_ray
 

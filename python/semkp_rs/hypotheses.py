@@ -102,8 +102,13 @@ def heatmap_score(maps: np.ndarray, points_heat: np.ndarray):
     """A pose's agreement with the heatmaps: the mean over keypoints of ``log(max(value,
     SCORE_FLOOR))`` at its reprojected keypoints (heatmap coordinates); 0 is perfect. For
     ``points_heat`` (n, p, 2), the n poses' scores at once."""
-    v = sample_heatmaps(maps, points_heat)
-    return np.mean(np.log(np.maximum(v, SCORE_FLOOR)), axis=-1)
+    return log_agreement(sample_heatmaps(maps, points_heat))
+
+
+def log_agreement(values: np.ndarray):
+    """The heatmap score of heatmap values at reprojected keypoints (..., p): the mean of
+    ``log(max(value, SCORE_FLOOR))`` over the last axis."""
+    return np.mean(np.log(np.maximum(values, SCORE_FLOOR)), axis=-1)
 
 
 @dataclass(frozen=True)
@@ -188,12 +193,12 @@ def pose_agreement(pose, model, maps: np.ndarray, crop, codec, K, dist) -> tuple
         maps = maps[pose.keypoint_order]
     uv = reprojected_keypoints(pose, model, K, dist)
     values = sample_heatmaps(maps, codec.to_heatmap(crop, uv))
-    log_agreement = float(np.mean(np.log(np.maximum(values, SCORE_FLOOR))))
+    agreement = float(log_agreement(values))
     peaks = maps.reshape(len(maps), -1).max(axis=1)
     inliers = pose.inliers
     if pose.keypoint_order is not None and inliers is not None:
         inliers = inliers[pose.keypoint_order]
-    return log_agreement, pose_features(values, peaks, log_agreement, uv, pose.box, inliers)
+    return agreement, pose_features(values, peaks, agreement, uv, pose.box, inliers)
 
 
 def score_pose(pose, model, maps: np.ndarray, crop, codec, K, dist, calibration):

@@ -76,10 +76,12 @@ def _overlays(job, spec, count: int, redraw: bool) -> None:
     is metric and the shipped meshes know the object) into ``overlays/``; with unchanged results
     (not ``redraw``), only those not drawn yet."""
     from semkp_rs import predict_outputs as po
+    from semkp_rs.engines.jobs import has_metric_pose, read_records
     from semkp_rs.files import read_image
     from semkp_rs.viz import draw_boxes, draw_mesh, method_colour, save_png
 
-    records = [json.loads(line) for line in (job.out / "results.jsonl").read_text().splitlines()][:count]
+    records = read_records(job.out)[:count]
+    cameras = {t.key: t.K for t in job.tasks}
     ids = {o["object"] for r in records for o in r["objects"]}
     names = {o["object"]: o["name"] for r in records for o in r["objects"]}
     meshes = po.load_meshes(po.resolve_meshes(None, names, sorted(ids), shipped=spec.keypoints is None))
@@ -88,11 +90,11 @@ def _overlays(job, spec, count: int, redraw: bool) -> None:
         if r["error"] or (png.is_file() and not redraw):
             continue
         image = read_image(r["image"], color="rgb")
-        task = next(t for t in job.tasks if t.key == r["key"])
+        K = cameras[r["key"]]
         for o in r["objects"]:
             mesh = meshes.get(o["object"])
-            if mesh is not None and o["R"] is not None and o["t"] is not None and task.K is not None:
-                image = draw_mesh(image, *mesh, np.asarray(o["R"]), np.asarray(o["t"]), np.asarray(task.K),
+            if mesh is not None and K is not None and has_metric_pose(o):
+                image = draw_mesh(image, *mesh, np.asarray(o["R"]), np.asarray(o["t"]), np.asarray(K),
                                   colour=method_colour(o["method"]))  # fmt: skip
         labels = [f"{o['name']} {o['pose_score']:.2f}" if o["pose_score"] is not None else o["name"]
                   for o in r["objects"]]  # fmt: skip

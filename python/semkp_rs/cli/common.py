@@ -11,6 +11,7 @@ import numpy as np
 
 import semkp_rs as sk
 from semkp_rs import limits
+from semkp_rs.engines import ENGINES
 from semkp_rs.files import asset_path
 
 
@@ -127,7 +128,7 @@ def training_module(name: str, what: str):
 def add_engine_args(p: argparse.ArgumentParser, what: str, default: str | None = "local") -> None:
     """``--engine local|ray`` and ``--address``; ``what`` says what runs where on Ray."""
     p.add_argument(
-        "--engine", choices=["local", "ray"], default=default,
+        "--engine", choices=ENGINES, default=default,
         help=f"local (this machine, the default) or ray ({what}; needs semkp[ray])",
     )  # fmt: skip
     p.add_argument("--address", default=None, help="with --engine ray: the cluster (default: a new one here)")

@@ -8,4 +8,20 @@ from semkp_rs.engines.local import run_local
 #: The engines ``--engine`` names.
 ENGINES = ("local", "ray")
 
-__all__ = ["ENGINES", "EstimatorSpec", "ImageTask", "JobFolder", "dataset_tasks", "image_tasks", "run_local"]
+
+def check_engine(engine, error: type[Exception]) -> None:
+    """``engine`` is one of :data:`ENGINES`; else ``error`` (the caller's error type) saying so."""
+    if engine not in ENGINES:
+        raise error(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+
+
+__all__ = [
+    "ENGINES",
+    "EstimatorSpec",
+    "ImageTask",
+    "JobFolder",
+    "check_engine",
+    "dataset_tasks",
+    "image_tasks",
+    "run_local",
+]

@@ -314,9 +314,9 @@ class JobFolder:
         estimates = []
         for line in lines:
             r = json.loads(line)
+            image_s = r.get("detect_s", 0.0) + sum(x["time_s"] for x in r["objects"])
             for o in r["objects"]:
-                if _metric_pose(o):
-                    image_s = r.get("detect_s", 0.0) + sum(x["time_s"] for x in r["objects"])
+                if has_metric_pose(o):
                     score = o["pose_score"] if o["pose_score"] is not None else 0.0
                     estimates.append(Estimate(r["scene_id"], r["im_id"], o["object"], score,
                                               np.asarray(o["R"]), np.asarray(o["t"]), image_s))  # fmt: skip
@@ -339,7 +339,7 @@ def read_records(out: str | Path, times: bool = True) -> list[dict]:
     return records
 
 
-def _metric_pose(o: dict) -> bool:
+def has_metric_pose(o: dict) -> bool:
     """A record's object has a pose for BOP's format: a fit that did not fail, R and t all finite
     (a record writes a non-finite number as null)."""
     if o["failure"] is not None or o["R"] is None or o["t"] is None:
@@ -352,20 +352,14 @@ def worker_threads(cpus: float | int) -> int:
     return max(1, int(cpus))
 
 
-def available_cpus() -> int:
-    from semkp_rs import limits
-
-    return limits.cpu_count()
-
-
 __all__ = [
     "BLOCK_SIZE",
     "EstimatorSpec",
     "ImageTask",
     "JobFolder",
     "PoseWorker",
-    "available_cpus",
     "dataset_tasks",
+    "has_metric_pose",
     "image_tasks",
     "read_records",
     "task_json",

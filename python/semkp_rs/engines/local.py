@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from tqdm import tqdm
 
-from semkp_rs.engines.jobs import BLOCK_SIZE, EstimatorSpec, JobFolder, PoseWorker, available_cpus, to_json
+from semkp_rs import limits
+from semkp_rs.engines.jobs import BLOCK_SIZE, EstimatorSpec, JobFolder, PoseWorker, to_json
 
 
 def run_local(job: JobFolder, spec: EstimatorSpec, threads: int | None = None, progress: bool = True) -> int:
@@ -13,7 +14,7 @@ def run_local(job: JobFolder, spec: EstimatorSpec, threads: int | None = None, p
     todo = job.todo()
     if not todo:
         return 0
-    worker = PoseWorker(spec, threads if threads is not None else available_cpus())
+    worker = PoseWorker(spec, threads if threads is not None else limits.cpu_count())
     worker.check_arguments(job.tasks)
     job.start()
     block: list[str] = []

@@ -201,9 +201,9 @@ class _IndexedWorker:
     """One actor of :func:`map_indices`: ``init(args)`` once (e.g. its own OpenGL context), then
     ``job(i)`` per index."""
 
-    def __init__(self, init, args, job, close):
+    def __init__(self, init, args, job):
         init(args)
-        self.job, self.close = job, close
+        self.job = job
 
     def run(self, index: int):
         return self.job(index)
@@ -221,7 +221,7 @@ def map_indices(count: int, init, args, job, progress: bool, unit: str, address:
 
         remote = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=-1)(_IndexedWorker)
         n = max(1, min(count, int(ray.cluster_resources().get("CPU", 1))))
-        pool = ActorPool([remote.remote(init, args, job, None) for _ in range(n)])
+        pool = ActorPool([remote.remote(init, args, job) for _ in range(n)])
         results: dict = {}
         with tqdm(total=count, disable=not progress, desc="render", unit=unit) as bar:
             for i, result in pool.map_unordered(lambda actor, i: actor.run.remote(i), range(count)):

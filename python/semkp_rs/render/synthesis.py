@@ -453,8 +453,9 @@ def _sigint_ignored():
 
 def check_engine(engine: str) -> None:
     """``engine`` is one the renderers run on; else RenderError."""
-    if engine not in ("local", "ray"):
-        raise RenderError(f"engine must be 'local' or 'ray', got {engine!r}")
+    from semkp_rs.engines import check_engine as check_name
+
+    check_name(engine, RenderError)
 
 
 def render_in_workers(
