@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import semkp_rs as sk
-from semkp_rs.class_benchmark import KeypointCorruption, held_out_class_models, viewpoint_truth
 from semkp_rs.class_models import build_class_model
 from semkp_rs.class_pose import ViewpointPrior, fit_class
+from semkp_rs.evaluation import KeypointCorruption, held_out_class_models, viewpoint_truth
 from semkp_rs.render.class_renders import viewpoint_rotation
 
 

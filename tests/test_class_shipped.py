@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import semkp_rs as sk
-from semkp_rs.class_benchmark import viewpoint_truth
+from semkp_rs.evaluation import viewpoint_truth
 from semkp_rs.render.class_renders import check_class_renders
 
 DATA = Path(__file__).parent / "data" / "pascal3d_renders"

@@ -120,7 +120,7 @@ def test_benchmark_on_held_out_renders(trained, capsys):
     assert main(["evaluate-classes", "--renders", str(root / "test"), "--cad", str(cad), "--model",
                  str(root / "net.onnx"), "--out", str(out), "--overlays", "1"]) == 0  # fmt: skip
     assert sorted(p.name for p in (out / "overlays").iterdir()) == ["box_1.png", "wedge_1.png"]
-    files = "class_benchmark.json, per_render.json, table.md, rotation_cdf.png and 2 overlays/*.png"
+    files = "class_benchmark.json, per_render.json, rotation_cdf.png, table.md and 2 overlays/*.png"
     assert capsys.readouterr().out.splitlines()[-1] == f"wrote {files} to {out}/"
 
 
@@ -136,8 +136,8 @@ def test_predict_class_on_a_render(trained, tmp_path, capsys):
     rs = load_class_renders(root / "test")
     r = rs.renders[0]
     models = tmp_path / "models.json"
-    from semkp_rs.class_benchmark import held_out_class_models
     from semkp_rs.class_models import save_class_models
+    from semkp_rs.evaluation import held_out_class_models
 
     save_class_models(models, held_out_class_models(root / "cad", ["box", "wedge"]))
     box = ",".join(f"{v:g}" for v in r.box)

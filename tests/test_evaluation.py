@@ -80,16 +80,16 @@ def test_scores_are_the_mean_confidences_and_times_positive(estimator, tmp_path)
 
 
 def test_a_failed_fit_counts_as_a_miss_not_as_a_missing_column():
-    from semkp_rs.evaluation import InstanceResult, _row
+    from semkp_rs.evaluation import PoseRecord, metric_row
     from semkp_rs.poses import Method, MetricPose, ObjectPose
 
     def result(R, rot, trans, add):
         metric = None if R is None else MetricPose(R, np.zeros(3))
         pose = ObjectPose(8, Method.FP, metric, *([np.zeros(3)] * 3), 1.0)
-        return InstanceResult(None, "fp", pose, rot, trans, add, add, 100.0, False, 0.01)
+        return PoseRecord((1, 2, 0), "cat", "fp", pose, rot, trans, add, add, 100.0, False, 0.01)
 
     nan = float("nan")
-    row = _row(
+    row = metric_row(
         [result(np.eye(3), 2.0, 10.0, 1.0), result(np.eye(3), 4.0, 30.0, 50.0), result(None, 180.0, nan, nan)]
     )
     assert row["failed"] == 1 and row["n"] == 3

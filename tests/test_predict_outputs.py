@@ -233,7 +233,8 @@ def test_predict_class_help_lists_the_classes(capsys):
 
 
 def test_class_benchmark_reruns_remove_only_their_own_outputs(tmp_path):
-    from semkp_rs.class_benchmark import remove_stale_outputs, written_outputs
+    from semkp_rs.evaluation.classes import LAYOUT
+    from semkp_rs.evaluation.report import Report
 
     ours, theirs = tmp_path / "ours", tmp_path / "theirs"
     for folder, summary in ((ours, {"table": {}, "held_out_models": {}}), (theirs, {"other": 1})):
@@ -241,13 +242,13 @@ def test_class_benchmark_reruns_remove_only_their_own_outputs(tmp_path):
         (folder / "class_benchmark.json").write_text(json.dumps(summary))
         for name in ("table.md", "notes.txt", "overlays/car_1.png", "overlays/car_2.png", "overlays/map.png"):
             (folder / name).write_text("x")
-    remove_stale_outputs(ours)
-    remove_stale_outputs(theirs)
+    Report(ours, LAYOUT).begin()
+    Report(theirs, LAYOUT).begin()
     assert sorted(str(p.relative_to(ours)) for p in ours.rglob("*") if p.is_file()) == [
         "notes.txt", "overlays/map.png",
     ]  # fmt: skip
     assert len([p for p in theirs.rglob("*") if p.is_file()]) == 6
-    assert written_outputs(theirs) == [
+    assert Report(theirs, LAYOUT).written() == [
         "class_benchmark.json", "table.md", "overlays/car_1.png", "overlays/car_2.png",
     ]  # fmt: skip
 

@@ -58,6 +58,13 @@ def projection_error(points: np.ndarray, K: np.ndarray, R_est, t_est, R_gt, t_gt
     return float(np.linalg.norm(d, axis=1).mean())
 
 
+#: ADD(-S) counts a pose right below this fraction of the object's diameter (BOP's, the paper's
+#: follow-up's "ADD(-S)@0.1d").
+ADD_FRACTION = 0.1
+#: The 2D projection metric counts a pose right below this mean error, px.
+PROJECTION_PX = 5.0
+
+
 def acc_pi_over_6(rotation_errors_deg) -> float:
     """Fraction of rotation errors below π/6 (30°), the viewpoint accuracy of PASCAL3D+ papers."""
     e = np.asarray(rotation_errors_deg, float)

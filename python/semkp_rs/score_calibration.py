@@ -2,8 +2,9 @@
 
 The estimator poses every annotated instance of the chosen frames (given and/or detected boxes);
 each pose's :data:`~semkp_rs.pose_score.FEATURES` and whether its ADD(-S) error is below a tenth
-of the object's diameter feed :func:`~semkp_rs.pose_score.fit_calibration`; the calibration is
-written into a copy of the network file's metadata, so the file scores its own poses.
+of the object's diameter (:data:`~semkp_rs.metrics.ADD_FRACTION`) feed
+:func:`~semkp_rs.pose_score.fit_calibration`; the calibration is written into a copy of the
+network file's metadata, so the file scores its own poses.
 Calibrate on frames the network was trained on or on any other frames, never on the frames you
 evaluate on.
 """
@@ -22,12 +23,10 @@ from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.files import write_atomically
 from semkp_rs.hypotheses import pose_agreement
 from semkp_rs.mesh import read_ply
-from semkp_rs.metrics import add_error, adds_error
+from semkp_rs.metrics import ADD_FRACTION, add_error, adds_error
 from semkp_rs.model_info import METADATA_KEY
 from semkp_rs.pose_score import PoseScoreCalibration, fit_calibration
 
-#: A pose is right when its ADD(-S) error is below this fraction of the object's diameter.
-CORRECT_FRACTION = 0.1
 #: Box sources a calibration may use: the annotated visible boxes, or the estimator's detector.
 BOX_SOURCES = ("visib", "detect")
 
@@ -107,7 +106,7 @@ def collect(
                 model = estimator.shape_models[pose.obj_id]
                 crop = codec.crop(pose.box)
                 _, features = pose_agreement(pose, model, pose.heatmaps, crop, codec, K, None)
-                correct = error < CORRECT_FRACTION * info.diameters[inst.obj_id]
+                correct = error < ADD_FRACTION * info.diameters[inst.obj_id]
                 rows.append((features, correct, inst.obj_id, im_id, source))
     if not rows:
         raise DatasetError(f"{ds.root}: no pose to calibrate on (every fit failed or nothing was detected)")
@@ -171,7 +170,6 @@ def write_calibrated_model(model: str | Path, out: str | Path, calibration: Pose
 
 __all__ = [
     "BOX_SOURCES",
-    "CORRECT_FRACTION",
     "ScoredPoses",
     "calibrate",
     "collect",

@@ -40,7 +40,8 @@ def class_models(args: argparse.Namespace) -> int:
 
 def evaluate_classes_cmd(args: argparse.Namespace) -> int:
     """The paper's Table II rows on renders of held-out CAD models."""
-    from semkp_rs.class_benchmark import KeypointCorruption, evaluate_classes, format_table, written_outputs
+    from semkp_rs.evaluation.classes import LAYOUT, KeypointCorruption, evaluate_classes, format_table
+    from semkp_rs.evaluation.report import Report
 
     summary = evaluate_classes(
         args.renders, args.model, args.cad, args.out,
@@ -48,11 +49,7 @@ def evaluate_classes_cmd(args: argparse.Namespace) -> int:
         overlays_per_class=args.overlays, seed=args.seed, threads=args.threads,
     )  # fmt: skip
     print(format_table(summary), end="")
-    names = written_outputs(args.out)
-    shown = [n for n in names if not n.startswith("overlays/")]
-    overlays = len(names) - len(shown)
-    also = f" and {overlays} overlays/*.png" if overlays else ""
-    print(f"wrote {', '.join(shown)}{also} to {args.out}/")
+    print(Report(args.out, LAYOUT).describe())
     return 0
 
 

@@ -245,7 +245,8 @@ def _write_predictions(args, path: Path, bgr, K, estimator, poses, run, mesh_fil
 
 def evaluate_cmd(args: argparse.Namespace) -> int:
     """Every BOP'19 target of a dataset: results.csv, summary.md, CDF plots, overlays."""
-    from semkp_rs.evaluation import evaluate, written_outputs
+    from semkp_rs.evaluation.instances import LAYOUT, evaluate
+    from semkp_rs.evaluation.report import Report
 
     ids = parse_id_range(args.image_ids, "--image-ids")
     if args.detector and args.boxes != "detect":
@@ -271,7 +272,7 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     if "detection" in summary:
         row = summary["detection"]["objects"]["all"]
         print(f"detection: mean AP@0.5 {100 * row['ap50']:.1f} %, recall {100 * row['recall']:.1f} %")
-    print(f"{', '.join(written_outputs(args.out))} written to {args.out}/")
+    print(Report(args.out, LAYOUT).describe())
     return 0
 
 

@@ -1,5 +1,9 @@
-"""Evaluation over a BOP-format dataset: the paper's tables (rotation, translation, ADD(-S), 2D projection,
-Acc@π/6) for ``fp``, ``wp``, ``epnp`` and ``fp`` with uniform weights, BOP results CSV, CDF plots."""
+"""``semkp evaluate``: a BOP-format dataset through the estimator — the paper's Table I (rotation,
+translation, ADD(-S), 2D projection, Acc@π/6) for ``fp``, ``wp``, ``epnp`` and ``fp`` with uniform
+weights, the detector's AP, BOP results CSVs, CDF plots and overlays.
+
+Each frame is posed once per fit variant and yields :class:`~semkp_rs.evaluation.records.PoseRecord` s;
+the evaluators summarise them and the :class:`~semkp_rs.evaluation.report.Report` writes the files."""
 
 from __future__ import annotations
 
@@ -19,11 +23,14 @@ from semkp_rs.camera import project
 from semkp_rs.datasets.bop import BOP_MIN_VISIB, LMO_SYMMETRIC, BopDataset, BopInstance, find_split
 from semkp_rs.datasets.bop_scenes import ModelsInfo
 from semkp_rs.errors import DatasetError
+from semkp_rs.evaluation.evaluators import detection_scores, error_curves, metric_row, tables
+from semkp_rs.evaluation.records import PoseRecord, metric_record
+from semkp_rs.evaluation.report import Report, ReportLayout
 from semkp_rs.mesh import read_ply
 from semkp_rs.pipeline import PoseEstimator
 from semkp_rs.poses import Failure, ObjectPose, Status, parse_method
-from semkp_rs.symmetry import canonical_keypoints, symmetric_rotation_error_deg, symmetric_translation_error
-from semkp_rs.viz import GT_COLOUR, draw_boxes, draw_mesh, line_plot, method_colour, overlay, save_png
+from semkp_rs.symmetry import canonical_keypoints
+from semkp_rs.viz import GT_COLOUR, draw_boxes, draw_mesh, method_colour, overlay
 
 #: (label, method, weighting): the rows of the paper's Tables I and II.
 VARIANTS = (
@@ -32,20 +39,6 @@ VARIANTS = (
     ("epnp", "epnp", "confidence"),
     ("fp-uniform", "fp", "uniform"),
 )
-
-
-@dataclass
-class InstanceResult:
-    inst: BopInstance
-    variant: str
-    pose: ObjectPose
-    rot_err: float
-    trans_err: float
-    add: float  # ADD or ADD-S, model units
-    proj_err: float
-    diameter: float
-    symmetric: bool
-    time_s: float
 
 
 def _boxes(
@@ -117,39 +110,6 @@ def _detect(
     return every, kept, seconds
 
 
-def detection_scores(
-    gt: BopDataset,
-    detections: list[BopDetection],
-    images: set[tuple[int, int]],
-    threshold: float,
-    object_ids: list[int],
-) -> dict:
-    """Per object of ``object_ids`` (the detector's), AP@0.5 against ``bbox_visib`` (instances
-    under :data:`BOP_MIN_VISIB` visible are ignored), recall and precision at ``threshold``; and
-    their means over the objects."""
-    objects = sorted(object_ids)
-    table = {}
-    for o in objects:
-        truth: dict = {k: [] for k in images}
-        for i in gt.instances:
-            if i.obj_id == o and (i.scene_id, i.im_id) in images:
-                truth[(i.scene_id, i.im_id)].append((i.bbox_visib, i.visib_fract < BOP_MIN_VISIB))
-        dets = [((d.scene_id, d.im_id), d.score, d.bbox) for d in detections if d.obj_id == o]
-        s = metrics.detection_ap(dets, truth, 0.5, threshold)
-        if s.num_gt:
-            table[gt.object_name(o)] = {
-                "ap50": s.ap, "recall": s.recall, "precision": s.precision, "n": s.num_gt,
-            }  # fmt: skip
-    rows = list(table.values())
-    table["all"] = {
-        "ap50": float(np.mean([r["ap50"] for r in rows])) if rows else float("nan"),
-        "recall": float(np.mean([r["recall"] for r in rows])) if rows else float("nan"),
-        "precision": float(np.nanmean([r["precision"] for r in rows])) if rows else float("nan"),
-        "n": int(sum(r["n"] for r in rows)),
-    }
-    return {"threshold": threshold, "objects": table}
-
-
 #: The first line of an evaluation's summary.md: how a later run recognises the folder as ours.
 SUMMARY_TITLE = "# semkp evaluation"
 #: The files an evaluation writes into its output folder (overlays go to ``overlays/``).
@@ -163,39 +123,25 @@ OUTPUT_FILES = (
 )
 
 
-def _remove_stale_outputs(out: Path) -> None:
-    """Remove an earlier evaluation's outputs from ``out``, so a folder never mixes two runs (e.g.
-    an old results.csv beside a new wp-only summary). Only an earlier semkp evaluation's files are
-    touched — recognised by its summary.md — so ``--out`` at a folder of other files (a dataset
-    root) changes none of them."""
-    summary = out / "summary.md"
+def _is_ours(out: Path) -> bool:
+    """Whether ``out`` holds an earlier evaluation: its summary.md starts with :data:`SUMMARY_TITLE`."""
     try:
-        ours = summary.is_file() and summary.read_text(errors="replace").startswith(SUMMARY_TITLE)
+        summary = out / "summary.md"
+        return summary.is_file() and summary.read_text(errors="replace").startswith(SUMMARY_TITLE)
     except OSError:
-        ours = False
-    if not ours:
-        return
-    for pattern in OUTPUT_FILES:
-        for f in out.glob(pattern):
-            if f.is_file():
-                f.unlink()
-    overlays = out / "overlays"
-    if overlays.is_dir():
-        for f in overlays.glob("*_*_*.png"):
-            f.unlink()
+        return False
 
 
-def written_outputs(out: str | Path) -> list[str]:
-    """The output files an evaluation left in ``out``, sorted (what the CLI reports)."""
-    out = Path(out)
-    return sorted({f.name for pattern in OUTPUT_FILES for f in out.glob(pattern) if f.is_file()})
+#: An evaluation's folder: its files, its overlays (``<scene>_<image>_<object>.png`` per instance,
+#: ``scene_<scene>_<image>.png`` per detected frame), recognised by its summary.md.
+LAYOUT = ReportLayout(OUTPUT_FILES, r"(scene_\d+_\d+|\d+_\d+_\d+)\.png", _is_ours)
 
 
 @dataclass
 class _Run:
-    """One evaluation's frames: each is posed once per fit variant and scored into ``results``
-    (one :class:`InstanceResult` per target and variant), its stage times into ``stage_ms``,
-    and its overlays drawn."""
+    """One evaluation's frames: each is posed once per fit variant and scored into ``records``
+    (one :class:`PoseRecord` per target and variant), its stage times into ``stage_ms``, and its
+    overlays drawn into ``report``."""
 
     ds: BopDataset
     estimator: PoseEstimator
@@ -203,11 +149,11 @@ class _Run:
     box_of: dict
     detections: list | None
     detect_s: dict
-    out: Path
+    report: Report
     info: ModelsInfo
     drawn_keys: set
     drawn_images: set
-    results: list = field(default_factory=list)
+    records: list = field(default_factory=list)
     stage_ms: dict = field(default_factory=dict)
     meshes: dict = field(default_factory=dict)
     #: Each frame's poses per variant when another engine computed them (see :meth:`request`).
@@ -232,17 +178,27 @@ class _Run:
             self.meshes[obj_id] = read_ply(self.info.folder / f"obj_{obj_id:06d}.ply")
         return self.meshes.get(obj_id)
 
+    def record(self, inst: BopInstance, label: str, pose: ObjectPose, verts, K, time_s: float) -> None:
+        """Score one pose of ``inst`` against its ground truth into :attr:`records`."""
+        diameter, symmetric = _facts(inst.obj_id, self.ds, self.info, self.estimator)
+        syms = self.ds.symmetries.get(inst.obj_id, [])
+        name = self.estimator.detector.objects[inst.obj_id].name
+        self.records.append(
+            metric_record(
+                _key(inst), name, label, pose, (inst.R, inst.t), verts, K, (diameter, symmetric, syms), time_s
+            )
+        )
+
     def frame(self, key: tuple[int, int], insts: list[BopInstance]) -> None:
         ds, estimator, variants, box_of = self.ds, self.estimator, self.variants, self.box_of
         image = ds.load_rgb(insts[0].image_path)
         K = insts[0].K
-        facts = {i.obj_id: _facts(i.obj_id, ds, self.info, estimator) for i in insts}
         boxed = [i for i in insts if _key(i) in box_of]
         # An instance without a box (not detected) is a failure of every variant, not left out.
         for inst in (i for i in insts if _key(i) not in box_of):
             for label, method, _ in variants:
                 pose = _missed(inst.obj_id, method, estimator.objects[inst.obj_id].num_keypoints)
-                self.results.append(_score(inst, label, pose, None, K, *facts[inst.obj_id], [], 0.0))
+                self.record(inst, label, pose, None, K, 0.0)
         found = None
         if key in self.drawn_images:
             found = [d for d in self.detections if (d.scene_id, d.im_id) == key]
@@ -265,13 +221,11 @@ class _Run:
             score = box_of[_key(inst)][1]
             mesh = self.mesh(inst.obj_id)
             verts = mesh[0] if mesh is not None else estimator.objects[inst.obj_id].keypoints_3d
-            syms = ds.symmetries.get(inst.obj_id, [])
             per_variant = {}
             for (label, _, _), poses in zip(variants, poses_by_variant):
                 pose = replace(poses[k], box_score=score)
                 per_variant[label] = pose
-                time_s = pose.timing_ms["total"] / 1e3
-                self.results.append(_score(inst, label, pose, verts, K, *facts[inst.obj_id], syms, time_s))
+                self.record(inst, label, pose, verts, K, pose.timing_ms["total"] / 1e3)
             first = per_variant[variants[0][0]]
             for stage, ms in first.timing_ms.items():
                 if stage != "total":
@@ -279,10 +233,11 @@ class _Run:
             if mesh is not None:
                 scene_poses.append((first, mesh))
                 if _key(inst) in self.drawn_keys:  # heatmaps ride on the first variant's poses
-                    _write_overlay(self.out, inst, estimator, per_variant, first, mesh, image, K, syms)
+                    syms = ds.symmetries.get(inst.obj_id, [])
+                    _write_overlay(self.report, inst, estimator, per_variant, first, mesh, image, K, syms)
         if found is not None:
             truth = [(i, m) for i in insts if (m := self.mesh(i.obj_id)) is not None]
-            _write_scene_overlay(self.out, key, image, K, found, insts, scene_poses, estimator, truth)
+            _write_scene_overlay(self.report, key, image, K, found, insts, scene_poses, estimator, truth)
 
 
 def evaluate(
@@ -332,30 +287,11 @@ def evaluate(
             "--boxes detect needs an object detector: give --detector D.onnx (the shipped LM-O detector "
             "comes only with the shipped keypoint network)"
         )
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    _remove_stale_outputs(out)  # only once every option is known to be good
+    report = Report(out, LAYOUT).begin()  # only once every option is known to be good
     ds = BopDataset(dataset, split=split or find_split(dataset), keypoints_file=keypoints, targets_only=True)
-    targets = [
-        i for i in ds.instances if image_ids is None or image_ids[0] <= i.im_id <= image_ids[1]
-    ]  # fmt: skip
-    if not targets:  # only an id range can leave none: the dataset has targets
-        frames = sorted({i.im_id for i in ds.instances})
-        raise DatasetError(
-            f"image ids {image_ids[0]}:{image_ids[1]} hold no frame of {dataset} with targets: its "
-            f"{len(frames)} frames have ids {frames[0]} to {frames[-1]}"
-        )
-    known = [i for i in targets if i.obj_id in estimator.objects]
-    if not known:
-        raise DatasetError(f"no target instance of {dataset} is an object of this model")
-    info = ds.models_info
-    images = sorted({(i.scene_id, i.im_id) for i in known})
+    known = _targets(ds, image_ids, estimator, detected=boxes == "detect")
     detections, detection_summary, detect_s = None, None, {}
     if boxes == "detect":
-        # Only the objects the detector finds can be posed from detections.
-        known = [i for i in known if i.obj_id in estimator.object_detector.object_ids]
-        if not known:
-            raise DatasetError(f"no target instance of {dataset} is an object of the detector")
         images = sorted({(i.scene_id, i.im_id) for i in known})
         every, detections, detect_s = _detect(known, estimator, images, progress, engine, address, spec)
         # Detection AP against every annotated instance of these images, not only the targets.
@@ -364,7 +300,7 @@ def evaluate(
             everything, every, set(images), estimator.object_detector.info.score_threshold,
             estimator.object_detector.object_ids,
         )  # fmt: skip
-        write_detections(out / "detections.json", every)
+        write_detections(report.path("detections.json"), every)
     elif boxes not in ("visib", "obj"):
         # A detections file's per-image times (>= 0) are the image's detection time.
         detect_s = {(d.scene_id, d.im_id): d.time for d in read_detections(boxes) if d.time >= 0}
@@ -378,7 +314,7 @@ def evaluate(
     boxed_keys = [_key(i) for _, im in sorted(by_image.items()) for i in im if _key(i) in box_of]
     run = _Run(
         ds=ds, estimator=estimator, variants=variants, box_of=box_of, detections=detections,
-        detect_s=detect_s, out=out, info=info, drawn_keys=set(spread(boxed_keys, overlays)),
+        detect_s=detect_s, report=report, info=ds.models_info, drawn_keys=set(spread(boxed_keys, overlays)),
         drawn_images=set(spread(sorted(by_image), overlays)) if boxes == "detect" else set(),
     )  # fmt: skip
     frames = sorted(by_image.items())
@@ -386,13 +322,35 @@ def evaluate(
         run.posed = _posed_on_ray(run, frames, spec, address, progress)
     for key, insts in tqdm(frames, desc="score", unit="image", disable=not progress or engine != "local"):
         run.frame(key, insts)
-    results, stage_ms = run.results, run.stage_ms
-    names = {o: c.name for o, c in estimator.detector.objects.items()}
-    summary = _summarise(results, names, stage_ms, variants)
+    summary = _summarise(run, variants)
     if detection_summary is not None:
         summary["detection"] = detection_summary
-    _write_outputs(out, results, summary, boxes, jitter, estimator, variants, detect_s)
+    _write_outputs(report, run.records, summary, variants, detect_s)
+    report.text("summary.md", _summary_markdown(summary, boxes, jitter, estimator.detector.path.name))
     return summary
+
+
+def _targets(ds: BopDataset, image_ids, estimator: PoseEstimator, detected: bool) -> list[BopInstance]:
+    """The dataset's targets in the id range that the estimator can pose (and, for ``detected``
+    boxes, that its object detector finds); :class:`DatasetError` saying why when none is left."""
+    targets = [
+        i for i in ds.instances if image_ids is None or image_ids[0] <= i.im_id <= image_ids[1]
+    ]  # fmt: skip
+    if not targets:  # only an id range can leave none: the dataset has targets
+        frames = sorted({i.im_id for i in ds.instances})
+        raise DatasetError(
+            f"image ids {image_ids[0]}:{image_ids[1]} hold no frame of {ds.root} with targets: its "
+            f"{len(frames)} frames have ids {frames[0]} to {frames[-1]}"
+        )
+    known = [i for i in targets if i.obj_id in estimator.objects]
+    if not known:
+        raise DatasetError(f"no target instance of {ds.root} is an object of this model")
+    if detected:
+        # Only the objects the detector finds can be posed from detections.
+        known = [i for i in known if i.obj_id in estimator.object_detector.object_ids]
+        if not known:
+            raise DatasetError(f"no target instance of {ds.root} is an object of the detector")
+    return known
 
 
 def _check_engine(engine: str, spec) -> None:
@@ -498,58 +456,44 @@ def _missed(obj_id: int, method: str, num_keypoints: int) -> ObjectPose:
     )  # fmt: skip
 
 
-def _score(inst, label, pose: ObjectPose, verts, K, diameter, symmetric, syms, time_s) -> InstanceResult:
-    """Errors of one fit; rotation and translation errors of a symmetric object are the smallest
-    over its symmetric copies (``syms``, BOP's ``symmetries_discrete``), as BOP scores them."""
-    nan = float("nan")
-    if pose.R is None:
-        return InstanceResult(inst, label, pose, 180.0, nan, nan, nan, diameter, symmetric, time_s)
-    rot = symmetric_rotation_error_deg(pose.R, inst.R, syms)
-    if pose.t is None:
-        return InstanceResult(inst, label, pose, rot, nan, nan, nan, diameter, symmetric, time_s)
-    add_fn = metrics.adds_error if symmetric else metrics.add_error
-    return InstanceResult(
-        inst, label, pose, rot,
-        symmetric_translation_error(pose.t, inst.R, inst.t, syms),
-        add_fn(verts, pose.R, pose.t, inst.R, inst.t),
-        metrics.projection_error(verts, K, pose.R, pose.t, inst.R, inst.t),
-        diameter, symmetric, time_s,
-    )  # fmt: skip
-
-
-def _row(rs: list[InstanceResult]) -> dict:
-    """One table row. A failed fit counts as 180° and as a miss for ADD(-S), 2D projection and
-    Acc@π/6; translation statistics are over the fits that gave one (``failed`` says how many did not)."""
-    rot = np.array([r.rot_err for r in rs])
-    tr = np.array([r.trans_err for r in rs])
-    tr = tr[np.isfinite(tr)]
-    metric = rs[0].variant != "wp"  # weak perspective has no metric translation
-    # NaN (failed) compares False: a miss.
-    add_ok = np.mean([r.add < 0.1 * r.diameter for r in rs])
-    proj_ok = np.mean([r.proj_err < 5.0 for r in rs])
+def _summarise(run: _Run, variants) -> dict:
+    """The summary: per variant, a :func:`metric_row` per object (in id order) and over all; the
+    mean time of each stage."""
+    groups = [run.estimator.detector.objects[o].name for o in sorted(run.estimator.detector.objects)]
+    metric = {label: parse_method(method).needs_intrinsics for label, method, _ in variants}
+    labels = [v[0] for v in variants]
     return {
-        "n": len(rs),
-        "failed": int(sum(r.pose.R is None for r in rs)),
-        "rot_mean": float(rot.mean()),
-        "rot_median": float(np.median(rot)),
-        "trans_mean": float(tr.mean()) if metric and tr.size else None,
-        "trans_median": float(np.median(tr)) if metric and tr.size else None,
-        "add_01d": float(add_ok) if metric else None,
-        "proj_5px": float(proj_ok) if metric else None,
-        "acc_pi_6": metrics.acc_pi_over_6(rot),
+        "variants": tables(run.records, labels, groups, lambda v, rs: metric_row(rs, metric[v])),
+        "stage_ms": {k: float(np.mean(v)) for k, v in run.stage_ms.items()},
     }
 
 
-def _summarise(results: list[InstanceResult], names: dict[int, str], stage_ms, variants) -> dict:
-    summary = {"variants": {}, "stage_ms": {k: float(np.mean(v)) for k, v in stage_ms.items()}}
-    for label, _, _ in variants:
-        rs = [r for r in results if r.variant == label]
-        table = {
-            names[o]: _row([r for r in rs if r.inst.obj_id == o]) for o in sorted({r.inst.obj_id for r in rs})
-        }
-        table["all"] = _row(rs)
-        summary["variants"][label] = table
-    return summary
+def _write_outputs(report: Report, records: list[PoseRecord], summary, variants, detect_s) -> None:
+    """BOP's CSV per metric variant, summary.json and the CDF plots."""
+    for label, method, _ in variants:
+        if not parse_method(method).needs_intrinsics:
+            continue  # no metric translation: nothing to write in the BOP format
+        name = "results.csv" if label == "fp" else f"results_{label}.csv"
+        mine = [r for r in records if r.variant == label]
+        # BOP scores one running time per image: the image's whole time (detection included),
+        # shared by its estimates. The score is the pose's own (ObjectPose.pose_score), so a
+        # reader can rank and reject poses; the detector's box score stays in the JSON records.
+        image_time: dict[tuple[int, int], float] = dict(detect_s)
+        for r in mine:
+            image_time[r.target[:2]] = image_time.get(r.target[:2], 0.0) + r.time_s
+        estimates = (
+            Estimate(scene, im, r.pose.obj_id, r.pose.pose_score, r.pose.R, r.pose.t, image_time[(scene, im)])
+            for r in mine
+            if not r.failed
+            for scene, im in [r.target[:2]]
+        )
+        write_results(report.path(name), estimates)
+    write_summary(report.path("summary.json"), summary)
+    labels = [v[0] for v in variants]
+    rotation = error_curves(records, labels, lambda r: r.rot_err)
+    report.curves("rotation_cdf.png", rotation, "rotation error (deg)", 60, "fraction of instances")
+    translation = error_curves(records, labels, lambda r: r.trans_err)
+    report.curves("translation_cdf.png", translation, "translation error (mm)", 200, "fraction of instances")
 
 
 def _fmt(v, pct=False) -> str:
@@ -558,37 +502,13 @@ def _fmt(v, pct=False) -> str:
     return f"{100 * v:.1f}" if pct else f"{v:.2f}"
 
 
-def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, variants, detect_s) -> None:
-    for label, _, _ in variants:
-        if label == "wp":
-            continue  # no metric translation: nothing to write in the BOP format
-        name = "results.csv" if label == "fp" else f"results_{label}.csv"
-        rows = [r for r in results if r.variant == label and r.pose.R is not None]
-        # BOP scores one running time per image: the image's whole time (detection included),
-        # shared by its estimates. The score is the pose's own (ObjectPose.pose_score), so a
-        # reader can rank and reject poses; the detector's box score stays in the JSON records.
-        image_time: dict[tuple[int, int], float] = dict(detect_s)
-        for r in results:
-            if r.variant == label:
-                key = (r.inst.scene_id, r.inst.im_id)
-                image_time[key] = image_time.get(key, 0.0) + r.time_s
-        write_results(
-            out / name,
-            (
-                Estimate(
-                    r.inst.scene_id, r.inst.im_id, r.inst.obj_id,
-                    r.pose.pose_score,
-                    r.pose.R, r.pose.t, image_time[(r.inst.scene_id, r.inst.im_id)],
-                )
-                for r in rows
-            ),
-        )  # fmt: skip
-    write_summary(out / "summary.json", summary)
+def _summary_markdown(summary: dict, boxes: str, jitter: float, model_name: str) -> str:
+    """summary.md: the variants' tables, the detector's, the stage times."""
     lines = [
         SUMMARY_TITLE,
         "",
         f"Boxes: `{boxes}`" + (f", jittered (σ = {jitter} of the box size)" if jitter else "") + ".",
-        f"Keypoint model: `{estimator.detector.path.name}`. Rotation error: geodesic, degrees;",
+        f"Keypoint model: `{model_name}`. Rotation error: geodesic, degrees;",
         "translation: mm; ADD(-S)@0.1d and 2D projection < 5 px and Acc@π/6 in %. `wp` gives rotation only.",
         "",
     ]
@@ -628,23 +548,7 @@ def _write_outputs(out: Path, results, summary, boxes, jitter, estimator, varian
         "|" + "---|" * len(summary["stage_ms"]),
         "| " + " | ".join(f"{v:.2f}" for v in summary["stage_ms"].values()) + " |",
     ]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
-    curves_r, curves_t = [], []
-    for label, _, _ in variants:
-        rs = [r for r in results if r.variant == label]
-        rot = np.sort([r.rot_err for r in rs])
-        curves_r.append((label, rot, np.arange(1, len(rot) + 1) / len(rot)))
-        tr = np.sort([r.trans_err for r in rs if np.isfinite(r.trans_err)])
-        if len(tr):
-            curves_t.append((label, tr, np.arange(1, len(tr) + 1) / len(tr)))
-    save_png(
-        out / "rotation_cdf.png",
-        line_plot(curves_r, "rotation error (deg)", "fraction of instances", x_max=60),
-    )
-    save_png(
-        out / "translation_cdf.png",
-        line_plot(curves_t, "translation error (mm)", "fraction of instances", x_max=200),
-    )
+    return "\n".join(lines) + "\n"
 
 
 def _key(inst: BopInstance) -> tuple[int, int, int]:
@@ -660,7 +564,7 @@ def spread(items: list, n: int) -> list:
     return [items[int((k + 0.5) * len(items) / n)] for k in range(n)]
 
 
-def _write_scene_overlay(out, key, image, K, found, insts, scene_poses, estimator, gt_meshes=()) -> None:
+def _write_scene_overlay(report: Report, key, image, K, found, insts, scene_poses, estimator, truth) -> None:
     """The whole image: every detection kept for the poses (with its score), the ground-truth
     visible boxes and pose outlines of the targets (the ground truth's colour), and each object's
     mesh under the first variant's pose (that method's colour)."""
@@ -668,15 +572,15 @@ def _write_scene_overlay(out, key, image, K, found, insts, scene_poses, estimato
     for pose, (verts, faces) in scene_poses:
         if pose.R is not None and pose.t is not None:
             drawn = draw_mesh(drawn, verts, faces, pose.R, pose.t, K, colour=method_colour(pose.method))
-    for inst, (verts, faces) in gt_meshes:
+    for inst, (verts, faces) in truth:
         drawn = draw_mesh(drawn, verts, faces, inst.R, inst.t, K, colour=GT_COLOUR, fill=False, thickness=2)
     names = estimator.detector.objects
     labels = [f"{names[d.obj_id].name if d.obj_id in names else d.obj_id} {d.score:.2f}" for d in found]
     panel = draw_boxes(drawn, [d.bbox for d in found], labels, gt_boxes=[i.bbox_visib for i in insts])
-    save_png(out / "overlays" / f"scene_{key[0]:06d}_{key[1]:06d}.png", panel)
+    report.overlay(f"scene_{key[0]:06d}_{key[1]:06d}.png", panel)
 
 
-def _write_overlay(out, inst, estimator, poses, first: ObjectPose, mesh, image, K, syms) -> None:
+def _write_overlay(report: Report, inst, estimator, poses, first: ObjectPose, mesh, image, K, syms) -> None:
     """One instance: its crop with heatmaps and keypoints (the ground truth's too: the estimator's
     own 3D keypoints under the annotated pose), and the mesh under the ``wp`` and ``fp`` poses
     (or the variants evaluated, without them; each in its method's colour) beside the ground
@@ -699,4 +603,4 @@ def _write_overlay(out, inst, estimator, poses, first: ObjectPose, mesh, image, 
         image, first.box, first.keypoints, first.confidences, first.heatmaps, gt_keypoints=gt,
         meshes=drawn, title=entry.name, margin=estimator.detector.info.crop_margin,
     )  # fmt: skip
-    save_png(out / "overlays" / f"{inst.scene_id:06d}_{inst.im_id:06d}_{inst.obj_id:02d}.png", panel)
+    report.overlay(f"{inst.scene_id:06d}_{inst.im_id:06d}_{inst.obj_id:02d}.png", panel)

@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from semkp_rs._core import InvalidParameterError, ShapeModel, rotation_error_deg
+from semkp_rs._core import InvalidParameterError, ShapeModel
 from semkp_rs.camera import project
 from semkp_rs.class_models import ClassModel, build_class_model
 from semkp_rs.class_pose import ClassPoseEstimator, ViewpointPrior, default_class_model_path
@@ -39,10 +39,11 @@ from semkp_rs.datasets.class_renders import ClassRenderSet, load_class_renders, 
 from semkp_rs.datasets.pascal3d import common_keypoints, load_cad_keypoints
 from semkp_rs.detector import KeypointDetector
 from semkp_rs.errors import DatasetError, ModelFileError
-from semkp_rs.files import write_atomically
+from semkp_rs.evaluation.evaluators import error_curves, tables, viewpoint_row
+from semkp_rs.evaluation.records import viewpoint_record
+from semkp_rs.evaluation.report import Report, ReportLayout
 from semkp_rs.mesh import load_mesh
-from semkp_rs.metrics import acc_pi_over_6
-from semkp_rs.poses import ray_rotation
+from semkp_rs.poses import ObjectPose, ray_rotation
 from semkp_rs.registry import align_shape_model
 
 #: The paper's Table II (ICRA 2017), median rotation error in degrees on PASCAL3D+ photos with
@@ -56,8 +57,6 @@ PAPER_TABLE2 = {
                     "car": 30.7, "chair": 17.6, "sofa": 32.4, "train": 20.8, "tvmonitor": 25.0},
 }  # fmt: skip
 PAPER_CLASSES = tuple(PAPER_TABLE2["cad"])
-#: The rotation error a failed fit counts as (the largest there is): failures are never left out.
-FAILED_DEG = 180.0
 
 
 @dataclass(frozen=True)
@@ -133,21 +132,32 @@ VARIANTS = (
 SOURCES = ("network", "gt_corrupted")
 
 
-def evaluate_classes(
-    renders: str | Path,
-    model: str | Path | None,
-    cad_root: str | Path,
-    out: str | Path,
-    corruption: KeypointCorruption = KeypointCorruption(),
-    overlays_per_class: int = 2,
-    seed: int = 0,
-    threads: int | None = None,
-    progress: bool = True,
-) -> dict:
-    """Run the benchmark on a class-render folder of held-out models; writes ``class_benchmark.json``,
-    ``table.md``, ``rotation_cdf.png`` and ``overlays/`` under ``out`` and returns the summary."""
-    from semkp_rs.viz import GT_COLOUR, draw_mesh, line_plot, method_colour, overlay, save_png
+@dataclass
+class _Bench:
+    """What every render's rows are fitted with: the renders, the network, the viewpoint prior,
+    the PCA bases of the training CAD models and the estimators users call (one over the PCA
+    bases; one per rendered CAD model, built on first use)."""
 
+    rs: ClassRenderSet
+    detector: KeypointDetector
+    classes: list[str]
+    pca: dict[str, ClassModel]
+    prior: ViewpointPrior
+    pca_est: ClassPoseEstimator
+    cad_est: dict[tuple[str, str], ClassPoseEstimator] = field(default_factory=dict)
+
+    def estimator(self, basis: str, cls: str, model: str) -> ClassPoseEstimator:
+        if basis == "pca":
+            return self.pca_est
+        if (cls, model) not in self.cad_est:
+            cad = ShapeModel(self.rs.keypoints_3d(cls, model), keypoint_names=self.rs.keypoint_names(cls))
+            self.cad_est[(cls, model)] = ClassPoseEstimator(self.detector, {cls: cad}, prior=self.prior)
+        return self.cad_est[(cls, model)]
+
+
+def _bench(renders: str | Path, model: str | Path | None, cad_root: str | Path, threads) -> _Bench:
+    """Load and cross-check the benchmark's inputs: the network has every rendered class with the
+    renders' keypoints, and the renders show none of the CAD models the PCA bases are built from."""
     rs: ClassRenderSet = load_class_renders(renders)
     detector = KeypointDetector(model if model is not None else default_class_model_path(), threads=threads)
     by_name = {o.name: o for o in detector.info.objects}
@@ -167,89 +177,111 @@ def evaluate_classes(
             f"the renders show CAD models the PCA basis is built from ({leaked}): render the held-out split"
         )
     pca_models = {c: align_shape_model(pca[c].model, tuple(rs.keypoint_names(c)), c) for c in classes}
-    cad_models = {
-        (c, m): ShapeModel(rs.keypoints_3d(c, m), keypoint_names=rs.keypoint_names(c))
-        for c in classes
-        for m in rs.classes[c]["models"]
-    }
     prior = ViewpointPrior(tuple(rs.config["elevation_deg"]), float(max(map(abs, rs.config["inplane_deg"]))))
-    rng = np.random.default_rng(seed)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    remove_stale_outputs(out)  # only once every input is known to be good
-    errors = {s: {v[0]: {c: [] for c in classes} for v in VARIANTS} for s in SOURCES}
-    failures = {s: {v[0]: {c: 0 for c in classes} for v in VARIANTS} for s in SOURCES}
-    per_render = []
-    drawn = {c: 0 for c in classes}
-    net_ms = []
-    # The entry points users call: ClassPoseEstimator.estimate for the network's keypoints on
-    # the PCA basis, its fit() for the other rows (given keypoints, the CAD basis).
-    pca_est = ClassPoseEstimator(detector, {c: pca_models[c] for c in classes}, prior=prior)
-    cad_est: dict[tuple[str, str], ClassPoseEstimator] = {}
-    for r in tqdm(rs.renders, disable=not progress, desc="classes", unit="image"):
-        image = rs.load_rgb(r)
-        t0 = time.perf_counter()
-        user = pca_est.estimate(image, r.box, r.cls, return_heatmaps=True)
-        net_ms.append(1000 * (time.perf_counter() - t0))
-        centre = rs.keypoints_3d(r.cls, r.model).mean(0)
-        R_view = viewpoint_truth(r.R, r.t, r.K, centre)
-        noisy, w_noisy = corruption.apply(rng, r.keypoints_2d, r.box)
-        inputs = {"network": (user.keypoints, user.confidences), "gt_corrupted": (noisy, w_noisy)}
-        key = (r.cls, r.model)
-        if key not in cad_est:
-            cad_est[key] = ClassPoseEstimator(detector, {r.cls: cad_models[key]}, prior=prior)
-        row = {"index": r.index, "cls": r.cls, "model": r.model}
-        fits = {}
-        for source, (uv, conf) in inputs.items():
-            for name, basis, weighting, method, planar in VARIANTS:
-                est = cad_est[key] if basis == "cad" else pca_est
+    # The entry points users call: ClassPoseEstimator.estimate for the network's keypoints on the
+    # PCA basis, its fit() for the other rows (given keypoints, the CAD basis).
+    pca_est = ClassPoseEstimator(detector, pca_models, prior=prior)
+    return _Bench(rs, detector, classes, pca, prior, pca_est)
+
+
+def _label(source: str, name: str) -> str:
+    """A record's variant: the keypoint source and the row, ``network/pca_wp``."""
+    return f"{source}/{name}"
+
+
+def _fit_render(bench: _Bench, r, image, corruption, rng) -> tuple[ObjectPose, list, float]:
+    """The user's pose of one render (the estimator on the image, PCA basis), one record per
+    keypoint source and row, and the user's time (ms)."""
+    t0 = time.perf_counter()
+    user = bench.pca_est.estimate(image, r.box, r.cls, return_heatmaps=True)
+    user_ms = 1000 * (time.perf_counter() - t0)
+    centre = bench.rs.keypoints_3d(r.cls, r.model).mean(0)
+    R_view = viewpoint_truth(r.R, r.t, r.K, centre)
+    noisy, w_noisy = corruption.apply(rng, r.keypoints_2d, r.box)
+    inputs = {"network": (user.keypoints, user.confidences), "gt_corrupted": (noisy, w_noisy)}
+    records = []
+    for source, (uv, conf) in inputs.items():
+        for name, basis, weighting, method, planar in VARIANTS:
+            if (source, name) == ("network", "pca_wp"):
+                pose = user  # exactly what a user of the estimator gets
+            else:
+                est = bench.estimator(basis, r.cls, r.model)
                 K = r.K if method == "fp" else None
-                if (source, name) == ("network", "pca_wp"):
-                    pose = user  # exactly what a user of the estimator gets
-                else:
-                    pose = est.fit(r.cls, uv, conf, K, weighting=weighting, planar=planar)
-                if pose.pose is None:  # e.g. fewer than 4 keypoints with weight: a failure
-                    failures[source][name][r.cls] += 1
-                    row[f"{source}/{name}"] = f"failed: {pose.failure}"
-                    errors[source][name][r.cls].append(FAILED_DEG)
-                    continue
-                err = rotation_error_deg(pose.R, R_view if method == "wp" else r.R)
-                errors[source][name][r.cls].append(err)
-                row[f"{source}/{name}"] = err
-                fits[(source, name)] = pose
-        per_render.append(row)
+                pose = est.fit(r.cls, uv, conf, K, weighting=weighting, planar=planar)
+            truth = R_view if method == "wp" else r.R
+            records.append(viewpoint_record((r.index,), r.cls, _label(source, name), pose, truth))
+    return user, records, user_ms
+
+
+def _render_row(r, records: list) -> dict:
+    """per_render.json's row of one render: each record's error, or why its fit failed (e.g.
+    fewer than 4 keypoints with weight), which counts as
+    :data:`~semkp_rs.evaluation.records.FAILED_DEG`."""
+    row = {"index": r.index, "cls": r.cls, "model": r.model}
+    for rec in records:
+        row[rec.variant] = f"failed: {rec.pose.failure}" if rec.failed else rec.rot_err
+    return row
+
+
+def _draw(report: Report, bench: _Bench, r, image, user: ObjectPose, records: list, n: int) -> None:
+    """The n-th overlay of the render's class: the crop with heatmaps and keypoints, and the mesh
+    under the network's CAD-basis WP and FP poses beside the ground truth's outline."""
+    from semkp_rs.viz import GT_COLOUR, draw_mesh, method_colour, overlay
+
+    mesh = load_mesh(bench.rs.mesh_path(r.cls, r.model))
+    truth = draw_mesh(image, mesh.vertices, mesh.faces, r.R, r.t, r.K, colour=GT_COLOUR, fill=False)
+    by_variant = {rec.variant: rec for rec in records}
+    panels = []
+    for label, name in (("WP, CAD basis", "cad_wp"), ("FP, CAD basis", "cad_fp")):
+        rec = by_variant[_label("network", name)]
+        if rec.failed:
+            continue
+        placed = rec.pose.camera_pose(r.K)
+        posed = draw_mesh(truth, mesh.vertices, mesh.faces, placed.R, placed.t, r.K, method_colour(name))
+        posed = draw_mesh(posed, mesh.vertices, mesh.faces, r.R, r.t, r.K, GT_COLOUR, fill=False)
+        panels.append((f"{label}: {rec.rot_err:.1f} deg off GT (yellow)", posed))
+    png = overlay(
+        image, r.box, user.keypoints, user.confidences, user.heatmaps, r.keypoints_2d, panels,
+        title=r.cls, margin=bench.detector.info.crop_margin,
+    )  # fmt: skip
+    report.overlay(f"{r.cls}_{n}.png", png)
+
+
+def evaluate_classes(
+    renders: str | Path,
+    model: str | Path | None,
+    cad_root: str | Path,
+    out: str | Path,
+    corruption: KeypointCorruption = KeypointCorruption(),
+    overlays_per_class: int = 2,
+    seed: int = 0,
+    threads: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """Run the benchmark on a class-render folder of held-out models; writes ``class_benchmark.json``,
+    ``per_render.json``, ``table.md``, ``rotation_cdf.png`` and ``overlays/`` under ``out`` and
+    returns the summary."""
+    bench = _bench(renders, model, cad_root, threads)
+    rng = np.random.default_rng(seed)
+    report = Report(out, LAYOUT).begin()  # only once every input is known to be good
+    records, per_render, net_ms = [], [], []
+    drawn = {c: 0 for c in bench.classes}
+    for r in tqdm(bench.rs.renders, disable=not progress, desc="classes", unit="image"):
+        image = bench.rs.load_rgb(r)
+        user, mine, ms = _fit_render(bench, r, image, corruption, rng)
+        net_ms.append(ms)
+        records += mine
+        per_render.append(_render_row(r, mine))
         if drawn[r.cls] < overlays_per_class:
             drawn[r.cls] += 1
-            mesh = load_mesh(rs.mesh_path(r.cls, r.model))
-            truth = draw_mesh(image, mesh.vertices, mesh.faces, r.R, r.t, r.K, colour=GT_COLOUR, fill=False)
-            panels = []
-            for label, name in (("WP, CAD basis", "cad_wp"), ("FP, CAD basis", "cad_fp")):
-                f = fits.get(("network", name))
-                if f is None:
-                    continue
-                placed = f.camera_pose(r.K)
-                R_draw, t_draw = placed.R, placed.t
-                e = row[f"network/{name}"]
-                posed = draw_mesh(truth, mesh.vertices, mesh.faces, R_draw, t_draw, r.K, method_colour(name))
-                posed = draw_mesh(posed, mesh.vertices, mesh.faces, r.R, r.t, r.K, GT_COLOUR, fill=False)
-                panels.append((f"{label}: {e:.1f} deg off GT (yellow)", posed))
-            png = overlay(
-                image, r.box, user.keypoints, user.confidences, user.heatmaps, r.keypoints_2d, panels,
-                title=r.cls, margin=detector.info.crop_margin,
-            )  # fmt: skip
-            save_png(out / "overlays" / f"{r.cls}_{drawn[r.cls]}.png", png)
-    summary = _summarise(errors, failures, classes, rs, corruption, net_ms, pca)
-    curves = []
-    for name in ("cad_wp", "pca_wp", "pca_uniform_wp", "pca_fp"):
-        e = np.sort(np.concatenate([errors["network"][name][c] for c in classes]))
-        curves.append((name, e, np.arange(1, len(e) + 1) / len(e)))
-    save_png(
-        out / "rotation_cdf.png", line_plot(curves, "rotation error (deg)", "share", 90.0, title="network")
-    )
-    write_atomically(out / "class_benchmark.json", lambda f: json.dump(summary, f, indent=1))
-    write_atomically(out / "per_render.json", lambda f: json.dump(per_render, f))
-    table = format_table(summary)
-    write_atomically(out / "table.md", lambda f: f.write(table))
+            _draw(report, bench, r, image, user, mine, drawn[r.cls])
+    summary = _summarise(records, bench, corruption, net_ms)
+    plotted = [_label("network", n) for n in ("cad_wp", "pca_wp", "pca_uniform_wp", "pca_fp")]
+    curves = [(v.partition("/")[2], e, f) for v, e, f in error_curves(records, plotted, lambda r: r.rot_err)]
+    report.curves("rotation_cdf.png", curves, "rotation error (deg)", 90.0, title="network")
+    report.json("class_benchmark.json", summary, indent=1)
+    report.json("per_render.json", per_render)
+    report.text("table.md", format_table(summary))
     return summary
 
 
@@ -266,57 +298,30 @@ def _is_ours(out: Path) -> bool:
     return isinstance(data, dict) and {"table", "held_out_models"} <= set(data)
 
 
-def remove_stale_outputs(out: Path) -> None:
-    """Remove an earlier class benchmark's outputs from ``out`` (its files and overlays), so a
-    folder never mixes two runs; only a folder recognised as one (by its class_benchmark.json)
-    is touched, as :func:`semkp_rs.evaluation.evaluate` does."""
-    if not _is_ours(out):
-        return
-    for name in OUTPUT_FILES:
-        (out / name).unlink(missing_ok=True)
-    for f in _overlay_files(out):
-        f.unlink()
+#: A class benchmark's folder: its files, its overlays (``<class>_<n>.png``), recognised by its
+#: class_benchmark.json.
+LAYOUT = ReportLayout(OUTPUT_FILES, r".+_\d+\.png", _is_ours)
 
 
-def _overlay_files(out: Path) -> list[Path]:
-    """A class benchmark's overlays in ``out``: ``overlays/<class>_<n>.png``."""
-    folder = out / "overlays"
-    files = folder.glob("*_*.png") if folder.is_dir() else []
-    return sorted(f for f in files if f.stem.rpartition("_")[2].isdecimal())
-
-
-def written_outputs(out: str | Path) -> list[str]:
-    """The files a class benchmark left in ``out`` (what the CLI reports), overlays last."""
-    out = Path(out)
-    names = [n for n in OUTPUT_FILES if (out / n).is_file()]
-    return names + [f"overlays/{f.name}" for f in _overlay_files(out)]
-
-
-def _stats(e) -> dict:
-    e = np.asarray(e, float)
-    return {"median_deg": float(np.median(e)), "acc_pi_6": acc_pi_over_6(e), "n": int(e.size)}
-
-
-def _summarise(errors, failures, classes, rs, corruption, net_ms, pca) -> dict:
-    table = {}
-    for source, rows in errors.items():
-        table[source] = {}
-        for name, per_cls in rows.items():
-            entry = {
-                c: {**_stats(per_cls[c]), "failed": failures[source][name][c]} for c in classes if per_cls[c]
-            }
-            in_paper = [entry[c]["median_deg"] for c in PAPER_CLASSES if c in entry]
-            entry["mean_paper_classes"] = float(np.mean(in_paper)) if in_paper else None
-            entry["all"] = {
-                **_stats(np.concatenate([per_cls[c] for c in classes])),
-                "failed": sum(failures[source][name].values()),
-            }
-            table[source][name] = entry
+def _summarise(records: list, bench: _Bench, corruption: KeypointCorruption, net_ms: list) -> dict:
+    """class_benchmark.json: per keypoint source and row, a :func:`viewpoint_row` per class, the
+    mean median over the paper's classes and the row over all; what was evaluated on what."""
+    labels = [_label(s, v[0]) for s in SOURCES for v in VARIANTS]
+    by_label = tables(records, labels, bench.classes, lambda _, rs: viewpoint_row(rs))
+    table: dict = {s: {} for s in SOURCES}
+    for label, rows in by_label.items():
+        source, _, name = label.partition("/")
+        entry = {c: row for c, row in rows.items() if c != "all"}
+        in_paper = [entry[c]["median_deg"] for c in PAPER_CLASSES if c in entry]
+        entry["mean_paper_classes"] = float(np.mean(in_paper)) if in_paper else None
+        entry["all"] = rows["all"]
+        table[source][name] = entry
+    rs, classes = bench.rs, bench.classes
     return {
         "renders": str(rs.root),
         "images": len(rs.renders),
         "held_out_models": {c: sorted(rs.classes[c]["models"]) for c in classes},
-        "pca_models": {c: list(pca[c].instances) for c in classes},
+        "pca_models": {c: list(bench.pca[c].instances) for c in classes},
         "corruption": corruption.__dict__,
         "network_ms_median": float(np.median(net_ms)) if net_ms else None,
         "table": table,

@@ -1,0 +1,88 @@
+"""Evaluation records: one pose of one target under one fit variant, with its errors against the
+ground truth. Inference yields them (a BOP frame's instances, a class render); every evaluator
+(:mod:`semkp_rs.evaluation.evaluators`) and every output reads them, and nothing else."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from semkp_rs import metrics
+from semkp_rs._core import rotation_error_deg
+from semkp_rs.poses import ObjectPose
+from semkp_rs.symmetry import symmetric_rotation_error_deg, symmetric_translation_error
+
+#: The rotation error a failed fit counts as (the largest there is): failures are never left out.
+FAILED_DEG = 180.0
+NAN = float("nan")
+
+
+@dataclass(frozen=True)
+class PoseRecord:
+    """One target's pose under one fit variant and its errors.
+
+    ``target`` names the target in its dataset — ``(scene_id, im_id, gt_index)`` for a BOP
+    instance, ``(render_index,)`` for a class render; ``group`` is the table row it counts in (the
+    object's or the class's name). ``rot_err`` is in degrees (:data:`FAILED_DEG` for a failed
+    fit); ``trans_err``, ``add`` (ADD or ADD-S) and ``proj_err`` (mean 2D projection error, px)
+    are NaN where the pose has no metric translation or the fit failed; ``diameter`` is the
+    object's, in its units; ``time_s`` the pose's own time."""
+
+    target: tuple[int, ...]
+    group: str
+    variant: str
+    pose: ObjectPose
+    rot_err: float
+    trans_err: float = NAN
+    add: float = NAN
+    proj_err: float = NAN
+    diameter: float = NAN
+    symmetric: bool = False
+    time_s: float = 0.0
+
+    @property
+    def failed(self) -> bool:
+        """The fit gave no rotation (it failed, or no box was found)."""
+        return self.pose.R is None
+
+
+def metric_record(
+    target: tuple[int, ...],
+    group: str,
+    variant: str,
+    pose: ObjectPose,
+    truth: tuple[np.ndarray, np.ndarray],
+    verts: np.ndarray | None,
+    K: np.ndarray,
+    object_facts: tuple[float, bool, list],
+    time_s: float,
+) -> PoseRecord:
+    """A pose scored against its metric ground truth ``truth`` = (R, t): the rotation and
+    translation errors of a symmetric object are the smallest over its symmetric copies (the
+    ``syms`` of ``object_facts`` = (diameter, symmetric, syms), BOP's ``symmetries_discrete``),
+    ADD-S replaces ADD for a symmetric object, both over ``verts`` (the mesh's vertices)."""
+    R_gt, t_gt = truth
+    diameter, symmetric, syms = object_facts
+    facts = dict(diameter=diameter, symmetric=symmetric, time_s=time_s)
+    if pose.R is None:
+        return PoseRecord(target, group, variant, pose, FAILED_DEG, **facts)
+    rot = symmetric_rotation_error_deg(pose.R, R_gt, syms)
+    if pose.t is None:
+        return PoseRecord(target, group, variant, pose, rot, **facts)
+    add_fn = metrics.adds_error if symmetric else metrics.add_error
+    return PoseRecord(
+        target, group, variant, pose, rot,
+        trans_err=symmetric_translation_error(pose.t, R_gt, t_gt, syms),
+        add=add_fn(verts, pose.R, pose.t, R_gt, t_gt),
+        proj_err=metrics.projection_error(verts, K, pose.R, pose.t, R_gt, t_gt),
+        **facts,
+    )  # fmt: skip
+
+
+def viewpoint_record(
+    target: tuple[int, ...], group: str, variant: str, pose: ObjectPose, R_truth: np.ndarray
+) -> PoseRecord:
+    """A pose scored by its rotation alone against ``R_truth`` (a class's viewpoint)."""
+    rot = FAILED_DEG if pose.R is None else rotation_error_deg(pose.R, R_truth)
+    return PoseRecord(target, group, variant, pose, rot)
