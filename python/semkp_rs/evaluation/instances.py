@@ -7,6 +7,7 @@ the evaluators summarise them and the :class:`~semkp_rs.evaluation.report.Report
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import dataclass, field, replace
@@ -191,7 +192,9 @@ class _Run:
 
     def frame(self, key: tuple[int, int], insts: list[BopInstance]) -> None:
         ds, estimator, variants, box_of = self.ds, self.estimator, self.variants, self.box_of
-        image = ds.load_rgb(insts[0].image_path)
+        # Decoded only when this process needs the pixels (posing here, or an overlay): on another
+        # engine the actors decode their frames and most frames draw nothing.
+        image = functools.cache(lambda: ds.load_rgb(insts[0].image_path))
         K = insts[0].K
         boxed = [i for i in insts if _key(i) in box_of]
         # An instance without a box (not detected) is a failure of every variant, not left out.
@@ -213,7 +216,7 @@ class _Run:
             poses_by_variant = self.posed[key]
         else:
             poses_by_variant = estimator.estimate_variants(
-                image, asked["boxes"], asked["ids"], color="rgb", K=K, variants=asked["variants"],
+                image(), asked["boxes"], asked["ids"], color="rgb", K=K, variants=asked["variants"],
                 return_heatmaps=asked["return_heatmaps"],
             )  # fmt: skip
         scene_poses = []
@@ -234,10 +237,10 @@ class _Run:
                 scene_poses.append((first, mesh))
                 if _key(inst) in self.drawn_keys:  # heatmaps ride on the first variant's poses
                     syms = ds.symmetries.get(inst.obj_id, [])
-                    _write_overlay(self.report, inst, estimator, per_variant, first, mesh, image, K, syms)
+                    _write_overlay(self.report, inst, estimator, per_variant, first, mesh, image(), K, syms)
         if found is not None:
             truth = [(i, m) for i in insts if (m := self.mesh(i.obj_id)) is not None]
-            _write_scene_overlay(self.report, key, image, K, found, insts, scene_poses, estimator, truth)
+            _write_scene_overlay(self.report, key, image(), K, found, insts, scene_poses, estimator, truth)
 
 
 def evaluate(
