@@ -7,63 +7,22 @@ optimisation, checkpoints and export are the instance trainer's (:func:`run_trai
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.crop import DEFAULT_MARGIN
 from semkp_rs.datasets.class_renders import ClassRenderSet, load_class_renders
 from semkp_rs.errors import DatasetError
 from semkp_rs.mirror import class_mirror_pairs
 from semkp_rs.model_info import KeypointModelInfo
 from semkp_rs.training import engine
+from semkp_rs.training.configs import ClassTrainConfig  # its home (no torch there); importable from here
 from semkp_rs.training.data import Augmentation, ClassCropSampler
-from semkp_rs.training.encoder import FROZEN_BLOCKS
-from semkp_rs.training.loop import check_options, info_for_objects, run_training, score_keypoints
+from semkp_rs.training.loop import info_for_objects, run_training, score_keypoints
 from semkp_rs.viewpoints import azimuth_bin_centres, azimuth_bins
-
-
-@dataclass
-class ClassTrainConfig:
-    """One class-network run on one or more class-render folders (their classes' keypoints must
-    agree). Validation: the last ``val_fraction`` of each folder's images (same CAD models, other
-    views); the held-out CAD models are for the benchmark, never for training or selection."""
-
-    renders: str | list[str]
-    out: str
-    val_fraction: float = 0.03
-    arch: str = "hourglass"
-    input_size: int = 128
-    width: int = 128
-    stacks: int = 2
-    pretrained: bool = True
-    frozen_blocks: int = FROZEN_BLOCKS
-    encoder_lr_scale: float = 0.3
-    crop_margin: float = DEFAULT_MARGIN
-    steps: int = 12000
-    batch_size: int = 16
-    lr: float = 1e-3
-    warmup_steps: int = 100
-    foreground_weight: float = 20.0
-    val_every: int = 1000
-    seed: int = 0
-    threads: int | None = None
-    device: str | None = None
-    init: str | None = None
-    # lite0: an azimuth-bin classifier on the pooled deepest features (0: none), its
-    # cross-entropy weighed against the heatmap loss (≈ 0.03 at the start).
-    viewpoint_bins: int = 0
-    viewpoint_weight: float = 0.01
-    # Benchmark boxes are whole-object boxes; half the crops train on them. Half the crops are
-    # mirrored, with the geometric mirror pairs' channels exchanged (left/right confusions).
-    augmentation: dict = field(default_factory=lambda: asdict(Augmentation(obj_box_prob=0.5, flip_prob=0.5)))
-
-    def __post_init__(self):
-        # Checked when made (and again when a run starts: a config may be changed in between).
-        check_options(self)
 
 
 def class_model_info(sets: list[ClassRenderSet], cfg: ClassTrainConfig) -> KeypointModelInfo:
@@ -127,7 +86,7 @@ def score_viewpoints(
 
 def train_classes(cfg: ClassTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) the class network; writes ``last.pt`` and ``history.json`` under ``cfg.out``."""
-    check_options(cfg)
+    engine.check_config(cfg)
     engine.check_out(cfg.out, resume)
     roots = [cfg.renders] if isinstance(cfg.renders, (str, Path)) else list(cfg.renders)
     if not roots:

@@ -3,7 +3,7 @@ periodic AP on held-out frames, checkpoints, resume; and the ONNX export with it
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -12,14 +12,12 @@ import onnxruntime as ort
 import torch
 import torch.nn.functional as F
 
-from semkp_rs import limits
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, find_split
 from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.metrics import AP_SCORE_FLOOR, detection_ap
 from semkp_rs.model_info import METADATA_KEY
 from semkp_rs.object_detector import (
-    STRIDE,
     DetectorClass,
     DetectorModelInfo,
     decode_detections,
@@ -27,89 +25,14 @@ from semkp_rs.object_detector import (
     warp_image,
 )
 from semkp_rs.training import engine
+from semkp_rs.training.configs import DetectorTrainConfig, parse_id_range  # their home has no torch
+from semkp_rs.training.configs import check_detector_config as check_config  # noqa: F401 - its old name
 from semkp_rs.training.detector_data import DetectorAugmentation, FrameSampler
 from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig
 from semkp_rs.training.encoder import FROZEN_BLOCKS, freeze_stem, load_pretrained_encoder
-from semkp_rs.training.engine import (
-    check_exportable,
-    check_optimisation,
-    check_parity,
-    finite_non_negative,
-    read_checkpoint,
-    write_checkpoint,
-)
+from semkp_rs.training.engine import check_exportable, check_parity, read_checkpoint, write_checkpoint
 
 OPSET = 18
-
-
-@dataclass
-class DetectorTrainConfig:
-    """One detector run. ``datasets`` are BOP folders sampled per frame in the proportions ``mix``
-    (default: their frame counts); ``image_ids`` optionally restricts each to ``"lo:hi"`` ids (e.g.
-    the real frames' training range). Validation frames come from ``val_dataset`` restricted to
-    ``val_image_ids`` and are never trained on when they are disjoint from the training ids."""
-
-    datasets: list[str]
-    out: str
-    image_ids: list[str | None] | None = None
-    mix: list[float] | None = None
-    val_dataset: str | None = None
-    val_image_ids: str | None = None
-    width: int = 320
-    height: int = 240
-    decoder_channels: int = 64
-    pretrained: bool = True  # ImageNet EfficientNet-Lite0 encoder (the efficientnet-lite0 wheel)
-    steps: int = 4800
-    batch_size: int = 16
-    lr: float = 1e-3
-    weight_decay: float = 1e-4
-    warmup_steps: int = 200
-    size_weight: float = 1.0
-    offset_weight: float = 1.0
-    val_every: int = 400
-    score_threshold: float = 0.3
-    seed: int = 0
-    threads: int | None = None
-    device: str | None = None
-    augmentation: dict = field(default_factory=lambda: asdict(DetectorAugmentation()))
-
-    def __post_init__(self):
-        # Checked when made (and again when a run starts: a config may be changed in between).
-        check_config(self)
-
-
-def check_config(cfg: DetectorTrainConfig) -> None:
-    """Every option in its domain, before any data is loaded; else :class:`InvalidParameterError`."""
-
-    def bad(name, why):
-        return InvalidParameterError(f"invalid {name}: {why}, got {getattr(cfg, name)!r}")
-
-    check_optimisation(cfg)
-    limits.check_integer(
-        cfg.decoder_channels, InvalidParameterError, "decoder_channels", 8, limits.MAX_NETWORK_WIDTH
-    )
-    for name in ("width", "height"):
-        limits.check_side(getattr(cfg, name), InvalidParameterError, name, limits.MAX_NETWORK_INPUT, lower=32)
-        if getattr(cfg, name) % STRIDE:
-            raise bad(name, f"must be a multiple of {STRIDE}")
-    finite_non_negative(cfg, "weight_decay", "size_weight", "offset_weight")
-    if not (isinstance(cfg.score_threshold, (int, float)) and 0.0 < cfg.score_threshold < 1.0):
-        raise bad("score_threshold", "must lie in (0, 1)")
-    if cfg.val_image_ids is not None and cfg.val_dataset is None:
-        raise InvalidParameterError("val_image_ids needs val_dataset")
-
-
-def parse_id_range(text: str | None) -> set[int] | None:
-    """``"lo:hi"`` (inclusive) → the set of ids (within each scene); ``None`` → no restriction."""
-    if text is None:
-        return None
-    try:
-        lo, hi = (int(v) for v in str(text).split(":"))
-    except ValueError:
-        raise InvalidParameterError(f"an id range must be 'lo:hi' with integers, got {text!r}") from None
-    if lo > hi or lo < 0:
-        raise InvalidParameterError(f"an id range must have 0 ≤ lo ≤ hi, got {text!r}")
-    return set(range(lo, hi + 1))
 
 
 def focal_loss(logits: torch.Tensor, target: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
@@ -253,13 +176,11 @@ class DetectorTask(engine.TrainingTask):
 
 def train_detector(cfg: DetectorTrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) and return the last validation result; writes ``last.pt``, ``history.json``."""
-    check_config(cfg)
+    engine.check_config(cfg)
     engine.check_out(cfg.out, resume)
     if not cfg.datasets:
         raise DatasetError("detector training needs at least one dataset")
     id_ranges = list(cfg.image_ids) if cfg.image_ids is not None else [None] * len(cfg.datasets)
-    if len(id_ranges) != len(cfg.datasets):
-        raise InvalidParameterError(f"image_ids needs one entry per dataset ({len(cfg.datasets)})")
     state = load_checkpoint(resume) if resume else None
     device, rng = engine.start(cfg)
     datasets = [_load(r) for r in cfg.datasets]
@@ -267,8 +188,6 @@ def train_detector(cfg: DetectorTrainConfig, resume: str | Path | None = None, p
     info = model_info_for(datasets + ([val_ds] if val_ds else []), cfg)
     samplers = [FrameSampler(ds, info, parse_id_range(ids)) for ds, ids in zip(datasets, id_ranges)]
     mix = np.array(cfg.mix if cfg.mix is not None else [len(s) for s in samplers], np.float64)
-    if len(mix) != len(samplers) or mix.min() < 0:
-        raise InvalidParameterError(f"mix needs one non-negative weight per dataset, got {cfg.mix}")
     mix = np.where([len(s) > 0 for s in samplers], mix, 0.0)
     if mix.sum() <= 0:
         raise DatasetError("no training frames (every dataset is empty or has mix weight 0)")

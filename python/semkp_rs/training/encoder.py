@@ -12,6 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from semkp_rs.training.configs import FROZEN_BLOCKS  # the default frozen blocks (a config default)
+
 #: EfficientNet-Lite0 stages: (expansion, kernel, stride, output channels, repeats).
 LITE0_STAGES = (
     (1, 3, 1, 16, 1),
@@ -27,9 +29,6 @@ STEM_CHANNELS = 32
 PYRAMID_TAPS = (2, 4, 10, 15)
 #: MBConv blocks of the encoder.
 NUM_BLOCKS = sum(stage[-1] for stage in LITE0_STAGES)
-#: Encoder blocks kept frozen by default (with the stem and their batch statistics): the stride-2/4
-#: layers cost half the backward pass, and their ImageNet edge filters need no tuning.
-FROZEN_BLOCKS = 3
 
 
 def _bn(c: int) -> nn.BatchNorm2d:

@@ -7,8 +7,9 @@ decay to 1 %, a per-group scale), the steps with a progress bar, a typed error o
 periodic validation, atomically written checkpoints and history, and resume with the data and torch
 random states, so an interrupted run continues with the result it would have had.
 
-Every trainer's config carries the optimisation fields of :data:`OPTIMISATION_FIELDS`, checked once
-by :func:`check_optimisation`.
+Every trainer's config carries the optimisation fields of :data:`OPTIMISATION_FIELDS`
+(:class:`~semkp_rs.training.configs.OptimisationConfig`), checked when the config is made and again
+when its run starts (:func:`check_config`).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import json
 import math
 import time
 import warnings
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Protocol
 
@@ -25,13 +26,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from semkp_rs import limits
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.errors import ModelFileError, TrainingDivergedError
 from semkp_rs.files import write_atomically
+from semkp_rs.training.configs import OptimisationConfig, check_optimisation, finite_non_negative  # noqa: F401 - their old home
 
-#: The options every trainer's config has, with the same meaning.
-OPTIMISATION_FIELDS = ("steps", "batch_size", "lr", "warmup_steps", "val_every", "seed", "threads", "device")
+#: The options every trainer's config has, with the same meaning (:class:`OptimisationConfig`'s).
+OPTIMISATION_FIELDS = tuple(f.name for f in fields(OptimisationConfig))
 #: The checkpoint each run writes (and rewrites) in its output folder.
 CHECKPOINT_NAME = "last.pt"
 
@@ -62,30 +63,6 @@ class TrainingTask(Protocol):  # trainers subclass it, so help() shows these doc
         """One line for the progress log."""
 
 
-def check_optimisation(cfg) -> None:
-    """The optimisation fields of ``cfg``, each in its domain, before any data is loaded; else
-    :class:`InvalidParameterError` naming the option."""
-
-    def integer(name, lo):
-        v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise InvalidParameterError(f"invalid {name}: must be an integer >= {lo}, got {v!r}")
-
-    for name, lo in (("steps", 1), ("val_every", 1), ("warmup_steps", 0)):
-        integer(name, lo)
-    limits.check_integer(
-        cfg.batch_size, InvalidParameterError, "batch_size", 1, limits.MAX_BATCH_SIZE, "memory per crop"
-    )
-    limits.check_threads(cfg.threads, InvalidParameterError)
-    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or not 0 <= cfg.seed < 2**63:
-        raise InvalidParameterError(f"invalid seed: must be an integer in [0, 2⁶³), got {cfg.seed!r}")
-    finite_non_negative(cfg, "lr")
-    if cfg.lr <= 0:
-        raise InvalidParameterError(f"invalid lr: must be > 0, got {cfg.lr!r}")
-    if cfg.device is not None:
-        check_device(cfg.device)
-
-
 def check_device(name) -> torch.device:
     """A torch device this machine has; else :class:`InvalidParameterError` saying why not."""
     try:
@@ -105,12 +82,13 @@ def check_device(name) -> torch.device:
     return device
 
 
-def finite_non_negative(cfg, *names: str) -> None:
-    """Each named option of ``cfg`` a finite number ≥ 0; else :class:`InvalidParameterError`."""
-    for name in names:
-        v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-            raise InvalidParameterError(f"invalid {name}: must be a finite number >= 0, got {v!r}")
+def check_config(cfg) -> None:
+    """A run's start: the config's own checks again (``cfg.check()``: it may have been changed since
+    it was made) and its device, which only torch can check (:func:`check_device`); both before any
+    data is loaded."""
+    cfg.check()
+    if cfg.device is not None:
+        check_device(cfg.device)
 
 
 def lr_at(step: int, cfg) -> float:

@@ -4,76 +4,26 @@ stages frozen, a lower learning rate for the encoder) architectures of :mod:`.mo
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from semkp_rs import limits
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.crop import DEFAULT_MARGIN
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, nearest_copy
 from semkp_rs.errors import DatasetError, ModelFileError
-from semkp_rs.model_info import MAX_VIEWPOINT_BINS, KeypointModelInfo
+from semkp_rs.model_info import KeypointModelInfo
 from semkp_rs.training import engine
+from semkp_rs.training.configs import FROZEN_BLOCKS, TrainConfig, network_config_for  # no torch there
 from semkp_rs.training.data import Augmentation, CropSampler
-from semkp_rs.training.encoder import FROZEN_BLOCKS, NUM_BLOCKS, freeze_stem, load_pretrained_encoder
-from semkp_rs.training.engine import (
-    check_optimisation,
-    finite_non_negative,
-    param_groups,
-    read_checkpoint,
-    write_checkpoint,
-)
-from semkp_rs.training.model import ARCHITECTURES, build_network, network_config
+from semkp_rs.training.encoder import freeze_stem, load_pretrained_encoder
+from semkp_rs.training.engine import param_groups, read_checkpoint, write_checkpoint
+from semkp_rs.training.model import build_network, network_config
 from semkp_rs.viewpoints import azimuth_bins
 
 #: PCK threshold, as a fraction of the box's longer side.
 PCK_ALPHA = 0.1
-
-
-@dataclass
-class TrainConfig:
-    """One training run. ``dataset`` is one BOP folder or a list of them (e.g. renders + real frames),
-    sampled per crop in the proportions ``mix`` (default: in proportion to their instance counts).
-
-    Validation uses the last ``val_fraction`` of the image ids of ``val_dataset`` (default: the
-    first dataset); when that dataset is also trained on, only its earlier ids are. ``init`` starts
-    from a checkpoint's weights (fine-tuning), with a fresh optimiser and schedule.
-    """
-
-    dataset: str | list[str]
-    out: str
-    split: str | None = None  # None: each dataset's one split folder (e.g. test, train)
-    mix: list[float] | None = None
-    val_dataset: str | None = None
-    init: str | None = None
-    val_fraction: float = 0.2
-    min_visib: float = 0.1
-    arch: str = "hourglass"
-    input_size: int = 128
-    width: int = 128  # the hourglass's channels, or the lite0 decoder's
-    stacks: int = 2  # hourglass only
-    pretrained: bool = True  # lite0: start from the ImageNet encoder (the efficientnet-lite0 wheel)
-    frozen_blocks: int = FROZEN_BLOCKS  # lite0 with pretrained: stem and first blocks frozen
-    encoder_lr_scale: float = 0.3  # lite0: the encoder's learning rate relative to lr
-    crop_margin: float = DEFAULT_MARGIN
-    steps: int = 4000
-    batch_size: int = 16
-    lr: float = 1e-3
-    warmup_steps: int = 100
-    foreground_weight: float = 20.0  # plain MSE sits at the all-zero output for hundreds of steps
-    val_every: int = 500
-    seed: int = 0
-    threads: int | None = None
-    device: str | None = None  # None: CUDA when present, else CPU
-    augmentation: dict = field(default_factory=lambda: asdict(Augmentation()))
-
-    def __post_init__(self):
-        # Checked when made (and again when a run starts: a config may be changed in between).
-        check_options(self)
 
 
 def model_info_for(datasets: BopDataset | list[BopDataset], cfg: TrainConfig) -> KeypointModelInfo:
@@ -92,28 +42,6 @@ def model_info_for(datasets: BopDataset | list[BopDataset], cfg: TrainConfig) ->
     return info_for_objects(cfg, triples)
 
 
-def network_config_for(cfg, num_heatmaps: int):
-    """The architecture config of a training config (``arch``, ``input_size``, ``width``,
-    ``stacks``); :class:`InvalidParameterError` when its values are not that architecture's."""
-    fields = {
-        "arch": cfg.arch,
-        "num_heatmaps": num_heatmaps,
-        "input_size": cfg.input_size,
-        "width": cfg.width,
-    }
-    if cfg.arch == "hourglass":
-        fields["stacks"] = cfg.stacks
-    bins = getattr(cfg, "viewpoint_bins", 0)  # class networks only
-    if bins:
-        if cfg.arch != "lite0":
-            raise InvalidParameterError(f"viewpoint_bins needs arch lite0, not {cfg.arch}")
-        fields["viewpoint_bins"] = bins
-    try:
-        return network_config(fields)
-    except (ValueError, TypeError) as e:
-        raise InvalidParameterError(f"invalid {cfg.arch} network: {e}") from None
-
-
 def info_for_objects(cfg, triples) -> KeypointModelInfo:
     """The model file's metadata for ``(id, name, keypoint names)`` objects under ``cfg``'s network."""
     net = network_config_for(cfg, max(1, sum(len(names) for _, _, names in triples)))
@@ -128,12 +56,6 @@ def _datasets(cfg: TrainConfig) -> tuple[list[BopDataset], list, BopDataset, lis
     roots = [cfg.dataset] if isinstance(cfg.dataset, (str, Path)) else list(cfg.dataset)
     if not roots:
         raise DatasetError("training needs at least one dataset")
-    if cfg.mix is not None and (len(cfg.mix) != len(roots) or min(cfg.mix) < 0 or sum(cfg.mix) <= 0):
-        raise InvalidParameterError(
-            f"mix needs one non-negative weight per dataset ({len(roots)}), not all zero; got {cfg.mix}"
-        )
-    if not 0.0 <= cfg.val_fraction < 1.0:
-        raise InvalidParameterError(f"val_fraction must lie in [0, 1), got {cfg.val_fraction}")
 
     def load(root) -> BopDataset:
         return BopDataset(root, split=cfg.split or find_split(root), min_visib=cfg.min_visib)
@@ -265,51 +187,6 @@ def _check_same_network(state: dict, model: torch.nn.Module, info: KeypointModel
         raise InvalidParameterError(f"checkpoint {path} was trained for other objects or keypoints")
 
 
-def check_options(cfg) -> None:
-    """The options both keypoint trainers share (the engine's optimisation fields and the
-    network's), each in its domain, before any data is loaded; else :class:`InvalidParameterError`
-    naming the option."""
-    check_optimisation(cfg)
-    if cfg.arch not in ARCHITECTURES:
-        known = ", ".join(ARCHITECTURES)
-        raise InvalidParameterError(f"invalid arch: must be one of {known}, got {cfg.arch!r}")
-    v = cfg.frozen_blocks
-    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= NUM_BLOCKS:
-        raise InvalidParameterError(
-            f"invalid frozen_blocks: must be an integer in [0, {NUM_BLOCKS}] (the encoder's blocks), "
-            f"got {v!r}"
-        )
-    if not isinstance(cfg.pretrained, bool):
-        raise InvalidParameterError(f"invalid pretrained: must be True or False, got {cfg.pretrained!r}")
-    finite_non_negative(cfg, "foreground_weight", "encoder_lr_scale")
-    if hasattr(cfg, "viewpoint_bins"):
-        bins = cfg.viewpoint_bins
-        limits.check_integer(bins, InvalidParameterError, "viewpoint_bins", 0, MAX_VIEWPOINT_BINS)
-        finite_non_negative(cfg, "viewpoint_weight")
-    limits.check_integer(cfg.width, InvalidParameterError, "width", 8, limits.MAX_NETWORK_WIDTH)
-    limits.check_integer(cfg.stacks, InvalidParameterError, "stacks", 1, limits.MAX_STACKS)
-    check_augmentation(cfg.augmentation)
-    limits.check_side(cfg.input_size, InvalidParameterError, "input_size", limits.MAX_NETWORK_INPUT, lower=16)
-    network_config_for(cfg, 1)  # input_size, width, stacks in the architecture's domain
-
-
-def check_augmentation(options) -> Augmentation:
-    """A config's augmentation dict as an :class:`Augmentation`: known fields, finite values,
-    probabilities in [0, 1]; else :class:`InvalidParameterError` naming the field."""
-    try:
-        aug = Augmentation(**options)
-    except TypeError as e:
-        raise InvalidParameterError(f"invalid augmentation: {e}") from None
-    limits.check_finite_fields(aug, InvalidParameterError)
-    for f in fields(aug):
-        v = getattr(aug, f.name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
-            raise InvalidParameterError(f"invalid augmentation {f.name}: must be a number >= 0, got {v!r}")
-        if f.name.endswith("_prob") and v > 1:
-            raise InvalidParameterError(f"invalid augmentation {f.name}: a probability in [0, 1], got {v!r}")
-    return aug
-
-
 class KeypointTask(engine.TrainingTask):
     """The engine's view of a keypoint network (either architecture): crops drawn from
     ``samplers`` in proportion to ``weights``, the architecture's heatmap loss, ``validate_fn``."""
@@ -389,7 +266,7 @@ class KeypointTask(engine.TrainingTask):
 
 def train(cfg: TrainConfig, resume: str | Path | None = None, progress: bool = True) -> dict:
     """Train (or resume) and return the last validation result; writes ``last.pt`` and ``history.json``."""
-    check_options(cfg)
+    engine.check_config(cfg)
     engine.check_out(cfg.out, resume)
     datasets, train_sets, val_ds, val_set, mix = _datasets(cfg)
     info = model_info_for(datasets, cfg)

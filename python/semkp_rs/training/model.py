@@ -10,63 +10,25 @@ Two architectures share this contract (and the ONNX metadata, decoding and chann
   trained with a foreground-weighted soft-target binary cross-entropy.
 
 :func:`build_network` makes either from a plain-data config (``arch`` plus its fields), which is what
-checkpoints store.
+checkpoints store. The configs (:class:`HourglassConfig`, :class:`Lite0KeypointConfig`,
+:func:`network_config`) are :mod:`semkp_rs.training.configs`', importable from here too.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
-from typing import ClassVar
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from semkp_rs.model_info import MAX_VIEWPOINT_BINS
+from semkp_rs.training.configs import (  # the architectures' configs live there, without torch
+    HEATMAP_STRIDE,  # noqa: F401 - its old home
+    HourglassConfig,
+    Lite0KeypointConfig,
+    network_config,
+)
 from semkp_rs.training.encoder import LITE0_STAGES, Lite0Encoder, SeparableConv, pyramid_modules, top_down
-
-#: Heatmap stride of every architecture: S/4 × S/4 heatmaps for S × S crops.
-HEATMAP_STRIDE = 4
-
-
-class _ArchitectureConfig:
-    """What every keypoint architecture's config has: its heatmap size and its plain-data form
-    (``arch`` plus the dataclass fields), which checkpoints store."""
-
-    arch: ClassVar[str]
-
-    @property
-    def heatmap_size(self) -> int:
-        return self.input_size // HEATMAP_STRIDE
-
-    def to_dict(self) -> dict:
-        return {"arch": self.arch, **asdict(self)}
-
-
-@dataclass(frozen=True)
-class HourglassConfig(_ArchitectureConfig):
-    """Architecture. ``input_size`` must be 16·2ⁿ so the hourglass pools H/4 down to 4×4."""
-
-    arch: ClassVar[str] = "hourglass"
-    num_heatmaps: int
-    input_size: int = 128
-    width: int = 128
-    stacks: int = 2
-
-    def __post_init__(self):
-        levels = math.log2(self.input_size / 16) if self.input_size >= 32 else -1
-        if levels < 1 or levels != int(levels):
-            raise ValueError(f"input_size must be 16·2ⁿ (32, 64, 128, 256, …), got {self.input_size}")
-        if self.width < 8 or self.width % 2:
-            raise ValueError(f"width must be an even number ≥ 8, got {self.width}")
-        if self.num_heatmaps < 1 or self.stacks < 1:
-            raise ValueError("num_heatmaps and stacks must be ≥ 1")
-
-    @property
-    def depth(self) -> int:
-        """Poolings from H/4 to the 4×4 lowest resolution."""
-        return int(math.log2(self.heatmap_size / 4))
 
 
 class Residual(nn.Module):
@@ -184,37 +146,6 @@ def weighted_bce_loss(
 LITE0_HEATMAP_PRIOR = 0.01
 
 
-@dataclass(frozen=True)
-class Lite0KeypointConfig(_ArchitectureConfig):
-    """Architecture: EfficientNet-Lite0 encoder, a pyramid decoder of ``width`` channels from its
-    strides 4–32 to stride 4, two separable 3×3 layers and a 1×1 head. ``input_size`` must be a
-    multiple of 32 (the encoder's deepest stride). ``viewpoint_bins`` > 0 adds a head on the
-    pooled deepest features that classifies the azimuth into that many bins (a global
-    orientation cue for class networks, whose keypoints alone confuse front, back, left, right)."""
-
-    arch: ClassVar[str] = "lite0"
-    num_heatmaps: int
-    input_size: int = 128
-    width: int = 128
-    viewpoint_bins: int = 0
-
-    def __post_init__(self):
-        if self.input_size < 64 or self.input_size % 32:
-            raise ValueError(f"input_size must be a multiple of 32 and ≥ 64, got {self.input_size}")
-        if self.width < 8:
-            raise ValueError(f"width must be ≥ 8, got {self.width}")
-        if self.num_heatmaps < 1:
-            raise ValueError("num_heatmaps must be ≥ 1")
-        if not 0 <= self.viewpoint_bins <= MAX_VIEWPOINT_BINS:
-            raise ValueError(
-                f"viewpoint_bins must lie in [0, {MAX_VIEWPOINT_BINS}], got {self.viewpoint_bins}"
-            )
-
-    @property
-    def stacks(self) -> int:
-        return 1
-
-
 class Lite0Keypoints(nn.Module):
     """Image (N,3,S,S) ImageNet-normalised → sigmoid heatmaps (N, num_heatmaps, S/4, S/4)."""
 
@@ -265,16 +196,6 @@ ARCHITECTURES = {
     "hourglass": (HourglassConfig, StackedHourglass),
     "lite0": (Lite0KeypointConfig, Lite0Keypoints),
 }
-
-
-def network_config(config: dict):
-    """A plain-data architecture (a checkpoint's ``model_config``: ``arch`` and its fields; no
-    ``arch`` means the hourglass, as checkpoints written before there were two) → its config."""
-    fields = dict(config)
-    arch = fields.pop("arch", "hourglass")
-    if arch not in ARCHITECTURES:
-        raise ValueError(f"unknown architecture {arch!r} (known: {', '.join(ARCHITECTURES)})")
-    return ARCHITECTURES[arch][0](**fields)
 
 
 def build_network(config) -> nn.Module:
