@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from semkp_rs.config_fields import option
 from semkp_rs.errors import DatasetError
 from semkp_rs.files import read_image, read_json, write_atomically
 
@@ -31,23 +32,27 @@ def split_models(models: list[str]) -> tuple[list[str], list[str]]:
 
 @dataclass
 class ClassRenderConfig:
-    """What the images look like; ranges are sampled uniformly per image."""
+    """What the images look like; ranges are sampled uniformly per image. Each field's help text is
+    ``semkp render-classes``' (:mod:`semkp_rs.cli.options`)."""
 
-    size: int = 224  # square images
-    azimuth_deg: tuple[float, float] = (0.0, 360.0)
-    elevation_deg: tuple[float, float] = (-10.0, 40.0)
-    inplane_deg: tuple[float, float] = (-15.0, 15.0)
-    distance_radii: tuple[float, float] = (2.5, 10.0)  # camera distance in model radii
-    fill: tuple[float, float] = (0.45, 0.75)  # the box's longer side over the image side
-    centre_jitter: float = 0.06  # box centre offset from the image centre, share of the side (σ)
-    background_photo_prob: float = 0.8  # the rest: procedural textures
-    occluder_prob: float = 0.5
-    occluders: tuple[int, int] = (1, 2)
-    occluder_radius: tuple[float, float] = (0.08, 0.25)  # share of the image side
-    tint_range: tuple[float, float] = (0.35, 1.35)  # per-channel albedo factor
-    noise_sigma: tuple[float, float] = (0.0, 6.0)
-    blur_prob: float = 0.3
-    jpeg_quality: tuple[int, int] = (70, 98)
+    size: int = option(224, "side of the square images in px")
+    azimuth_deg: tuple[float, float] = option((0.0, 360.0), "camera azimuths lo, hi in degrees")
+    elevation_deg: tuple[float, float] = option(
+        (-10.0, 40.0), "camera elevations lo:hi degrees", flag="--elevation", parse="range",
+        form="lo:hi degrees", default_help="-10:40",
+    )  # fmt: skip
+    inplane_deg: tuple[float, float] = option((-15.0, 15.0), "in-plane rotations lo, hi in degrees")
+    distance_radii: tuple[float, float] = option((2.5, 10.0), "camera distance in model radii, lo, hi")
+    fill: tuple[float, float] = option((0.45, 0.75), "the box's longer side over the image side, lo, hi")
+    centre_jitter: float = option(0.06, "box centre offset from the image centre, share of the side (σ)")
+    background_photo_prob: float = option(0.8, "share of images on a photo (the rest: procedural textures)")
+    occluder_prob: float = option(0.5, "share of images with occluders")
+    occluders: tuple[int, int] = option((1, 2), "occluders per occluded image, min and max")
+    occluder_radius: tuple[float, float] = option((0.08, 0.25), "occluder radius, share of the image side")
+    tint_range: tuple[float, float] = option((0.35, 1.35), "per-channel albedo factor, lo, hi")
+    noise_sigma: tuple[float, float] = option((0.0, 6.0), "sensor noise σ range (grey levels)")
+    blur_prob: float = option(0.3, "share of blurred images")
+    jpeg_quality: tuple[int, int] = option((70, 98), "JPEG quality range")
 
 
 @dataclass(frozen=True)

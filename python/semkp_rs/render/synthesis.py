@@ -22,7 +22,7 @@ import threading
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
@@ -30,6 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from semkp_rs import limits
+from semkp_rs.config_fields import option
 from semkp_rs.datasets.bop import BopDataset, find_split, load_keypoints
 from semkp_rs.datasets.bop_scenes import read_scene, scene_folders
 from semkp_rs.errors import DatasetError, RenderError
@@ -45,32 +46,49 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 @dataclass
 class SynthesisConfig:
-    """What a synthetic dataset looks like; every range is sampled uniformly per frame or object."""
+    """What a synthetic dataset looks like; every range is sampled uniformly per frame or object.
+    Each field's help text is ``semkp render``'s (:mod:`semkp_rs.cli.options`)."""
 
-    width: int = 640
-    height: int = 480
-    K: list = field(
-        default_factory=lambda: [[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0, 0, 1]]
-    )
-    depth_range: tuple[float, float] = (600.0, 1200.0)  # camera z of object centres, model units
+    width: int = option(640, "image width in px")
+    height: int = option(480, "image height in px")
+    K: list = option(
+        help="intrinsics fx,fy,cx,cy", flag="--K", parse="intrinsics", default_help="--like's, else LM-O's",
+        factory=lambda: [[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0, 0, 1]],
+    )  # fmt: skip
+    depth_range: tuple[float, float] = option(
+        (600.0, 1200.0), "object depth range near:far in model units",
+        flag="--depth", parse="range", form="near:far", default_help="--like's, else 600:1200",
+    )  # fmt: skip
     # "sphere": rotations uniform on SO(3); "upper": the camera above the model's xy-plane (z up, as
     # for objects standing on a table): every azimuth, elevations in ``elevation_deg`` (uniform in
     # area), the model's up axis within ±``roll_deg`` of the image's up.
-    views: str = "sphere"
-    elevation_deg: tuple[float, float] = (-10.0, 85.0)
-    roll_deg: float = 15.0
-    objects_per_frame: tuple[int, int] = (3, 8)
-    cluster_prob: float = 0.5  # objects around one point of the image, occluding each other
+    views: str = option(
+        "sphere", "sphere: rotations uniform on SO(3); upper: camera above the model's xy-plane (z up), "
+        "every azimuth", choices=("sphere", "upper"),
+    )  # fmt: skip
+    elevation_deg: tuple[float, float] = option(
+        (-10.0, 85.0), "camera elevation lo:hi in degrees (--views upper)", flag="--elevation",
+        parse="range", form="lo:hi degrees", default_help="-10:85",
+    )  # fmt: skip
+    roll_deg: float = option(15.0, "the model's up axis within ± this of the image's up (views upper)")
+    objects_per_frame: tuple[int, int] = option((3, 8), "objects per frame, min and max")
+    cluster_prob: float = option(
+        0.5, "share of frames with the objects around one point, occluding each other"
+    )
     # Shares of the frames' backgrounds: real frames (only when given), photos, and the rest
     # procedural textures.
-    real_background_prob: float = 0.25
-    background_photo_prob: float = 0.7
-    occluders: tuple[int, int] = (0, 3)
-    colour_randomisation_prob: float = 0.15  # replace an object's colours by a random tint of grey
-    tint_sigma: float = 0.08  # per-channel multiplicative jitter of an object's colours
-    noise_sigma: tuple[float, float] = (0.0, 6.0)
-    blur_prob: float = 0.3
-    jpeg_quality: tuple[int, int] = (70, 98)
+    real_background_prob: float = option(0.25, "share of frames on a real background")
+    background_photo_prob: float = option(
+        0.7, "share of frames on a photo (rest procedural)", flag="--photo-prob"
+    )
+    occluders: tuple[int, int] = option((0, 3), "cut-out occluders per frame, min and max")
+    colour_randomisation_prob: float = option(
+        0.15, "chance that an object's colours become a random tint of grey"
+    )
+    tint_sigma: float = option(0.08, "per-channel multiplicative jitter of an object's colours")
+    noise_sigma: tuple[float, float] = option((0.0, 6.0), "sensor noise σ range (grey levels)")
+    blur_prob: float = option(0.3, "share of blurred frames")
+    jpeg_quality: tuple[int, int] = option((70, 98), "JPEG quality range")
 
 
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -149,16 +149,20 @@ def check_keypoint_options(cfg) -> None:
     check_val_fraction(cfg)
 
 
-def parse_id_range(text: str | None) -> set[int] | None:
-    """``"lo:hi"`` (inclusive) → the set of ids (within each scene); ``None`` → no restriction."""
+def parse_id_range(text: str | None, name: str | None = None) -> set[int] | None:
+    """``"lo:hi"`` (inclusive) → the set of ids (within each scene); ``None`` → no restriction.
+    A malformed range is an :class:`InvalidParameterError` (naming the option ``name`` if given)."""
     if text is None:
         return None
+    what = f"invalid {name}: " if name else ""
     try:
         lo, hi = (int(v) for v in str(text).split(":"))
     except ValueError:
-        raise InvalidParameterError(f"an id range must be 'lo:hi' with integers, got {text!r}") from None
+        raise InvalidParameterError(
+            f"{what}an id range must be 'lo:hi' with integers, got {text!r}"
+        ) from None
     if lo > hi or lo < 0:
-        raise InvalidParameterError(f"an id range must have 0 ≤ lo ≤ hi, got {text!r}")
+        raise InvalidParameterError(f"{what}an id range must have 0 ≤ lo ≤ hi, got {text!r}")
     return set(range(lo, hi + 1))
 
 
@@ -349,7 +353,8 @@ class KeypointNetworkConfig:
     width: int = option(128, "channels of the hourglass or lite0 decoder")
     stacks: int = option(2, "hourglass stacks (each supervised)")
     frozen_blocks: int = option(
-        FROZEN_BLOCKS, "lite0: encoder blocks frozen after the stem (3: to stride 4), batch statistics too"
+        FROZEN_BLOCKS,
+        "lite0: encoder blocks frozen after the stem, batch statistics too; 3 freezes to stride 4",
     )
     encoder_lr_scale: float = option(0.3, "lite0: encoder learning rate / --lr")
     pretrained: bool = option(
@@ -358,7 +363,7 @@ class KeypointNetworkConfig:
     )  # fmt: skip
     crop_margin: float = option(DEFAULT_MARGIN, "crop side over the box's longer side")
     foreground_weight: float = option(
-        20.0, "α of the per-pixel L2 weight 1 + α·target (0: plain mean squared error)"
+        20.0, "α of the per-pixel L2 weight 1 + α·target, 0 for a plain mean squared error"
     )  # plain MSE sits at the all-zero output for hundreds of steps
 
 
@@ -430,7 +435,7 @@ class ClassTrainConfig(OptimisationConfig, KeypointNetworkConfig, _ClassTrainInp
     # lite0: an azimuth-bin classifier on the pooled deepest features (0: none), its
     # cross-entropy weighed against the heatmap loss (≈ 0.03 at the start).
     viewpoint_bins: int = option(
-        0, "lite0: an azimuth classifier with this many bins beside the heatmaps (0: none)"
+        0, "lite0: an azimuth classifier with this many bins beside the heatmaps, 0 for none"
     )
     viewpoint_weight: float = option(
         0.01, "weight of the azimuth classifier's cross-entropy against the heatmap loss"
