@@ -45,7 +45,7 @@ from semkp_rs.datasets.pascal3d import KEYPOINT_FILE, common_keypoints, load_cad
 from semkp_rs.errors import DatasetError, RenderError
 from semkp_rs.files import read_image
 from semkp_rs.mesh import Mesh, load_mesh
-from semkp_rs.render.renderer import Renderer, check_size
+from semkp_rs.render.renderer import Renderer
 from semkp_rs.render.synthesis import (
     bbox_of_mask,
     check_engine,
@@ -65,7 +65,7 @@ COLOUR_VARIANTS = 6
 
 def check_render_config(cfg: ClassRenderConfig) -> None:
     """Raise :class:`RenderError` for a configuration no image can be rendered with."""
-    check_size(cfg.size, cfg.size)
+    limits.check_side(cfg.size, RenderError, "size (image width and height)", limits.MAX_IMAGE_SIDE)
     limits.check_finite_fields(cfg, RenderError)
 
     def ordered(name, lo_hi, lo=-math.inf, hi=math.inf):

@@ -537,7 +537,8 @@ def dataset_like(root: str | Path) -> dict:
 def check_config(cfg: SynthesisConfig, real_frames: bool = False) -> None:
     """Raise :class:`RenderError` for a configuration no frame can be rendered with.
 
-    The real-background share counts only when real frames are given (``real_frames``).
+    Each background share lies in [0, 1]; the real-background share counts towards their sum only
+    when real frames are given (``real_frames``).
     """
     check_size(cfg.width, cfg.height)
     limits.check_finite_fields(cfg, RenderError)
@@ -551,9 +552,14 @@ def check_config(cfg: SynthesisConfig, real_frames: bool = False) -> None:
         raise RenderError(f"objects_per_frame must be 1 ≤ min ≤ max, got {cfg.objects_per_frame}")
     if not 0 < cfg.depth_range[0] <= cfg.depth_range[1]:
         raise RenderError(f"depth_range must be 0 < near ≤ far, got {cfg.depth_range}")
-    shares = (cfg.real_background_prob if real_frames else 0.0, cfg.background_photo_prob)
-    if min(shares) < 0 or sum(shares) > 1:
-        raise RenderError(f"background shares must be ≥ 0 and sum to at most 1, got {shares}")
+    for name in ("real_background_prob", "background_photo_prob"):
+        if not 0 <= getattr(cfg, name) <= 1:
+            raise RenderError(f"{name} must lie in [0, 1], got {getattr(cfg, name)}")
+    if real_frames and cfg.real_background_prob + cfg.background_photo_prob > 1:
+        raise RenderError(
+            "background shares must sum to at most 1, got real_background_prob "
+            f"{cfg.real_background_prob} + background_photo_prob {cfg.background_photo_prob}"
+        )
 
 
 def write_dataset(

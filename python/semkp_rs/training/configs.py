@@ -192,8 +192,8 @@ def check_detector_config(cfg) -> None:
         if not isinstance(cfg.image_ids, (list, tuple)) or len(cfg.image_ids) != n:
             raise InvalidParameterError(f"image_ids needs one entry per dataset ({n})")
         for ids in cfg.image_ids:
-            parse_id_range(ids)
-    parse_id_range(cfg.val_image_ids)
+            parse_id_range(ids, "image_ids")
+    parse_id_range(cfg.val_image_ids, "val_image_ids")
     if cfg.val_image_ids is not None and cfg.val_dataset is None:
         raise InvalidParameterError("val_image_ids needs val_dataset")
 
