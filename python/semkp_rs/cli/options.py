@@ -95,6 +95,7 @@ def option_type(f: Field) -> type:
 
 
 def _shown(value) -> str:
+    """A default as the help shows it (``0.001``, ``20``, ``hourglass``)."""
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 

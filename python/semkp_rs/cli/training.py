@@ -22,13 +22,14 @@ DETECTOR_TRAIN_EXCLUDED = (
 
 
 def add_resume_arg(p: argparse.ArgumentParser) -> None:
+    """``--resume``: every trainer's, and no config field (it is the run's, not the config's)."""
     p.add_argument("--resume", default=None, help="checkpoint to resume from (its step and optimiser)")
 
 
 def train(args: argparse.Namespace) -> int:
     """Train the keypoint network on a BOP-format dataset (needs the ``train`` extra)."""
+    cfg = config_from_args(TrainConfig, args)  # bad values refused before torch is loaded
     loop = training_module("loop", "training")
-    cfg = config_from_args(TrainConfig, args)
     result = loop.train(cfg, resume=args.resume)
     if result["val"]:
         print(f"validation PCK@0.1 {result['val']['pck']:.3f}, mean error {result['val']['px_error']:.2f} px")
@@ -47,13 +48,13 @@ def export(args: argparse.Namespace) -> int:
 
 def train_detector(args: argparse.Namespace) -> int:
     """Train the object detector on BOP-format datasets (needs the ``train`` extra)."""
-    loop = training_module("detector_loop", "detector training")
     n, ranges = len(args.datasets), args.image_ids
     if ranges is not None and len(ranges) != n:
         raise UsageError(f"give one --image-ids per --dataset (got {len(ranges)} for {n}); 'all' for none")
     if ranges is not None:
         ranges = [None if r == "all" else r for r in ranges]  # the config checks each range
     cfg = config_from_args(DetectorTrainConfig, args, image_ids=ranges)
+    loop = training_module("detector_loop", "detector training")
     result = loop.train_detector(cfg, resume=args.resume)
     if result["val"]:
         print(f"validation mean AP@0.5 {100 * result['val']['map50']:.1f} %")
@@ -72,8 +73,8 @@ def export_detector(args: argparse.Namespace) -> int:
 
 def train_classes(args: argparse.Namespace) -> int:
     """Train the class-level keypoint network on class renders (needs the ``train`` extra)."""
-    loop = training_module("class_loop", "training")
     cfg = config_from_args(ClassTrainConfig, args)
+    loop = training_module("class_loop", "training")
     result = loop.train_classes(cfg, resume=args.resume)
     if result["val"]:
         print(f"validation PCK@0.1 {result['val']['pck']:.3f}, mean error {result['val']['px_error']:.2f} px")

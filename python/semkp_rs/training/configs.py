@@ -98,6 +98,7 @@ def check_mix(mix, n: int) -> None:
 
 
 def check_val_fraction(cfg) -> None:
+    """``cfg.val_fraction`` in [0, 1); else :class:`InvalidParameterError`."""
     v = cfg.val_fraction
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v < 1.0:
         raise InvalidParameterError(f"val_fraction must lie in [0, 1), got {v!r}")
@@ -120,11 +121,10 @@ def check_augmentation(options) -> Augmentation:
     return aug
 
 
-def check_keypoint_options(cfg) -> None:
-    """The options both keypoint trainers share (the optimisation fields, the network's, the
-    validation share), each in its domain, before any data is loaded; else
+def check_network_options(cfg) -> None:
+    """The keypoint network's fields of ``cfg`` (:class:`KeypointNetworkConfig`'s, and a class
+    network's viewpoint head), each in its domain and together an architecture's; else
     :class:`InvalidParameterError` naming the option."""
-    check_optimisation(cfg)
     if cfg.arch not in ARCHITECTURE_CONFIGS:
         known = ", ".join(ARCHITECTURE_CONFIGS)
         raise InvalidParameterError(f"invalid arch: must be one of {known}, got {cfg.arch!r}")
@@ -143,9 +143,17 @@ def check_keypoint_options(cfg) -> None:
         finite_non_negative(cfg, "viewpoint_weight")
     limits.check_integer(cfg.width, InvalidParameterError, "width", 8, limits.MAX_NETWORK_WIDTH)
     limits.check_integer(cfg.stacks, InvalidParameterError, "stacks", 1, limits.MAX_STACKS)
-    check_augmentation(cfg.augmentation)
     limits.check_side(cfg.input_size, InvalidParameterError, "input_size", limits.MAX_NETWORK_INPUT, lower=16)
     network_config_for(cfg, 1)  # input_size, width, stacks in the architecture's domain
+
+
+def check_keypoint_options(cfg) -> None:
+    """The options both keypoint trainers share (the optimisation fields, the network's, the
+    augmentation, the validation share), each in its domain, before any data is loaded; else
+    :class:`InvalidParameterError` naming the option."""
+    check_optimisation(cfg)
+    check_network_options(cfg)
+    check_augmentation(cfg.augmentation)
     check_val_fraction(cfg)
 
 
@@ -330,6 +338,10 @@ class OptimisationConfig:
     device: str | None = option(None, "cpu, cuda, …", default_help="CUDA when present")
 
     def __post_init__(self):
+        self.check()
+
+    def check(self) -> None:
+        """Every field in its domain; else :class:`InvalidParameterError` naming it."""
         check_optimisation(self)
 
 
@@ -366,6 +378,13 @@ class KeypointNetworkConfig:
         20.0, "α of the per-pixel L2 weight 1 + α·target, 0 for a plain mean squared error"
     )  # plain MSE sits at the all-zero output for hundreds of steps
 
+    def __post_init__(self):
+        self.check()
+
+    def check(self) -> None:
+        """Every field in its domain; else :class:`InvalidParameterError` naming it."""
+        check_network_options(self)
+
 
 # --- the trainers -----------------------------------------------------------------------------
 
@@ -375,6 +394,8 @@ INIT_HELP = "checkpoint whose weights start the run (fine-tuning)"
 
 @dataclass
 class _TrainInputs:
+    """:class:`TrainConfig`'s own fields: its base classes' fields come after these."""
+
     dataset: str | list[str] = option(
         help="BOP dataset folder with kpts3d.json at its root (repeat to mix, e.g. renders and real frames)",
         action="append",
@@ -418,6 +439,8 @@ class TrainConfig(OptimisationConfig, KeypointNetworkConfig, _TrainInputs):
 
 @dataclass
 class _ClassTrainInputs:
+    """:class:`ClassTrainConfig`'s inputs: its base classes' fields come after these."""
+
     renders: str | list[str] = option(help="class-render folder (repeat to mix)", action="append")
     out: str = option(help=OUT_HELP)
     val_fraction: float = option(0.03, "last share of each folder's images held out")
@@ -458,6 +481,8 @@ class ClassTrainConfig(OptimisationConfig, KeypointNetworkConfig, _ClassTrainInp
 
 @dataclass
 class _DetectorTrainInputs:
+    """:class:`DetectorTrainConfig`'s inputs and network: the optimisation fields come after these."""
+
     datasets: list[str] = option(
         help="BOP dataset folder (repeat to mix renders and real frames)", flag="--dataset", action="append"
     )
@@ -512,6 +537,7 @@ __all__ = [
     "ARCHITECTURE_CONFIGS", "ENCODER_BLOCKS", "FROZEN_BLOCKS", "HEATMAP_STRIDE", "ClassTrainConfig",
     "DetectorTrainConfig", "HourglassConfig", "KeypointNetworkConfig", "Lite0KeypointConfig",
     "OptimisationConfig", "TrainConfig", "check_augmentation", "check_detector_config", "check_device_name",
-    "check_keypoint_options", "check_mix", "check_optimisation", "check_val_fraction", "finite_non_negative",
-    "network_config", "network_config_for", "parse_id_range", "shared",
+    "check_keypoint_options", "check_mix", "check_network_options", "check_optimisation",
+    "check_val_fraction", "finite_non_negative", "network_config", "network_config_for", "parse_id_range",
+    "shared",
 ]  # fmt: skip
