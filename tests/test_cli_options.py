@@ -297,3 +297,21 @@ def test_annotations_are_read_not_evaluated():
     assert threads.type == "int | None"
     args = build_parser().parse_args(["train", "--dataset", "d", "--out", "o", "--threads", "2"])
     assert config_from_args(TrainConfig, args).threads == 2
+
+
+@pytest.mark.parametrize("seed", [-1, 2**63, 1.5, True])
+def test_a_bad_seed_is_refused_before_any_work(tmp_path, seed):
+    """The hand-written ``--seed`` of the renderers and the class benchmark is checked by each
+    entry point's one rule (:func:`semkp_rs.limits.check_seed`) before anything is read or made."""
+    from semkp_rs import InvalidParameterError
+    from semkp_rs.errors import RenderError
+    from semkp_rs.evaluation import evaluate_classes
+
+    missing = tmp_path / "missing"
+    with pytest.raises(RenderError, match="invalid seed"):
+        synthesis.write_dataset(tmp_path / "a", missing, missing, 1, SynthesisConfig(), seed=seed)
+    with pytest.raises(RenderError, match="invalid seed"):
+        class_render_writer.write_class_renders(tmp_path / "b", missing, 1, seed=seed)
+    with pytest.raises(InvalidParameterError, match="invalid seed"):
+        evaluate_classes(missing, None, missing, tmp_path / "c", seed=seed)
+    assert not list(tmp_path.iterdir()), "nothing written"

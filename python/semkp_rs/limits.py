@@ -71,6 +71,16 @@ def check_integer(value, error, name: str, lo: int, hi: int | None = None, why: 
         raise error(f"invalid {name}: must be an integer {span}{f' ({why})' if why else ''}, got {value!r}")
 
 
+#: Seeds are integers in [0, SEED_LIMIT): numpy's generators take any integer >= 0, torch's a 64-bit one.
+SEED_LIMIT = 2**63
+
+
+def check_seed(value, error, name: str = "seed") -> None:
+    """``value`` is a seed, an integer in [0, :data:`SEED_LIMIT`); else ``error`` naming it."""
+    if not _integer(value) or not 0 <= value < SEED_LIMIT:
+        raise error(f"invalid {name}: must be an integer in [0, 2⁶³), got {value!r}")
+
+
 def check_threads(value, error, name: str = "threads") -> None:
     """``value`` is a thread count in [1, THREADS_PER_CPU × this machine's CPUs]; else ``error`` (an
     exception class) with the numbers. ``None`` (the library's own choice) passes."""

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from semkp_rs import limits
 from semkp_rs._core import InvalidParameterError, ShapeModel
 from semkp_rs.camera import project
 from semkp_rs.class_models import ClassModel, build_class_model
@@ -261,6 +262,7 @@ def evaluate_classes(
     """Run the benchmark on a class-render folder of held-out models; writes ``class_benchmark.json``,
     ``per_render.json``, ``table.md``, ``rotation_cdf.png`` and ``overlays/`` under ``out`` and
     returns the summary."""
+    limits.check_seed(seed, InvalidParameterError)
     bench = _bench(renders, model, cad_root, threads)
     rng = np.random.default_rng(seed)
     report = Report(out, LAYOUT).begin()  # only once every input is known to be good

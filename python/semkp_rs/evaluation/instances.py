@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from semkp_rs import metrics
+from semkp_rs import limits, metrics
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.bop_results import Detection as BopDetection
 from semkp_rs.bop_results import Estimate, read_detections, write_atomically, write_detections, write_results
@@ -284,6 +284,7 @@ def evaluate(
         if m not in labels:
             raise InvalidParameterError(f"method must be among {labels}, got {m!r}")
     variants = [v for v in VARIANTS if methods is None or v[0] in methods]
+    limits.check_seed(seed, InvalidParameterError)
     _check_engine(engine, spec)
     if boxes == "detect" and estimator.object_detector is None:
         raise InvalidParameterError(

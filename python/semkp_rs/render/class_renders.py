@@ -291,6 +291,7 @@ def write_class_renders(
     if isinstance(per_model, bool) or not isinstance(per_model, int) or per_model < 1:
         raise RenderError(f"per_model must be an integer ≥ 1, got {per_model!r}")
     limits.check_workers(workers, RenderError)
+    limits.check_seed(seed, RenderError)
     check_engine(engine)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise RenderError(f"{out} exists and is not an empty folder: give a new --out")

@@ -590,6 +590,7 @@ def write_dataset(
     if frames < 1:
         raise RenderError(f"frames must be ≥ 1, got {frames}")
     limits.check_workers(workers, RenderError)
+    limits.check_seed(seed, RenderError)
     check_engine(engine)
     check_config(cfg, real_frames=real_dataset is not None)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):

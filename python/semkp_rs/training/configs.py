@@ -77,8 +77,7 @@ def check_optimisation(cfg) -> None:
         cfg.batch_size, InvalidParameterError, "batch_size", 1, limits.MAX_BATCH_SIZE, "memory per crop"
     )
     limits.check_threads(cfg.threads, InvalidParameterError)
-    if isinstance(cfg.seed, bool) or not isinstance(cfg.seed, int) or not 0 <= cfg.seed < 2**63:
-        raise InvalidParameterError(f"invalid seed: must be an integer in [0, 2⁶³), got {cfg.seed!r}")
+    limits.check_seed(cfg.seed, InvalidParameterError)
     finite_non_negative(cfg, "lr")
     if cfg.lr <= 0:
         raise InvalidParameterError(f"invalid lr: must be > 0, got {cfg.lr!r}")
