@@ -12,6 +12,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 
 use crate::camera::Intrinsics;
 use crate::error::{FitError, Result};
+use crate::fit::FullPerspective;
 use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmScratch};
 use crate::observations::{FitOptions, Prior, Robust};
 use crate::robust::{
@@ -27,55 +28,7 @@ use crate::weak_perspective::{
     NormalisedOutcome, WeakPerspectiveScratch, NEAR_TOL, PRIOR_PASSES,
 };
 
-/// Result of a full-perspective fit, in the model's units (translation) and pixels (residual).
-#[derive(Debug, Clone, PartialEq)]
-#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
-pub struct FullPerspectiveFit {
-    pub rotation: Matrix3<f64>,
-    /// `X_cam = R X + t`, in the shape model's units.
-    pub translation: Vector3<f64>,
-    pub coeffs: Vec<f64>,
-    /// Camera-frame depth of every model keypoint.
-    pub depths: Vec<f64>,
-    /// Final objective, in px²: the truncated quadratic `½ Σ_j min(d_j ‖reprojection error_j‖²,
-    /// ĉ²) + λ/2 Σ (c_i/σ_i)²` (with the robust loss off, `½ Σ_j d_j ‖…‖² + λ/2 Σ (c_i/σ_i)²`).
-    pub residual: f64,
-    /// Iterations of the winning start's full-perspective refinement, ≤ max_iter.
-    pub iterations: usize,
-    /// Why the winning start stopped ([`Self::converged`]: on the gradient test, with every
-    /// weighted keypoint in front of the camera).
-    pub status: FitStatus,
-    /// Weighted keypoints at depth ≤ 0 (a rejected solution when non-zero).
-    pub points_behind_camera: usize,
-    /// Per keypoint: kept by the robust loss (see [`crate::Robust`]).
-    pub inliers: Vec<bool>,
-    /// The prior weight λ the fit ended with, px².
-    pub lam: f64,
-    /// The inlier threshold ĉ in px, or `None` with the robust loss off.
-    pub robust_scale: Option<f64>,
-    /// The other refined start (the planar or depth-reversal ambiguity) when its objective is
-    /// within a factor of 4 of the winner's (always for planar shapes) and its rotation differs by
-    /// more than [`crate::starts::DISTINCT_DEG`]; empty otherwise.
-    pub alternatives: Vec<FullPerspectiveAlternative>,
-}
-
-impl FullPerspectiveFit {
-    /// `status == Converged`.
-    pub fn converged(&self) -> bool {
-        self.status.is_converged()
-    }
-}
-
-/// A second solution of a full-perspective fit (see [`FullPerspectiveFit::alternatives`]).
-#[derive(Debug, Clone, PartialEq)]
-#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
-pub struct FullPerspectiveAlternative {
-    pub rotation: Matrix3<f64>,
-    pub translation: Vector3<f64>,
-    pub coeffs: Vec<f64>,
-    /// Its objective, comparable to the winner's `residual`, px².
-    pub residual: f64,
-}
+pub use crate::fit::{FullPerspectiveAlternative, FullPerspectiveFit};
 
 /// Budget of the weak-perspective starts.
 const START_MAX_ITER: usize = 4;
@@ -345,7 +298,7 @@ pub fn fit_full_perspective_with(
         {
             vec![FullPerspectiveAlternative {
                 rotation: alt.r,
-                translation: alt.t,
+                placement: alt.t,
                 coeffs: alt.c.clone(),
                 residual: other.cost * spread2,
             }]
@@ -354,13 +307,15 @@ pub fn fit_full_perspective_with(
     };
     let fit = FullPerspectiveFit {
         rotation: winner.r,
-        translation: winner.t,
+        projection: FullPerspective {
+            translation: winner.t,
+            depths,
+            points_behind_camera: behind,
+        },
         coeffs: winner.c.clone(),
-        depths,
         residual: cost * spread2,
         iterations,
         status,
-        points_behind_camera: behind,
         inliers: eff[0].iter().map(|&e| e > 0.0).collect(),
         lam: if kk == 0 { 0.0 } else { lam * spread2 },
         robust_scale: c2.map(|c2| c2.sqrt() * obs.spread),
@@ -369,9 +324,9 @@ pub fn fit_full_perspective_with(
     let finite = fit
         .rotation
         .iter()
-        .chain(fit.translation.iter())
+        .chain(fit.projection.translation.iter())
         .chain(&fit.coeffs)
-        .chain(&fit.depths)
+        .chain(&fit.projection.depths)
         .all(|v| v.is_finite());
     if !finite || !fit.residual.is_finite() {
         return Err(FitError::IllConditioned("full perspective"));

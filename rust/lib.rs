@@ -13,6 +13,7 @@
 pub mod batch;
 pub mod camera;
 pub mod error;
+pub mod fit;
 pub mod full_perspective;
 mod lm;
 pub mod observations;
@@ -31,15 +32,17 @@ mod python;
 pub use batch::{fit_full_perspective_batch, fit_weak_perspective_batch, BatchError};
 pub use camera::Intrinsics;
 pub use error::{FitError, Result};
+pub use fit::{
+    Alternative, Fit, FullPerspective, FullPerspectiveAlternative, FullPerspectiveFit, Placement,
+    Projection, WeakPerspective, WeakPerspectiveAlternative, WeakPerspectiveFit,
+};
 pub use full_perspective::{
-    fit_full_perspective, fit_full_perspective_with, FullPerspectiveAlternative,
-    FullPerspectiveFit, FullPerspectiveScratch,
+    fit_full_perspective, fit_full_perspective_with, FullPerspectiveScratch,
 };
 pub use observations::{FitOptions, Prior, Robust};
 pub use rotation::{project_to_so3, rotation_error_deg};
 pub use shape::{Components, ShapeModel};
 pub use status::FitStatus;
 pub use weak_perspective::{
-    fit_weak_perspective, fit_weak_perspective_with, WeakPerspectiveAlternative,
-    WeakPerspectiveFit, WeakPerspectiveScratch,
+    fit_weak_perspective, fit_weak_perspective_with, WeakPerspectiveScratch,
 };

@@ -10,6 +10,7 @@
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 use crate::error::{FitError, Result};
+use crate::fit::WeakPerspective;
 use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmOutcome, LmScratch};
 use crate::observations::{
     FitOptions, Observations, Prior, Robust, AUTO_PRIOR_START, AUTO_ROBUST_SCALE,
@@ -24,57 +25,6 @@ use crate::shape::{Axes, ShapeModel};
 use crate::starts::{distinct, good_fit, rivals, within_rival};
 use crate::status::FitStatus;
 
-/// Result of a weak-perspective fit, in the caller's pixel units.
-#[derive(Debug, Clone, PartialEq)]
-#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
-pub struct WeakPerspectiveFit {
-    /// Full 3×3 proper rotation; its first two rows are R̄.
-    pub rotation: Matrix3<f64>,
-    /// Image position (px) of the model origin.
-    pub translation: Vector2<f64>,
-    /// Pixels per model unit.
-    pub scale: f64,
-    pub coeffs: Vec<f64>,
-    /// Final objective, in px²: the truncated quadratic `½ Σ_j min(d_j ‖r_j‖², ĉ²) + λ/2 Σ
-    /// (c_i/σ_i)²` (with the robust loss off, `½ Σ_j d_j ‖r_j‖² + λ/2 Σ (c_i/σ_i)²`).
-    pub residual: f64,
-    /// Iterations (alternation sweeps, Levenberg–Marquardt steps) spent on the winning start, ≤ max_iter.
-    pub iterations: usize,
-    /// Why the winning start stopped ([`Self::converged`] says whether it converged).
-    pub status: FitStatus,
-    /// Per keypoint: kept by the robust loss (all weighted keypoints when it is off); keypoints
-    /// of weight 0 are never inliers.
-    pub inliers: Vec<bool>,
-    /// The prior weight λ the fit ended with, px².
-    pub lam: f64,
-    /// The inlier threshold ĉ in px (for a keypoint of weight 1), or `None` with the robust loss off.
-    pub robust_scale: Option<f64>,
-    /// Other local minima worth knowing — the depth reversal of a (near-)planar or ambiguous
-    /// shape, when its objective is within 4× of the winner's (always for planar shapes) and its
-    /// rotation differs by more than [`DISTINCT_DEG`] — each with its residual; empty when the
-    /// winner is clear.
-    pub alternatives: Vec<WeakPerspectiveAlternative>,
-}
-
-impl WeakPerspectiveFit {
-    /// `status == Converged`.
-    pub fn converged(&self) -> bool {
-        self.status.is_converged()
-    }
-}
-
-/// A second solution of a weak-perspective fit (see [`WeakPerspectiveFit::alternatives`]).
-#[derive(Debug, Clone, PartialEq)]
-#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
-pub struct WeakPerspectiveAlternative {
-    pub rotation: Matrix3<f64>,
-    pub translation: Vector2<f64>,
-    pub scale: f64,
-    pub coeffs: Vec<f64>,
-    /// Its objective, comparable to the winner's `residual`, px².
-    pub residual: f64,
-}
-
 /// Gradient tolerance of a solve that is followed by a polish at a re-estimated prior.
 pub(crate) const NEAR_TOL: f64 = 1e-4;
 
@@ -84,6 +34,7 @@ pub(crate) const PRIOR_PASSES: usize = 3;
 /// Alternation sweeps before the joint finish: enough to settle the coupled scale and shape.
 const SWEEPS: usize = 3;
 
+pub use crate::fit::{WeakPerspectiveAlternative, WeakPerspectiveFit};
 pub use crate::starts::DISTINCT_DEG;
 
 /// Shapes thinner than this (smallest over middle axis of their weighted keypoints) are treated as
@@ -154,22 +105,20 @@ pub fn fit_weak_perspective_with(
             let (translation, scale) = to_px(st);
             WeakPerspectiveAlternative {
                 rotation: st.r,
-                translation,
-                scale,
+                placement: WeakPerspective { scale, translation },
                 coeffs: st.c.clone(),
                 residual: scratch.costs[i] * spread * spread,
             }
         })
         .filter(|a| {
             a.rotation.iter().chain(&a.coeffs).all(|v| v.is_finite())
-                && a.scale.is_finite()
+                && a.placement.scale.is_finite()
                 && a.residual.is_finite()
         })
         .collect();
     let fit = WeakPerspectiveFit {
         rotation: best.r,
-        translation,
-        scale,
+        projection: WeakPerspective { scale, translation },
         coeffs: best.c.clone(),
         residual: scratch.costs[0] * spread * spread,
         iterations: out.iterations,
@@ -186,10 +135,11 @@ pub fn fit_weak_perspective_with(
     let finite = fit
         .rotation
         .iter()
-        .chain(fit.translation.iter())
+        .chain(fit.projection.translation.iter())
         .chain(&fit.coeffs)
         .all(|v| v.is_finite());
-    if !finite || !(fit.scale > 0.0) || !fit.scale.is_finite() || !fit.residual.is_finite() {
+    let scale = fit.projection.scale;
+    if !finite || !(scale > 0.0) || !scale.is_finite() || !fit.residual.is_finite() {
         return Err(FitError::IllConditioned("weak perspective"));
     }
     Ok(fit)

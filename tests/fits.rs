@@ -37,11 +37,11 @@ fn weak_perspective_is_exact_on_scaled_orthographic_data() {
                     fit.iterations
                 );
                 assert!(
-                    (fit.scale - s).abs() < 1e-6 * s,
+                    (fit.projection.scale - s).abs() < 1e-6 * s,
                     "scale {} vs {s}",
-                    fit.scale
+                    fit.projection.scale
                 );
-                assert!((fit.translation - t).norm() < 1e-5 * s);
+                assert!((fit.projection.translation - t).norm() < 1e-5 * s);
                 for (a, b) in fit.coeffs.iter().zip(&c) {
                     assert!((a - b).abs() < 1e-5);
                 }
@@ -76,10 +76,10 @@ fn full_perspective_is_exact_on_perspective_data() {
                 &EXACT,
             )
             .unwrap();
-            assert!(fit.converged() && fit.points_behind_camera == 0);
+            assert!(fit.converged() && fit.projection.points_behind_camera == 0);
             assert!(rotation_error_deg(&fit.rotation, &r) < 0.01, "p={p} k={k}");
-            assert!((fit.translation - t).norm() < 1e-7 * t.norm());
-            for (j, z) in fit.depths.iter().enumerate() {
+            assert!((fit.projection.translation - t).norm() < 1e-7 * t.norm());
+            for (j, z) in fit.projection.depths.iter().enumerate() {
                 assert!((z - (r * model.point(j, &c) + t).z).abs() < 1e-7 * t.z);
             }
         }

@@ -73,7 +73,7 @@ proptest! {
         let defaults = FitOptions { max_iter: 60, ..FitOptions::default() };
         for o in [&opts, &defaults] {
             if let Ok(fit) = fit_weak_perspective(&kp, &model, w.as_deref(), o) {
-                prop_assert!(finite_matrix(&fit.rotation) && fit.scale.is_finite() && fit.residual.is_finite());
+                prop_assert!(finite_matrix(&fit.rotation) && fit.projection.scale.is_finite() && fit.residual.is_finite());
                 prop_assert!((fit.rotation.determinant() - 1.0).abs() < 1e-9);
                 prop_assert!(fit.lam.is_finite() && fit.iterations <= 60);
             }
@@ -81,8 +81,8 @@ proptest! {
         let k = Matrix3::new(kv[0], kv[1], kv[2], 0.0, kv[3], kv[4], 0.0, 0.0, 1.0);
         for o in [&opts, &defaults] {
             if let Ok(fit) = fit_full_perspective(&kp, &k, &model, w.as_deref(), None, o) {
-                prop_assert!(finite_matrix(&fit.rotation) && fit.translation.iter().all(|v| v.is_finite()));
-                prop_assert!(fit.depths.iter().all(|v| v.is_finite()) && fit.residual.is_finite());
+                prop_assert!(finite_matrix(&fit.rotation) && fit.projection.translation.iter().all(|v| v.is_finite()));
+                prop_assert!(fit.projection.depths.iter().all(|v| v.is_finite()) && fit.residual.is_finite());
                 prop_assert!(fit.iterations <= 60);
             }
         }

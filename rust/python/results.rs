@@ -8,8 +8,7 @@ use pyo3::types::PyDict;
 
 use super::convert::matrix_to_py;
 use super::pickling::{decode, reduce, Reduced};
-use crate::full_perspective::FullPerspectiveFit;
-use crate::weak_perspective::WeakPerspectiveFit;
+use crate::fit::{Fit, FullPerspectiveFit, Projection, WeakPerspectiveFit};
 
 /// A single-fit result class: the getters both kinds of fit share, written once, plus `$extra`.
 macro_rules! pose_result {
@@ -36,7 +35,7 @@ macro_rules! pose_result {
             }
             #[getter]
             fn t<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-                self.fit.translation.as_slice().to_vec().into_pyarray(py)
+                self.fit.projection.translation().to_vec().into_pyarray(py)
             }
             #[getter]
             fn coeffs<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
@@ -107,7 +106,7 @@ pose_result!(
     PyWeakPerspectiveResult, "WeakPerspectiveResult", WeakPerspectiveFit, {
         #[getter]
         fn scale(&self) -> f64 {
-            self.fit.scale
+            self.fit.projection.scale
         }
         /// Other solutions worth knowing (the depth reversal of a planar or ambiguous shape,
         /// within 4× of the winner's residual and more than 1° from it): dicts with R, t, scale,
@@ -118,15 +117,15 @@ pose_result!(
                 .alternatives
                 .iter()
                 .map(|a| {
-                    let t = a.translation.as_slice();
-                    alternative_dict(py, &a.rotation, t, Some(a.scale), &a.coeffs, a.residual)
+                    let (t, s) = (a.placement.translation.as_slice(), a.placement.scale);
+                    alternative_dict(py, &a.rotation, t, Some(s), &a.coeffs, a.residual)
                 })
                 .collect()
         }
         fn __repr__(&self) -> String {
             format!(
                 "WeakPerspectiveResult(scale={:.6}, residual={:.6}, iterations={}, status={})",
-                self.fit.scale, self.fit.residual, self.fit.iterations, self.fit.status
+                self.fit.projection.scale, self.fit.residual, self.fit.iterations, self.fit.status
             )
         }
     }
@@ -137,11 +136,11 @@ pose_result!(
     PyFullPerspectiveResult, "FullPerspectiveResult", FullPerspectiveFit, {
         #[getter]
         fn depths<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-            self.fit.depths.clone().into_pyarray(py)
+            self.fit.projection.depths.clone().into_pyarray(py)
         }
         #[getter]
         fn points_behind_camera(&self) -> usize {
-            self.fit.points_behind_camera
+            self.fit.projection.points_behind_camera
         }
         /// The other refined solution (the planar or depth-reversal ambiguity) when its residual
         /// is within 4× of the winner's (always for planar shapes) and it is more than 1° from
@@ -152,13 +151,13 @@ pose_result!(
                 .alternatives
                 .iter()
                 .map(|a| {
-                    let t = a.translation.as_slice();
+                    let t = a.placement.as_slice();
                     alternative_dict(py, &a.rotation, t, None, &a.coeffs, a.residual)
                 })
                 .collect()
         }
         fn __repr__(&self) -> String {
-            let t = self.fit.translation;
+            let t = self.fit.projection.translation;
             format!(
                 "FullPerspectiveResult(t=[{:.6}, {:.6}, {:.6}], residual={:.6}, iterations={}, status={})",
                 t.x, t.y, t.z, self.fit.residual, self.fit.iterations, self.fit.status
@@ -179,38 +178,32 @@ trait PoseFit {
     fn inliers(&self) -> &[bool];
 }
 
-macro_rules! impl_pose_fit {
-    ($fit:ty) => {
-        impl PoseFit for $fit {
-            fn rotation(&self) -> &Matrix3<f64> {
-                &self.rotation
-            }
-            fn translation(&self) -> &[f64] {
-                self.translation.as_slice()
-            }
-            fn coeffs(&self) -> &[f64] {
-                &self.coeffs
-            }
-            fn residual(&self) -> f64 {
-                self.residual
-            }
-            fn iterations(&self) -> usize {
-                self.iterations
-            }
-            fn converged(&self) -> bool {
-                self.converged()
-            }
-            fn status(&self) -> crate::FitStatus {
-                self.status
-            }
-            fn inliers(&self) -> &[bool] {
-                &self.inliers
-            }
-        }
-    };
+impl<P: Projection> PoseFit for Fit<P> {
+    fn rotation(&self) -> &Matrix3<f64> {
+        &self.rotation
+    }
+    fn translation(&self) -> &[f64] {
+        self.projection.translation()
+    }
+    fn coeffs(&self) -> &[f64] {
+        &self.coeffs
+    }
+    fn residual(&self) -> f64 {
+        self.residual
+    }
+    fn iterations(&self) -> usize {
+        self.iterations
+    }
+    fn converged(&self) -> bool {
+        self.converged()
+    }
+    fn status(&self) -> crate::FitStatus {
+        self.status
+    }
+    fn inliers(&self) -> &[bool] {
+        &self.inliers
+    }
 }
-impl_pose_fit!(WeakPerspectiveFit);
-impl_pose_fit!(FullPerspectiveFit);
 
 #[derive(serde::Serialize, serde::Deserialize)]
 pub(super) enum BatchFits {
@@ -308,7 +301,9 @@ impl PyBatchResult {
     #[getter]
     fn scale<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         match &self.fits {
-            BatchFits::Weak(f) => Ok(Array1::from_iter(f.iter().map(|x| x.scale)).into_pyarray(py)),
+            BatchFits::Weak(f) => {
+                Ok(Array1::from_iter(f.iter().map(|x| x.projection.scale)).into_pyarray(py))
+            }
             BatchFits::Full(_) => Err(pyo3::exceptions::PyAttributeError::new_err(
                 "a full-perspective batch has no scale",
             )),
