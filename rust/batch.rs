@@ -10,14 +10,11 @@ use nalgebra::{Matrix3, Vector2};
 use rayon::prelude::*;
 
 use crate::error::{FitError, Result};
-use crate::full_perspective::{
-    fit_full_perspective_with, FullPerspectiveFit, FullPerspectiveScratch,
-};
+use crate::fit::{FullPerspectiveFit, WeakPerspectiveFit};
+use crate::full_perspective::{fit_full_perspective_with, FullPerspectiveScratch};
 use crate::observations::FitOptions;
 use crate::shape::ShapeModel;
-use crate::weak_perspective::{
-    fit_weak_perspective_with, WeakPerspectiveFit, WeakPerspectiveScratch,
-};
+use crate::weak_perspective::{fit_weak_perspective_with, WeakPerspectiveScratch};
 
 /// A failed instance of a batch, with its index.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -94,6 +91,34 @@ fn first_error<T>(
     Ok(out)
 }
 
+/// Fit every instance of a batch with `fit` (one scratch per thread): `keypoints` is `n × p` points,
+/// `weights` `n × p`. Every instance is fitted; the failure of the lowest index is the error.
+fn fit_batch<S, F>(
+    keypoints: &[Vector2<f64>],
+    model: &ShapeModel,
+    weights: Option<&[f64]>,
+    fit: impl Fn(&mut S, &[Vector2<f64>], Option<&[f64]>) -> Result<F> + Sync,
+) -> std::result::Result<Vec<F>, BatchError>
+where
+    S: Default,
+    F: Send,
+{
+    let p = model.num_keypoints();
+    let n =
+        check_lengths(model, keypoints, weights).map_err(|error| BatchError { index: 0, error })?;
+    let results = pool().install(|| {
+        (0..n)
+            .into_par_iter()
+            .map_init(S::default, |scratch, i| {
+                let w = weights.map(|w| &w[i * p..(i + 1) * p]);
+                fit(scratch, &keypoints[i * p..(i + 1) * p], w)
+                    .map_err(|error| BatchError { index: i, error })
+            })
+            .collect()
+    });
+    first_error(results)
+}
+
 /// Weak-perspective fits of `n` instances: `keypoints` is `n × p` points, `weights` `n × p`.
 /// Every instance is fitted; the failure of the lowest index is returned as the error.
 pub fn fit_weak_perspective_batch(
@@ -102,20 +127,14 @@ pub fn fit_weak_perspective_batch(
     weights: Option<&[f64]>,
     opts: &FitOptions,
 ) -> std::result::Result<Vec<WeakPerspectiveFit>, BatchError> {
-    let p = model.num_keypoints();
-    let n =
-        check_lengths(model, keypoints, weights).map_err(|error| BatchError { index: 0, error })?;
-    let results = pool().install(|| {
-        (0..n)
-            .into_par_iter()
-            .map_init(WeakPerspectiveScratch::default, |scratch, i| {
-                let w = weights.map(|w| &w[i * p..(i + 1) * p]);
-                fit_weak_perspective_with(scratch, &keypoints[i * p..(i + 1) * p], model, w, opts)
-                    .map_err(|error| BatchError { index: i, error })
-            })
-            .collect()
-    });
-    first_error(results)
+    fit_batch(
+        keypoints,
+        model,
+        weights,
+        |scratch: &mut WeakPerspectiveScratch, kp, w| {
+            fit_weak_perspective_with(scratch, kp, model, w, opts)
+        },
+    )
 }
 
 /// Full-perspective fits of `n` instances seen by one camera `k`.
@@ -126,26 +145,12 @@ pub fn fit_full_perspective_batch(
     weights: Option<&[f64]>,
     opts: &FitOptions,
 ) -> std::result::Result<Vec<FullPerspectiveFit>, BatchError> {
-    let p = model.num_keypoints();
-    let n =
-        check_lengths(model, keypoints, weights).map_err(|error| BatchError { index: 0, error })?;
-    let results = pool().install(|| {
-        (0..n)
-            .into_par_iter()
-            .map_init(FullPerspectiveScratch::default, |scratch, i| {
-                let w = weights.map(|w| &w[i * p..(i + 1) * p]);
-                fit_full_perspective_with(
-                    scratch,
-                    &keypoints[i * p..(i + 1) * p],
-                    k,
-                    model,
-                    w,
-                    None,
-                    opts,
-                )
-                .map_err(|error| BatchError { index: i, error })
-            })
-            .collect()
-    });
-    first_error(results)
+    fit_batch(
+        keypoints,
+        model,
+        weights,
+        |scratch: &mut FullPerspectiveScratch, kp, w| {
+            fit_full_perspective_with(scratch, kp, k, model, w, None, opts)
+        },
+    )
 }
