@@ -165,6 +165,26 @@ def test_batches_match_single_fits(rng):
         np.testing.assert_allclose(wb.scale[i], ws.scale, rtol=1e-12)
 
 
+def test_one_result_class_over_both_projections(rng):
+    """Both fits return a FitResult; ``projection`` says which, and the other projection's own
+    attributes raise AttributeError (so ``getattr(r, "scale", None)`` works on either)."""
+    m = deformable(rng, 10, 2)
+    _, _, uv, w = _noisy_scene(rng, m, rng.normal(size=2), 1.0, 0)
+    wp, fp = sk.fit_weak_perspective(uv, m, weights=w), sk.fit_full_perspective(uv, K, m, weights=w)
+    batch = sk.fit_weak_perspective_batch(np.stack([uv, uv]), m)
+    assert type(wp) is type(fp) is type(batch[1]) is sk.FitResult
+    assert (wp.projection, fp.projection) == ("weak", "full")
+    assert batch.projection == batch[-1].projection == "weak"
+    assert wp.t.shape == (2,) and fp.t.shape == (3,) and fp.depths.shape == (10,) and wp.scale > 0
+    assert repr(wp).startswith("FitResult(weak perspective, scale=") and "full perspective, t=[" in repr(fp)
+    for result, name in [(fp, "scale"), (wp, "depths"), (wp, "points_behind_camera")]:
+        other = "full" if result is fp else "weak"
+        with pytest.raises(AttributeError, match=f"a {other}-perspective result has no {name}"):
+            getattr(result, name)
+        assert getattr(result, name, None) is None
+    assert all("scale" in a for a in wp.alternatives) and not any("scale" in a for a in fp.alternatives)
+
+
 def test_rotation_error_definition():
     def rot_z(a):
         return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])

@@ -144,7 +144,7 @@ def test_shape_models_and_results_pickle_and_cross_a_spawn_pool(rng):
     with mp.get_context("spawn").Pool(1) as pool:
         (remote,) = pool.map(_fit_in_worker, [(model, uv)])
     assert np.array_equal(remote.R, wp.R) and remote.residual == wp.residual
-    for cls in (sk.ShapeModel, sk.WeakPerspectiveResult, sk.BatchResult):
+    for cls in (sk.ShapeModel, sk.FitResult, sk.BatchResult):
         with pytest.raises(sk.InvalidInputError, match="not a pickled"):
             cls._from_pickle(b"\x00")
 

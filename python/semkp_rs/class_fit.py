@@ -55,7 +55,7 @@ class ClassFit:
     scale: float | None  # wp: px per model unit
     coeffs: np.ndarray
     residual: float
-    result: object  # WeakPerspectiveResult or FullPerspectiveResult
+    result: object  # the fit's FitResult (weak or full perspective)
     chose_alternative: bool  # the planar choice took the fit's second solution
 
     @property

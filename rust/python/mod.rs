@@ -22,7 +22,7 @@ use fits::{
     fit_weak_perspective_py,
 };
 use options::PyFitOptions;
-use results::{PyBatchResult, PyFullPerspectiveResult, PyWeakPerspectiveResult};
+use results::{PyBatchResult, PyFitResult};
 use rotations::{check_intrinsics, project_to_so3, rotation_error_deg};
 use shape_model::PyShapeModel;
 
@@ -30,8 +30,7 @@ use shape_model::PyShapeModel;
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add_class::<PyShapeModel>()?;
-    m.add_class::<PyWeakPerspectiveResult>()?;
-    m.add_class::<PyFullPerspectiveResult>()?;
+    m.add_class::<PyFitResult>()?;
     m.add_class::<PyBatchResult>()?;
     m.add_class::<PyFitOptions>()?;
     m.add_function(wrap_pyfunction!(fit_weak_perspective_py, m)?)?;
