@@ -13,7 +13,9 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use crate::camera::Intrinsics;
 use crate::error::{FitError, Result};
 use crate::fit::FullPerspective;
-use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmScratch};
+use crate::lm::{
+    accumulate_point, add_shape_prior, minimize, shape_prior_methods, LeastSquares, LmScratch,
+};
 use crate::observations::{FitOptions, Prior, Robust};
 use crate::robust::{
     polish_prior, refine_inliers, tightened_threshold, truncated_cost, weighted_residuals,
@@ -362,21 +364,7 @@ struct FpProblem<'a> {
 impl LeastSquares for FpProblem<'_> {
     type State = FpState;
 
-    fn num_params(&self) -> usize {
-        6 + self.model.num_components()
-    }
-
-    fn lam(&self) -> f64 {
-        self.lam
-    }
-
-    fn prior_cost(&self, st: &FpState) -> f64 {
-        0.5 * self.lam * self.model.prior_energy(&st.c)
-    }
-
-    fn set_lam(&mut self, lam: f64) {
-        self.lam = lam;
-    }
+    shape_prior_methods!(FpState);
 
     fn cost(&self, d: &[f64], st: &FpState) -> Option<f64> {
         let mut f = 0.0;
@@ -389,7 +377,7 @@ impl LeastSquares for FpProblem<'_> {
                 f += d * ((u - self.camera.project(&x)) * self.inv_spread).norm_squared();
             }
         }
-        Some(0.5 * f + 0.5 * self.lam * self.model.prior_energy(&st.c))
+        Some(0.5 * f + self.prior_cost(st))
     }
 
     fn residual_sq(&self, st: &FpState, j: usize) -> f64 {
@@ -409,8 +397,6 @@ impl LeastSquares for FpProblem<'_> {
         jac: &mut [f64],
     ) -> f64 {
         let n = self.num_params();
-        h.fill(0.0);
-        g.fill(0.0);
         let cam = &self.camera;
         let mut f = 0.0;
         for (j, (u, &d)) in self.u.iter().zip(d).enumerate() {
@@ -449,14 +435,7 @@ impl LeastSquares for FpProblem<'_> {
             }
             accumulate_point(h, g, jac, [e.x, e.y], d, n);
         }
-        for (i, c) in st.c.iter().enumerate() {
-            let a = 6 + i;
-            let l = self.lam * self.model.precision(i);
-            h[a * n + a] += l;
-            g[a] += l * c;
-        }
-        symmetrize(h, n);
-        0.5 * f + 0.5 * self.lam * self.model.prior_energy(&st.c)
+        add_shape_prior(self.model, self.lam, &st.c, f, h, g, n)
     }
 
     fn retract(&self, st: &FpState, step: &[f64], out: &mut FpState) {

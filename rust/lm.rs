@@ -5,6 +5,7 @@
 //! unit-free: `max_i |g_i| / sqrt(H_ii) ≤ tol · sqrt(Σ d)`, i.e. no parameter direction can explain
 //! more than `tol` (relative to the keypoint spread) of the residual.
 
+use crate::shape::ShapeModel;
 use crate::spd::solve_spd_in_place;
 use crate::status::FitStatus;
 
@@ -15,7 +16,8 @@ pub(crate) trait LeastSquares {
     fn num_params(&self) -> usize;
     /// The objective, or `None` where it is undefined (a point behind the camera).
     fn cost(&self, d: &[f64], state: &Self::State) -> Option<f64>;
-    /// Gauss–Newton normal equations at `state`: `h = JᵀDJ (+ prior)`, `g = ∇f`; returns the cost.
+    /// Gauss–Newton normal equations at `state`: `h = JᵀDJ (+ prior)`, `g = ∇f`, into `h` and `g`
+    /// zeroed by the caller; returns the cost.
     /// `jac` (2 × num_params) is room for one keypoint's Jacobian.
     fn normal_equations(
         &self,
@@ -72,8 +74,7 @@ pub(crate) fn minimize<P: LeastSquares>(
     // The gradient test's unit: `sqrt(Σ d)`.
     let unit = d.iter().sum::<f64>().sqrt();
     let mut damping = 1e-6;
-    let mut cost =
-        problem.normal_equations(d, state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
+    let mut cost = normal_equations(problem, d, state, scratch);
     let mut iterations = 0;
     let mut stalled = 0;
     let mut stop = FitStatus::MaxIterations;
@@ -114,7 +115,7 @@ pub(crate) fn minimize<P: LeastSquares>(
         std::mem::swap(state, trial);
         damping = (damping / 8.0).max(1e-12);
         let previous = cost;
-        cost = problem.normal_equations(d, state, &mut scratch.h, &mut scratch.g, &mut scratch.jac);
+        cost = normal_equations(problem, d, state, scratch);
         // Steps that no longer change the cost can still shrink the gradient, but three in a row
         // mean rounding (or a large-residual minimum, where Gauss–Newton crawls): stop there and
         // let the gradient test judge.
@@ -138,6 +139,18 @@ pub(crate) fn minimize<P: LeastSquares>(
         iterations,
         status,
     }
+}
+
+/// The normal equations of `problem` at `state`, into the zeroed `scratch.h` and `scratch.g`.
+fn normal_equations<P: LeastSquares>(
+    problem: &P,
+    d: &[f64],
+    state: &P::State,
+    scratch: &mut LmScratch,
+) -> f64 {
+    scratch.h.fill(0.0);
+    scratch.g.fill(0.0);
+    problem.normal_equations(d, state, &mut scratch.h, &mut scratch.g, &mut scratch.jac)
 }
 
 fn gradient_converged(h: &[f64], g: &[f64], n: usize, threshold: f64) -> bool {
@@ -180,4 +193,50 @@ pub(crate) fn symmetrize(h: &mut [f64], n: usize) {
             h[a * n + b] = h[b * n + a];
         }
     }
+}
+
+/// The [`LeastSquares`] methods of the shape prior, alike in every objective over a pose (6
+/// parameters) and a shape model's coefficients: written once, for a problem with fields `model`
+/// and `lam` whose state `$state` keeps its coefficients in `c`.
+macro_rules! shape_prior_methods {
+    ($state:ty) => {
+        fn num_params(&self) -> usize {
+            6 + self.model.num_components()
+        }
+
+        fn lam(&self) -> f64 {
+            self.lam
+        }
+
+        fn set_lam(&mut self, lam: f64) {
+            self.lam = lam;
+        }
+
+        fn prior_cost(&self, st: &$state) -> f64 {
+            0.5 * self.lam * self.model.prior_energy(&st.c)
+        }
+    };
+}
+pub(crate) use shape_prior_methods;
+
+/// The end of such an objective's normal equations: the shape prior's curvature `λ/σ_i²` and
+/// gradient added for the coefficients `c` (after the 6 pose parameters), `h` mirrored; returns
+/// the cost, `½ data + λ/2 Σ (c_i/σ_i)²`.
+pub(crate) fn add_shape_prior(
+    model: &ShapeModel,
+    lam: f64,
+    c: &[f64],
+    data: f64,
+    h: &mut [f64],
+    g: &mut [f64],
+    n: usize,
+) -> f64 {
+    for (i, ci) in c.iter().enumerate() {
+        let a = 6 + i;
+        let l = lam * model.precision(i);
+        h[a * n + a] += l;
+        g[a] += l * ci;
+    }
+    symmetrize(h, n);
+    0.5 * data + 0.5 * lam * model.prior_energy(c)
 }

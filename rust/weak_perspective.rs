@@ -11,7 +11,10 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 
 use crate::error::{FitError, Result};
 use crate::fit::WeakPerspective;
-use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmOutcome, LmScratch};
+use crate::lm::{
+    accumulate_point, add_shape_prior, minimize, shape_prior_methods, symmetrize, LeastSquares,
+    LmOutcome, LmScratch,
+};
 use crate::observations::{
     FitOptions, Observations, Prior, Robust, AUTO_PRIOR_START, AUTO_ROBUST_SCALE,
 };
@@ -442,10 +445,6 @@ impl<'a> WpProblem<'a> {
         self.w[j] - Vector2::new(y.x, y.y) * st.s - st.t
     }
 
-    fn prior(&self, c: &[f64]) -> f64 {
-        0.5 * self.lam * self.model.prior_energy(c)
-    }
-
     fn cost_of(&self, d: &[f64], st: &WpState) -> f64 {
         let mut f = 0.0;
         for (j, &dj) in d.iter().enumerate() {
@@ -453,7 +452,7 @@ impl<'a> WpProblem<'a> {
                 f += dj * self.residual(st, j).norm_squared();
             }
         }
-        0.5 * f + self.prior(&st.c)
+        0.5 * f + self.prior_cost(st)
     }
 
     /// Make the scale positive: `(s, R) ~ (−s, diag(−1, −1, 1) R)` project identically.
@@ -594,21 +593,7 @@ impl<'a> WpProblem<'a> {
 impl LeastSquares for WpProblem<'_> {
     type State = WpState;
 
-    fn num_params(&self) -> usize {
-        6 + self.model.num_components()
-    }
-
-    fn lam(&self) -> f64 {
-        self.lam
-    }
-
-    fn prior_cost(&self, st: &WpState) -> f64 {
-        self.prior(&st.c)
-    }
-
-    fn set_lam(&mut self, lam: f64) {
-        self.lam = lam;
-    }
+    shape_prior_methods!(WpState);
 
     fn cost(&self, d: &[f64], st: &WpState) -> Option<f64> {
         Some(self.cost_of(d, st))
@@ -627,8 +612,6 @@ impl LeastSquares for WpProblem<'_> {
         jac: &mut [f64],
     ) -> f64 {
         let n = self.num_params();
-        h.fill(0.0);
-        g.fill(0.0);
         let mut f = 0.0;
         for (j, &dj) in d.iter().enumerate() {
             if dj == 0.0 {
@@ -649,14 +632,7 @@ impl LeastSquares for WpProblem<'_> {
             }
             accumulate_point(h, g, jac, [e.x, e.y], dj, n);
         }
-        for (i, c) in st.c.iter().enumerate() {
-            let a = 6 + i;
-            let l = self.lam * self.model.precision(i);
-            h[a * n + a] += l;
-            g[a] += l * c;
-        }
-        symmetrize(h, n);
-        0.5 * f + self.prior(&st.c)
+        add_shape_prior(self.model, self.lam, &st.c, f, h, g, n)
     }
 
     fn retract(&self, st: &WpState, step: &[f64], out: &mut WpState) {
