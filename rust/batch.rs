@@ -131,9 +131,7 @@ pub fn fit_weak_perspective_batch(
         keypoints,
         model,
         weights,
-        |scratch: &mut WeakPerspectiveScratch, kp, w| {
-            fit_weak_perspective_with(scratch, kp, model, w, opts)
-        },
+        |s: &mut WeakPerspectiveScratch, kp, w| fit_weak_perspective_with(s, kp, model, w, opts),
     )
 }
 
@@ -149,8 +147,8 @@ pub fn fit_full_perspective_batch(
         keypoints,
         model,
         weights,
-        |scratch: &mut FullPerspectiveScratch, kp, w| {
-            fit_full_perspective_with(scratch, kp, k, model, w, None, opts)
+        |s: &mut FullPerspectiveScratch, kp, w| {
+            fit_full_perspective_with(s, kp, k, model, w, None, opts)
         },
     )
 }
