@@ -171,6 +171,16 @@ pub(crate) struct GncOutcome {
     pub last: Option<LmOutcome>,
 }
 
+impl GncOutcome {
+    /// Count this stage's iterations into `used`, and let its last solve, if any, be `out`.
+    pub fn fold_into(self, out: &mut LmOutcome, used: &mut usize) {
+        *used += self.iterations;
+        if let Some(last) = self.last {
+            *out = last;
+        }
+    }
+}
+
 /// Buffers of the re-weighting.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct RobustScratch {

@@ -211,28 +211,7 @@ pub(crate) fn solve_normalised(
         st.c.clear();
         st.c.resize(k, 0.0);
     }
-    let planar = is_planar(obs);
-    let [best, candidate, trial] = states;
-    match planar
-        .then(|| planar_pair(model, &obs.w, d, &obs.axes))
-        .flatten()
-    {
-        // A planar shape: both solutions of the ambiguity in closed form.
-        Some([a, b]) => {
-            (best.r, best.s, best.t) = (a.rotation, a.scale, a.translation);
-            (candidate.r, candidate.s, candidate.t) = (b.rotation, b.scale, b.translation);
-        }
-        None => {
-            let init = relax(model, &obs.w, d);
-            (best.r, best.s, best.t) = (init.rotation, init.scale, init.translation);
-            // Depth reversal: reflect the scene in the image plane and the model in its
-            // thinnest plane.
-            candidate.r = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0))
-                * init.rotation
-                * thin_axis_reflection(&obs.axes);
-        }
-    }
-
+    set_starts(model, obs, states);
     let mut c2: Option<f64> = None;
     let mut bufs = RefineBuffers {
         lm,
@@ -240,75 +219,28 @@ pub(crate) fn solve_normalised(
         ridge,
         rhs,
     };
-    let [eff_a, eff_b] = eff;
-    // Per start: (outcome, iterations, λ); the winner is always in `best`, `eff_a`, `costs[0]`.
-    let mut run_a = refine_start(
-        &problem, d, obs.spread, opts, best, trial, eff_a, &mut c2, &mut bufs,
+    let runs = refine_starts(
+        &problem, obs, opts, states, eff, costs, starts, &mut c2, &mut bufs,
     );
-    costs[0] = truncated_cost(&problem, d, d, best, c2, &mut bufs.robust.r2);
-    // The reversal is refined where one sweep already brings it near the first solution's cost
-    // (flat shapes, noisy views), and always for planar shapes; elsewhere it is a clearly worse
-    // local minimum.
-    let eff_sum: f64 = eff_a.iter().sum();
-    problem.alternate(eff_a, candidate, 1, bufs.ridge, bufs.rhs);
-    let near_tie = planar
-        || (!good_fit(run_a.0.cost, eff_sum)
-            && within_rival(
-                truncated_cost(&problem, d, d, candidate, c2, &mut bufs.robust.r2),
-                costs[0],
-                obs.weight_sum,
-            ));
-    *starts = 1;
-    let mut run_b = run_a;
-    if near_tie {
-        run_b = refine_start(
-            &problem, d, obs.spread, opts, candidate, trial, eff_b, &mut c2, &mut bufs,
-        );
-        costs[1] = truncated_cost(&problem, d, d, candidate, c2, &mut bufs.robust.r2);
-        *starts = 2;
-    }
+    // The winner is always in `best`, `eff_a`, `costs[0]`.
+    let (mut run_a, mut run_b) = runs;
+    let [best, candidate, trial] = states;
+    let [eff_a, eff_b] = eff;
     // The automatic prior: the noise variance of each start's inliers, then a polish at it.
     if opts.lam == Prior::Auto && k > 0 && !start_only {
-        for (st, e, run) in [
+        let both = [
             (&mut *best, &*eff_a, &mut run_a),
             (&mut *candidate, &*eff_b, &mut run_b),
-        ]
-        .into_iter()
-        .take(*starts)
-        {
-            let mut polish = WpProblem::new(model, &obs.w, run.2);
-            let rest = opts.max_iter.saturating_sub(run.1);
-            let g = polish_prior(
-                &mut polish,
-                e,
-                st,
-                trial,
-                bufs.lm,
-                &mut bufs.robust.r2,
-                PRIOR_PASSES,
-                rest,
-                opts.tol,
-            );
-            polish.normalise_sign(st);
-            run.1 += g.iterations;
-            run.2 = polish.lam;
-            if let Some(o) = g.last {
-                run.0 = o;
-            }
+        ];
+        for (st, e, run) in both.into_iter().take(*starts) {
+            polish_start(model, &obs.w, opts, st, e, run, trial, &mut bufs);
         }
     }
-    // Rank the starts on one objective: the truncated cost at the first start's λ.
+    // A second start that is no rival, or that came back to the winner, is no alternative.
     if *starts == 2 {
-        let common = WpProblem::new(model, &obs.w, run_a.2);
-        let a = truncated_cost(&common, d, d, best, c2, &mut bufs.robust.r2);
-        let b = truncated_cost(&common, d, d, candidate, c2, &mut bufs.robust.r2);
-        if b < a {
-            std::mem::swap(best, candidate);
-            std::mem::swap(eff_a, eff_b);
-            std::mem::swap(&mut run_a, &mut run_b);
-        }
-        // A second start that is no rival, or that came back to the winner, is no alternative.
-        if !(rivals(planar, a, b, obs.weight_sum) && distinct(&best.r, &candidate.r)) {
+        let states = [&mut *best, &mut *candidate];
+        let runs = [&mut run_a, &mut run_b];
+        if !rank_starts(model, obs, c2, states, [eff_a, eff_b], runs, bufs.robust) {
             *starts = 1;
         }
     }
@@ -324,6 +256,128 @@ pub(crate) fn solve_normalised(
         lam,
         c2,
     }
+}
+
+/// The initial poses of the two starts on the loaded observations: both solutions of a planar
+/// shape's ambiguity in closed form, or else the convex relaxation and its depth reversal.
+fn set_starts(model: &ShapeModel, obs: &Observations, [best, candidate, _]: &mut [WpState; 3]) {
+    let d = &obs.d[..];
+    match is_planar(obs)
+        .then(|| planar_pair(model, &obs.w, d, &obs.axes))
+        .flatten()
+    {
+        Some([a, b]) => {
+            (best.r, best.s, best.t) = (a.rotation, a.scale, a.translation);
+            (candidate.r, candidate.s, candidate.t) = (b.rotation, b.scale, b.translation);
+        }
+        None => {
+            let init = relax(model, &obs.w, d);
+            (best.r, best.s, best.t) = (init.rotation, init.scale, init.translation);
+            // Depth reversal: reflect the scene in the image plane and the model in its
+            // thinnest plane.
+            candidate.r = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0))
+                * init.rotation
+                * thin_axis_reflection(&obs.axes);
+        }
+    }
+}
+
+/// What the refinement of one start did: its last solve, the iterations spent and its final λ.
+type Run = (LmOutcome, usize, f64);
+
+/// Refine the first start, and the second (the reversal) where one sweep already brings it near
+/// the first solution's cost (flat shapes, noisy views) and always for planar shapes — elsewhere
+/// it is a clearly worse local minimum. Leaves each refined start's truncated cost in `costs` and
+/// their count in `starts`; returns their runs (the second a copy of the first when not refined).
+#[allow(clippy::too_many_arguments)]
+fn refine_starts(
+    problem: &WpProblem,
+    obs: &Observations,
+    opts: &FitOptions,
+    [best, candidate, trial]: &mut [WpState; 3],
+    [eff_a, eff_b]: &mut [Vec<f64>; 2],
+    costs: &mut [f64; 2],
+    starts: &mut usize,
+    c2: &mut Option<f64>,
+    bufs: &mut RefineBuffers,
+) -> (Run, Run) {
+    let d = &obs.d[..];
+    let run_a = refine_start(problem, d, obs.spread, opts, best, trial, eff_a, c2, bufs);
+    costs[0] = truncated_cost(problem, d, d, best, *c2, &mut bufs.robust.r2);
+    let eff_sum: f64 = eff_a.iter().sum();
+    problem.alternate(eff_a, candidate, 1, bufs.ridge, bufs.rhs);
+    let near_tie = is_planar(obs)
+        || (!good_fit(run_a.0.cost, eff_sum)
+            && within_rival(
+                truncated_cost(problem, d, d, candidate, *c2, &mut bufs.robust.r2),
+                costs[0],
+                obs.weight_sum,
+            ));
+    *starts = 1;
+    let mut run_b = run_a;
+    if near_tie {
+        run_b = refine_start(
+            problem, d, obs.spread, opts, candidate, trial, eff_b, c2, bufs,
+        );
+        costs[1] = truncated_cost(problem, d, d, candidate, *c2, &mut bufs.robust.r2);
+        *starts = 2;
+    }
+    (run_a, run_b)
+}
+
+/// The automatic prior's polish of one refined start `st` (inlier weights `eff`): λ set to the
+/// noise variance of its inliers and re-solved, up to [`PRIOR_PASSES`] times.
+#[allow(clippy::too_many_arguments)]
+fn polish_start(
+    model: &ShapeModel,
+    w: &[Vector2<f64>],
+    opts: &FitOptions,
+    st: &mut WpState,
+    eff: &[f64],
+    run: &mut Run,
+    trial: &mut WpState,
+    bufs: &mut RefineBuffers,
+) {
+    let mut polish = WpProblem::new(model, w, run.2);
+    let rest = opts.max_iter.saturating_sub(run.1);
+    polish_prior(
+        &mut polish,
+        eff,
+        st,
+        trial,
+        bufs.lm,
+        &mut bufs.robust.r2,
+        PRIOR_PASSES,
+        rest,
+        opts.tol,
+    )
+    .fold_into(&mut run.0, &mut run.1);
+    polish.normalise_sign(st);
+    run.2 = polish.lam;
+}
+
+/// Rank the two refined starts on one objective, the truncated cost at the first start's λ: the
+/// better one, with its inlier weights and run, goes first. Returns whether the other is an
+/// alternative: a rival, and a solution distinct from the winner.
+fn rank_starts(
+    model: &ShapeModel,
+    obs: &Observations,
+    c2: Option<f64>,
+    [best, candidate]: [&mut WpState; 2],
+    [eff_a, eff_b]: [&mut Vec<f64>; 2],
+    [run_a, run_b]: [&mut Run; 2],
+    robust: &mut RobustScratch,
+) -> bool {
+    let d = &obs.d[..];
+    let common = WpProblem::new(model, &obs.w, run_a.2);
+    let a = truncated_cost(&common, d, d, best, c2, &mut robust.r2);
+    let b = truncated_cost(&common, d, d, candidate, c2, &mut robust.r2);
+    if b < a {
+        std::mem::swap(best, candidate);
+        std::mem::swap(eff_a, eff_b);
+        std::mem::swap(run_a, run_b);
+    }
+    rivals(is_planar(obs), a, b, obs.weight_sum) && distinct(&best.r, &candidate.r)
 }
 
 struct RefineBuffers<'a> {
@@ -382,13 +436,10 @@ fn refine_start(
     let problem = &WpProblem::new(start.model, start.w, lam);
     if let Some(c2) = c2.filter(|_| outliers_suspected) {
         let rest = opts.max_iter.saturating_sub(used);
-        let g = graduated_non_convexity(
+        graduated_non_convexity(
             problem, d, eff, st, trial, b.lm, b.robust, c2, rest, opts.tol,
-        );
-        used += g.iterations;
-        if let Some(last) = g.last {
-            out = last;
-        }
+        )
+        .fold_into(&mut out, &mut used);
     }
     problem.normalise_sign(st);
     (out, used, lam)
