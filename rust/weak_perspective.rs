@@ -10,7 +10,11 @@
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 use crate::error::{FitError, Result};
-use crate::lm::{accumulate_point, minimize, symmetrize, LeastSquares, LmOutcome, LmScratch};
+use crate::fit::WeakPerspective;
+use crate::lm::{
+    accumulate_point, add_shape_prior, minimize, shape_prior_methods, symmetrize, LeastSquares,
+    LmOutcome, LmScratch,
+};
 use crate::observations::{
     FitOptions, Observations, Prior, Robust, AUTO_PRIOR_START, AUTO_ROBUST_SCALE,
 };
@@ -24,57 +28,6 @@ use crate::shape::{Axes, ShapeModel};
 use crate::starts::{distinct, good_fit, rivals, within_rival};
 use crate::status::FitStatus;
 
-/// Result of a weak-perspective fit, in the caller's pixel units.
-#[derive(Debug, Clone, PartialEq)]
-#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
-pub struct WeakPerspectiveFit {
-    /// Full 3×3 proper rotation; its first two rows are R̄.
-    pub rotation: Matrix3<f64>,
-    /// Image position (px) of the model origin.
-    pub translation: Vector2<f64>,
-    /// Pixels per model unit.
-    pub scale: f64,
-    pub coeffs: Vec<f64>,
-    /// Final objective, in px²: the truncated quadratic `½ Σ_j min(d_j ‖r_j‖², ĉ²) + λ/2 Σ
-    /// (c_i/σ_i)²` (with the robust loss off, `½ Σ_j d_j ‖r_j‖² + λ/2 Σ (c_i/σ_i)²`).
-    pub residual: f64,
-    /// Iterations (alternation sweeps, Levenberg–Marquardt steps) spent on the winning start, ≤ max_iter.
-    pub iterations: usize,
-    /// Why the winning start stopped ([`Self::converged`] says whether it converged).
-    pub status: FitStatus,
-    /// Per keypoint: kept by the robust loss (all weighted keypoints when it is off); keypoints
-    /// of weight 0 are never inliers.
-    pub inliers: Vec<bool>,
-    /// The prior weight λ the fit ended with, px².
-    pub lam: f64,
-    /// The inlier threshold ĉ in px (for a keypoint of weight 1), or `None` with the robust loss off.
-    pub robust_scale: Option<f64>,
-    /// Other local minima worth knowing — the depth reversal of a (near-)planar or ambiguous
-    /// shape, when its objective is within 4× of the winner's (always for planar shapes) and its
-    /// rotation differs by more than [`DISTINCT_DEG`] — each with its residual; empty when the
-    /// winner is clear.
-    pub alternatives: Vec<WeakPerspectiveAlternative>,
-}
-
-impl WeakPerspectiveFit {
-    /// `status == Converged`.
-    pub fn converged(&self) -> bool {
-        self.status.is_converged()
-    }
-}
-
-/// A second solution of a weak-perspective fit (see [`WeakPerspectiveFit::alternatives`]).
-#[derive(Debug, Clone, PartialEq)]
-#[cfg_attr(feature = "python", derive(serde::Serialize, serde::Deserialize))]
-pub struct WeakPerspectiveAlternative {
-    pub rotation: Matrix3<f64>,
-    pub translation: Vector2<f64>,
-    pub scale: f64,
-    pub coeffs: Vec<f64>,
-    /// Its objective, comparable to the winner's `residual`, px².
-    pub residual: f64,
-}
-
 /// Gradient tolerance of a solve that is followed by a polish at a re-estimated prior.
 pub(crate) const NEAR_TOL: f64 = 1e-4;
 
@@ -84,6 +37,7 @@ pub(crate) const PRIOR_PASSES: usize = 3;
 /// Alternation sweeps before the joint finish: enough to settle the coupled scale and shape.
 const SWEEPS: usize = 3;
 
+pub use crate::fit::{WeakPerspectiveAlternative, WeakPerspectiveFit};
 pub use crate::starts::DISTINCT_DEG;
 
 /// Shapes thinner than this (smallest over middle axis of their weighted keypoints) are treated as
@@ -154,22 +108,20 @@ pub fn fit_weak_perspective_with(
             let (translation, scale) = to_px(st);
             WeakPerspectiveAlternative {
                 rotation: st.r,
-                translation,
-                scale,
+                placement: WeakPerspective { scale, translation },
                 coeffs: st.c.clone(),
                 residual: scratch.costs[i] * spread * spread,
             }
         })
         .filter(|a| {
             a.rotation.iter().chain(&a.coeffs).all(|v| v.is_finite())
-                && a.scale.is_finite()
+                && a.placement.scale.is_finite()
                 && a.residual.is_finite()
         })
         .collect();
     let fit = WeakPerspectiveFit {
         rotation: best.r,
-        translation,
-        scale,
+        projection: WeakPerspective { scale, translation },
         coeffs: best.c.clone(),
         residual: scratch.costs[0] * spread * spread,
         iterations: out.iterations,
@@ -186,10 +138,11 @@ pub fn fit_weak_perspective_with(
     let finite = fit
         .rotation
         .iter()
-        .chain(fit.translation.iter())
+        .chain(fit.projection.translation.iter())
         .chain(&fit.coeffs)
         .all(|v| v.is_finite());
-    if !finite || !(fit.scale > 0.0) || !fit.scale.is_finite() || !fit.residual.is_finite() {
+    let scale = fit.projection.scale;
+    if !finite || !(scale > 0.0) || !scale.is_finite() || !fit.residual.is_finite() {
         return Err(FitError::IllConditioned("weak perspective"));
     }
     Ok(fit)
@@ -258,28 +211,7 @@ pub(crate) fn solve_normalised(
         st.c.clear();
         st.c.resize(k, 0.0);
     }
-    let planar = is_planar(obs);
-    let [best, candidate, trial] = states;
-    match planar
-        .then(|| planar_pair(model, &obs.w, d, &obs.axes))
-        .flatten()
-    {
-        // A planar shape: both solutions of the ambiguity in closed form.
-        Some([a, b]) => {
-            (best.r, best.s, best.t) = (a.rotation, a.scale, a.translation);
-            (candidate.r, candidate.s, candidate.t) = (b.rotation, b.scale, b.translation);
-        }
-        None => {
-            let init = relax(model, &obs.w, d);
-            (best.r, best.s, best.t) = (init.rotation, init.scale, init.translation);
-            // Depth reversal: reflect the scene in the image plane and the model in its
-            // thinnest plane.
-            candidate.r = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0))
-                * init.rotation
-                * thin_axis_reflection(&obs.axes);
-        }
-    }
-
+    set_starts(model, obs, states);
     let mut c2: Option<f64> = None;
     let mut bufs = RefineBuffers {
         lm,
@@ -287,75 +219,28 @@ pub(crate) fn solve_normalised(
         ridge,
         rhs,
     };
-    let [eff_a, eff_b] = eff;
-    // Per start: (outcome, iterations, λ); the winner is always in `best`, `eff_a`, `costs[0]`.
-    let mut run_a = refine_start(
-        &problem, d, obs.spread, opts, best, trial, eff_a, &mut c2, &mut bufs,
+    let runs = refine_starts(
+        &problem, obs, opts, states, eff, costs, starts, &mut c2, &mut bufs,
     );
-    costs[0] = truncated_cost(&problem, d, d, best, c2, &mut bufs.robust.r2);
-    // The reversal is refined where one sweep already brings it near the first solution's cost
-    // (flat shapes, noisy views), and always for planar shapes; elsewhere it is a clearly worse
-    // local minimum.
-    let eff_sum: f64 = eff_a.iter().sum();
-    problem.alternate(eff_a, candidate, 1, bufs.ridge, bufs.rhs);
-    let near_tie = planar
-        || (!good_fit(run_a.0.cost, eff_sum)
-            && within_rival(
-                truncated_cost(&problem, d, d, candidate, c2, &mut bufs.robust.r2),
-                costs[0],
-                obs.weight_sum,
-            ));
-    *starts = 1;
-    let mut run_b = run_a;
-    if near_tie {
-        run_b = refine_start(
-            &problem, d, obs.spread, opts, candidate, trial, eff_b, &mut c2, &mut bufs,
-        );
-        costs[1] = truncated_cost(&problem, d, d, candidate, c2, &mut bufs.robust.r2);
-        *starts = 2;
-    }
+    // The winner is always in `best`, `eff_a`, `costs[0]`.
+    let (mut run_a, mut run_b) = runs;
+    let [best, candidate, trial] = states;
+    let [eff_a, eff_b] = eff;
     // The automatic prior: the noise variance of each start's inliers, then a polish at it.
     if opts.lam == Prior::Auto && k > 0 && !start_only {
-        for (st, e, run) in [
+        let both = [
             (&mut *best, &*eff_a, &mut run_a),
             (&mut *candidate, &*eff_b, &mut run_b),
-        ]
-        .into_iter()
-        .take(*starts)
-        {
-            let mut polish = WpProblem::new(model, &obs.w, run.2);
-            let rest = opts.max_iter.saturating_sub(run.1);
-            let g = polish_prior(
-                &mut polish,
-                e,
-                st,
-                trial,
-                bufs.lm,
-                &mut bufs.robust.r2,
-                PRIOR_PASSES,
-                rest,
-                opts.tol,
-            );
-            polish.normalise_sign(st);
-            run.1 += g.iterations;
-            run.2 = polish.lam;
-            if let Some(o) = g.last {
-                run.0 = o;
-            }
+        ];
+        for (st, e, run) in both.into_iter().take(*starts) {
+            polish_start(model, &obs.w, opts, st, e, run, trial, &mut bufs);
         }
     }
-    // Rank the starts on one objective: the truncated cost at the first start's λ.
+    // A second start that is no rival, or that came back to the winner, is no alternative.
     if *starts == 2 {
-        let common = WpProblem::new(model, &obs.w, run_a.2);
-        let a = truncated_cost(&common, d, d, best, c2, &mut bufs.robust.r2);
-        let b = truncated_cost(&common, d, d, candidate, c2, &mut bufs.robust.r2);
-        if b < a {
-            std::mem::swap(best, candidate);
-            std::mem::swap(eff_a, eff_b);
-            std::mem::swap(&mut run_a, &mut run_b);
-        }
-        // A second start that is no rival, or that came back to the winner, is no alternative.
-        if !(rivals(planar, a, b, obs.weight_sum) && distinct(&best.r, &candidate.r)) {
+        let states = [&mut *best, &mut *candidate];
+        let runs = [&mut run_a, &mut run_b];
+        if !rank_starts(model, obs, c2, states, [eff_a, eff_b], runs, bufs.robust) {
             *starts = 1;
         }
     }
@@ -371,6 +256,128 @@ pub(crate) fn solve_normalised(
         lam,
         c2,
     }
+}
+
+/// The initial poses of the two starts on the loaded observations: both solutions of a planar
+/// shape's ambiguity in closed form, or else the convex relaxation and its depth reversal.
+fn set_starts(model: &ShapeModel, obs: &Observations, [best, candidate, _]: &mut [WpState; 3]) {
+    let d = &obs.d[..];
+    match is_planar(obs)
+        .then(|| planar_pair(model, &obs.w, d, &obs.axes))
+        .flatten()
+    {
+        Some([a, b]) => {
+            (best.r, best.s, best.t) = (a.rotation, a.scale, a.translation);
+            (candidate.r, candidate.s, candidate.t) = (b.rotation, b.scale, b.translation);
+        }
+        None => {
+            let init = relax(model, &obs.w, d);
+            (best.r, best.s, best.t) = (init.rotation, init.scale, init.translation);
+            // Depth reversal: reflect the scene in the image plane and the model in its
+            // thinnest plane.
+            candidate.r = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0))
+                * init.rotation
+                * thin_axis_reflection(&obs.axes);
+        }
+    }
+}
+
+/// What the refinement of one start did: its last solve, the iterations spent and its final λ.
+type Run = (LmOutcome, usize, f64);
+
+/// Refine the first start, and the second (the reversal) where one sweep already brings it near
+/// the first solution's cost (flat shapes, noisy views) and always for planar shapes — elsewhere
+/// it is a clearly worse local minimum. Leaves each refined start's truncated cost in `costs` and
+/// their count in `starts`; returns their runs (the second a copy of the first when not refined).
+#[allow(clippy::too_many_arguments)]
+fn refine_starts(
+    problem: &WpProblem,
+    obs: &Observations,
+    opts: &FitOptions,
+    [best, candidate, trial]: &mut [WpState; 3],
+    [eff_a, eff_b]: &mut [Vec<f64>; 2],
+    costs: &mut [f64; 2],
+    starts: &mut usize,
+    c2: &mut Option<f64>,
+    bufs: &mut RefineBuffers,
+) -> (Run, Run) {
+    let d = &obs.d[..];
+    let run_a = refine_start(problem, d, obs.spread, opts, best, trial, eff_a, c2, bufs);
+    costs[0] = truncated_cost(problem, d, d, best, *c2, &mut bufs.robust.r2);
+    let eff_sum: f64 = eff_a.iter().sum();
+    problem.alternate(eff_a, candidate, 1, bufs.ridge, bufs.rhs);
+    let near_tie = is_planar(obs)
+        || (!good_fit(run_a.0.cost, eff_sum)
+            && within_rival(
+                truncated_cost(problem, d, d, candidate, *c2, &mut bufs.robust.r2),
+                costs[0],
+                obs.weight_sum,
+            ));
+    *starts = 1;
+    let mut run_b = run_a;
+    if near_tie {
+        run_b = refine_start(
+            problem, d, obs.spread, opts, candidate, trial, eff_b, c2, bufs,
+        );
+        costs[1] = truncated_cost(problem, d, d, candidate, *c2, &mut bufs.robust.r2);
+        *starts = 2;
+    }
+    (run_a, run_b)
+}
+
+/// The automatic prior's polish of one refined start `st` (inlier weights `eff`): λ set to the
+/// noise variance of its inliers and re-solved, up to [`PRIOR_PASSES`] times.
+#[allow(clippy::too_many_arguments)]
+fn polish_start(
+    model: &ShapeModel,
+    w: &[Vector2<f64>],
+    opts: &FitOptions,
+    st: &mut WpState,
+    eff: &[f64],
+    run: &mut Run,
+    trial: &mut WpState,
+    bufs: &mut RefineBuffers,
+) {
+    let mut polish = WpProblem::new(model, w, run.2);
+    let rest = opts.max_iter.saturating_sub(run.1);
+    polish_prior(
+        &mut polish,
+        eff,
+        st,
+        trial,
+        bufs.lm,
+        &mut bufs.robust.r2,
+        PRIOR_PASSES,
+        rest,
+        opts.tol,
+    )
+    .fold_into(&mut run.0, &mut run.1);
+    polish.normalise_sign(st);
+    run.2 = polish.lam;
+}
+
+/// Rank the two refined starts on one objective, the truncated cost at the first start's λ: the
+/// better one, with its inlier weights and run, goes first. Returns whether the other is an
+/// alternative: a rival, and a solution distinct from the winner.
+fn rank_starts(
+    model: &ShapeModel,
+    obs: &Observations,
+    c2: Option<f64>,
+    [best, candidate]: [&mut WpState; 2],
+    [eff_a, eff_b]: [&mut Vec<f64>; 2],
+    [run_a, run_b]: [&mut Run; 2],
+    robust: &mut RobustScratch,
+) -> bool {
+    let d = &obs.d[..];
+    let common = WpProblem::new(model, &obs.w, run_a.2);
+    let a = truncated_cost(&common, d, d, best, c2, &mut robust.r2);
+    let b = truncated_cost(&common, d, d, candidate, c2, &mut robust.r2);
+    if b < a {
+        std::mem::swap(best, candidate);
+        std::mem::swap(eff_a, eff_b);
+        std::mem::swap(run_a, run_b);
+    }
+    rivals(is_planar(obs), a, b, obs.weight_sum) && distinct(&best.r, &candidate.r)
 }
 
 struct RefineBuffers<'a> {
@@ -429,13 +436,10 @@ fn refine_start(
     let problem = &WpProblem::new(start.model, start.w, lam);
     if let Some(c2) = c2.filter(|_| outliers_suspected) {
         let rest = opts.max_iter.saturating_sub(used);
-        let g = graduated_non_convexity(
+        graduated_non_convexity(
             problem, d, eff, st, trial, b.lm, b.robust, c2, rest, opts.tol,
-        );
-        used += g.iterations;
-        if let Some(last) = g.last {
-            out = last;
-        }
+        )
+        .fold_into(&mut out, &mut used);
     }
     problem.normalise_sign(st);
     (out, used, lam)
@@ -492,10 +496,6 @@ impl<'a> WpProblem<'a> {
         self.w[j] - Vector2::new(y.x, y.y) * st.s - st.t
     }
 
-    fn prior(&self, c: &[f64]) -> f64 {
-        0.5 * self.lam * self.model.prior_energy(c)
-    }
-
     fn cost_of(&self, d: &[f64], st: &WpState) -> f64 {
         let mut f = 0.0;
         for (j, &dj) in d.iter().enumerate() {
@@ -503,7 +503,7 @@ impl<'a> WpProblem<'a> {
                 f += dj * self.residual(st, j).norm_squared();
             }
         }
-        0.5 * f + self.prior(&st.c)
+        0.5 * f + self.prior_cost(st)
     }
 
     /// Make the scale positive: `(s, R) ~ (−s, diag(−1, −1, 1) R)` project identically.
@@ -644,21 +644,7 @@ impl<'a> WpProblem<'a> {
 impl LeastSquares for WpProblem<'_> {
     type State = WpState;
 
-    fn num_params(&self) -> usize {
-        6 + self.model.num_components()
-    }
-
-    fn lam(&self) -> f64 {
-        self.lam
-    }
-
-    fn prior_cost(&self, st: &WpState) -> f64 {
-        self.prior(&st.c)
-    }
-
-    fn set_lam(&mut self, lam: f64) {
-        self.lam = lam;
-    }
+    shape_prior_methods!(WpState);
 
     fn cost(&self, d: &[f64], st: &WpState) -> Option<f64> {
         Some(self.cost_of(d, st))
@@ -677,8 +663,6 @@ impl LeastSquares for WpProblem<'_> {
         jac: &mut [f64],
     ) -> f64 {
         let n = self.num_params();
-        h.fill(0.0);
-        g.fill(0.0);
         let mut f = 0.0;
         for (j, &dj) in d.iter().enumerate() {
             if dj == 0.0 {
@@ -699,14 +683,7 @@ impl LeastSquares for WpProblem<'_> {
             }
             accumulate_point(h, g, jac, [e.x, e.y], dj, n);
         }
-        for (i, c) in st.c.iter().enumerate() {
-            let a = 6 + i;
-            let l = self.lam * self.model.precision(i);
-            h[a * n + a] += l;
-            g[a] += l * c;
-        }
-        symmetrize(h, n);
-        0.5 * f + self.prior(&st.c)
+        add_shape_prior(self.model, self.lam, &st.c, f, h, g, n)
     }
 
     fn retract(&self, st: &WpState, step: &[f64], out: &mut WpState) {
