@@ -141,3 +141,18 @@ def test_summary_files_round_trip_and_malformed_ones_are_named(estimator, tmp_pa
     assert not (tmp_path / "x.json").exists()
     with pytest.raises(DatasetError, match="cannot read"):
         read_summary(tmp_path / "missing.json")
+
+
+def test_a_refused_run_leaves_the_earlier_one_whole(estimator, tmp_path):
+    """Every input is checked before the folder is touched: an id range without frames, or a box
+    file that names no target, refuses the run and the earlier evaluation's files stay."""
+    evaluate(sample_dataset(), tmp_path, estimator, image_ids=(801, 801), overlays=1, progress=False)
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    assert (tmp_path / "summary.md").exists() and any("overlays" in str(p) for p in before)
+    with pytest.raises(DatasetError, match="hold no frame"):
+        evaluate(sample_dataset(), tmp_path, estimator, image_ids=(1, 20), progress=False)
+    empty = tmp_path.parent / "no_boxes.json"
+    empty.write_text("[]")
+    with pytest.raises(DatasetError, match="has a box"):
+        evaluate(sample_dataset(), tmp_path, estimator, boxes=str(empty), progress=False)
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before

@@ -75,12 +75,16 @@ def test_a_metric_record_of_a_symmetric_object_takes_its_nearest_copy():
     )
 
 
+def _files(folder):
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file())
+
+
 def test_a_report_clears_only_an_earlier_run_of_its_own_kind(tmp_path):
     ours, theirs, classes = tmp_path / "ours", tmp_path / "theirs", tmp_path / "classes"
     for folder in (ours, theirs, classes):
         (folder / "overlays").mkdir(parents=True)
         for name in ("results.csv", "summary.json", "overlays/000002_000750_01.png", "overlays/car_1.png",
-                     "overlays/mine.png", "notes.txt"):  # fmt: skip
+                     "overlays/scene_000002_000750.png", "overlays/mine.png", "notes.txt"):  # fmt: skip
             (folder / name).write_text("x")
     (ours / "summary.md").write_text(instance_eval.SUMMARY_TITLE + "\n")
     (theirs / "summary.md").write_text("# my notes\n")
@@ -88,15 +92,15 @@ def test_a_report_clears_only_an_earlier_run_of_its_own_kind(tmp_path):
     Report(ours, instance_eval.LAYOUT).begin()
     Report(theirs, instance_eval.LAYOUT).begin()
     Report(classes, instance_eval.LAYOUT).begin()  # a class benchmark's folder is not an evaluation's
-    left = sorted(str(p.relative_to(ours)) for p in ours.rglob("*") if p.is_file())
-    assert left == ["notes.txt", "overlays/car_1.png", "overlays/mine.png"]
-    assert len([p for p in theirs.rglob("*") if p.is_file()]) == 7
-    assert len([p for p in classes.rglob("*") if p.is_file()]) == 7
+    assert _files(ours) == [".semkp-run", "notes.txt", "overlays/car_1.png", "overlays/mine.png"]
+    assert len(_files(theirs)) == 9 and len(_files(classes)) == 9  # 8 and the marker each
+    # The class benchmark's overlays are <class>_<n>.png, never an evaluation's.
     report = Report(classes, class_eval.LAYOUT)
-    assert report.written() == ["class_benchmark.json", "overlays/000002_000750_01.png", "overlays/car_1.png"]
+    assert report.written() == ["class_benchmark.json", "overlays/car_1.png"]
     report.begin()
-    assert sorted(p.name for p in classes.rglob("*") if p.is_file()) == [
-        "mine.png", "notes.txt", "results.csv", "summary.json",
+    assert _files(classes) == [
+        ".semkp-run", "notes.txt", "overlays/000002_000750_01.png", "overlays/mine.png",
+        "overlays/scene_000002_000750.png", "results.csv", "summary.json",
     ]  # fmt: skip
     report.json("class_benchmark.json", {"table": {}, "held_out_models": {}})
     report.overlay("car_1.png", np.zeros((4, 4, 3), np.uint8))
@@ -104,7 +108,24 @@ def test_a_report_clears_only_an_earlier_run_of_its_own_kind(tmp_path):
     assert not list(classes.rglob(".*.tmp")), "atomic writes leave no temporary file"
 
 
-def test_a_pose_record_is_a_value():
+def test_a_run_cut_off_before_its_summary_is_cleared_by_the_next(tmp_path):
+    """The marker is written as a run begins: a run interrupted before its summary (which is
+    written last) is still recognised, and a rerun with other options leaves nothing of it."""
+    out = tmp_path / "run"
+    first = Report(out, instance_eval.LAYOUT).begin()
+    first.text("results_epnp.csv", "x")
+    first.overlay("000002_000750_01.png", np.zeros((4, 4, 3), np.uint8))  # ... then Ctrl-C
+    assert not (out / "summary.md").exists()
+    Report(out, instance_eval.LAYOUT).begin()
+    assert _files(out) == [".semkp-run"]
+    # Another kind's marker does not make the folder this kind's.
+    Report(out, class_eval.LAYOUT).begin()
+    (out / "results.csv").write_text("x")
+    Report(out, instance_eval.LAYOUT).begin()
+    assert (out / "results.csv").exists()
+
+
+def test_a_pose_record_is_immutable():
     rec = PoseRecord((1,), "car", "fp", _pose(np.eye(3)), 1.0)
     with pytest.raises(AttributeError):
         rec.rot_err = 2.0

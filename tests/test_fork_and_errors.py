@@ -147,6 +147,15 @@ def test_shape_models_and_results_pickle_and_cross_a_spawn_pool(rng):
     for cls in (sk.ShapeModel, sk.FitResult, sk.BatchResult):
         with pytest.raises(sk.InvalidInputError, match="not a pickled"):
             cls._from_pickle(b"\x00")
+    # Bytes of another version's layout (here: this one's without its format tag, as the layout
+    # before the tag wrote them) are refused, never decoded into wrong numbers.
+    for value in (wp, batch, model):
+        decoder, (data,) = value.__reduce__()
+        assert decoder(data) is not None
+        with pytest.raises(sk.InvalidInputError, match="of this semkp version"):
+            decoder(data[8:])
+        with pytest.raises(sk.InvalidInputError, match="not a pickled"):
+            decoder(data[:-3])  # truncated
 
 
 @pytest.mark.parametrize(

@@ -245,9 +245,9 @@ def test_class_benchmark_reruns_remove_only_their_own_outputs(tmp_path):
     Report(ours, LAYOUT).begin()
     Report(theirs, LAYOUT).begin()
     assert sorted(str(p.relative_to(ours)) for p in ours.rglob("*") if p.is_file()) == [
-        "notes.txt", "overlays/map.png",
+        ".semkp-run", "notes.txt", "overlays/map.png",
     ]  # fmt: skip
-    assert len([p for p in theirs.rglob("*") if p.is_file()]) == 6
+    assert len([p for p in theirs.rglob("*") if p.is_file()]) == 7  # the six and the run's marker
     assert Report(theirs, LAYOUT).written() == [
         "class_benchmark.json", "table.md", "overlays/car_1.png", "overlays/car_2.png",
     ]  # fmt: skip

@@ -21,7 +21,7 @@ from semkp_rs.evaluation.classes import (
     held_out_class_models,
     viewpoint_truth,
 )
-from semkp_rs.evaluation.evaluators import detection_scores, metric_row, tables, viewpoint_row
+from semkp_rs.evaluation.evaluators import detection_scores, error_curves, metric_row, tables, viewpoint_row
 from semkp_rs.evaluation.instances import (
     VARIANTS,
     check_summary,
@@ -43,6 +43,7 @@ __all__ = [
     "ReportLayout",
     "check_summary",
     "detection_scores",
+    "error_curves",
     "evaluate",
     "evaluate_classes",
     "format_table",

@@ -136,13 +136,14 @@ SOURCES = ("network", "gt_corrupted")
 @dataclass
 class _Bench:
     """What every render's rows are fitted with: the renders, the network, the viewpoint prior,
-    the PCA bases of the training CAD models and the estimators users call (one over the PCA
-    bases; one per rendered CAD model, built on first use)."""
+    the PCA bases of the training CAD models, each rendered CAD model's own shape model, and the
+    estimators users call (one over the PCA bases; one per CAD model, made on first use)."""
 
     rs: ClassRenderSet
     detector: KeypointDetector
     classes: list[str]
     pca: dict[str, ClassModel]
+    cad: dict[tuple[str, str], ShapeModel]
     prior: ViewpointPrior
     pca_est: ClassPoseEstimator
     cad_est: dict[tuple[str, str], ClassPoseEstimator] = field(default_factory=dict)
@@ -151,8 +152,9 @@ class _Bench:
         if basis == "pca":
             return self.pca_est
         if (cls, model) not in self.cad_est:
-            cad = ShapeModel(self.rs.keypoints_3d(cls, model), keypoint_names=self.rs.keypoint_names(cls))
-            self.cad_est[(cls, model)] = ClassPoseEstimator(self.detector, {cls: cad}, prior=self.prior)
+            self.cad_est[(cls, model)] = ClassPoseEstimator(
+                self.detector, {cls: self.cad[(cls, model)]}, prior=self.prior
+            )
         return self.cad_est[(cls, model)]
 
 
@@ -178,11 +180,17 @@ def _bench(renders: str | Path, model: str | Path | None, cad_root: str | Path, 
             f"the renders show CAD models the PCA basis is built from ({leaked}): render the held-out split"
         )
     pca_models = {c: align_shape_model(pca[c].model, tuple(rs.keypoint_names(c)), c) for c in classes}
+    # Every CAD model's shape model now, so a model that cannot be one stops the run before it starts.
+    cad = {
+        (c, m): ShapeModel(rs.keypoints_3d(c, m), keypoint_names=rs.keypoint_names(c))
+        for c in classes
+        for m in rs.classes[c]["models"]
+    }
     prior = ViewpointPrior(tuple(rs.config["elevation_deg"]), float(max(map(abs, rs.config["inplane_deg"]))))
     # The entry points users call: ClassPoseEstimator.estimate for the network's keypoints on the
     # PCA basis, its fit() for the other rows (given keypoints, the CAD basis).
     pca_est = ClassPoseEstimator(detector, pca_models, prior=prior)
-    return _Bench(rs, detector, classes, pca, prior, pca_est)
+    return _Bench(rs, detector, classes, pca, cad, prior, pca_est)
 
 
 def _label(source: str, name: str) -> str:
@@ -291,8 +299,8 @@ def evaluate_classes(
 OUTPUT_FILES = ("class_benchmark.json", "per_render.json", "table.md", "rotation_cdf.png")
 
 
-def _is_ours(out: Path) -> bool:
-    """Whether ``out`` holds an earlier class benchmark (its ``class_benchmark.json``)."""
+def _finished(out: Path) -> bool:
+    """Whether ``out`` holds a finished class benchmark (its ``class_benchmark.json``)."""
     try:
         data = json.loads((out / "class_benchmark.json").read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
@@ -300,9 +308,11 @@ def _is_ours(out: Path) -> bool:
     return isinstance(data, dict) and {"table", "held_out_models"} <= set(data)
 
 
-#: A class benchmark's folder: its files, its overlays (``<class>_<n>.png``), recognised by its
-#: class_benchmark.json.
-LAYOUT = ReportLayout(OUTPUT_FILES, r".+_\d+\.png", _is_ours)
+#: A class benchmark's folder: its files and its overlays, ``<class>_<n>.png`` (n from 1; never an
+#: evaluation's ``<scene>_<image>_<object>.png`` or ``scene_<scene>_<image>.png``).
+LAYOUT = ReportLayout(
+    "evaluate-classes", OUTPUT_FILES, r"(?!scene_\d+_\d+\.png)(?!\d+_\d+_\d+\.png).+_[1-9]\d*\.png", _finished
+)
 
 
 def _summarise(records: list, bench: _Bench, corruption: KeypointCorruption, net_ms: list) -> dict:

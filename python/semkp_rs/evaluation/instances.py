@@ -124,8 +124,8 @@ OUTPUT_FILES = (
 )
 
 
-def _is_ours(out: Path) -> bool:
-    """Whether ``out`` holds an earlier evaluation: its summary.md starts with :data:`SUMMARY_TITLE`."""
+def _finished(out: Path) -> bool:
+    """Whether ``out`` holds a finished evaluation: its summary.md starts with :data:`SUMMARY_TITLE`."""
     try:
         summary = out / "summary.md"
         return summary.is_file() and summary.read_text(errors="replace").startswith(SUMMARY_TITLE)
@@ -134,8 +134,8 @@ def _is_ours(out: Path) -> bool:
 
 
 #: An evaluation's folder: its files, its overlays (``<scene>_<image>_<object>.png`` per instance,
-#: ``scene_<scene>_<image>.png`` per detected frame), recognised by its summary.md.
-LAYOUT = ReportLayout(OUTPUT_FILES, r"(scene_\d+_\d+|\d+_\d+_\d+)\.png", _is_ours)
+#: ``scene_<scene>_<image>.png`` per detected frame).
+LAYOUT = ReportLayout("evaluate", OUTPUT_FILES, r"(scene_\d+_\d+|\d+_\d+_\d+)\.png", _finished)
 
 
 @dataclass
@@ -291,10 +291,17 @@ def evaluate(
             "--boxes detect needs an object detector: give --detector D.onnx (the shipped LM-O detector "
             "comes only with the shipped keypoint network)"
         )
-    report = Report(out, LAYOUT).begin()  # only once every option is known to be good
     ds = BopDataset(dataset, split=split or find_split(dataset), keypoints_file=keypoints, targets_only=True)
     known = _targets(ds, image_ids, estimator, detected=boxes == "detect")
     detections, detection_summary, detect_s = None, None, {}
+    if boxes not in ("visib", "obj", "detect"):
+        # A detections file's per-image times (>= 0) are the image's detection time.
+        detect_s = {(d.scene_id, d.im_id): d.time for d in read_detections(boxes) if d.time >= 0}
+    if boxes != "detect":
+        box_of = _boxes(known, boxes, jitter, seed)
+        if not any(_key(i) in box_of for i in known):
+            raise DatasetError(f"no target instance of {ds.root} has a box in {boxes!r}")
+    report = Report(out, LAYOUT).begin()  # only once every input is known to be good
     if boxes == "detect":
         images = sorted({(i.scene_id, i.im_id) for i in known})
         every, detections, detect_s = _detect(known, estimator, images, progress, engine, address, spec)
@@ -305,12 +312,7 @@ def evaluate(
             estimator.object_detector.object_ids,
         )  # fmt: skip
         write_detections(report.path("detections.json"), every)
-    elif boxes not in ("visib", "obj"):
-        # A detections file's per-image times (>= 0) are the image's detection time.
-        detect_s = {(d.scene_id, d.im_id): d.time for d in read_detections(boxes) if d.time >= 0}
-    box_of = _boxes(known, boxes, jitter, seed, detections)
-    if boxes != "detect" and not any((i.scene_id, i.im_id, i.gt_index) in box_of for i in known):
-        raise DatasetError(f"no target instance of {dataset} has a box in {boxes!r}")
+        box_of = _boxes(known, boxes, jitter, seed, detections)
     by_image: dict[tuple[int, int], list[BopInstance]] = {}
     for i in known:
         by_image.setdefault((i.scene_id, i.im_id), []).append(i)

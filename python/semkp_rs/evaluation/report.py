@@ -3,8 +3,10 @@ run knows it as its own.
 
 Every file goes through :func:`semkp_rs.files.write_atomically` (a reader never sees half a
 file; an interrupted run leaves no partial one). A rerun into the same folder first removes the
-earlier run's outputs — only when the folder is recognised as one of that kind's (its marker
-file), so ``--out`` at a folder of other files (a dataset root) changes none of them.
+earlier run's outputs — only when the folder is recognised as one of that kind's, so ``--out`` at
+a folder of other files (a dataset root) changes none of them. A run is recognised by its
+:data:`RUN_MARKER`, written as the run begins (so a run cut off by Ctrl-C is still recognised
+and cleared by the next), or by the summary a finished run left.
 """
 
 from __future__ import annotations
@@ -21,17 +23,29 @@ from semkp_rs.files import write_atomically
 
 #: The sub-folder of a report that holds its overlay PNGs.
 OVERLAY_FOLDER = "overlays"
+#: The hidden file that names the kind of run that writes into a folder (its one line).
+RUN_MARKER = ".semkp-run"
 
 
 @dataclass(frozen=True)
 class ReportLayout:
-    """What one kind of run writes: ``files`` (names or glob patterns) in the folder, overlays in
-    :data:`OVERLAY_FOLDER` whose names match ``overlay_names`` (a regular expression), and
-    ``is_ours(folder)``, which says whether a folder holds an earlier run of this kind."""
+    """What one ``kind`` of run writes: ``files`` (names or glob patterns) in the folder,
+    overlays in :data:`OVERLAY_FOLDER` whose names match ``overlay_names`` (a regular
+    expression), and ``finished(folder)``, which recognises the summary a finished run of this
+    kind leaves (in a folder another kind marked last, or written before :data:`RUN_MARKER`)."""
 
+    kind: str
     files: tuple[str, ...]
     overlay_names: str
-    is_ours: Callable[[Path], bool]
+    finished: Callable[[Path], bool]
+
+    def is_ours(self, out: Path) -> bool:
+        """Whether ``out`` holds a run of this kind, cut off (its marker) or finished."""
+        try:
+            marked = (out / RUN_MARKER).read_text(errors="replace").strip() == self.kind
+        except OSError:
+            marked = False
+        return marked or self.finished(out)
 
     def outputs(self, out: Path) -> list[Path]:
         """The files of this layout in ``out``, sorted by name, overlays not included."""
@@ -56,12 +70,14 @@ class Report:
         self.layout = layout
 
     def begin(self) -> Report:
-        """Make the folder, and remove an earlier run's outputs when it holds one of this kind
-        (call it once every input is known to be good, so a refused run removes nothing)."""
+        """Make the folder, remove an earlier run's outputs when it holds one of this kind, and
+        mark the folder as this kind's. Call it once every input is known to be good: a run
+        refused before it removes nothing."""
         self.out.mkdir(parents=True, exist_ok=True)
         if self.layout.is_ours(self.out):
             for f in self.layout.outputs(self.out) + self.layout.overlays(self.out):
                 f.unlink()
+        self.text(RUN_MARKER, self.layout.kind + "\n")
         return self
 
     def path(self, name: str) -> Path:
@@ -81,9 +97,8 @@ class Report:
         return self.path(name)
 
     def overlay(self, name: str, rgb: np.ndarray) -> Path:
-        """An overlay PNG, ``overlays/<name>`` (``name`` must match the layout's overlay names)."""
-        if not re.fullmatch(self.layout.overlay_names, name):
-            raise ValueError(f"overlay name {name!r} does not match {self.layout.overlay_names!r}")
+        """An overlay PNG, ``overlays/<name>`` (a name the layout's ``overlay_names`` match, so a
+        rerun clears it)."""
         return self.png(f"{OVERLAY_FOLDER}/{name}", rgb)
 
     def curves(
