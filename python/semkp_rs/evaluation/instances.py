@@ -487,12 +487,10 @@ def _write_outputs(report: Report, records: list[PoseRecord], summary, variants,
         image_time: dict[tuple[int, int], float] = dict(detect_s)
         for r in mine:
             image_time[r.target[:2]] = image_time.get(r.target[:2], 0.0) + r.time_s
-        estimates = (
-            Estimate(scene, im, r.pose.obj_id, r.pose.pose_score, r.pose.R, r.pose.t, image_time[(scene, im)])
-            for r in mine
-            if not r.failed
-            for scene, im in [r.target[:2]]
-        )
+        estimates = []
+        for r in (r for r in mine if not r.failed):
+            image, p = r.target[:2], r.pose
+            estimates.append(Estimate(*image, p.obj_id, p.pose_score, p.R, p.t, image_time[image]))
         write_results(report.path(name), estimates)
     write_summary(report.path("summary.json"), summary)
     labels = [v[0] for v in variants]
