@@ -315,3 +315,31 @@ def test_a_bad_seed_is_refused_before_any_work(tmp_path, seed):
     with pytest.raises(InvalidParameterError, match="invalid seed"):
         evaluate_classes(missing, None, missing, tmp_path / "c", seed=seed)
     assert not list(tmp_path.iterdir()), "nothing written"
+
+
+def test_render_configs_check_themselves_when_made(tmp_path):
+    """Both render configs refuse a value no frame can be rendered with when they are made (the
+    background shares' sum, which depends on real frames being given, waits for the writer); a
+    stored class-render set whose config is such a value is a malformed set."""
+    import json
+
+    from semkp_rs.datasets.class_renders import check_class_renders
+    from semkp_rs.errors import DatasetError, RenderError
+
+    negative_focal = [[1.0, 0, 0], [0, -1.0, 0], [0, 0, 1]]
+    for bad in (dict(width=0), dict(depth_range=(5.0, 1.0)), dict(background_photo_prob=1.5),
+                dict(elevation_deg=(float("nan"), 10.0)), dict(K=negative_focal)):  # fmt: skip
+        with pytest.raises(RenderError):
+            SynthesisConfig(**bad)
+    SynthesisConfig(
+        real_background_prob=0.6, background_photo_prob=0.6
+    )  # sums over 1: fine without real frames
+    for bad in (dict(size=0), dict(elevation_deg=(40.0, -10.0)), dict(fill=(0.5, 2.0)), dict(blur_prob=-0.1)):
+        with pytest.raises(RenderError):
+            ClassRenderConfig(**bad)
+    from dataclasses import asdict
+
+    raw = {"format": "semkp-class-renders/1", "seed": 0, "classes": {}, "renders": [],
+           "config": {**asdict(ClassRenderConfig()), "jpeg_quality": [98, 70]}}  # fmt: skip
+    with pytest.raises(DatasetError, match="malformed.*jpeg_quality"):
+        check_class_renders(json.loads(json.dumps(raw)), tmp_path, check_files=False)

@@ -8,9 +8,9 @@ field, the help from the metadata with ``(default X)`` appended — except the f
 excludes (options it does not offer, or parses itself). :func:`config_from_args` builds the config
 from the parsed options: an option left out keeps the config's default, a ``parse`` option's text
 is read by its :data:`PARSERS` entry (a :class:`UsageError` naming the option when it cannot be),
-and the config's checks refuse a bad value naming the field — a trainer config's own
-``__post_init__`` (``InvalidParameterError``), a render config's check when writing starts,
-before any frame (``RenderError``). Either ends a command with one line and exit status 2.
+and the config's own ``__post_init__`` refuses a bad value naming the field (a trainer config's
+``InvalidParameterError``, a render config's ``RenderError``). Either ends a command with one line
+and exit status 2.
 """
 
 from __future__ import annotations

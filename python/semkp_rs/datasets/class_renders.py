@@ -7,13 +7,15 @@ here, so training and the benchmark need no renderer.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from semkp_rs import limits
 from semkp_rs.config_fields import option
-from semkp_rs.errors import DatasetError
+from semkp_rs.errors import DatasetError, RenderError
 from semkp_rs.files import read_image, read_json, write_atomically
 
 FORMAT = "semkp-class-renders/1"
@@ -53,6 +55,32 @@ class ClassRenderConfig:
     noise_sigma: tuple[float, float] = option((0.0, 6.0), "sensor noise σ range (grey levels)")
     blur_prob: float = option(0.3, "share of blurred images")
     jpeg_quality: tuple[int, int] = option((70, 98), "JPEG quality range")
+
+    def __post_init__(self):
+        check_render_config(self)
+
+
+def check_render_config(cfg: ClassRenderConfig) -> None:
+    """Raise :class:`RenderError` for a configuration no image can be rendered with."""
+    limits.check_side(cfg.size, RenderError, "size (image width and height)", limits.MAX_IMAGE_SIDE)
+    limits.check_finite_fields(cfg, RenderError)
+
+    def ordered(name, lo_hi, lo=-math.inf, hi=math.inf):
+        a, b = lo_hi
+        if not (lo <= a <= b <= hi):
+            raise RenderError(f"{name} must satisfy {lo} ≤ low ≤ high ≤ {hi}, got {lo_hi}")
+
+    ordered("elevation_deg", cfg.elevation_deg, -90.0, 90.0)
+    ordered("azimuth_deg", cfg.azimuth_deg)
+    ordered("inplane_deg", cfg.inplane_deg, -180.0, 180.0)
+    ordered("distance_radii", cfg.distance_radii, 1.2)
+    ordered("fill", cfg.fill, 0.05, 1.0)
+    ordered("occluders", cfg.occluders, 0)
+    ordered("occluder_radius", cfg.occluder_radius, 0.0, 1.0)
+    ordered("jpeg_quality", cfg.jpeg_quality, 1, 100)
+    for name in ("background_photo_prob", "occluder_prob", "blur_prob"):
+        if not 0.0 <= getattr(cfg, name) <= 1.0:
+            raise RenderError(f"{name} must lie in [0, 1], got {getattr(cfg, name)}")
 
 
 @dataclass(frozen=True)
@@ -165,17 +193,13 @@ def check_class_renders(raw, root: Path, check_files: bool = True) -> ClassRende
                 )
             )  # fmt: skip
         config = dict(raw["config"])
-        ClassRenderConfig(**config)  # every field known
-        for name in ("elevation_deg", "inplane_deg", "fill"):
-            lo, hi = (float(v) for v in config[name])
-            if not lo <= hi:
-                raise ValueError(f"config {name} is not a range low ≤ high: {config[name]}")
+        ClassRenderConfig(**config)  # every field known, every value one images can be rendered with
         for r in renders:
             p = Path(r.image)
             if p.is_absolute() or ".." in p.parts:
                 raise ValueError(f"render {r.index}: image {r.image!r} is not a path inside the folder")
         rs = ClassRenderSet(Path(root), classes, renders, config, int(raw["seed"]))
-    except (KeyError, TypeError, ValueError, AttributeError) as e:
+    except (KeyError, TypeError, ValueError, AttributeError, RenderError) as e:
         raise DatasetError(f"{where}: malformed ({type(e).__name__}: {e})") from None
     if check_files:
         for c, e in rs.classes.items():

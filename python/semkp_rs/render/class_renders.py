@@ -20,7 +20,6 @@ the same for any number of worker processes.
 
 from __future__ import annotations
 
-import math
 import shutil
 from dataclasses import asdict
 from pathlib import Path
@@ -37,6 +36,7 @@ from semkp_rs.datasets.class_renders import (
     ClassRenderConfig,
     ClassRenderSet,
     check_class_renders,
+    check_render_config,
     load_class_renders,
     save_class_renders,
     split_models,
@@ -61,29 +61,6 @@ from semkp_rs.viewpoints import viewpoint_of, viewpoint_rotation
 
 #: Colour variants painted on each model's vertices (one of them plain grey), picked per image.
 COLOUR_VARIANTS = 6
-
-
-def check_render_config(cfg: ClassRenderConfig) -> None:
-    """Raise :class:`RenderError` for a configuration no image can be rendered with."""
-    limits.check_side(cfg.size, RenderError, "size (image width and height)", limits.MAX_IMAGE_SIDE)
-    limits.check_finite_fields(cfg, RenderError)
-
-    def ordered(name, lo_hi, lo=-math.inf, hi=math.inf):
-        a, b = lo_hi
-        if not (lo <= a <= b <= hi):
-            raise RenderError(f"{name} must satisfy {lo} ≤ low ≤ high ≤ {hi}, got {lo_hi}")
-
-    ordered("elevation_deg", cfg.elevation_deg, -90.0, 90.0)
-    ordered("azimuth_deg", cfg.azimuth_deg)
-    ordered("inplane_deg", cfg.inplane_deg, -180.0, 180.0)
-    ordered("distance_radii", cfg.distance_radii, 1.2)
-    ordered("fill", cfg.fill, 0.05, 1.0)
-    ordered("occluders", cfg.occluders, 0)
-    ordered("occluder_radius", cfg.occluder_radius, 0.0, 1.0)
-    ordered("jpeg_quality", cfg.jpeg_quality, 1, 100)
-    for name in ("background_photo_prob", "occluder_prob", "blur_prob"):
-        if not 0.0 <= getattr(cfg, name) <= 1.0:
-            raise RenderError(f"{name} must lie in [0, 1], got {getattr(cfg, name)}")
 
 
 def colour_variants(mesh: Mesh, rng: np.random.Generator, n: int = COLOUR_VARIANTS) -> list[np.ndarray]:

@@ -90,6 +90,11 @@ class SynthesisConfig:
     blur_prob: float = option(0.3, "share of blurred frames")
     jpeg_quality: tuple[int, int] = option((70, 98), "JPEG quality range")
 
+    def __post_init__(self):
+        # Every field in its domain when made; the background shares' sum, which depends on
+        # whether real frames are given, is checked when writing starts.
+        check_config(self)
+
 
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotation taking unit vector ``a`` to unit vector ``b`` (Rodrigues)."""
