@@ -56,8 +56,8 @@ def render(args: argparse.Namespace) -> int:
         size = {"width": int(w), "height": int(h)}
     if args.elevation_deg and args.views != "upper":
         raise UsageError("--elevation applies to --views upper")
-    # The camera, image size and depths of --like, under the options given; ranges (size, depths,
-    # elevations, shares) are checked once, by write_dataset.
+    # The camera, image size and depths of --like, under the options given; the config checks its
+    # ranges when made (the background shares' sum, which depends on real frames, write_dataset).
     like = dataset_like(args.like) if args.like else None
     cfg = config_from_args(SynthesisConfig, args, base=like, **size)
     objects = None

@@ -15,6 +15,7 @@ import glob as globbing
 import hashlib
 import json
 import os
+import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -347,12 +348,34 @@ def has_metric_pose(o: dict) -> bool:
     return all(v is not None for row in o["R"] for v in row) and all(v is not None for v in o["t"])
 
 
+def answer_frame(estimator, request: dict, image: np.ndarray | None = None):
+    """What an evaluation asks of one frame, answered alike on this machine and on a Ray actor
+    (:class:`~semkp_rs.engines.ray_engine.FrameWorker`): ``{"kind": "detect", "image",
+    "score_threshold"}`` → the object detector's detections and the seconds they took;
+    ``{"kind": "pose", "image", "K", "boxes", "ids", "variants", "return_heatmaps"}`` →
+    ``estimate_variants``' poses. ``image`` is the frame's pixels when the caller has them (RGB),
+    else they are read from ``request["image"]``."""
+    from semkp_rs.datasets.bop import BopDataset
+
+    if image is None:
+        image = BopDataset.load_rgb(Path(request["image"]))
+    if request["kind"] == "detect":
+        t0 = time.perf_counter()
+        found = estimator.object_detector.detect(image, score_threshold=request["score_threshold"])
+        return found, time.perf_counter() - t0
+    return estimator.estimate_variants(
+        image, request["boxes"], request["ids"], color="rgb", K=request["K"],
+        variants=request["variants"], return_heatmaps=request["return_heatmaps"],
+    )  # fmt: skip
+
+
 def worker_threads(cpus: float | int) -> int:
     """ONNX Runtime threads of a worker that holds ``cpus`` CPUs (at least one)."""
     return max(1, int(cpus))
 
 
 __all__ = [
+    "answer_frame",
     "BLOCK_SIZE",
     "EstimatorSpec",
     "ImageTask",

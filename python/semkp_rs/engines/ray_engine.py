@@ -11,12 +11,19 @@ import pickle
 import socket
 from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
 
 from tqdm import tqdm
 
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.engines.jobs import BLOCK_SIZE, EstimatorSpec, JobFolder, PoseWorker, task_json, worker_threads
+from semkp_rs.engines.jobs import (
+    BLOCK_SIZE,
+    EstimatorSpec,
+    JobFolder,
+    PoseWorker,
+    answer_frame,
+    task_json,
+    worker_threads,
+)
 from semkp_rs.errors import SemkpError
 
 
@@ -124,33 +131,18 @@ def run_ray(
 
 class FrameWorker:
     """An actor of :func:`map_frames`: an estimator built from its spec (its ONNX sessions loaded
-    once), answering pickled requests — ``{"kind": "detect", "image", "score_threshold"}`` (the
-    object detector's detections and the time it took) or ``{"kind": "pose", "image", "K",
-    "boxes", "ids", "variants", "return_heatmaps"}`` (``estimate_variants``' poses)."""
+    once), answering pickled frame requests with :func:`~semkp_rs.engines.jobs.answer_frame` —
+    ``{"kind": "detect", …}`` (detections and their time) or ``{"kind": "pose", …}``
+    (``estimate_variants``' poses), as the local engine answers them."""
 
     def __init__(self, spec: EstimatorSpec, threads: int):
         self.estimator = spec.build(threads)
-
-    def answer(self, request: dict):
-        import time
-
-        from semkp_rs.datasets.bop import BopDataset
-
-        image = BopDataset.load_rgb(Path(request["image"]))
-        if request["kind"] == "detect":
-            t0 = time.perf_counter()
-            found = self.estimator.object_detector.detect(image, score_threshold=request["score_threshold"])
-            return found, time.perf_counter() - t0
-        return self.estimator.estimate_variants(
-            image, request["boxes"], request["ids"], color="rgb", K=request["K"],
-            variants=request["variants"], return_heatmaps=request["return_heatmaps"],
-        )  # fmt: skip
 
     def __call__(self, batch: dict) -> dict:
         answers = []
         for r in batch["request"]:
             try:
-                answer = self.answer(pickle.loads(r))
+                answer = answer_frame(self.estimator, pickle.loads(r))
             except SemkpError as e:  # a frame's own error: raised again by the driver, as locally
                 answer = _Failed(e)
             answers.append(pickle.dumps(answer))

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import functools
 import json
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -23,6 +22,7 @@ from semkp_rs.bop_results import Estimate, read_detections, write_atomically, wr
 from semkp_rs.camera import project
 from semkp_rs.datasets.bop import BOP_MIN_VISIB, LMO_SYMMETRIC, BopDataset, BopInstance, find_split
 from semkp_rs.datasets.bop_scenes import ModelsInfo
+from semkp_rs.engines.jobs import answer_frame
 from semkp_rs.errors import DatasetError
 from semkp_rs.evaluation.evaluators import detection_scores, error_curves, metric_row, tables
 from semkp_rs.evaluation.records import PoseRecord, metric_record
@@ -88,20 +88,14 @@ def _detect(
     detector = estimator.object_detector
     path_of = {(i.scene_id, i.im_id): i.image_path for i in instances}
     floor = min(metrics.AP_SCORE_FLOOR, detector.info.score_threshold)
+    asked = {key: {"kind": "detect", "image": str(path_of[key]), "score_threshold": floor} for key in images}
     if engine == "ray":
         from semkp_rs.engines.ray_engine import map_frames
 
-        asked = [{"kind": "detect", "image": str(path_of[key]), "score_threshold": floor} for key in images]
-        answers = dict(zip(images, map_frames(asked, spec, address, progress, "detect")))
+        answers = dict(zip(images, map_frames(list(asked.values()), spec, address, progress, "detect")))
     every, kept, seconds = [], [], {}
     for key in tqdm(images, desc="detect", unit="image", disable=not progress or engine != "local"):
-        if engine == "ray":
-            found, dt = answers[key]
-        else:
-            image = BopDataset.load_rgb(path_of[key])
-            t0 = time.perf_counter()
-            found = detector.detect(image, score_threshold=floor)
-            dt = time.perf_counter() - t0
+        found, dt = answers[key] if engine == "ray" else answer_frame(estimator, asked[key])
         seconds[key] = dt
         for d in found:
             det = BopDetection(key[0], key[1], d.obj_id, d.box, d.score, dt)
@@ -157,17 +151,19 @@ class _Run:
     records: list = field(default_factory=list)
     stage_ms: dict = field(default_factory=dict)
     meshes: dict = field(default_factory=dict)
+    #: Each object's (diameter, symmetric, symmetries), found once (:meth:`record`).
+    facts: dict = field(default_factory=dict)
     #: Each frame's poses per variant when another engine computed them (see :meth:`request`).
     posed: dict | None = None
 
     def request(self, key: tuple[int, int], insts: list[BopInstance]) -> dict | None:
-        """What posing this frame asks of the estimator (``estimate_variants``' arguments), or
-        None when no instance has a box."""
+        """What posing this frame asks of the estimator (a ``pose`` request of
+        :func:`~semkp_rs.engines.jobs.answer_frame`), or None when no instance has a box."""
         boxed = [i for i in insts if _key(i) in self.box_of]
         if not boxed:
             return None
         return {
-            "image": str(insts[0].image_path), "K": insts[0].K,
+            "kind": "pose", "image": str(insts[0].image_path), "K": insts[0].K,
             "boxes": [self.box_of[_key(i)][0] for i in boxed], "ids": [i.obj_id for i in boxed],
             "variants": [(m, w) for _, m, w in self.variants],
             "return_heatmaps": any(_key(i) in self.drawn_keys for i in boxed),
@@ -181,13 +177,13 @@ class _Run:
 
     def record(self, inst: BopInstance, label: str, pose: ObjectPose, verts, K, time_s: float) -> None:
         """Score one pose of ``inst`` against its ground truth into :attr:`records`."""
-        diameter, symmetric = _facts(inst.obj_id, self.ds, self.info, self.estimator)
-        syms = self.ds.symmetries.get(inst.obj_id, [])
+        if inst.obj_id not in self.facts:
+            diameter, symmetric = _facts(inst.obj_id, self.ds, self.info, self.estimator)
+            self.facts[inst.obj_id] = (diameter, symmetric, self.ds.symmetries.get(inst.obj_id, []))
         name = self.estimator.detector.objects[inst.obj_id].name
+        truth = (inst.R, inst.t)
         self.records.append(
-            metric_record(
-                _key(inst), name, label, pose, (inst.R, inst.t), verts, K, (diameter, symmetric, syms), time_s
-            )
+            metric_record(_key(inst), name, label, pose, truth, verts, K, self.facts[inst.obj_id], time_s)
         )
 
     def frame(self, key: tuple[int, int], insts: list[BopInstance]) -> None:
@@ -215,10 +211,7 @@ class _Run:
         elif self.posed is not None:
             poses_by_variant = self.posed[key]
         else:
-            poses_by_variant = estimator.estimate_variants(
-                image(), asked["boxes"], asked["ids"], color="rgb", K=K, variants=asked["variants"],
-                return_heatmaps=asked["return_heatmaps"],
-            )  # fmt: skip
+            poses_by_variant = answer_frame(estimator, asked, image())
         scene_poses = []
         for k, inst in enumerate(boxed):
             score = box_of[_key(inst)][1]
@@ -377,7 +370,7 @@ def _posed_on_ray(run: _Run, frames, spec, address, progress: bool) -> dict:
     from semkp_rs.engines.ray_engine import map_frames
 
     asked = {key: r for key, insts in frames if (r := run.request(key, insts)) is not None}
-    answers = map_frames([{"kind": "pose", **r} for r in asked.values()], spec, address, progress, "evaluate")
+    answers = map_frames(list(asked.values()), spec, address, progress, "evaluate")
     return dict(zip(asked, answers))
 
 

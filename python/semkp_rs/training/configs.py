@@ -66,13 +66,8 @@ def check_optimisation(cfg) -> None:
     """The optimisation fields of ``cfg`` (:class:`OptimisationConfig`'s), each in its domain;
     else :class:`InvalidParameterError` naming the option."""
 
-    def integer(name, lo):
-        v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-            raise InvalidParameterError(f"invalid {name}: must be an integer >= {lo}, got {v!r}")
-
     for name, lo in (("steps", 1), ("val_every", 1), ("warmup_steps", 0)):
-        integer(name, lo)
+        limits.check_integer(getattr(cfg, name), InvalidParameterError, name, lo)
     limits.check_integer(
         cfg.batch_size, InvalidParameterError, "batch_size", 1, limits.MAX_BATCH_SIZE, "memory per crop"
     )
@@ -337,6 +332,8 @@ class OptimisationConfig:
     device: str | None = option(None, "cpu, cuda, …", default_help="CUDA when present")
 
     def __post_init__(self):
+        # Checked when made, by the config's own check (a trainer's config, whose first base this
+        # is, checks all its fields), and again when a run starts: a config may change in between.
         self.check()
 
     def check(self) -> None:
@@ -426,10 +423,6 @@ class TrainConfig(OptimisationConfig, KeypointNetworkConfig, _TrainInputs):
         help="the crops' random perturbations (Augmentation's fields)", factory=lambda: asdict(Augmentation())
     )
 
-    def __post_init__(self):
-        # Checked when made (and again when a run starts: a config may be changed in between).
-        self.check()
-
     def check(self) -> None:
         """Every field in its domain; else :class:`InvalidParameterError` naming it."""
         check_keypoint_options(self)
@@ -468,10 +461,6 @@ class ClassTrainConfig(OptimisationConfig, KeypointNetworkConfig, _ClassTrainInp
         help="the crops' random perturbations (Augmentation's fields)",
         factory=lambda: asdict(Augmentation(obj_box_prob=0.5, flip_prob=0.5)),
     )
-
-    def __post_init__(self):
-        # Checked when made (and again when a run starts: a config may be changed in between).
-        self.check()
 
     def check(self) -> None:
         """Every field in its domain; else :class:`InvalidParameterError` naming it."""
@@ -522,10 +511,6 @@ class DetectorTrainConfig(OptimisationConfig, _DetectorTrainInputs):
         help="the frames' random perturbations (DetectorAugmentation's fields)",
         factory=lambda: asdict(DetectorAugmentation()),
     )
-
-    def __post_init__(self):
-        # Checked when made (and again when a run starts: a config may be changed in between).
-        self.check()
 
     def check(self) -> None:
         """Every field in its domain; else :class:`InvalidParameterError` naming it."""

@@ -26,7 +26,6 @@ from semkp_rs.object_detector import (
 )
 from semkp_rs.training import engine
 from semkp_rs.training.configs import DetectorTrainConfig, parse_id_range  # their home has no torch
-from semkp_rs.training.configs import check_detector_config as check_config  # noqa: F401 - its old name
 from semkp_rs.training.detector_data import DetectorAugmentation, FrameSampler
 from semkp_rs.training.detector_model import CenterNetDetector, DetectorConfig
 from semkp_rs.training.encoder import FROZEN_BLOCKS, freeze_stem, load_pretrained_encoder

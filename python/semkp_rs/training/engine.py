@@ -29,7 +29,7 @@ from tqdm import tqdm
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.errors import ModelFileError, TrainingDivergedError
 from semkp_rs.files import write_atomically
-from semkp_rs.training.configs import OptimisationConfig, check_optimisation, finite_non_negative  # noqa: F401 - their old home
+from semkp_rs.training.configs import OptimisationConfig
 
 #: The options every trainer's config has, with the same meaning (:class:`OptimisationConfig`'s).
 OPTIMISATION_FIELDS = tuple(f.name for f in fields(OptimisationConfig))

@@ -23,7 +23,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from semkp_rs.training.configs import (  # the architectures' configs live there, without torch
-    HEATMAP_STRIDE,  # noqa: F401 - its old home
     HourglassConfig,
     Lite0KeypointConfig,
     network_config,
