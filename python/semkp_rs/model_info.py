@@ -15,7 +15,7 @@ from semkp_rs.errors import ModelFileError
 from semkp_rs.onnx_session import METADATA_KEY, check_normalisation
 from semkp_rs.pose_score import PoseScoreCalibration
 
-__all__ = ["FORMAT", "METADATA_KEY", "KeypointModelInfo", "ObjectChannels"]
+__all__ = ["FORMAT", "METADATA_KEY", "KeypointModelInfo", "ObjectChannels", "TrainingRecord"]
 
 FORMAT = "semkp-keypoints/1"
 
@@ -37,6 +37,32 @@ class ObjectChannels:
     @property
     def num_keypoints(self) -> int:
         return self.stop - self.start
+
+
+@dataclass(frozen=True)
+class TrainingRecord:
+    """What a network's weights cost, summed over every training run that led to them (a run
+    started from another network's weights adds to that network's record): optimiser steps,
+    training samples (crops) drawn, CPU seconds of the training processes, and runs."""
+
+    steps: int
+    samples: int
+    cpu_s: float
+    runs: int
+
+    def plus(self, steps: int, samples: int, cpu_s: float) -> TrainingRecord:
+        """This record with one more run of ``steps``, ``samples`` and ``cpu_s``."""
+        return TrainingRecord(self.steps + steps, self.samples + samples, self.cpu_s + cpu_s, self.runs + 1)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainingRecord:
+        record = cls(int(d["steps"]), int(d["samples"]), float(d["cpu_s"]), int(d["runs"]))
+        if min(record.steps, record.samples, record.runs) < 0 or not 0 <= record.cpu_s < float("inf"):
+            raise ValueError(f"training record {d} has a negative or non-finite count")
+        return record
 
 
 #: The most azimuth bins a viewpoint head may have (one per degree).
@@ -66,6 +92,9 @@ class KeypointModelInfo:
     # How the pose score turns heatmap agreement into a probability (``semkp calibrate-score``);
     # None: the file carries none, poses get the uncalibrated score (:mod:`semkp_rs.pose_score`).
     pose_score: PoseScoreCalibration | None = None
+    # The cumulative cost of the weights (:class:`TrainingRecord`); None: not recorded (files
+    # written before it was). In a checkpoint it is the record of the weights the run started from.
+    training: TrainingRecord | None = None
 
     @classmethod
     def for_objects(
@@ -120,6 +149,8 @@ class KeypointModelInfo:
             del d["pose_score"]  # files without a calibration read as before
         else:
             d["pose_score"] = self.pose_score.to_dict()
+        if self.training is None:
+            del d["training"]
         return json.dumps(d)
 
     @classmethod
@@ -149,6 +180,7 @@ class KeypointModelInfo:
                 pose_score=(
                     None if d.get("pose_score") is None else PoseScoreCalibration.from_dict(d["pose_score"])
                 ),
+                training=None if d.get("training") is None else TrainingRecord.from_dict(d["training"]),
             )
         except (ValueError, KeyError, TypeError, AttributeError) as e:
             raise ModelFileError(f"malformed semkp metadata: {e}") from None

@@ -3,12 +3,15 @@
 (:mod:`.classes`); what they share is :mod:`.common`.
 
 Errors a user can cause (missing files, bad boxes, unknown objects, malformed K) end the command
-with a one-line message on stderr and exit status 2, never a traceback.
+with a one-line message on stderr and exit status 2, never a traceback. Any other exception that
+escapes a command (a fault of semkp's or of a library under it) is one line too, with exit status
+1; ``SEMKP_TRACEBACK=1`` in the environment shows its traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 import semkp_rs as sk
@@ -18,6 +21,19 @@ from semkp_rs.cli.common import LineTracking, Parser, UsageError, sample_dataset
 
 #: The command families, in the order ``semkp --help`` lists them.
 FAMILIES = (instances, rendering, training, classes)
+
+
+#: The environment variable that lets an unexpected exception's traceback through.
+TRACEBACK_ENV = "SEMKP_TRACEBACK"
+#: The longest message an unexpected exception prints (a library's may be pages long).
+MAX_MESSAGE_CHARS = 300
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as ``Type: its first non-empty line``, at most :data:`MAX_MESSAGE_CHARS`."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    text = f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__
+    return text if len(text) <= MAX_MESSAGE_CHARS else text[: MAX_MESSAGE_CHARS - 1] + "…"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -39,6 +55,10 @@ def main(argv: list[str] | None = None) -> int:
         return_code = 2
     except KeyboardInterrupt:
         message, return_code = "semkp: interrupted", 130
+    except Exception as exc:
+        if os.environ.get(TRACEBACK_ENV, "") not in ("", "0"):
+            raise
+        message, return_code = f"semkp: internal error: {one_line(exc)} ({TRACEBACK_ENV}=1 shows where)", 1
     finally:
         sys.stderr = stderr
     print(("" if tracked.at_line_start else "\n") + message, file=stderr)

@@ -385,7 +385,10 @@ class KeypointNetworkConfig:
 # --- the trainers -----------------------------------------------------------------------------
 
 OUT_HELP = "folder for checkpoints (last.pt) and history.json"
-INIT_HELP = "checkpoint whose weights start the run (fine-tuning)"
+INIT_HELP = (
+    "checkpoint (.pt) or exported network (.onnx, e.g. the shipped one) whose weights start the run "
+    "(fine-tuning)"
+)
 
 
 @dataclass

@@ -174,6 +174,18 @@ def read_checkpoint(path: str | Path, info_key: str, parse_info, what: str = "se
     return state
 
 
+def cumulative_record(state: dict, info_key: str):
+    """The :class:`~semkp_rs.model_info.TrainingRecord` of a checkpoint's weights: the record of
+    the weights its run started from plus the run itself (its steps, the crops drawn, its CPU
+    time); None when the starting weights' record is unknown."""
+    prior = state[info_key].training
+    if prior is None:
+        return None
+    steps = int(state["step"])
+    cpu_s = next((e["cpu_s"] for e in reversed(state["history"]) if "cpu_s" in e), 0.0)
+    return prior.plus(steps, steps * int(state["train_config"]["batch_size"]), float(cpu_s))
+
+
 def check_resumable(state: dict, cfg, defaults: dict) -> None:
     """Resuming continues one run: the options that shape its optimiser's parameter groups (what
     is frozen, what is pretrained, the groups' scales) must be the checkpoint's; ``defaults``
@@ -232,6 +244,8 @@ def run(
         # A finished run resumed gives its last validation back.
         last_val = next((e["val"] for e in reversed(history) if "val" in e), None)
         t0, seen = time.perf_counter(), 0
+        # CPU time adds up over a run's segments (a resumed run continues its predecessor's).
+        cpu0, cpu_before = time.process_time(), (history[-1].get("cpu_s", 0.0) if history else 0.0)
         while step < cfg.steps:
             batch = task.batch(rng)
             for g in optimizer.param_groups:
@@ -252,7 +266,8 @@ def run(
             bar.update(1)
             if step % cfg.val_every == 0 or step == cfg.steps:
                 entry = {"step": step, "loss": loss.item(), **parts, "images_per_s": rate,
-                         "time_s": time.perf_counter() - t0}  # fmt: skip
+                         "time_s": time.perf_counter() - t0,
+                         "cpu_s": cpu_before + time.process_time() - cpu0}  # fmt: skip
                 if not all(torch.isfinite(p).all() for p in model.parameters()):
                     raise TrainingDivergedError(
                         f"non-finite weights after step {step}; {out / CHECKPOINT_NAME} holds the last good "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import onnxruntime as ort
 import torch
 
 from semkp_rs.model_info import METADATA_KEY, KeypointModelInfo
+from semkp_rs.training import engine
 from semkp_rs.training.engine import check_exportable, check_parity
 from semkp_rs.training.loop import load_checkpoint, model_from_checkpoint
 
@@ -70,4 +72,5 @@ class _Exported(torch.nn.Module):
 def export_onnx(checkpoint: str | Path, out: str | Path) -> float:
     """Export a training checkpoint; returns the parity figure of :func:`export_model`."""
     state = load_checkpoint(checkpoint)
-    return export_model(model_from_checkpoint(state), state["model_info"], out, source=checkpoint)
+    info = replace(state["model_info"], training=engine.cumulative_record(state, "model_info"))
+    return export_model(model_from_checkpoint(state), info, out, source=checkpoint)

@@ -4,6 +4,7 @@ stages frozen, a lower learning rate for the encoder) architectures of :mod:`.mo
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,8 +14,8 @@ import torch.nn.functional as F
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, nearest_copy
 from semkp_rs.errors import DatasetError, ModelFileError
-from semkp_rs.model_info import KeypointModelInfo
-from semkp_rs.training import engine
+from semkp_rs.model_info import KeypointModelInfo, TrainingRecord
+from semkp_rs.training import engine, onnx_init
 from semkp_rs.training.configs import FROZEN_BLOCKS, TrainConfig, network_config_for  # no torch there
 from semkp_rs.training.data import Augmentation, CropSampler
 from semkp_rs.training.encoder import freeze_stem, load_pretrained_encoder
@@ -164,11 +165,37 @@ def model_from_checkpoint(state: dict) -> torch.nn.Module:
     return model.eval()
 
 
-def _load_initial_weights(model: torch.nn.Module, path: str | Path, info: KeypointModelInfo) -> None:
-    """Fine-tuning: the weights of a checkpoint with the same architecture and objects."""
+#: Training batches whose statistics restore the batch normalisation of an ONNX initial network.
+INIT_STATISTICS_BATCHES = 16
+
+
+def _load_initial_weights(
+    model: torch.nn.Module, path: str | Path, info: KeypointModelInfo, draw
+) -> TrainingRecord | None:
+    """Fine-tuning: the weights of a checkpoint, or of an exported ONNX network (the shipped
+    file itself; its batch statistics restored from ``draw()``'s training batches), with the same
+    architecture and objects; returns their training record (None: unknown)."""
+    if onnx_init.is_onnx_file(path):
+        theirs, tensors = onnx_init.read_onnx_network(path)
+        _check_same_network({"model_config": _network_of(theirs), "model_info": theirs}, model, info, path)
+        batches = onnx_init.batches_from(draw, INIT_STATISTICS_BATCHES)
+        onnx_init.load_onnx_weights(model, path, tensors, batches)
+        return theirs.training
     state = load_checkpoint(path)  # ModelFileError when missing or not a checkpoint
     _check_same_network(state, model, info, path)
     model.load_state_dict(state["model"])
+    return engine.cumulative_record(state, "model_info")
+
+
+def _network_of(info: KeypointModelInfo) -> dict:
+    """The architecture a model file's metadata describes, as a checkpoint's ``model_config``."""
+    config = {"arch": info.arch, "num_heatmaps": info.num_heatmaps, "input_size": info.input_size,
+              "width": info.width}  # fmt: skip
+    if info.arch == "hourglass":
+        config["stacks"] = info.stacks
+    if info.viewpoint_bins:
+        config["viewpoint_bins"] = info.viewpoint_bins
+    return config
 
 
 def _check_same_network(state: dict, model: torch.nn.Module, info: KeypointModelInfo, path) -> None:
@@ -203,8 +230,15 @@ class KeypointTask(engine.TrainingTask):
         self.weights = weights / weights.sum()
         self.aug = Augmentation(**cfg.augmentation)
         model = build_network(network_config_for(cfg, info.num_heatmaps))
+        # The record of the weights this run starts from (exported with this run added to it).
+        prior = TrainingRecord(0, 0, 0.0, 0)
         if cfg.init:
-            _load_initial_weights(model, cfg.init, info)
+            # Its own generator: the run's draws are those of a run without init.
+            init_rng = np.random.default_rng([cfg.seed, 1])
+            prior = _load_initial_weights(model, cfg.init, info, lambda: self._inputs(init_rng))
+        if resume_state is not None:
+            prior = resume_state["model_info"].training
+        self.info = info = replace(info, training=prior)
         if resume_state is not None:
             _check_same_network(resume_state, model, info, resume_state["path"])
             if cfg.arch == "lite0":
@@ -227,6 +261,11 @@ class KeypointTask(engine.TrainingTask):
         scale = self.cfg.encoder_lr_scale if self.cfg.pretrained else 1.0
         groups = param_groups(self.model, self.encoder, scale)
         return torch.optim.Adam(groups, lr=self.cfg.lr)
+
+    def _inputs(self, rng: np.random.Generator) -> torch.Tensor:
+        """One batch of augmented training crops, normalised (no targets)."""
+        samples = engine.draw_samples(self.samplers, self.weights, self.cfg.batch_size, self.aug, rng)
+        return torch.from_numpy(self.info.normalise(np.stack([s[0] for s in samples])))
 
     def batch(self, rng: np.random.Generator) -> tuple:
         samples = engine.draw_samples(self.samplers, self.weights, self.cfg.batch_size, self.aug, rng)
