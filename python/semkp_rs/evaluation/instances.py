@@ -24,6 +24,7 @@ from semkp_rs.datasets.bop import BOP_MIN_VISIB, LMO_SYMMETRIC, BopDataset, BopI
 from semkp_rs.datasets.bop_scenes import ModelsInfo
 from semkp_rs.engines.jobs import answer_frame
 from semkp_rs.errors import DatasetError
+from semkp_rs.evaluation.diagnostics import DIAGNOSIS_ROW_KEYS, diagnosis_row
 from semkp_rs.evaluation.evaluators import detection_scores, error_curves, metric_row, tables
 from semkp_rs.evaluation.records import PoseRecord, metric_record
 from semkp_rs.evaluation.report import Report, ReportLayout
@@ -183,7 +184,18 @@ class _Run:
         name = self.estimator.detector.objects[inst.obj_id].name
         truth = (inst.R, inst.t)
         self.records.append(
-            metric_record(_key(inst), name, label, pose, truth, verts, K, self.facts[inst.obj_id], time_s)
+            metric_record(
+                _key(inst),
+                name,
+                label,
+                pose,
+                truth,
+                verts,
+                K,
+                self.facts[inst.obj_id],
+                time_s,
+                keypoints_3d=self.estimator.objects[inst.obj_id].keypoints_3d,
+            )  # fmt: skip
         )
 
     def frame(self, key: tuple[int, int], insts: list[BopInstance]) -> None:
@@ -402,6 +414,17 @@ def check_summary(summary, where: str = "summary") -> dict:
                 number(
                     row[k], f"{label}/{obj}/{k}", optional=k not in ("n", "failed", "rot_mean", "rot_median")
                 )
+    diagnostics = summary.get("diagnostics", {})  # summaries written before it have none
+    if not isinstance(diagnostics, dict):
+        raise DatasetError(f"{where}: diagnostics must map variants to tables of objects")
+    for label, table in diagnostics.items():
+        for obj, row in (table if isinstance(table, dict) else {None: None}).items():
+            if not isinstance(row, dict) or set(row) != set(DIAGNOSIS_ROW_KEYS):
+                raise DatasetError(
+                    f"{where}: diagnostics {label}/{obj} must have exactly the keys {DIAGNOSIS_ROW_KEYS}"
+                )
+            for k in DIAGNOSIS_ROW_KEYS:
+                number(row[k], f"diagnostics/{label}/{obj}/{k}", optional=k not in ("n", "n_keypoints"))
     stages = summary.get("stage_ms", {})
     if not isinstance(stages, dict):
         raise DatasetError(f"{where}: stage_ms must map stages to milliseconds")
@@ -463,6 +486,12 @@ def _summarise(run: _Run, variants) -> dict:
     labels = [v[0] for v in variants]
     return {
         "variants": tables(run.records, labels, groups, lambda v, rs: metric_row(rs, metric[v])),
+        "diagnostics": tables(
+            run.records,
+            labels,
+            groups,
+            lambda v, rs: diagnosis_row([r.diagnosis for r in rs], [r.diameter for r in rs]),
+        ),
         "stage_ms": {k: float(np.mean(v)) for k, v in run.stage_ms.items()},
     }
 
@@ -523,6 +552,7 @@ def _summary_markdown(summary: dict, boxes: str, jitter: float, model_name: str)
                 f"| {_fmt(row['acc_pi_6'], True)} |"
             )
         lines.append("")
+    lines += _diagnostics_markdown(summary.get("diagnostics", {}))
     if "detection" in summary:
         det = summary["detection"]
         lines += [
@@ -546,6 +576,34 @@ def _summary_markdown(summary: dict, boxes: str, jitter: float, model_name: str)
         "| " + " | ".join(f"{v:.2f}" for v in summary["stage_ms"].values()) + " |",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _diagnostics_markdown(diagnostics: dict) -> list[str]:
+    """summary.md's "why poses fail" tables, one per variant."""
+    lines = []
+    for label, table in diagnostics.items():
+        lines += [
+            f"## why poses fail: {label}",
+            "",
+            "Keypoints against their true projections (the symmetric copy nearest the pose): median "
+            "error (px), shares within 3 px and beyond 15 px, the median ratio of their spread to the "
+            "true spread (< 1: shrunk); the median signed depth error (+: too far), and ADD(-S)@0.1d "
+            "with the true rotation or the true translation put into each pose.",
+            "",
+            "| object | n | kp. median px | kp. ≤3px | kp. >15px | spread ratio | depth err. mm "
+            "| depth err. % | ADD(-S) true R | ADD(-S) true t |",
+            "|" + "---|" * 10,
+        ]
+        for obj, row in table.items():
+            ratio = "—" if row["spread_ratio"] is None else f"{row['spread_ratio']:.3f}"
+            lines.append(
+                f"| {obj} | {row['n']} | {_fmt(row['kp_median_px'])} | {_fmt(row['kp_within_3px'], True)} "
+                f"| {_fmt(row['kp_beyond_15px'], True)} | {ratio} | {_fmt(row['depth_err_mm'])} "
+                f"| {_fmt(row['depth_err_pct'])} | {_fmt(row['add_true_R'], True)} "
+                f"| {_fmt(row['add_true_t'], True)} |"
+            )
+        lines.append("")
+    return lines
 
 
 def _key(inst: BopInstance) -> tuple[int, int, int]:

@@ -10,6 +10,7 @@ import numpy as np
 
 from semkp_rs import metrics
 from semkp_rs._core import rotation_error_deg
+from semkp_rs.evaluation.diagnostics import PoseDiagnosis, diagnose, truth_copies
 from semkp_rs.poses import ObjectPose
 from semkp_rs.symmetry import symmetric_rotation_error_deg, symmetric_translation_error
 
@@ -27,7 +28,8 @@ class PoseRecord:
     object's or the class's name). ``rot_err`` is in degrees (:data:`FAILED_DEG` for a failed
     fit); ``trans_err``, ``add`` (ADD or ADD-S) and ``proj_err`` (mean 2D projection error, px)
     are NaN where the pose has no metric translation or the fit failed; ``diameter`` is the
-    object's, in its units; ``time_s`` the pose's own time."""
+    object's, in its units; ``time_s`` the pose's own time; ``diagnosis`` says why a metric pose
+    fails (:mod:`semkp_rs.evaluation.diagnostics`; None where the pose has no keypoints)."""
 
     target: tuple[int, ...]
     group: str
@@ -40,6 +42,7 @@ class PoseRecord:
     diameter: float = NAN
     symmetric: bool = False
     time_s: float = 0.0
+    diagnosis: PoseDiagnosis | None = None
 
     @property
     def failed(self) -> bool:
@@ -57,14 +60,21 @@ def metric_record(
     K: np.ndarray,
     object_facts: tuple[float, bool, list],
     time_s: float,
+    keypoints_3d: np.ndarray | None = None,
 ) -> PoseRecord:
     """A pose scored against its metric ground truth ``truth`` = (R, t): the rotation and
     translation errors of a symmetric object are the smallest over its symmetric copies (the
     ``syms`` of ``object_facts`` = (diameter, symmetric, syms), BOP's ``symmetries_discrete``),
-    ADD-S replaces ADD for a symmetric object, both over ``verts`` (the mesh's vertices)."""
+    ADD-S replaces ADD for a symmetric object, both over ``verts`` (the mesh's vertices). With the
+    object's ``keypoints_3d`` and a pose that has keypoints (a box was found), the record carries
+    its :class:`PoseDiagnosis`."""
     R_gt, t_gt = truth
     diameter, symmetric, syms = object_facts
-    facts = dict(diameter=diameter, symmetric=symmetric, time_s=time_s)
+    diagnosis = None
+    if keypoints_3d is not None and verts is not None and pose.box is not None:
+        copies = truth_copies(R_gt, t_gt, syms)
+        diagnosis = diagnose(pose.keypoints, pose.R, pose.t, copies, keypoints_3d, verts, K, symmetric)
+    facts = dict(diameter=diameter, symmetric=symmetric, time_s=time_s, diagnosis=diagnosis)
     if pose.R is None:
         return PoseRecord(target, group, variant, pose, FAILED_DEG, **facts)
     rot = symmetric_rotation_error_deg(pose.R, R_gt, syms)
