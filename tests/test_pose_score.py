@@ -173,8 +173,11 @@ def test_calibrate_score_writes_a_network_that_scores_with_its_calibration(tmp_p
     det = sk.KeypointDetector(out, threads=1)
     shipped = sk.KeypointDetector(threads=1)
     assert det.info.pose_score is not None and det.info.pose_score != shipped.info.pose_score
-    assert dataclasses.replace(det.info, pose_score=None) == dataclasses.replace(
-        shipped.info, pose_score=None
+    # The keypoint scale is fitted on the same frames (the default --keypoint-scale fit).
+    assert det.info.keypoint_scale is not None and "keypoint sets" in det.info.keypoint_scale.calibrated_on
+    assert "keypoint scale" in printed
+    assert dataclasses.replace(det.info, pose_score=None, keypoint_scale=None) == dataclasses.replace(
+        shipped.info, pose_score=None, keypoint_scale=None
     )
     batch = np.random.default_rng(0).normal(size=(2, 3, 128, 128)).astype(np.float32)
     assert np.array_equal(det.heatmaps(batch), shipped.heatmaps(batch))  # the graph is untouched

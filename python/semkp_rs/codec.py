@@ -24,11 +24,16 @@ class HeatmapCodec:
     input_size: int
     heatmap_size: int
     crop_margin: float = DEFAULT_MARGIN
+    #: The network's keypoint-scale calibration: heatmap positions are spread by this factor
+    #: about the crop's centre on their way to the image (and drawn in by it on the way back),
+    #: undoing a network's shrink of its keypoints toward the object (1: none; training uses 1).
+    keypoint_scale: float = 1.0
 
     @classmethod
     def of(cls, info) -> HeatmapCodec:
         """The codec of a network's metadata (:class:`~semkp_rs.model_info.KeypointModelInfo`)."""
-        return cls(info.input_size, info.heatmap_size, info.crop_margin)
+        scale = info.keypoint_scale.factor if info.keypoint_scale is not None else 1.0
+        return cls(info.input_size, info.heatmap_size, info.crop_margin, scale)
 
     @property
     def stride(self) -> float:
@@ -45,11 +50,13 @@ class HeatmapCodec:
 
     def to_heatmap(self, crop: CropTransform, points: np.ndarray) -> np.ndarray:
         """Image points (p, 2) → heatmap coordinates."""
-        return crop.to_crop(points) / self.stride
+        centre = self.input_size / 2
+        return (centre + (crop.to_crop(points) - centre) / self.keypoint_scale) / self.stride
 
     def to_image(self, crop: CropTransform, points: np.ndarray) -> np.ndarray:
         """Heatmap coordinates (p, 2) → image points."""
-        return crop.to_image(np.asarray(points) * self.stride)
+        centre = self.input_size / 2
+        return crop.to_image(centre + self.keypoint_scale * (np.asarray(points) * self.stride - centre))
 
     def inside(self, points: np.ndarray) -> np.ndarray:
         """Per heatmap-coordinate point: whether it lies on the heatmap (the network can place it)."""

@@ -15,7 +15,10 @@ from semkp_rs.errors import ModelFileError
 from semkp_rs.onnx_session import METADATA_KEY, check_normalisation
 from semkp_rs.pose_score import PoseScoreCalibration
 
-__all__ = ["FORMAT", "METADATA_KEY", "KeypointModelInfo", "ObjectChannels", "TrainingRecord"]
+__all__ = [
+    "FORMAT", "KEYPOINT_SCALE_RANGE", "METADATA_KEY", "KeypointModelInfo", "KeypointScale", "ObjectChannels",
+    "TrainingRecord",
+]  # fmt: skip
 
 FORMAT = "semkp-keypoints/1"
 
@@ -65,6 +68,32 @@ class TrainingRecord:
         return record
 
 
+#: The range a keypoint-scale calibration may lie in (a network that shrinks or spreads its
+#: keypoints by more than a fifth needs training, not a calibration).
+KEYPOINT_SCALE_RANGE = (0.8, 1.25)
+
+
+@dataclass(frozen=True)
+class KeypointScale:
+    """A network's keypoint-scale calibration (``semkp calibrate-score``): the factor its decoded
+    keypoints are spread by about the crop's centre (:class:`~semkp_rs.codec.HeatmapCodec`), the
+    inverse of the median spread ratio measured on ``calibrated_on`` (frames it did not train on)."""
+
+    factor: float
+    calibrated_on: str
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> KeypointScale:
+        scale = cls(float(d["factor"]), str(d["calibrated_on"]))
+        lo, hi = KEYPOINT_SCALE_RANGE
+        if not lo <= scale.factor <= hi:
+            raise ValueError(f"keypoint scale {scale.factor} lies outside [{lo}, {hi}]")
+        return scale
+
+
 #: The most azimuth bins a viewpoint head may have (one per degree).
 MAX_VIEWPOINT_BINS = 360
 
@@ -95,6 +124,8 @@ class KeypointModelInfo:
     # The cumulative cost of the weights (:class:`TrainingRecord`); None: not recorded (files
     # written before it was). In a checkpoint it is the record of the weights the run started from.
     training: TrainingRecord | None = None
+    # The keypoint-scale calibration (:class:`KeypointScale`); None: the decoded keypoints as they are.
+    keypoint_scale: KeypointScale | None = None
 
     @classmethod
     def for_objects(
@@ -149,8 +180,9 @@ class KeypointModelInfo:
             del d["pose_score"]  # files without a calibration read as before
         else:
             d["pose_score"] = self.pose_score.to_dict()
-        if self.training is None:
-            del d["training"]
+        for optional in ("training", "keypoint_scale"):
+            if getattr(self, optional) is None:
+                del d[optional]
         return json.dumps(d)
 
     @classmethod
@@ -181,6 +213,9 @@ class KeypointModelInfo:
                     None if d.get("pose_score") is None else PoseScoreCalibration.from_dict(d["pose_score"])
                 ),
                 training=None if d.get("training") is None else TrainingRecord.from_dict(d["training"]),
+                keypoint_scale=(
+                    None if d.get("keypoint_scale") is None else KeypointScale.from_dict(d["keypoint_scale"])
+                ),
             )
         except (ValueError, KeyError, TypeError, AttributeError) as e:
             raise ModelFileError(f"malformed semkp metadata: {e}") from None

@@ -5,8 +5,16 @@ each pose's :data:`~semkp_rs.pose_score.FEATURES` and whether its ADD(-S) error 
 of the object's diameter (:data:`~semkp_rs.metrics.ADD_FRACTION`) feed
 :func:`~semkp_rs.pose_score.fit_calibration`; the calibration is written into a copy of the
 network file's metadata, so the file scores its own poses.
-Calibrate on frames the network was trained on or on any other frames, never on the frames you
-evaluate on.
+
+It also fits the network's keypoint-scale calibration (:func:`measure_spread`): the median ratio of
+the decoded keypoints' spread to the true keypoints' on the given boxes, whose inverse spreads
+every decoded keypoint about its crop's centre (:class:`~semkp_rs.codec.HeatmapCodec`), so that a
+network that shrinks its keypoints toward the object no longer puts it too far away; the pose
+score is then fitted on the poses of the scaled keypoints.
+
+Calibrate on frames the network did not train on (it places the keypoints of frames it
+memorised better than those of new ones, and scores their poses too well) and never on the frames
+you evaluate on: a contiguous range held back from training, or renders it never saw.
 """
 
 from __future__ import annotations
@@ -18,13 +26,14 @@ import numpy as np
 from tqdm import tqdm
 
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.datasets.bop import BopDataset
+from semkp_rs.datasets.bop import BopDataset, find_split
 from semkp_rs.errors import DatasetError, ModelFileError
+from semkp_rs.evaluation.diagnostics import spread_ratio
 from semkp_rs.files import write_atomically
 from semkp_rs.hypotheses import pose_agreement
 from semkp_rs.mesh import read_ply
 from semkp_rs.metrics import ADD_FRACTION, add_error, adds_error
-from semkp_rs.model_info import METADATA_KEY
+from semkp_rs.model_info import KEYPOINT_SCALE_RANGE, METADATA_KEY, KeypointScale
 from semkp_rs.pose_score import PoseScoreCalibration, fit_calibration
 
 #: Box sources a calibration may use: the annotated visible boxes, or the estimator's detector.
@@ -69,16 +78,9 @@ def collect(
         raise InvalidParameterError(f"boxes must be some of {', '.join(BOX_SOURCES)}, got {boxes}")
     if "detect" in boxes and estimator.object_detector is None:
         raise InvalidParameterError("boxes 'detect' needs an estimator with an object detector")
-    ds = BopDataset(dataset, targets_only=True)
+    ds = BopDataset(dataset, split=find_split(dataset), targets_only=True)
     info, codec = ds.models_info, estimator.detector.info.codec
-    frames: dict[tuple[int, int], list] = {}
-    for inst in ds.instances:
-        if inst.obj_id in estimator.objects and (
-            image_ids is None or image_ids[0] <= inst.im_id <= image_ids[1]
-        ):
-            frames.setdefault((inst.scene_id, inst.im_id), []).append(inst)
-    if not frames:
-        raise DatasetError(f"{ds.root}: no target instances of the network's objects in the chosen frames")
+    frames = _frames(ds, estimator, image_ids)
     missing = {i.obj_id for v in frames.values() for i in v if i.obj_id not in info.diameters}
     if missing or info.folder is None:
         raise DatasetError(f"{ds.root}: models_info.json lacks the diameters of objects {sorted(missing)}")
@@ -116,6 +118,62 @@ def collect(
     )  # fmt: skip
 
 
+def _frames(ds: BopDataset, estimator, image_ids) -> dict[tuple[int, int], list]:
+    """The chosen frames' target instances of the network's objects, by (scene, image)."""
+    frames: dict[tuple[int, int], list] = {}
+    for inst in ds.instances:
+        if inst.obj_id in estimator.objects and (
+            image_ids is None or image_ids[0] <= inst.im_id <= image_ids[1]
+        ):
+            frames.setdefault((inst.scene_id, inst.im_id), []).append(inst)
+    if not frames:
+        raise DatasetError(f"{ds.root}: no target instances of the network's objects in the chosen frames")
+    return frames
+
+
+#: The fewest keypoint sets a keypoint-scale calibration is measured on.
+MIN_SPREAD_SAMPLES = 20
+
+
+def measure_spread(
+    dataset: str | Path, detector, *, image_ids: tuple[int, int] | None = None, progress: bool = True
+) -> np.ndarray:
+    """Per target instance (its visible box), the ratio of the spread of ``detector``'s keypoints
+    (as its codec decodes them, its current keypoint scale included) to the spread of the true
+    projections of the nearest symmetric copy (:func:`~semkp_rs.evaluation.diagnostics.spread_ratio`)."""
+    ds = BopDataset(dataset, split=find_split(dataset), targets_only=True)
+    frames = _frames(ds, detector, image_ids)
+    ratios = []
+    for insts in tqdm([v for _, v in sorted(frames.items())], desc="keypoint spread", disable=not progress):
+        image = ds.load_rgb(insts[0].image_path)
+        found = detector.detect(image, [i.bbox_visib for i in insts], [i.obj_id for i in insts], color="rgb")
+        for inst, det in zip(insts, found):
+            copies = ds.keypoints_2d_copies(inst)
+            truth = min(copies, key=lambda c: float(np.mean(np.linalg.norm(det.keypoints - c, axis=1))))
+            ratios.append(spread_ratio(det.keypoints, truth))
+    ratios = np.asarray(ratios, float)
+    return ratios[np.isfinite(ratios)]
+
+
+def keypoint_scale(ratios: np.ndarray, current: KeypointScale | None, calibrated_on: str) -> KeypointScale:
+    """The keypoint scale that brings the median spread ratio of ``ratios`` (measured under the
+    ``current`` scale) to 1; :class:`DatasetError` on too few samples or a factor outside
+    :data:`~semkp_rs.model_info.KEYPOINT_SCALE_RANGE`."""
+    if len(ratios) < MIN_SPREAD_SAMPLES:
+        raise DatasetError(
+            f"a keypoint scale needs {MIN_SPREAD_SAMPLES} or more keypoint sets, got {len(ratios)}"
+        )
+    # A scale about any point scales the spread by that factor: the ratios measured under the
+    # current scale are the raw ones times it.
+    factor = (current.factor if current is not None else 1.0) / float(np.median(ratios))
+    lo, hi = KEYPOINT_SCALE_RANGE
+    if not lo <= factor <= hi:
+        raise DatasetError(
+            f"the measured keypoint scale {factor:.3f} lies outside [{lo}, {hi}]: retrain instead"
+        )
+    return KeypointScale(factor, calibrated_on)
+
+
 def calibrate(data: ScoredPoses, calibrated_on: str) -> PoseScoreCalibration:
     """The pose-score calibration of collected poses; DatasetError when they are all right or all
     wrong (no calibration can be learnt from one kind)."""
@@ -147,9 +205,15 @@ def roc_auc(scores: np.ndarray, correct: np.ndarray) -> float:
     return float(u / (len(pos) * len(neg)))
 
 
-def write_calibrated_model(model: str | Path, out: str | Path, calibration: PoseScoreCalibration) -> Path:
+def write_calibrated_model(
+    model: str | Path,
+    out: str | Path,
+    calibration: PoseScoreCalibration,
+    scale: KeypointScale | None | str = "kept",
+) -> Path:
     """A copy of the keypoint network ``model`` at ``out`` (atomically; it may be ``model``
-    itself) whose metadata carries ``calibration``; the graph and weights are untouched."""
+    itself) whose metadata carries ``calibration`` and the keypoint ``scale`` (``"kept"``: the
+    file's own); the graph and weights are untouched."""
     try:
         import onnx
     except ImportError:
@@ -164,7 +228,11 @@ def write_calibrated_model(model: str | Path, out: str | Path, calibration: Pose
     del proto.metadata_props[:]
     proto.metadata_props.extend(kept)
     entry = proto.metadata_props.add()
-    entry.key, entry.value = METADATA_KEY, replace(info, pose_score=calibration).to_json()
+    scale = info.keypoint_scale if isinstance(scale, str) else scale
+    entry.key, entry.value = (
+        METADATA_KEY,
+        replace(info, pose_score=calibration, keypoint_scale=scale).to_json(),
+    )
     return write_atomically(Path(out), lambda f: f.write(proto.SerializeToString()), binary=True)
 
 
@@ -173,6 +241,8 @@ __all__ = [
     "ScoredPoses",
     "calibrate",
     "collect",
+    "keypoint_scale",
+    "measure_spread",
     "roc_auc",
     "write_calibrated_model",
 ]

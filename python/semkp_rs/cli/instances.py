@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
 
 import semkp_rs as sk
 from semkp_rs.cli.batch import add_batch_args
@@ -298,8 +301,22 @@ def calibrate_score(args: argparse.Namespace) -> int:
         args.model, args.keypoints, threads=args.threads, robust=args.robust, hypotheses=args.hypotheses,
         second_look=args.second_look, object_detector=args.detector if "detect" in sources else None,
     )  # fmt: skip
-    data = sc.collect(args.dataset, estimator, boxes=sources, image_ids=ids)
     frames = "all frames" if ids is None else f"frames {ids[0]}-{ids[1]}"
+    detector = estimator.detector
+    was = detector.info.keypoint_scale
+    if args.keypoint_scale != "keep":
+        scale = None
+        if args.keypoint_scale == "fit":
+            ratios = sc.measure_spread(args.dataset, detector, image_ids=ids)
+            on = f"{Path(args.dataset).name} {frames}, visible boxes, {len(ratios)} keypoint sets"
+            scale = sc.keypoint_scale(ratios, was, on)
+            print(
+                f"keypoint scale {scale.factor:.4f} (was {was.factor if was else 1.0:.4f}; median spread "
+                f"ratio {np.median(ratios):.4f} on {on})"
+            )
+        # The poses the pose score is fitted on are those of the scaled keypoints.
+        detector.info = replace(detector.info, keypoint_scale=scale)
+    data = sc.collect(args.dataset, estimator, boxes=sources, image_ids=ids)
     what = (
         f"{Path(args.dataset).name} {frames}, boxes {','.join(sources)}, fp with {args.hypotheses} pose "
         f"hypotheses{', second look' if args.second_look else ''}, {len(data.correct)} poses, "
@@ -307,7 +324,7 @@ def calibrate_score(args: argparse.Namespace) -> int:
     )
     calibration = sc.calibrate(data, what)
     scores = [calibration.probability(f, o) for f, o in zip(data.features, data.obj_ids)]
-    written = sc.write_calibrated_model(model, out, calibration)
+    written = sc.write_calibrated_model(model, out, calibration, detector.info.keypoint_scale)
     print(f"calibrated on {what}")
     print(f"ROC AUC on those poses (in-sample): {sc.roc_auc(scores, data.correct):.3f}; "
           f"of the heatmap score alone: {sc.roc_auc(data.features[:, 0], data.correct):.3f}")  # fmt: skip
@@ -407,8 +424,13 @@ def add_commands(sub) -> None:
     )  # fmt: skip
     c.add_argument(
         "--image-ids", default=None,
-        help="only image ids lo:hi (inclusive): frames the network trained on or others, never those you "
+        help="only image ids lo:hi (inclusive): frames the network did not train on, never those you "
         "evaluate on",
+    )  # fmt: skip
+    c.add_argument(
+        "--keypoint-scale", default="fit", choices=("fit", "keep", "none"),
+        help="the keypoint-scale calibration: fit it on these frames' visible boxes (default), keep the "
+        "file's, or none",
     )  # fmt: skip
     add_detector_args(c)
     add_robust_flag(c)

@@ -334,6 +334,10 @@ def evaluate(
     for key, insts in tqdm(frames, desc="score", unit="image", disable=not progress or engine != "local"):
         run.frame(key, insts)
     summary = _summarise(run, variants)
+    scale = estimator.detector.info.keypoint_scale
+    # The calibration the poses were made with (1: none), so a reader knows what was measured.
+    summary["keypoint_scale"] = {"factor": scale.factor if scale else 1.0,
+                                 "calibrated_on": scale.calibrated_on if scale else None}  # fmt: skip
     if detection_summary is not None:
         summary["detection"] = detection_summary
     _write_outputs(report, run.records, summary, variants, detect_s)
@@ -534,7 +538,8 @@ def _summary_markdown(summary: dict, boxes: str, jitter: float, model_name: str)
         SUMMARY_TITLE,
         "",
         f"Boxes: `{boxes}`" + (f", jittered (σ = {jitter} of the box size)" if jitter else "") + ".",
-        f"Keypoint model: `{model_name}`. Rotation error: geodesic, degrees;",
+        f"Keypoint model: `{model_name}`{_scale_text(summary.get('keypoint_scale'))}. "
+        "Rotation error: geodesic, degrees;",
         "translation: mm; ADD(-S)@0.1d and 2D projection < 5 px and Acc@π/6 in %. `wp` gives rotation only.",
         "",
     ]
@@ -576,6 +581,12 @@ def _summary_markdown(summary: dict, boxes: str, jitter: float, model_name: str)
         "| " + " | ".join(f"{v:.2f}" for v in summary["stage_ms"].values()) + " |",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _scale_text(scale: dict | None) -> str:
+    if not scale or scale["factor"] == 1.0:
+        return ", no keypoint-scale calibration"
+    return f", keypoint scale {scale['factor']:.4f} (fitted on {scale['calibrated_on']})"
 
 
 def _diagnostics_markdown(diagnostics: dict) -> list[str]:

@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, nearest_copy
 from semkp_rs.errors import DatasetError, ModelFileError
+from semkp_rs.evaluation.diagnostics import KEYPOINT_FAR_PX, KEYPOINT_NEAR_PX, spread_ratio
 from semkp_rs.model_info import KeypointModelInfo, TrainingRecord
 from semkp_rs.training import engine, onnx_init
 from semkp_rs.training.configs import FROZEN_BLOCKS, TrainConfig, network_config_for  # no torch there
@@ -101,25 +102,39 @@ def score_keypoints(
             inside = codec.inside(codec.to_heatmap(crop_tf, gt))
             radius = PCK_ALPHA * np.max(box[2:])
             err = np.linalg.norm(pred - gt, axis=1)[inside]
-            d = per_obj.setdefault((ch.id, ch.name), {"err": [], "hit": [], "other": []})
+            d = per_obj.setdefault((ch.id, ch.name), {"err": [], "hit": [], "other": [], "spread": []})
             d["err"] += err.tolist()
             d["hit"] += (err < radius).tolist()
             d["other"] += on_another_keypoint(pred, gt, radius)[inside].tolist()
+            # Over all the keypoints, as the evaluation's and the calibration's spread ratio.
+            d["spread"].append(spread_ratio(pred, gt))
     model.train()
-    table = {
-        name: {
-            "pck": float(np.mean(v["hit"])) if v["hit"] else float("nan"),
-            "px_error": float(np.mean(v["err"])) if v["err"] else float("nan"),
-            "on_other_keypoint": float(np.mean(v["other"])) if v["other"] else float("nan"),
-            "keypoints": len(v["err"]),
-        }
-        for (_, name), v in sorted(per_obj.items())
+    table = {name: _keypoint_scores(v) for (_, name), v in sorted(per_obj.items())}
+    keys = ("err", "hit", "other", "spread")
+    overall = _keypoint_scores({k: sum((v[k] for v in per_obj.values()), []) for k in keys})
+    del overall["keypoints"]
+    return {**overall, "objects": table}
+
+
+def _keypoint_scores(v: dict) -> dict:
+    """One row of :func:`score_keypoints` from its lists (errors, hits, swaps, spread ratios):
+    PCK, mean and median error, the evaluation's keypoint shares and spread ratio
+    (:mod:`semkp_rs.evaluation.diagnostics`), so a run's history shows its bias."""
+
+    def mean(x):
+        return float(np.mean(x)) if len(x) else float("nan")
+
+    err, spread = np.asarray(v["err"], float), np.asarray(v["spread"], float)
+    return {
+        "pck": mean(v["hit"]),
+        "px_error": mean(err),
+        "px_median": float(np.median(err)) if err.size else float("nan"),
+        "within_3px": mean(err <= KEYPOINT_NEAR_PX),
+        "beyond_15px": mean(err > KEYPOINT_FAR_PX),
+        "spread_ratio": float(np.nanmedian(spread)) if np.isfinite(spread).any() else float("nan"),
+        "on_other_keypoint": mean(v["other"]),
+        "keypoints": int(err.size),
     }
-    hits = sum((v["hit"] for v in per_obj.values()), [])
-    errs = sum((v["err"] for v in per_obj.values()), [])
-    others = sum((v["other"] for v in per_obj.values()), [])
-    return {"pck": float(np.mean(hits)), "px_error": float(np.mean(errs)),
-            "on_other_keypoint": float(np.mean(others)), "objects": table}  # fmt: skip
 
 
 def on_another_keypoint(pred: np.ndarray, truth: np.ndarray, radius: float) -> np.ndarray:
@@ -294,8 +309,8 @@ class KeypointTask(engine.TrainingTask):
 
     def describe(self, val: dict) -> str:
         text = (
-            f"val PCK@0.1 {val['pck']:.3f}, error {val['px_error']:.2f} px, "
-            f"{val['on_other_keypoint']:.1%} on another keypoint"
+            f"val PCK@0.1 {val['pck']:.3f}, error {val['px_error']:.2f} px (median {val['px_median']:.2f}), "
+            f"spread ratio {val['spread_ratio']:.3f}, {val['on_other_keypoint']:.1%} on another keypoint"
         )
         if "viewpoint" in val:
             v = val["viewpoint"]
