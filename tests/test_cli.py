@@ -234,8 +234,9 @@ TRAIN_BAD_INPUT_CASES = [
     (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--threads", "1000000"], "per CPU"),
     (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--batch-size", "1000000"], "memory per crop"),
     (
+        # An exported network starts a run of its own architecture (lite0), not the default hourglass.
         ["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--init", "{keypoint_model}"],
-        "not a semkp checkpoint",
+        "holds the architecture",
     ),
     (["train", "--dataset", "{sample}", "--out", "{tmp}/t", "--init", "{pickle}"], "not a semkp checkpoint"),
     (["train-classes", "--renders", "{tmp}", "--out", "{tmp}/t", "--input-size", "100"], "16·2ⁿ"),

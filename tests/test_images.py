@@ -16,7 +16,7 @@ import pytest
 import semkp_rs as sk
 from semkp_rs.cli import sample_dataset
 from semkp_rs.datasets.bop import BopDataset
-from semkp_rs.files import read_image
+from semkp_rs.files import OPENCV_LOG_SILENT, read_image
 from semkp_rs.mesh import load_mesh
 
 FRAME = sample_dataset() / "test" / "000002" / "rgb" / "000750.png"
@@ -90,8 +90,9 @@ def test_other_bad_files_are_typed_errors_without_stderr_and_opencv_logging_is_r
             read_image(tmp_path / name)
         assert str(tmp_path / name) in str(info.value)
     assert capfd.readouterr().err == ""
-    level = cv2.utils.logging.getLogLevel()
-    assert level != cv2.utils.logging.LOG_LEVEL_SILENT  # restored after every read
+    log = getattr(cv2.utils, "logging", cv2)  # cv2.utils.logging since OpenCV 4.13, cv2's own before
+    level = log.getLogLevel()
+    assert level != OPENCV_LOG_SILENT  # restored after every read
 
     def reads():
         for _ in range(5):
@@ -104,7 +105,7 @@ def test_other_bad_files_are_typed_errors_without_stderr_and_opencv_logging_is_r
         t.start()
     for t in threads:
         t.join()
-    assert cv2.utils.logging.getLogLevel() == level and capfd.readouterr().err == ""
+    assert log.getLogLevel() == level and capfd.readouterr().err == ""
 
 
 def test_dataset_frames_and_mesh_textures_are_read_the_same_way(tmp_path, capfd):

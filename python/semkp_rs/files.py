@@ -143,6 +143,8 @@ def _checked_png(data: bytes, path: Path) -> bytes:
     return b"".join([*kept, view[start:]])
 
 
+#: OpenCV's silent log level (``cv2.utils.logging.LOG_LEVEL_SILENT``).
+OPENCV_LOG_SILENT = 0
 _MUTE_LOCK = threading.Lock()
 _muting = {"decodes": 0, "level": None}  # decodes in progress; the log level to restore after the last
 
@@ -151,10 +153,13 @@ _muting = {"decodes": 0, "level": None}  # decodes in progress; the log level to
 def _opencv_log_muted(cv2):
     """OpenCV's log silent while any thread decodes: a count under a lock, so that overlapping
     decodes in several threads restore the level the first one found, once the last one ends."""
-    log = cv2.utils.logging
+    # cv2.utils.logging came with OpenCV 4.13; before it, cv2.setLogLevel (same levels: 0 silent).
+    log = getattr(cv2.utils, "logging", None)
+    set_level = log.setLogLevel if log is not None else cv2.setLogLevel
+    silent = log.LOG_LEVEL_SILENT if log is not None else OPENCV_LOG_SILENT
     with _MUTE_LOCK:
         if _muting["decodes"] == 0:
-            _muting["level"] = log.setLogLevel(log.LOG_LEVEL_SILENT)
+            _muting["level"] = set_level(silent)
         _muting["decodes"] += 1
     try:
         yield
@@ -162,4 +167,4 @@ def _opencv_log_muted(cv2):
         with _MUTE_LOCK:
             _muting["decodes"] -= 1
             if _muting["decodes"] == 0:
-                log.setLogLevel(_muting["level"])
+                set_level(_muting["level"])

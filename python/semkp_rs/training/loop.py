@@ -221,12 +221,12 @@ def _check_same_network(state: dict, model: torch.nn.Module, info: KeypointModel
         theirs_net = state["model_config"]
     if theirs_net != model.config.to_dict():
         raise InvalidParameterError(
-            f"checkpoint {path} has architecture {theirs_net}, this run {model.config.to_dict()}"
+            f"{path} holds the architecture {theirs_net}, this run {model.config.to_dict()}"
         )
     theirs = [(o.id, o.keypoint_names) for o in state["model_info"].objects]
     ours = [(o.id, o.keypoint_names) for o in info.objects]
     if theirs != ours:
-        raise InvalidParameterError(f"checkpoint {path} was trained for other objects or keypoints")
+        raise InvalidParameterError(f"{path} was trained for other objects or keypoints")
 
 
 class KeypointTask(engine.TrainingTask):
