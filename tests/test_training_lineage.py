@@ -145,3 +145,15 @@ def test_a_tampered_encoder_file_ends_a_lite0_trainer_in_one_line(monkeypatch, c
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("semkp: error:") and "SHA-256" in err[0]
     assert not list(tmp_path.glob("t/*.pt"))  # refused before any step
+
+
+def test_a_runs_validation_shows_its_keypoint_bias_and_why_its_poses_fail(exported):
+    from semkp_rs.evaluation.diagnostics import DIAGNOSIS_ROW_KEYS
+
+    val = json.loads((exported / "history.json").read_text())[-1]["val"]
+    assert {"px_median", "within_3px", "beyond_15px", "spread_ratio"} <= set(val)
+    assert 0 <= val["within_3px"] <= 1 and 0 <= val["beyond_15px"] <= 1 and val["spread_ratio"] > 0
+    pose = val["pose"]
+    assert set(DIAGNOSIS_ROW_KEYS) | {"add_01d", "objects"} == set(pose)
+    assert pose["n"] == sum(row["n"] for row in pose["objects"].values()) > 0
+    assert 0 <= pose["add_01d"] <= 1 and set(pose["objects"]) == set(val["objects"])

@@ -11,11 +11,22 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from semkp_rs._core import InvalidParameterError
+from semkp_rs._core import InvalidParameterError, ShapeModel
 from semkp_rs.datasets.bop import BopDataset, BopInstance, find_split, nearest_copy
 from semkp_rs.errors import DatasetError, ModelFileError
-from semkp_rs.evaluation.diagnostics import KEYPOINT_FAR_PX, KEYPOINT_NEAR_PX, spread_ratio
+from semkp_rs.evaluation.diagnostics import (
+    KEYPOINT_FAR_PX,
+    KEYPOINT_NEAR_PX,
+    diagnose,
+    diagnosis_row,
+    spread_ratio,
+    truth_copies,
+)
+from semkp_rs.fitting import fit_object, fit_options
+from semkp_rs.mesh import read_ply
+from semkp_rs.metrics import ADD_FRACTION, add_error, adds_error
 from semkp_rs.model_info import KeypointModelInfo, TrainingRecord
+from semkp_rs.poses import Method, Weighting
 from semkp_rs.training import engine, onnx_init
 from semkp_rs.training.configs import FROZEN_BLOCKS, TrainConfig, network_config_for  # no torch there
 from semkp_rs.training.data import Augmentation, CropSampler
@@ -77,14 +88,15 @@ def _datasets(cfg: TrainConfig) -> tuple[list[BopDataset], list, BopDataset, lis
 
 @torch.no_grad()
 def score_keypoints(
-    model, sampler, device: torch.device, aug: Augmentation, truth, batch_size: int = 32
+    model, sampler, device: torch.device, aug: Augmentation, truth, batch_size: int = 32, observe=None
 ) -> dict:
     """PCK@0.1 (of the box's longer side), mean pixel error and the share of keypoints that land
     on another keypoint (:func:`on_another_keypoint`) per object of ``sampler``'s items,
     on crops made with ``aug`` (un-augmented: ``Augmentation.none()`` or its whole-object-box
     variant). ``truth(i)`` gives item ``i``'s crop box and a function from the prediction to its
     true keypoints (a symmetric object's nearest copy). Only keypoints that fall inside the crop
-    count: the network cannot place the others. Both trainers validate with it."""
+    count: the network cannot place the others. Both trainers validate with it. ``observe(i,
+    keypoints, confidences)``, when given, sees every item's decoded keypoints."""
     info, codec = sampler.info, sampler.info.codec
     model.eval()
     per_obj: dict[tuple[int, str], dict[str, list]] = {}
@@ -97,7 +109,9 @@ def score_keypoints(
             ch = sampler.channels_of(i)
             box, truth_of = truth(i)
             crop_tf = codec.crop(box)
-            pred, _ = codec.decode(crop_tf, h[ch.start : ch.stop])
+            pred, conf = codec.decode(crop_tf, h[ch.start : ch.stop])
+            if observe is not None:
+                observe(i, pred, conf)
             gt = truth_of(pred)
             inside = codec.inside(codec.to_heatmap(crop_tf, gt))
             radius = PCK_ALPHA * np.max(box[2:])
@@ -158,7 +172,78 @@ def validate(
         copies = sampler.dataset.keypoints_2d_copies(inst)
         return inst.bbox_visib, lambda pred: nearest_copy(pred, copies)
 
-    return score_keypoints(model, sampler, device, Augmentation.none(), truth, batch_size)
+    poses = _ValidationPoses(sampler)
+    result = score_keypoints(model, sampler, device, Augmentation.none(), truth, batch_size, poses.observe)
+    result["pose"] = poses.rows()
+    return result
+
+
+#: The most mesh vertices a validation's ADD(-S) is computed over (``semkp evaluate`` uses all).
+VALIDATION_VERTICES = 2000
+
+
+class _ValidationPoses:
+    """A validation's poses: each instance's keypoints through the full-perspective fit (robust
+    default, one fit: no hypotheses) with its true K, diagnosed as ``semkp evaluate`` does
+    (:func:`~semkp_rs.evaluation.diagnostics.diagnose`: depth error, ADD(-S) with the true
+    rotation or translation put in, and ADD(-S) itself)."""
+
+    def __init__(self, sampler: CropSampler):
+        self.sampler, self.dataset = sampler, sampler.dataset
+        self.options = fit_options()
+        self.models: dict[int, ShapeModel] = {}
+        self.verts: dict[int, np.ndarray] = {}
+        self.found: dict[int, tuple] = {}
+
+    def _object(self, obj_id: int) -> tuple[ShapeModel, np.ndarray]:
+        if obj_id not in self.models:
+            points = self.dataset.keypoints_3d[obj_id]
+            self.models[obj_id] = ShapeModel(points)
+            folder = self.dataset.models_info.folder
+            mesh = folder / f"obj_{obj_id:06d}.ply" if folder is not None else None
+            # ADD over the mesh's vertices when the dataset has meshes (every k-th, at most
+            # VALIDATION_VERTICES: ADD-S is quadratic in them), else over the keypoints.
+            verts = read_ply(mesh)[0] if mesh is not None and mesh.is_file() else points
+            self.verts[obj_id] = verts[:: -(-len(verts) // VALIDATION_VERTICES)]
+        return self.models[obj_id], self.verts[obj_id]
+
+    def observe(self, i: int, keypoints: np.ndarray, confidences: np.ndarray) -> None:
+        inst: BopInstance = self.sampler.instances[i]
+        model, verts = self._object(inst.obj_id)
+        if not (np.isfinite(keypoints).all() and np.isfinite(confidences).all()):
+            # A diverging network's heatmaps: no pose (the engine stops the run on its loss).
+            self.found[i] = (inst.obj_id, None, np.nan, self._diameter(inst.obj_id, verts))
+            return
+        pose = fit_object(
+            inst.obj_id, model, keypoints, confidences, K=inst.K, dist=None, method=Method.FP,
+            weighting=Weighting.CONFIDENCE, options=self.options,
+        )  # fmt: skip
+        symmetric = inst.obj_id in self.dataset.models_info.symmetric
+        copies = truth_copies(inst.R, inst.t, self.dataset.symmetries.get(inst.obj_id, []))
+        diagnosis = diagnose(keypoints, pose.R, pose.t, copies, self.dataset.keypoints_3d[inst.obj_id], verts,
+                             inst.K, symmetric)  # fmt: skip
+        add = np.nan
+        if pose.R is not None:
+            add_fn = adds_error if symmetric else add_error
+            add = min(add_fn(verts, pose.R, pose.t, R, t) for R, t in copies)
+        self.found[i] = (inst.obj_id, diagnosis, add, self._diameter(inst.obj_id, verts))
+
+    def _diameter(self, obj_id: int, verts: np.ndarray) -> float:
+        known = self.dataset.models_info.diameters.get(obj_id)
+        return float(known) if known is not None else float(np.ptp(verts, axis=0).max())
+
+    def rows(self) -> dict:
+        """Per object (by name) and over all: :func:`diagnosis_row` and ADD(-S)@0.1d."""
+        names = {ch.id: ch.name for ch in self.sampler.info.objects}
+
+        def row(items) -> dict:
+            r = diagnosis_row([d for _, d, _, _ in items], [dia for _, _, _, dia in items])
+            r["add_01d"] = float(np.mean([a < ADD_FRACTION * dia for _, _, a, dia in items]))
+            return r
+
+        items = list(self.found.values())
+        objects = {names[o]: row([x for x in items if x[0] == o]) for o in sorted({x[0] for x in items})}
+        return {**row(items), "objects": objects} if items else {}
 
 
 def save_checkpoint(path: Path, model, optimizer, step: int, cfg: TrainConfig, info, rng, history) -> None:

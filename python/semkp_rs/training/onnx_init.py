@@ -46,7 +46,10 @@ def read_onnx_network(path: str | Path) -> tuple[KeypointModelInfo, dict[str, np
 
     path = Path(path)
     _, meta = open_session(path, None, 1, "initial network")  # ModelFileError: missing, not ONNX, no metadata
-    info = KeypointModelInfo.from_json(meta)
+    try:
+        info = KeypointModelInfo.from_json(meta)
+    except ModelFileError as e:  # e.g. the object detector's file
+        raise ModelFileError(f"{path} is not a keypoint network ({e})") from None
     try:
         proto = onnx.load(str(path))
         tensors = {t.name: numpy_helper.to_array(t) for t in proto.graph.initializer}

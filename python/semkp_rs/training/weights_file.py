@@ -178,13 +178,14 @@ def read_legacy_state_dict(path: str | Path) -> dict[str, np.ndarray]:
     without running any code the file names; :class:`ModelFileError` for anything else."""
     path = Path(path)
     try:
+        size = path.stat().st_size
+        if size > MAX_WEIGHTS_BYTES:  # before reading it: a file of any size may be named
+            raise ModelFileError(f"{path} is {size} bytes, more than a weights file of this package")
         raw = path.read_bytes()
     except FileNotFoundError:
         raise ModelFileError(f"weights file not found: {path}") from None
     except IsADirectoryError:
         raise ModelFileError(f"{path} is a folder, not a weights file") from None
-    if len(raw) > MAX_WEIGHTS_BYTES:
-        raise ModelFileError(f"{path} is {len(raw)} bytes, more than a weights file of this package")
     f = io.BytesIO(raw)
     try:
         if _load_plain(f) != LEGACY_MAGIC:
