@@ -30,7 +30,16 @@ KEYPOINT_NEAR_PX = 3.0
 #: … and one farther than this as a gross error (an outlier for the fit).
 KEYPOINT_FAR_PX = 15.0
 
+#: The most model vertices the substituted ADD(-S) distances are computed over (every k-th):
+#: ADD-S is quadratic in them (LM-O's eggbox has 7862), and a diagnosis needs no more.
+DIAGNOSIS_VERTICES = 2000
+
 NAN = float("nan")
+
+
+def subsample(verts: np.ndarray, most: int = DIAGNOSIS_VERTICES) -> np.ndarray:
+    """Every k-th vertex, at most ``most`` of them."""
+    return verts[:: -(-len(verts) // most)]
 
 
 @dataclass(frozen=True)
@@ -100,6 +109,7 @@ def diagnose(
     if R_est is None or t_est is None:
         return PoseDiagnosis(errors, ratio)
     add_fn = metrics.adds_error if symmetric else metrics.add_error
+    verts = subsample(verts)
     depth = float(t_est[2] - t_gt[2])
     return PoseDiagnosis(
         errors, ratio,

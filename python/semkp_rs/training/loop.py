@@ -20,6 +20,7 @@ from semkp_rs.evaluation.diagnostics import (
     diagnose,
     diagnosis_row,
     spread_ratio,
+    subsample,
     truth_copies,
 )
 from semkp_rs.fitting import fit_object, fit_options
@@ -178,10 +179,6 @@ def validate(
     return result
 
 
-#: The most mesh vertices a validation's ADD(-S) is computed over (``semkp evaluate`` uses all).
-VALIDATION_VERTICES = 2000
-
-
 class _ValidationPoses:
     """A validation's poses: each instance's keypoints through the full-perspective fit (robust
     default, one fit: no hypotheses) with its true K, diagnosed as ``semkp evaluate`` does
@@ -201,10 +198,10 @@ class _ValidationPoses:
             self.models[obj_id] = ShapeModel(points)
             folder = self.dataset.models_info.folder
             mesh = folder / f"obj_{obj_id:06d}.ply" if folder is not None else None
-            # ADD over the mesh's vertices when the dataset has meshes (every k-th, at most
-            # VALIDATION_VERTICES: ADD-S is quadratic in them), else over the keypoints.
+            # ADD over the mesh's vertices when the dataset has meshes (as many as a diagnosis
+            # uses: ADD-S is quadratic in them), else over the keypoints.
             verts = read_ply(mesh)[0] if mesh is not None and mesh.is_file() else points
-            self.verts[obj_id] = verts[:: -(-len(verts) // VALIDATION_VERTICES)]
+            self.verts[obj_id] = subsample(verts)
         return self.models[obj_id], self.verts[obj_id]
 
     def observe(self, i: int, keypoints: np.ndarray, confidences: np.ndarray) -> None:
