@@ -50,11 +50,15 @@ class HeatmapCodec:
 
     def to_heatmap(self, crop: CropTransform, points: np.ndarray) -> np.ndarray:
         """Image points (p, 2) → heatmap coordinates."""
+        if self.keypoint_scale == 1.0:  # the same operations as without a calibration, to the bit
+            return crop.to_crop(points) / self.stride
         centre = self.input_size / 2
         return (centre + (crop.to_crop(points) - centre) / self.keypoint_scale) / self.stride
 
     def to_image(self, crop: CropTransform, points: np.ndarray) -> np.ndarray:
         """Heatmap coordinates (p, 2) → image points."""
+        if self.keypoint_scale == 1.0:
+            return crop.to_image(np.asarray(points) * self.stride)
         centre = self.input_size / 2
         return crop.to_image(centre + self.keypoint_scale * (np.asarray(points) * self.stride - centre))
 
