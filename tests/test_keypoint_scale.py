@@ -82,3 +82,14 @@ def test_calibrate_score_can_keep_or_drop_the_scale(tmp_path, capsys):
         main([*base, "--out", str(tmp_path / "bad.onnx"), "--keypoint-scale", "maybe"])
     assert stop.value.code == 2 and not (tmp_path / "bad.onnx").exists()
     capsys.readouterr()
+
+
+def test_calibrate_score_without_onnx_says_so_before_posing_anything(tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "onnx", None)  # import onnx now raises ImportError
+    args = ["calibrate-score", "--dataset", str(sample_dataset()), "--out", str(tmp_path / "c.onnx")]
+    assert main(args) == 2
+    captured = capsys.readouterr()
+    assert "pip install 'semkp[train]'" in captured.err and len(captured.err.strip().splitlines()) == 1
+    assert "calibration frames" not in captured.err and not (tmp_path / "c.onnx").exists()

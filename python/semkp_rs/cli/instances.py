@@ -296,6 +296,12 @@ def calibrate_score(args: argparse.Namespace) -> int:
         raise UsageError(f"--out names the calibrated network file (.onnx), got '{args.out}'")
     if args.detector and "detect" not in sources:
         raise UsageError("--detector applies to --boxes with detect")
+    try:  # writing the calibrated file needs onnx: say so before posing every frame
+        import onnx  # noqa: F401
+    except ImportError:
+        raise sk.SemkpError(
+            "calibrate-score writes a network file, which needs onnx: pip install 'semkp[train]'"
+        ) from None
     model = Path(args.model) if args.model else default_model_path()
     estimator = sk.PoseEstimator.from_files(
         args.model, args.keypoints, threads=args.threads, robust=args.robust, hypotheses=args.hypotheses,
