@@ -230,3 +230,21 @@ def test_cli_hypotheses_switches(tmp_path, capsys):
     assert parse(base + ["--no-hypotheses"]).hypotheses == 0
     assert parse(base + ["--hypotheses", "16", "--second-look"]).second_look is True
     assert parse(["predict", "x.png", "--no-hypotheses"]).hypotheses == 0
+
+
+def test_a_calibration_of_extreme_numbers_is_refused_and_no_score_is_nan():
+    from semkp_rs.pose_score import CALIBRATION_LIMIT, FEATURES, PoseScoreCalibration
+
+    n = len(FEATURES)
+    good = {"features": list(FEATURES), "mean": [0.0] * n, "scale": [1.0] * n, "weights": [1.0] * n,
+            "offset": 0.0, "object_offsets": {"1": 0.5}, "calibrated_on": "test"}  # fmt: skip
+    cal = PoseScoreCalibration.from_dict(good)
+    assert 0 < cal.probability(np.zeros(n), 1) < 1
+    assert cal.probability(np.full(n, np.nan), 1) == 0.0 and cal.probability(np.full(n, np.inf), 1) in (
+        0.0,
+        1.0,
+    )
+    for key, value in (("weights", [1e308, -1e308] + [0.0] * (n - 2)), ("scale", [1e-320] * n),
+                       ("mean", [10 * CALIBRATION_LIMIT] * n), ("offset", 1e300)):  # fmt: skip
+        with pytest.raises(sk.ModelFileError, match="pose-score calibration"):
+            PoseScoreCalibration.from_dict({**good, key: value})

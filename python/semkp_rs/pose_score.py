@@ -62,6 +62,16 @@ def uncalibrated_score(log_agreement: float) -> float:
     return float(math.exp(log_agreement))
 
 
+#: The largest magnitude of a calibration's numbers (fitted ones are of order 1), and the least
+#: feature scale: bounds under which every score of finite features is a finite number.
+CALIBRATION_LIMIT = 1e6
+MIN_SCALE = 1e-6
+
+
+def _bounded(x) -> bool:
+    return isinstance(x, float) and math.isfinite(x) and abs(x) <= CALIBRATION_LIMIT
+
+
 @dataclass(frozen=True)
 class PoseScoreCalibration:
     """A logistic regression of pose correctness on the standardised :data:`FEATURES`:
@@ -80,7 +90,9 @@ class PoseScoreCalibration:
         self.check()
 
     def check(self) -> None:
-        """Every number finite, one of each per feature, scales positive; else ModelFileError."""
+        """Every number finite and within :data:`CALIBRATION_LIMIT`, one of each per feature,
+        scales at least :data:`MIN_SCALE`; else ModelFileError. (Finite but extreme numbers would
+        make a score's logit inf − inf: NaN.)"""
 
         def bad(why: str) -> ModelFileError:
             return ModelFileError(f"malformed pose-score calibration: {why}")
@@ -88,18 +100,20 @@ class PoseScoreCalibration:
         n = len(FEATURES)
         for name in ("mean", "scale", "weights"):
             v = getattr(self, name)
-            if len(v) != n or not all(isinstance(x, float) and math.isfinite(x) for x in v):
-                raise bad(f"{name} must be {n} finite numbers, got {v!r}")
-        if not all(s > 0 for s in self.scale):
-            raise bad(f"scale must be positive, got {self.scale}")
+            if len(v) != n or not all(_bounded(x) for x in v):
+                raise bad(f"{name} must be {n} finite numbers within ±{CALIBRATION_LIMIT:g}, got {v!r}")
+        if not all(s >= MIN_SCALE for s in self.scale):
+            raise bad(f"scale must be at least {MIN_SCALE:g}, got {self.scale}")
         offsets = [self.offset, *self.object_offsets.values()]
-        if not all(isinstance(x, float) and math.isfinite(x) for x in offsets):
-            raise bad("offsets must be finite numbers")
+        if not all(_bounded(x) for x in offsets):
+            raise bad(f"offsets must be finite numbers within ±{CALIBRATION_LIMIT:g}")
 
     def probability(self, features: np.ndarray, obj_id: int) -> float:
         """The calibrated probability that the pose with these features is right."""
         z = (np.asarray(features, float) - np.asarray(self.mean)) / np.asarray(self.scale)
         logit = float(np.dot(self.weights, z)) + self.object_offsets.get(int(obj_id), self.offset)
+        if not math.isfinite(logit):  # a non-finite feature: nothing says the pose is right
+            return 0.0
         return float(1.0 / (1.0 + math.exp(-min(max(logit, -50.0), 50.0))))
 
     def to_dict(self) -> dict:
@@ -146,7 +160,7 @@ def fit_calibration(
         raise ValueError("a calibration needs both right and wrong poses")
     objects = sorted(set(ids))
     mean, scale = X.mean(axis=0), X.std(axis=0)
-    scale = np.where(scale > 1e-9, scale, 1.0)  # a constant feature gets weight ~0 through the ridge
+    scale = np.where(scale >= MIN_SCALE, scale, 1.0)  # a constant feature: weight ~0 through the ridge
     onehot = np.array([[o == k for k in objects] for o in ids], float)
     Z = np.c_[(X - mean) / scale, onehot, np.ones(len(y))]
     # The ridge on the weights and the per-object offsets (not the common offset) shrinks each
