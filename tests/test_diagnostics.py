@@ -115,3 +115,14 @@ def test_a_summary_checks_its_diagnostics():
             check_summary({**summary, "diagnostics": {"fp": {"all": bad}}})
     with pytest.raises(Exception, match="diagnostics"):
         check_summary({**summary, "diagnostics": ["fp"]})
+
+
+def test_degenerate_truths_give_nan_not_errors():
+    from semkp_rs.evaluation.diagnostics import subsample
+
+    assert len(subsample(np.zeros((0, 3)))) == 0 and len(subsample(np.zeros((5000, 3)))) <= 2000
+    kp3, verts = _object()
+    kp = project(kp3, R_GT, T_GT, K)
+    at_zero_depth = np.array([0.0, 0.0, 0.0])
+    d = diagnose(kp, R_GT, T_GT, [(R_GT, at_zero_depth)], kp3, verts, K, symmetric=False)
+    assert np.isnan(d.depth_error_pct)

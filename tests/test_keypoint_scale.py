@@ -93,3 +93,10 @@ def test_calibrate_score_without_onnx_says_so_before_posing_anything(tmp_path, c
     captured = capsys.readouterr()
     assert "pip install 'semkp[train]'" in captured.err and len(captured.err.strip().splitlines()) == 1
     assert "calibration frames" not in captured.err and not (tmp_path / "c.onnx").exists()
+
+
+def test_a_collapsed_network_is_told_to_retrain():
+    with pytest.raises(DatasetError, match="retrain"):
+        keypoint_scale(np.zeros(30), None, "x")
+    with pytest.raises(DatasetError, match="keep"):
+        keypoint_scale(np.ones(3), None, "x")

@@ -240,10 +240,8 @@ def test_a_calibration_of_extreme_numbers_is_refused_and_no_score_is_nan():
             "offset": 0.0, "object_offsets": {"1": 0.5}, "calibrated_on": "test"}  # fmt: skip
     cal = PoseScoreCalibration.from_dict(good)
     assert 0 < cal.probability(np.zeros(n), 1) < 1
-    assert cal.probability(np.full(n, np.nan), 1) == 0.0 and cal.probability(np.full(n, np.inf), 1) in (
-        0.0,
-        1.0,
-    )
+    assert cal.probability(np.full(n, np.nan), 1) == 0.0
+    assert cal.probability(np.full(n, np.inf), 1) == 0.0
     for key, value in (("weights", [1e308, -1e308] + [0.0] * (n - 2)), ("scale", [1e-320] * n),
                        ("mean", [10 * CALIBRATION_LIMIT] * n), ("offset", 1e300)):  # fmt: skip
         with pytest.raises(sk.ModelFileError, match="pose-score calibration"):

@@ -157,3 +157,11 @@ def test_a_runs_validation_shows_its_keypoint_bias_and_why_its_poses_fail(export
     assert set(DIAGNOSIS_ROW_KEYS) | {"add_01d", "objects"} == set(pose)
     assert pose["n"] == sum(row["n"] for row in pose["objects"].values()) > 0
     assert 0 <= pose["add_01d"] <= 1 and set(pose["objects"]) == set(val["objects"])
+
+
+def test_a_training_record_of_infinite_counts_is_a_model_file_error():
+    info = KeypointDetector(threads=1).info
+    text = info.to_json().replace('"steps": 11000', '"steps": Infinity')
+    assert "Infinity" in text
+    with pytest.raises(ModelFileError, match="non-finite"):
+        KeypointModelInfo.from_json(text)

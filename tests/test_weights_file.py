@@ -162,3 +162,95 @@ def test_the_published_encoder_file_passes_its_digest_and_a_changed_byte_does_no
     changed.write_bytes(changed.read_bytes()[:-100])  # truncated
     with pytest.raises(ModelFileError, match="SHA-256"):
         encoder.load_pretrained_encoder(model)
+
+
+# --- hand-made hostile files: the opcodes a crafted pickle would use -----------------------------
+
+
+def _legacy_file(path, main: bytes, numel: int = 4, keys=("0",)) -> pathlib.Path:
+    """A legacy file around a hand-written main pickle: the three header pickles, ``main``, the
+    storage keys and ``numel`` float32 zeros per key."""
+    import pickle
+    import struct
+
+    head = b"".join(
+        pickle.dumps(x, protocol=2)
+        for x in (0x1950A86A20F9469CFC6C, 1001, {"protocol_version": 1001, "little_endian": True})
+    )
+    body = b"".join(struct.pack("<q", numel) + bytes(4 * numel) for _ in keys)
+    path.write_bytes(head + main + pickle.dumps(list(keys), protocol=2) + body)
+    return path
+
+
+def _u(text: str) -> bytes:
+    import struct
+
+    return b"X" + struct.pack("<I", len(text)) + text.encode()
+
+
+def _i(n: int) -> bytes:
+    import struct
+
+    return b"J" + struct.pack("<i", n)
+
+
+def _storage(numel: int = 4) -> bytes:
+    return b"(" + _u("storage") + b"ctorch\nFloatStorage\n" + _u("0") + _u("cpu") + _i(numel) + b"NtQ"
+
+
+def _tensor(storage: bytes, size=(4,), stride=(1,), offset=0) -> bytes:
+    sizes = b"(" + b"".join(_i(n) for n in size) + b"t"
+    strides = b"(" + b"".join(_i(n) for n in stride) + b"t"
+    hooks = b"ccollections\nOrderedDict\n)R"
+    return (
+        b"ctorch._utils\n_rebuild_tensor_v2\n("
+        + storage
+        + _i(offset)
+        + sizes
+        + strides
+        + b"\x89"
+        + hooks
+        + b"tR"
+    )
+
+
+def _state(*entries: bytes) -> bytes:
+    return b"\x80\x02}(" + b"".join(entries) + b"u."
+
+
+def test_the_hand_made_file_format_is_what_torch_writes(tmp_path):
+    path = _legacy_file(tmp_path / "ok.pth", _state(_u("w") + _tensor(_storage())))
+    got = read_state_dict(path)
+    assert list(got) == ["w"] and torch.equal(got["w"], torch.zeros(4))
+    assert torch.equal(torch.load(path, weights_only=False)["w"], got["w"])
+
+
+def test_a_file_cannot_rewrite_a_checked_storage_record(tmp_path):
+    # BUILD on the storage record, after it was checked: numel 4 -> 10**7 (read past the buffer).
+    attack = _storage() + b"}" + _u("numel") + _i(10**7) + b"sb"
+    path = _legacy_file(tmp_path / "build.pth", _state(_u("w") + _tensor(attack, size=(10**7,))))
+    with pytest.raises(ModelFileError, match="not a dict|more elements"):
+        read_state_dict(path)
+
+
+def test_tiny_files_cannot_ask_for_gigabytes(tmp_path):
+    # A stride-0 tensor of 2^15 x 2^15 over four floats.
+    path = _legacy_file(
+        tmp_path / "s0.pth", _state(_u("w") + _tensor(_storage(), size=(2**15, 2**15), stride=(0, 0)))
+    )
+    with pytest.raises(ModelFileError, match="more elements"):
+        read_state_dict(path)
+    # One tensor under ten thousand names (the memo: PUT once, GET again and again).
+    one = _tensor(_storage(1024), size=(1024,))
+    names = b"".join(_u(f"w{k}") + b"h\x00" for k in range(1, 10000))
+    path = _legacy_file(tmp_path / "names.pth", _state(_u("w0") + one + b"q\x00" + names), numel=1024)
+    with pytest.raises(ModelFileError, match="far more bytes"):
+        read_state_dict(path)
+    # A memo index of 2^32 - 1 (the C unpickler would allocate for all of them).
+    path = _legacy_file(tmp_path / "memo.pth", b"\x80\x02}r\xff\xff\xff\xff.")
+    with pytest.raises(ModelFileError):
+        read_state_dict(path)
+    # A byte string that claims 2^63 bytes.
+    path = _legacy_file(tmp_path / "long.pth", b"\x80\x04\x8e\xff\xff\xff\xff\xff\xff\xff\x7f.")
+    with pytest.raises(ModelFileError):
+        read_state_dict(path)

@@ -6,6 +6,7 @@ Stored as JSON under the ONNX metadata key :data:`METADATA_KEY`, so inference ne
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -62,7 +63,10 @@ class TrainingRecord:
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainingRecord:
-        record = cls(int(d["steps"]), int(d["samples"]), float(d["cpu_s"]), int(d["runs"]))
+        values = [float(d[k]) for k in ("steps", "samples", "cpu_s", "runs")]
+        if not all(math.isfinite(v) for v in values):  # JSON's Infinity and NaN read as floats
+            raise ValueError(f"training record {d} has a non-finite count")
+        record = cls(int(values[0]), int(values[1]), values[2], int(values[3]))
         if min(record.steps, record.samples, record.runs) < 0 or not 0 <= record.cpu_s < float("inf"):
             raise ValueError(f"training record {d} has a negative or non-finite count")
         return record
@@ -217,7 +221,7 @@ class KeypointModelInfo:
                     None if d.get("keypoint_scale") is None else KeypointScale.from_dict(d["keypoint_scale"])
                 ),
             )
-        except (ValueError, KeyError, TypeError, AttributeError) as e:
+        except (ValueError, KeyError, TypeError, AttributeError, OverflowError) as e:
             raise ModelFileError(f"malformed semkp metadata: {e}") from None
         info.check()
         return info

@@ -161,11 +161,13 @@ def keypoint_scale(ratios: np.ndarray, current: KeypointScale | None, calibrated
     :data:`~semkp_rs.model_info.KEYPOINT_SCALE_RANGE`."""
     if len(ratios) < MIN_SPREAD_SAMPLES:
         raise DatasetError(
-            f"a keypoint scale needs {MIN_SPREAD_SAMPLES} or more keypoint sets, got {len(ratios)}"
+            f"a keypoint scale needs {MIN_SPREAD_SAMPLES} or more keypoint sets, got {len(ratios)} "
+            "(more frames, or --keypoint-scale keep|none)"
         )
     # A scale about any point scales the spread by that factor: the ratios measured under the
     # current scale are the raw ones times it.
-    factor = (current.factor if current is not None else 1.0) / float(np.median(ratios))
+    median = float(np.median(ratios))
+    factor = (current.factor if current is not None else 1.0) / median if median > 0 else float("inf")
     lo, hi = KEYPOINT_SCALE_RANGE
     if not lo <= factor <= hi:
         raise DatasetError(

@@ -39,7 +39,7 @@ NAN = float("nan")
 
 def subsample(verts: np.ndarray, most: int = DIAGNOSIS_VERTICES) -> np.ndarray:
     """Every k-th vertex, at most ``most`` of them."""
-    return verts[:: -(-len(verts) // most)]
+    return verts[:: max(1, -(-len(verts) // most))]
 
 
 @dataclass(frozen=True)
@@ -114,7 +114,7 @@ def diagnose(
     return PoseDiagnosis(
         errors, ratio,
         depth_error=depth,
-        depth_error_pct=100.0 * depth / float(t_gt[2]),
+        depth_error_pct=100.0 * depth / float(t_gt[2]) if t_gt[2] != 0 else NAN,
         add_true_rotation=add_fn(verts, R_gt, t_est, R_gt, t_gt),
         add_true_translation=add_fn(verts, R_est, t_gt, R_gt, t_gt),
     )  # fmt: skip

@@ -266,8 +266,7 @@ def run(
             bar.update(1)
             if step % cfg.val_every == 0 or step == cfg.steps:
                 entry = {"step": step, "loss": loss.item(), **parts, "images_per_s": rate,
-                         "time_s": time.perf_counter() - t0,
-                         "cpu_s": cpu_before + time.process_time() - cpu0}  # fmt: skip
+                         "time_s": time.perf_counter() - t0}  # fmt: skip
                 if not all(torch.isfinite(p).all() for p in model.parameters()):
                     raise TrainingDivergedError(
                         f"non-finite weights after step {step}; {out / CHECKPOINT_NAME} holds the last good "
@@ -275,6 +274,7 @@ def run(
                     )
                 val = task.validate()
                 set_train()
+                entry["cpu_s"] = cpu_before + time.process_time() - cpu0  # the validation included
                 if val is not None:
                     last_val = entry["val"] = val
                     bar.write(f"step {step}: {task.describe(val)}")

@@ -17,11 +17,13 @@ from __future__ import annotations
 import collections
 import hashlib
 import io
+import math
 import pickle
 import struct
 import warnings
 import zipfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -46,6 +48,9 @@ STORAGE_DTYPES = {
 
 #: A weights file larger than this is not a network this package trains (the Lite0 file is 19 MB).
 MAX_WEIGHTS_BYTES = 1 << 30
+#: The most bytes of tensors a file may materialise per byte of its storages (tied weights name
+#: one storage twice; a file that names it thousands of times is an attack).
+MATERIALISED_PER_STORED_BYTE = 4
 
 
 def sha256_of(path: str | Path) -> str:
@@ -70,22 +75,27 @@ def check_digest(path: str | Path, expected: str, what: str) -> None:
 class _Storage:
     """A storage the pickle refers to: its element type and length; its bytes come later."""
 
+    __slots__ = ("data", "dtype", "numel")
+
     def __init__(self, dtype: np.dtype, numel: int):
         self.dtype, self.numel, self.data = dtype, numel, None
 
 
-class _View:
+class _View(NamedTuple):
     """A legacy view into a root storage (older files): ``numel`` elements from ``offset``."""
 
-    def __init__(self, root: _Storage, offset: int, numel: int):
-        self.root, self.offset, self.numel = root, offset, numel
+    root: _Storage
+    offset: int
+    numel: int
 
 
-class _TensorRef:
+class _TensorRef(NamedTuple):
     """A tensor the pickle rebuilds, materialised once the storages are read."""
 
-    def __init__(self, storage, offset, size, stride):
-        self.storage, self.offset, self.size, self.stride = storage, offset, size, stride
+    storage: _Storage | _View
+    offset: int
+    size: tuple
+    stride: tuple
 
 
 def _rebuild_tensor(storage, storage_offset, size, stride, *_ignored):
@@ -110,8 +120,20 @@ _ALLOWED_GLOBALS = {
 }
 
 
-class _PlainUnpickler(pickle.Unpickler):
-    """Resolves only :data:`_ALLOWED_GLOBALS`; a persistent id must be a storage."""
+def _load_build(self) -> None:
+    # BUILD sets an object's state: allowed on dicts only (an OrderedDict's _metadata), so a file
+    # cannot rewrite the storage and tensor records after they were checked.
+    if not isinstance(self.stack[-2], dict):
+        raise pickle.UnpicklingError("it sets the state of something that is not a dict")
+    pickle._Unpickler.load_build(self)
+
+
+class _PlainUnpickler(pickle._Unpickler):
+    """Resolves only :data:`_ALLOWED_GLOBALS`; a persistent id must be a storage; BUILD only on
+    dicts. The pure-Python unpickler: its memo is a dict (the C one allocates up to twice the
+    largest memo index a file names, gigabytes for a ten-byte file)."""
+
+    dispatch = {**pickle._Unpickler.dispatch, pickle.BUILD[0]: _load_build}
 
     def __init__(self, f, storages: dict, byteorder: str):
         super().__init__(f)
@@ -132,7 +154,7 @@ class _PlainUnpickler(pickle.Unpickler):
         root = self.storages.get(key)
         if root is None:
             root = self.storages[key] = _Storage(dtype.newbyteorder(self.byteorder), numel)
-        elif root.dtype.base != dtype or root.numel != numel:
+        elif root.dtype.newbyteorder("=") != dtype.newbyteorder("=") or root.numel != numel:
             raise pickle.UnpicklingError(f"storage {key} is described twice, differently")
         if view is None:
             return root
@@ -162,8 +184,12 @@ def _materialise(ref: _TensorRef) -> np.ndarray:
         raise pickle.UnpicklingError("a tensor with a malformed size or stride")
     if any(n == 0 for n in size):
         return np.zeros(size, base.dtype.newbyteorder("="))
+    # A weights tensor has no more elements than its storage (a stride-0 "expanded" tensor of
+    # a few bytes could otherwise ask for gigabytes).
+    if math.prod(size) > length:
+        raise pickle.UnpicklingError("a tensor with more elements than its storage")
     last = offset + sum((n - 1) * s for n, s in zip(size, stride))
-    if last >= length:
+    if last >= length or start + length > len(base.data):
         raise pickle.UnpicklingError("a tensor that reaches past its storage")
     data = base.data[start : start + length]
     item = data.dtype.itemsize
@@ -211,16 +237,20 @@ def read_legacy_state_dict(path: str | Path) -> dict[str, np.ndarray]:
             raise pickle.UnpicklingError("bytes after its last storage")
         if not isinstance(state, dict) or not state:
             raise pickle.UnpicklingError("it does not hold a dict of tensors")
-        out = {}
+        out, total = {}, 0
+        budget = MATERIALISED_PER_STORED_BYTE * sum(s.data.nbytes for s in storages.values()) + (1 << 20)
         for name, value in state.items():
             if not isinstance(name, str) or not isinstance(value, _TensorRef):
                 raise pickle.UnpicklingError(f"its entry {name!r} is not a named tensor")
             out[name] = _materialise(value)
+            total += out[name].nbytes
+            if total > budget:  # many names for one tensor
+                raise pickle.UnpicklingError("its tensors hold far more bytes than its storages")
         return out
     except ModelFileError:
         raise
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, struct.error, AttributeError,
-            IndexError, KeyError, MemoryError, RecursionError) as e:  # fmt: skip
+            IndexError, KeyError, MemoryError, RecursionError, OverflowError) as e:  # fmt: skip
         detail = str(e) or type(e).__name__
         raise ModelFileError(
             f"{path} is not a legacy PyTorch weights file of plain tensors ({detail})"
@@ -245,6 +275,10 @@ def read_state_dict(path: str | Path) -> dict:
         raise ModelFileError(f"{path} is a folder, not a weights file")
     if not path.is_file():
         raise ModelFileError(f"weights file not found: {path}")
+    if path.stat().st_size > MAX_WEIGHTS_BYTES:
+        raise ModelFileError(
+            f"{path} is {path.stat().st_size} bytes, more than a weights file of this package"
+        )
     if not zipfile.is_zipfile(path):
         return {k: torch.from_numpy(v) for k, v in read_legacy_state_dict(path).items()}
     try:
