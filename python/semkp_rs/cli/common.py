@@ -29,6 +29,14 @@ def parse_floats(text: str, n: tuple[int, ...], what: str) -> np.ndarray:
     return values
 
 
+def parse_id_list(text: str, what: str = "--objects") -> list[int]:
+    """Comma-separated non-negative integer object ids (``1,5,6``)."""
+    ids = parse_floats(text, tuple(range(1, 1000)), what)
+    if np.any(ids != np.round(ids)) or np.any(ids < 0):
+        raise UsageError(f"{what} needs non-negative integer ids, got '{text}'")
+    return [int(o) for o in ids]
+
+
 def parse_intrinsics(text: str | None) -> np.ndarray | None:
     if text is None:
         return None

@@ -7,13 +7,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 from semkp_rs.cli.common import (
     UsageError,
     add_engine_args,
     check_address,
-    parse_floats,
+    parse_id_list,
     parse_id_range,
     parse_pair,
     render_workers,
@@ -60,12 +58,7 @@ def render(args: argparse.Namespace) -> int:
     # ranges when made (the background shares' sum, which depends on real frames, write_dataset).
     like = dataset_like(args.like) if args.like else None
     cfg = config_from_args(SynthesisConfig, args, base=like, **size)
-    objects = None
-    if args.objects:
-        ids = parse_floats(args.objects, tuple(range(1, 1000)), "--objects")
-        if np.any(ids != np.round(ids)) or np.any(ids < 0):
-            raise UsageError(f"--objects needs non-negative integer ids, got '{args.objects}'")
-        objects = [int(o) for o in ids]
+    objects = parse_id_list(args.objects) if args.objects else None
     write_dataset(
         args.out, models, keypoints, args.frames, cfg, backgrounds=args.backgrounds,
         real_dataset=args.real_backgrounds,

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from semkp_rs.cli.common import UsageError, training_module
+from semkp_rs.cli.common import UsageError, parse_id_list, training_module
 from semkp_rs.cli.options import add_config_args, config_from_args
 from semkp_rs.training.configs import ClassTrainConfig, DetectorTrainConfig, TrainConfig  # no torch
 
@@ -81,6 +81,19 @@ def train_classes(args: argparse.Namespace) -> int:
     return 0
 
 
+def surface_keypoints(args: argparse.Namespace) -> int:
+    """Add farthest-point-sampled surface keypoints of each object's mesh to a keypoint file."""
+    from semkp_rs.surface_keypoints import add_surface_keypoints
+
+    objects = parse_id_list(args.objects) if args.objects else None
+    counts = add_surface_keypoints(args.keypoints, args.models, args.count, args.out, objects, args.seed)
+    listed = ", ".join(f"{o}: {n}" for o, n in counts.items())
+    print(
+        f"wrote {args.out} ({args.count} surface keypoints added per object; keypoints per object {listed})"
+    )
+    return 0
+
+
 def add_commands(sub) -> None:
     """Register this family's commands on the subparsers ``sub``."""
     t = sub.add_parser(
@@ -118,3 +131,18 @@ def add_commands(sub) -> None:
     add_config_args(tc, ClassTrainConfig, exclude=CLASS_TRAIN_EXCLUDED)
     add_resume_arg(tc)
     tc.set_defaults(func=train_classes)
+    k = sub.add_parser(
+        "surface-keypoints",
+        help="add farthest-point-sampled surface keypoints of each object's mesh to a keypoint file",
+    )
+    k.add_argument("--keypoints", required=True, help="the keypoint file (kpts3d.json) to start from")
+    k.add_argument(
+        "--models", required=True, help="folder of the objects' meshes (obj_<id>.ply, BOP's models/)"
+    )
+    k.add_argument("--out", required=True, help="the keypoint file to write (a new file)")
+    k.add_argument("--count", type=int, default=16, help="surface keypoints per object (default 16)")
+    k.add_argument(
+        "--objects", default=None, help="object ids, e.g. 1,5,6 (default: every object of the file)"
+    )
+    k.add_argument("--seed", type=int, default=0, help="the surface sample's seed (default 0)")
+    k.set_defaults(func=surface_keypoints)

@@ -78,11 +78,11 @@ def find_split(root: str | Path) -> str:
 
 def load_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[str]]]:
     """3D keypoints (p,3) and their names per object id from a ``kpts3d.json`` file."""
-    points, names, _ = _read_keypoints(path)
+    points, names, _ = read_keypoints_file(path)
     return points, names
 
 
-def _read_keypoints(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[str]], str | None]:
+def read_keypoints_file(path: Path) -> tuple[dict[int, np.ndarray], dict[int, list[str]], str | None]:
     """:func:`load_keypoints`, plus the file's dataset key (e.g. ``"lmo"``) when it has one."""
     raw = read_json(path)
     key = _dataset_key(raw)
@@ -176,7 +176,7 @@ class BopDataset:
             raise DatasetError(f"{self.root} has no split folder '{split}'")
         #: The 3D keypoints read: the file given, the dataset's kpts3d.json, or LM-O's shipped ones.
         self.keypoints_file = kp_path = keypoints_file_of(self.root, keypoints_file or None)
-        self.keypoints_3d, self.keypoint_names, self._keypoints_dataset = _read_keypoints(kp_path)
+        self.keypoints_3d, self.keypoint_names, self._keypoints_dataset = read_keypoints_file(kp_path)
         #: Diameters and symmetries (``models_info.json``), read once.
         self.models_info = read_models_info(self.root)
         self.symmetries = self.models_info.symmetries
