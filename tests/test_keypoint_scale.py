@@ -56,6 +56,7 @@ def test_the_scale_is_the_inverse_median_ratio_under_the_current_scale():
 
 def test_measured_spread_follows_the_files_scale():
     detector = sk.KeypointDetector(threads=1)
+    detector.info = dataclasses.replace(detector.info, keypoint_scale=None)  # the raw keypoints
     raw = measure_spread(sample_dataset(), detector, progress=False)
     assert len(raw) == 22 and 0.85 < np.median(raw) < 1.15
     detector.info = dataclasses.replace(detector.info, keypoint_scale=KeypointScale(1.05, "test"))

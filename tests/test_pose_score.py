@@ -134,7 +134,9 @@ def test_the_shipped_network_scores_its_poses_with_its_calibration():
     insts = [i for i in ds.instances if i.im_id == ds.instances[0].im_id]
     est = sk.PoseEstimator.from_files(threads=1)
     cal = est.detector.info.pose_score
-    assert cal is not None and "0-749" in cal.calibrated_on  # fitted on the training frames
+    # Fitted on renders no network trained on (docs/evaluation.md), with the keypoint scale.
+    assert cal is not None and "lmo_calib600_s3" in cal.calibrated_on
+    assert est.detector.info.keypoint_scale is not None
     image = ds.load_rgb(insts[0].image_path)
     boxes, ids = [i.bbox_visib for i in insts], [i.obj_id for i in insts]
     poses = est.estimate(image, boxes, ids, color="rgb", K=insts[0].K, return_heatmaps=True)

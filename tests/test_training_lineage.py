@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import re
 import shutil
 
 import pytest
@@ -161,7 +162,7 @@ def test_a_runs_validation_shows_its_keypoint_bias_and_why_its_poses_fail(export
 
 def test_a_training_record_of_infinite_counts_is_a_model_file_error():
     info = KeypointDetector(threads=1).info
-    text = info.to_json().replace('"steps": 11000', '"steps": Infinity')
+    text = re.sub(r'"steps": \d+', '"steps": Infinity', info.to_json())
     assert "Infinity" in text
     with pytest.raises(ModelFileError, match="non-finite"):
         KeypointModelInfo.from_json(text)
