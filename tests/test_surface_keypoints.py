@@ -82,6 +82,10 @@ def test_what_cannot_be_done_is_refused_and_writes_nothing(cube, tmp_path):
     root, kp = cube
     with pytest.raises(InvalidParameterError, match="new file"):
         add_surface_keypoints(kp, root / "models", 4, kp)
+    with pytest.raises(InvalidParameterError, match="is a folder"):
+        add_surface_keypoints(kp, root / "models", 4, tmp_path)
+    with pytest.raises(InvalidParameterError, match="seed"):
+        add_surface_keypoints(kp, root / "models", 4, tmp_path / "x.json", seed=-1)
     with pytest.raises(DatasetError, match="no keypoints for objects"):
         add_surface_keypoints(kp, root / "models", 4, tmp_path / "x.json", objects=[7])
     with pytest.raises(DatasetError, match="no mesh"):

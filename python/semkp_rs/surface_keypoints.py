@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from semkp_rs import limits
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.datasets.bop import read_keypoints_file
 from semkp_rs.errors import DatasetError
@@ -97,7 +98,10 @@ def add_surface_keypoints(
     each object's keypoint count. An object that already has surface keypoints is refused (run it
     on the file without them)."""
     count = check_count(count)
+    limits.check_seed(seed, InvalidParameterError)
     keypoints_file, models, out = Path(keypoints_file), Path(models), Path(out)
+    if out.is_dir():
+        raise InvalidParameterError(f"out names the keypoint file to write, and {out} is a folder")
     points, names, key = read_keypoints_file(keypoints_file)
 
     def mesh_of(obj_id: int) -> Path:
