@@ -53,11 +53,14 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20, help="timed steps (after 2 warm-up steps)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--frozen-blocks", type=int, default=3, help="encoder blocks frozen (default 3)")
+    ap.add_argument("--width", type=int, default=128, help="decoder width (default 128)")
     ap.add_argument("--bf16", action="store_true", help="forward under torch.autocast(cpu, bfloat16)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as out:
         cfg = TrainConfig(dataset=args.dataset, out=out, arch="lite0", threads=args.threads,
-                          batch_size=args.batch_size, pretrained=False, frozen_blocks=3)  # fmt: skip
+                          batch_size=args.batch_size, pretrained=False, frozen_blocks=args.frozen_blocks,
+                          width=args.width)  # fmt: skip
         device, rng = engine.start(cfg)
         datasets, train_sets, _, _, mix = _datasets(cfg)
         info = model_info_for(datasets, cfg)
@@ -101,7 +104,8 @@ def main() -> None:
         rows["loss"] -= sum(fwd.values())
         rows = {**{k: rows[k] for k in list(rows)[:1]}, **fwd, **{k: rows[k] for k in list(rows)[1:]}}
         total = float(np.mean(totals))
-    kind = "lite0 (bf16 autocast)" if args.bf16 else "lite0"
+    bf16 = ", bf16 autocast" if args.bf16 else ""
+    kind = f"lite0 (width {args.width}, {args.frozen_blocks} blocks frozen{bf16})"
     print(f"{kind}, batch {args.batch_size}, {args.threads} thread(s), {args.steps} steps: "
           f"{1e3 * total:.0f} ms per step, {args.batch_size / total:.1f} crops/s")  # fmt: skip
     for name, seconds in rows.items():
