@@ -58,17 +58,14 @@ class TrainingRecord:
         """This record with one more run of ``steps``, ``samples`` and ``cpu_s``."""
         return TrainingRecord(self.steps + steps, self.samples + samples, self.cpu_s + cpu_s, self.runs + 1)
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
     @classmethod
     def from_dict(cls, d: dict) -> TrainingRecord:
         values = [float(d[k]) for k in ("steps", "samples", "cpu_s", "runs")]
         if not all(math.isfinite(v) for v in values):  # JSON's Infinity and NaN read as floats
             raise ValueError(f"training record {d} has a non-finite count")
         record = cls(int(values[0]), int(values[1]), values[2], int(values[3]))
-        if min(record.steps, record.samples, record.runs) < 0 or not 0 <= record.cpu_s < float("inf"):
-            raise ValueError(f"training record {d} has a negative or non-finite count")
+        if min(record.steps, record.samples, record.runs, record.cpu_s) < 0:
+            raise ValueError(f"training record {d} has a negative count")
         return record
 
 
@@ -85,9 +82,6 @@ class KeypointScale:
 
     factor: float
     calibrated_on: str
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> KeypointScale:

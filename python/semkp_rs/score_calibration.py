@@ -26,7 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.datasets.bop import BopDataset, find_split
+from semkp_rs.datasets.bop import BopDataset, find_split, nearest_copy
 from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.evaluation.diagnostics import spread_ratio
 from semkp_rs.files import write_atomically
@@ -148,8 +148,7 @@ def measure_spread(
         image = ds.load_rgb(insts[0].image_path)
         found = detector.detect(image, [i.bbox_visib for i in insts], [i.obj_id for i in insts], color="rgb")
         for inst, det in zip(insts, found):
-            copies = ds.keypoints_2d_copies(inst)
-            truth = min(copies, key=lambda c: float(np.mean(np.linalg.norm(det.keypoints - c, axis=1))))
+            truth = nearest_copy(det.keypoints, ds.keypoints_2d_copies(inst))
             ratios.append(spread_ratio(det.keypoints, truth))
     ratios = np.asarray(ratios, float)
     return ratios[np.isfinite(ratios)]

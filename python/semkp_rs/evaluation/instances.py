@@ -20,13 +20,13 @@ from semkp_rs._core import InvalidParameterError
 from semkp_rs.bop_results import Detection as BopDetection
 from semkp_rs.bop_results import Estimate, read_detections, write_atomically, write_detections, write_results
 from semkp_rs.camera import project
-from semkp_rs.datasets.bop import BOP_MIN_VISIB, LMO_SYMMETRIC, BopDataset, BopInstance, find_split
+from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, BopInstance, find_split
 from semkp_rs.datasets.bop_scenes import ModelsInfo
 from semkp_rs.engines.jobs import answer_frame
 from semkp_rs.errors import DatasetError
 from semkp_rs.evaluation.diagnostics import DIAGNOSIS_ROW_KEYS, diagnosis_row
 from semkp_rs.evaluation.evaluators import detection_scores, error_curves, metric_row, tables
-from semkp_rs.evaluation.records import PoseRecord, metric_record
+from semkp_rs.evaluation.records import PoseRecord, metric_record, object_facts
 from semkp_rs.evaluation.report import Report, ReportLayout
 from semkp_rs.mesh import read_ply
 from semkp_rs.pipeline import PoseEstimator
@@ -179,8 +179,8 @@ class _Run:
     def record(self, inst: BopInstance, label: str, pose: ObjectPose, verts, K, time_s: float) -> None:
         """Score one pose of ``inst`` against its ground truth into :attr:`records`."""
         if inst.obj_id not in self.facts:
-            diameter, symmetric = _facts(inst.obj_id, self.ds, self.info, self.estimator)
-            self.facts[inst.obj_id] = (diameter, symmetric, self.ds.symmetries.get(inst.obj_id, []))
+            points = self.estimator.objects[inst.obj_id].keypoints_3d
+            self.facts[inst.obj_id] = object_facts(self.ds, inst.obj_id, points)
         name = self.estimator.detector.objects[inst.obj_id].name
         truth = (inst.R, inst.t)
         self.records.append(
@@ -422,7 +422,9 @@ def check_summary(summary, where: str = "summary") -> dict:
     if not isinstance(diagnostics, dict):
         raise DatasetError(f"{where}: diagnostics must map variants to tables of objects")
     for label, table in diagnostics.items():
-        for obj, row in (table if isinstance(table, dict) else {None: None}).items():
+        if not isinstance(table, dict):
+            raise DatasetError(f"{where}: diagnostics {label} must be a table of objects")
+        for obj, row in table.items():
             if not isinstance(row, dict) or set(row) != set(DIAGNOSIS_ROW_KEYS):
                 raise DatasetError(
                     f"{where}: diagnostics {label}/{obj} must have exactly the keys {DIAGNOSIS_ROW_KEYS}"
@@ -460,16 +462,6 @@ def read_summary(path: str | Path) -> dict:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise DatasetError(f"cannot read summary {path}: {e}") from None
     return check_summary(summary, str(path))
-
-
-def _facts(obj_id: int, ds: BopDataset, info: ModelsInfo, estimator: PoseEstimator) -> tuple[float, bool]:
-    """The object's diameter (models_info, else its keypoints' extent) and whether it is symmetric
-    (models_info's symmetries, else the dataset's constants)."""
-    points = estimator.objects[obj_id].keypoints_3d
-    diameter = info.diameters.get(obj_id, float(np.ptp(points, axis=0).max()))
-    linemod = ds.root.name.lower().startswith("lm")
-    symmetric = obj_id in info.symmetric or (obj_id in LMO_SYMMETRIC and linemod)
-    return diameter, symmetric
 
 
 def _missed(obj_id: int, method: str, num_keypoints: int) -> ObjectPose:

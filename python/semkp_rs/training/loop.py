@@ -17,15 +17,14 @@ from semkp_rs.errors import DatasetError, ModelFileError
 from semkp_rs.evaluation.diagnostics import (
     KEYPOINT_FAR_PX,
     KEYPOINT_NEAR_PX,
-    diagnose,
     diagnosis_row,
     spread_ratio,
     subsample,
-    truth_copies,
 )
+from semkp_rs.evaluation.records import PoseRecord, metric_record, object_facts
 from semkp_rs.fitting import fit_object, fit_options
 from semkp_rs.mesh import read_ply
-from semkp_rs.metrics import ADD_FRACTION, add_error, adds_error
+from semkp_rs.metrics import ADD_FRACTION
 from semkp_rs.model_info import KeypointModelInfo, TrainingRecord
 from semkp_rs.poses import Method, Weighting
 from semkp_rs.training import engine, onnx_init
@@ -181,64 +180,64 @@ def validate(
 
 class _ValidationPoses:
     """A validation's poses: each instance's keypoints through the full-perspective fit (robust
-    default, one fit: no hypotheses) with its true K, diagnosed as ``semkp evaluate`` does
-    (:func:`~semkp_rs.evaluation.diagnostics.diagnose`: depth error, ADD(-S) with the true
-    rotation or translation put in, and ADD(-S) itself)."""
+    default, one fit: no hypotheses) with its true K, scored and diagnosed by ``semkp evaluate``'s
+    own record (:func:`~semkp_rs.evaluation.records.metric_record`: ADD(-S), depth error, ADD(-S)
+    with the true rotation or translation put in)."""
 
     def __init__(self, sampler: CropSampler):
         self.sampler, self.dataset = sampler, sampler.dataset
         self.options = fit_options()
-        self.models: dict[int, ShapeModel] = {}
-        self.verts: dict[int, np.ndarray] = {}
-        self.found: dict[int, tuple] = {}
+        self.objects: dict[int, tuple[ShapeModel, np.ndarray, tuple]] = {}
+        #: Per validation item: its object and its record (None: the heatmaps were not finite).
+        self.records: dict[int, tuple[int, PoseRecord | None]] = {}
 
-    def _object(self, obj_id: int) -> tuple[ShapeModel, np.ndarray]:
-        if obj_id not in self.models:
+    def _object(self, obj_id: int) -> tuple[ShapeModel, np.ndarray, tuple]:
+        """The object's rigid shape model, the vertices ADD(-S) is computed over (the mesh's, as
+        many as a diagnosis uses, ADD-S being quadratic in them; else its keypoints) and its facts."""
+        if obj_id not in self.objects:
             points = self.dataset.keypoints_3d[obj_id]
-            self.models[obj_id] = ShapeModel(points)
             folder = self.dataset.models_info.folder
             mesh = folder / f"obj_{obj_id:06d}.ply" if folder is not None else None
-            # ADD over the mesh's vertices when the dataset has meshes (as many as a diagnosis
-            # uses: ADD-S is quadratic in them), else over the keypoints.
             verts = read_ply(mesh)[0] if mesh is not None and mesh.is_file() else points
-            self.verts[obj_id] = subsample(verts)
-        return self.models[obj_id], self.verts[obj_id]
+            self.objects[obj_id] = (
+                ShapeModel(points),
+                subsample(verts),
+                object_facts(self.dataset, obj_id, points),
+            )
+        return self.objects[obj_id]
 
     def observe(self, i: int, keypoints: np.ndarray, confidences: np.ndarray) -> None:
         inst: BopInstance = self.sampler.instances[i]
-        model, verts = self._object(inst.obj_id)
         if not (np.isfinite(keypoints).all() and np.isfinite(confidences).all()):
             # A diverging network's heatmaps: no pose (the engine stops the run on its loss).
-            self.found[i] = (inst.obj_id, None, np.nan, self._diameter(inst.obj_id, verts))
+            self.records[i] = (inst.obj_id, None)
             return
+        model, verts, facts = self._object(inst.obj_id)
         pose = fit_object(
             inst.obj_id, model, keypoints, confidences, K=inst.K, dist=None, method=Method.FP,
             weighting=Weighting.CONFIDENCE, options=self.options,
         )  # fmt: skip
-        symmetric = inst.obj_id in self.dataset.models_info.symmetric
-        copies = truth_copies(inst.R, inst.t, self.dataset.symmetries.get(inst.obj_id, []))
-        diagnosis = diagnose(keypoints, pose.R, pose.t, copies, self.dataset.keypoints_3d[inst.obj_id], verts,
-                             inst.K, symmetric)  # fmt: skip
-        add = np.nan
-        if pose.R is not None:
-            add_fn = adds_error if symmetric else add_error
-            add = min(add_fn(verts, pose.R, pose.t, R, t) for R, t in copies)
-        self.found[i] = (inst.obj_id, diagnosis, add, self._diameter(inst.obj_id, verts))
-
-    def _diameter(self, obj_id: int, verts: np.ndarray) -> float:
-        known = self.dataset.models_info.diameters.get(obj_id)
-        return float(known) if known is not None else float(np.ptp(verts, axis=0).max())
+        # The box the keypoints were found in: metric_record diagnoses poses that have one.
+        pose = replace(pose, box=inst.bbox_visib)
+        record = metric_record(
+            (inst.scene_id, inst.im_id, inst.gt_index), str(inst.obj_id), "fp", pose, (inst.R, inst.t), verts,
+            inst.K, facts, 0.0, keypoints_3d=self.dataset.keypoints_3d[inst.obj_id],
+        )  # fmt: skip
+        self.records[i] = (inst.obj_id, record)
 
     def rows(self) -> dict:
         """Per object (by name) and over all: :func:`diagnosis_row` and ADD(-S)@0.1d."""
         names = {ch.id: ch.name for ch in self.sampler.info.objects}
 
         def row(items) -> dict:
-            r = diagnosis_row([d for _, d, _, _ in items], [dia for _, _, _, dia in items])
-            r["add_01d"] = float(np.mean([a < ADD_FRACTION * dia for _, _, a, dia in items]))
+            diameters = [self._object(o)[2][0] for o, _ in items]
+            r = diagnosis_row([rec.diagnosis if rec else None for _, rec in items], diameters)
+            # NaN (no metric pose) compares False: a miss.
+            r["add_01d"] = float(np.mean([rec is not None and rec.add < ADD_FRACTION * d
+                                          for (_, rec), d in zip(items, diameters)]))  # fmt: skip
             return r
 
-        items = list(self.found.values())
+        items = list(self.records.values())
         objects = {names[o]: row([x for x in items if x[0] == o]) for o in sorted({x[0] for x in items})}
         return {**row(items), "objects": objects} if items else {}
 
@@ -275,7 +274,7 @@ def _load_initial_weights(
     if onnx_init.is_onnx_file(path):
         theirs, tensors = onnx_init.read_onnx_network(path)
         _check_same_network({"model_config": _network_of(theirs), "model_info": theirs}, model, info, path)
-        batches = onnx_init.batches_from(draw, INIT_STATISTICS_BATCHES)
+        batches = [draw() for _ in range(INIT_STATISTICS_BATCHES)]
         onnx_init.load_onnx_weights(model, path, tensors, batches)
         return theirs.training
     state = load_checkpoint(path)  # ModelFileError when missing or not a checkpoint
@@ -332,7 +331,7 @@ class KeypointTask(engine.TrainingTask):
         if cfg.init:
             # Its own generator: the run's draws are those of a run without init.
             init_rng = np.random.default_rng([cfg.seed, 1])
-            prior = _load_initial_weights(model, cfg.init, info, lambda: self._inputs(init_rng))
+            prior = _load_initial_weights(model, cfg.init, info, lambda: self._samples(init_rng)[1])
         if resume_state is not None:
             prior = resume_state["model_info"].training
         self.info = info = replace(info, training=prior)
@@ -359,14 +358,14 @@ class KeypointTask(engine.TrainingTask):
         groups = param_groups(self.model, self.encoder, scale)
         return torch.optim.Adam(groups, lr=self.cfg.lr)
 
-    def _inputs(self, rng: np.random.Generator) -> torch.Tensor:
-        """One batch of augmented training crops, normalised (no targets)."""
+    def _samples(self, rng: np.random.Generator) -> tuple[list, torch.Tensor]:
+        """One batch of augmented training samples and its crops, normalised."""
         samples = engine.draw_samples(self.samplers, self.weights, self.cfg.batch_size, self.aug, rng)
-        return torch.from_numpy(self.info.normalise(np.stack([s[0] for s in samples])))
+        return samples, torch.from_numpy(self.info.normalise(np.stack([s[0] for s in samples])))
 
     def batch(self, rng: np.random.Generator) -> tuple:
-        samples = engine.draw_samples(self.samplers, self.weights, self.cfg.batch_size, self.aug, rng)
-        x = torch.from_numpy(self.info.normalise(np.stack([s[0] for s in samples]))).to(self.device)
+        samples, x = self._samples(rng)
+        x = x.to(self.device)
         y = torch.from_numpy(np.stack([s[1] for s in samples])).to(self.device)
         azimuths = np.array([s[3] for s in samples])
         return x.contiguous(memory_format=torch.channels_last), y, azimuths

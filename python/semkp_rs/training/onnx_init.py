@@ -14,7 +14,7 @@ Runtime on the file itself before training starts.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -177,8 +177,3 @@ def _parity_with_file(model: nn.Module, path: str | Path, size: int) -> float:
             f"{path} read into this architecture computes other heatmaps (max difference {diff:.2e})"
         )
     return diff
-
-
-def batches_from(draw: Callable[[], torch.Tensor], count: int) -> list[torch.Tensor]:
-    """``count`` training input batches from ``draw``."""
-    return [draw() for _ in range(count)]
