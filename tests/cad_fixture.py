@@ -43,6 +43,31 @@ def wedge(size) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
     return verts, faces, dict(zip(keys, verts))
 
 
+CAN_SIZES = [(0.3, 1.0), (0.25, 0.9), (0.35, 1.1), (0.28, 0.8)]  # radius, height
+CAN_SEGMENTS = 48
+
+
+def can(size) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """A closed cylinder about z (a body of revolution, as a bottle is), keypoints on its rims at
+    the front (−y), left (−x) and right (+x) — where PASCAL3D+ puts a bottle's."""
+    r, h = size
+    a = np.arange(CAN_SEGMENTS) * 2 * np.pi / CAN_SEGMENTS - np.pi / 2  # vertex 0 at the front
+    ring = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+    verts = np.concatenate([np.c_[ring, np.full(len(a), -h / 2)], np.c_[ring, np.full(len(a), h / 2)],
+                            [[0, 0, -h / 2], [0, 0, h / 2]]])  # fmt: skip
+    n, faces = CAN_SEGMENTS, []
+    for i in range(n):
+        j = (i + 1) % n
+        faces += [(i, j, n + j), (i, n + j, n + i), (2 * n, j, i), (2 * n + 1, n + i, n + j)]
+    quarter = n // 4  # vertex 0: −y (front); a quarter turn on: +x (right); three quarters: −x
+    names = {}
+    for level, base in (("bottom", 0), ("top", n)):
+        names[f"{level}_front"] = verts[base]
+        names[f"{level}_right"] = verts[base + quarter]
+        names[f"{level}_left"] = verts[base + 3 * quarter]
+    return verts, np.array(faces), names
+
+
 def write_off(path: Path, verts: np.ndarray, faces: np.ndarray) -> None:
     lines = ["OFF", f"{len(verts)} {len(faces)} 0"]
     lines += [" ".join(f"{v:.6f}" for v in p) for p in verts]
@@ -50,10 +75,12 @@ def write_off(path: Path, verts: np.ndarray, faces: np.ndarray) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def write_cad_fixture(root: Path) -> Path:
-    """Write the two classes under ``root``; returns ``root``."""
+def write_cad_fixture(root: Path, with_can: bool = False) -> Path:
+    """Write the two classes (and with ``with_can`` a third, ``can``: bodies of revolution) under
+    ``root``; returns ``root``."""
     keypoints: dict = {}
-    for cls, maker, sizes in (("box", cuboid, BOX_SIZES), ("wedge", wedge, WEDGE_SIZES)):
+    classes = [("box", cuboid, BOX_SIZES), ("wedge", wedge, WEDGE_SIZES)]
+    for cls, maker, sizes in classes + ([("can", can, CAN_SIZES)] if with_can else []):
         (root / cls).mkdir(parents=True, exist_ok=True)
         keypoints[cls] = {}
         for k, size in enumerate(sizes):

@@ -71,8 +71,11 @@ def test_annotations_match_the_geometry(renders, cad):
     assert sorted(rs.classes) == ["box", "wedge"]
     assert len(rs.renders) == 6 * 8
     cfg = rs.config
+    inside = 0
     for r in rs.renders:
-        kp3 = rs.keypoints_3d(r.cls, r.model)
+        kp3 = rs.render_keypoints_3d(r)  # the model's keypoints, stretched as it was rendered
+        np.testing.assert_allclose(kp3, rs.keypoints_3d(r.cls, r.model) * r.shape_scale)
+        assert np.all((r.shape_scale >= 0.8 - 1e-12) & (r.shape_scale <= 1.25 + 1e-12))
         cam = kp3 @ r.R.T + r.t
         uv = cam @ r.K.T
         np.testing.assert_allclose(r.keypoints_2d, uv[:, :2] / uv[:, 2:], atol=1e-9)
@@ -84,22 +87,26 @@ def test_annotations_match_the_geometry(renders, cad):
         # solids: their span gives it within the ~2 px a sharp apex loses to pixel sampling.
         x, y, w, h = r.box
         lo, hi = r.keypoints_2d.min(0), r.keypoints_2d.max(0)
-        np.testing.assert_allclose(lo, [x, y], atol=2.0)
-        np.testing.assert_allclose(hi, [x + w + 1, y + h + 1], atol=2.0)
+        if lo.min() >= 0 and hi.max() <= 96:  # an object the centre jitter pushed over the edge is cut
+            np.testing.assert_allclose(lo, [x, y], atol=2.0)
+            np.testing.assert_allclose(hi, [x + w + 1, y + h + 1], atol=2.0)
+            inside += 1
         span = np.ptp(r.keypoints_2d, axis=0).max()
         assert cfg["fill"][0] * 96 - 1.5 <= span <= cfg["fill"][1] * 96 + 1.5
         assert r.visib_fract == 1.0  # no occluders in this set
         image = rs.load_rgb(r)
         assert image.shape == (96, 96, 3)
+    assert inside >= 0.9 * len(rs.renders)
+    assert np.ptp(np.array([r.shape_scale for r in rs.renders]), axis=0).min() > 0.2  # every axis stretched
 
 
 def test_self_occlusion_of_convex_boxes(renders):
     """A cuboid's corner is hidden exactly when its three faces all face away from the camera."""
     checked = 0
     for r in renders.of_class("box"):
-        C = -r.R.T @ r.t  # camera centre in model coordinates
+        C = -r.R.T @ r.t  # camera centre in the (stretched) model's coordinates
         names = renders.keypoint_names("box")
-        for name, p, hidden in zip(names, renders.keypoints_3d("box", r.model), r.self_occluded):
+        for name, p, hidden in zip(names, renders.render_keypoints_3d(r), r.self_occluded):
             # The corner's faces, one per axis on the side it lies on: front-facing when the camera
             # is beyond the face's plane; the cosine of the view to the outward normal.
             cos = [np.sign(p[k]) * (C[k] - p[k]) / np.linalg.norm(C - p) for k in range(3)]

@@ -40,7 +40,11 @@ def test_viewpoint_records_rows_and_tables():
     ]
     assert recs[0].rot_err == pytest.approx(10.0) and recs[2].rot_err == FAILED_DEG and recs[2].failed
     row = viewpoint_row(recs[:3])
-    assert row == {"median_deg": pytest.approx(50.0), "acc_pi_6": pytest.approx(1 / 3), "n": 3, "failed": 1}
+    assert row == {
+        "median_deg": pytest.approx(50.0), "acc_pi_6": pytest.approx(1 / 3), "n": 3, "failed": 1,
+        "bands": {"0-30": pytest.approx(1 / 3), "30-90": pytest.approx(1 / 3), "90-150": 0.0,
+                  "150-180": pytest.approx(1 / 3)},
+    }  # fmt: skip
     t = tables(
         recs, ["network/pca_wp", "network/cad_wp"], ["bus", "car", "boat"], lambda _, rs: viewpoint_row(rs)
     )
@@ -129,3 +133,27 @@ def test_a_pose_record_is_immutable():
     rec = PoseRecord((1,), "car", "fp", _pose(np.eye(3)), 1.0)
     with pytest.raises(AttributeError):
         rec.rot_err = 2.0
+
+
+def _tilt(deg):
+    a = np.radians(deg)
+    return np.array([[1.0, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+
+
+def test_a_body_of_revolution_is_scored_by_its_axis():
+    """A turn about the model's vertical axis costs a bottle nothing; a tilt of the axis costs
+    its angle; the plain error stays beside it, and a row over such records reports both."""
+    truth = _tilt(20)
+    turned = viewpoint_record((0,), "bottle", "v", _pose(truth @ _turn(120)), truth, revolution=True)
+    assert turned.symmetric and turned.rot_err == pytest.approx(0.0, abs=1e-6)
+    assert turned.rot_err_plain == pytest.approx(120.0)
+    tilted = viewpoint_record((1,), "bottle", "v", _pose(_tilt(35) @ _turn(-70)), truth, revolution=True)
+    assert tilted.rot_err == pytest.approx(15.0) and tilted.rot_err_plain > 60.0
+    failed = viewpoint_record((2,), "bottle", "v", _pose(None), truth, revolution=True)
+    assert failed.rot_err == FAILED_DEG == failed.rot_err_plain
+    plain = viewpoint_record((0,), "car", "v", _pose(truth @ _turn(120)), truth)
+    assert plain.rot_err == pytest.approx(120.0) and not plain.symmetric and np.isnan(plain.rot_err_plain)
+    row = viewpoint_row([turned, tilted, failed])
+    assert row["median_deg"] == pytest.approx(15.0) and row["acc_pi_6"] == pytest.approx(2 / 3)
+    assert row["median_deg_plain"] == pytest.approx(120.0) and row["acc_pi_6_plain"] == 0.0
+    assert "median_deg_plain" not in viewpoint_row([plain])

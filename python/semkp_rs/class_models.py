@@ -12,15 +12,17 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from semkp_rs._core import InvalidParameterError, ShapeModel, ShapeModelError
+from semkp_rs.class_symmetry import class_is_revolution
 from semkp_rs.datasets.pascal3d import common_keypoints, instance_array
 from semkp_rs.errors import DatasetError
 from semkp_rs.files import asset_path, read_json, write_atomically
+from semkp_rs.mesh import load_mesh
 
 FORMAT = "semkp-class-models/1"
 #: Share of the variation the kept modes explain when no mode count is asked for.
@@ -43,6 +45,9 @@ class ClassModel:
     instances: tuple[str, ...]  # the CAD models it was built from
     source: str  # provenance: data set, file, selection rule
     scale: float = 1.0  # the CAD units per model unit (PCA models are normalised)
+    #: A body of revolution about the vertical axis (a bottle; :mod:`semkp_rs.class_symmetry`):
+    #: its azimuth is not in an image, and its rotation is scored up to the turn about the axis.
+    revolution: bool = False
 
     @property
     def keypoint_names(self) -> list[str]:
@@ -86,6 +91,7 @@ def _entry(cm: ClassModel) -> dict:
         "scale": cm.scale,
         "instances": list(cm.instances),
         "source": cm.source,
+        "revolution": cm.revolution,
     }
 
 
@@ -111,7 +117,10 @@ def check_class_models(raw, where: str = "class models") -> dict[str, ClassModel
             if not (math.isfinite(scale) and scale > 0):
                 raise ValueError(f"scale must be > 0, got {scale}")
             instances = tuple(str(i) for i in e["instances"])
-            out[name] = ClassModel(name, model, ev, instances, str(e["source"]), scale)
+            revolution = e.get("revolution", False)  # absent in files written before it was found
+            if not isinstance(revolution, bool):
+                raise ValueError(f"revolution must be true or false, got {revolution!r}")
+            out[name] = ClassModel(name, model, ev, instances, str(e["source"]), scale, revolution)
         except (KeyError, TypeError, ValueError) as err:
             raise DatasetError(f"{where}: class {name!r} is malformed ({err})") from None
         except (InvalidParameterError, ShapeModelError) as err:
@@ -167,11 +176,16 @@ def build_bundled(pascal3d: str | Path | None, keypointnet: str | Path | None) -
     if pascal3d is not None:
         for cls, cads in load_cad_keypoints(pascal3d).items():
             try:
-                models[cls] = build_class_model(
+                cm = build_class_model(
                     cls, cads, f"PASCAL3D+ CAD models ({len(cads)} of class {cls}), keypoints every model has"
                 )
             except DatasetError as e:
                 left_out[cls] = str(e)
+                continue
+            meshes = [Path(pascal3d) / cls / f"{m}.off" for m in cm.instances]
+            if all(p.is_file() for p in meshes):  # the geometry decides, when the meshes are there
+                cm = replace(cm, revolution=class_is_revolution(load_mesh(p) for p in meshes))
+            models[cls] = cm
     if keypointnet is not None:
         chairs = load_keypointnet(keypointnet)
         models["keypointnet_chair"] = build_class_model(

@@ -9,7 +9,7 @@ choice are :mod:`semkp_rs.class_fit`'s (re-exported here).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -74,16 +74,21 @@ class ClassPoseEstimator:
         hypotheses: int = CLASS_HYPOTHESES,
         hypothesis_seed: int = 0,
         second_look: bool = False,
+        revolution: Iterable[str] | None = None,
     ):
+        """``revolution``: the classes that are bodies of revolution (default: those the class
+        models say are, :attr:`ClassModel.revolution`); their azimuth is not read from the image."""
         if model is None:
             model = default_class_model_path()
         detector = model if isinstance(model, KeypointDetector) else KeypointDetector(model, threads=threads)
         models = class_models if isinstance(class_models, Mapping) else load_class_models(class_models)
         shapes = {name: m.model if isinstance(m, ClassModel) else m for name, m in models.items()}
+        if revolution is None:
+            revolution = [n for n, m in models.items() if isinstance(m, ClassModel) and m.revolution]
         #: The one estimator that poses instances and classes, here over the classes.
         self.estimator = PoseEstimator(
-            detector, catalogue=class_catalogue(detector.info, shapes), robust=robust, prior=prior,
-            fit_options=fit_options, viewpoint_cue=viewpoint_cue, hypotheses=hypotheses,
+            detector, catalogue=class_catalogue(detector.info, shapes, revolution), robust=robust,
+            prior=prior, fit_options=fit_options, viewpoint_cue=viewpoint_cue, hypotheses=hypotheses,
             hypothesis_seed=hypothesis_seed, second_look=second_look,
         )  # fmt: skip
         self.detector, self.prior = detector, prior

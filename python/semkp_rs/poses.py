@@ -186,6 +186,9 @@ class ObjectPose:
     #: ``j`` taken at detected keypoint ``keypoint_order[j]`` (a left/right or front/back confusion
     #: of the network, resolved by its azimuth head); None: as detected.
     keypoint_order: np.ndarray | None = None
+    #: Classes whose network has the azimuth head: its probability of each azimuth bin (the
+    #: first centred on 0°, :func:`semkp_rs.viewpoints.azimuth_bins`); None otherwise.
+    azimuth_probs: np.ndarray | None = None
     #: The pose's agreement with all its heatmaps: the mean over keypoints of log(max(heatmap
     #: value at the reprojected keypoint, 0.02)) — 0 is perfect, log 0.02 the worst
     #: (:mod:`semkp_rs.hypotheses`). None when the fit failed or no heatmaps were at hand.

@@ -13,7 +13,7 @@ this one catalogue.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,8 +37,11 @@ class ObjectEntry:
     shape_model: ShapeModel
     is_class: bool = False
     #: A class's keypoint permutations its network may confuse views with (left/right,
-    #: front/back; :func:`semkp_rs.class_fit.symmetric_swaps`); empty for known objects.
+    #: front/back; :func:`semkp_rs.class_fit.symmetric_swaps`); empty for known objects and for
+    #: a body of revolution, whose network is taught the keypoints as the image shows them.
     swaps: tuple = ()
+    #: A class that is a body of revolution (:mod:`semkp_rs.class_symmetry`): no azimuth to read.
+    revolution: bool = False
 
     @property
     def keypoints_3d(self) -> np.ndarray:
@@ -125,17 +128,20 @@ def build_registry(info: KeypointModelInfo, shape_models: Mapping[int, ShapeMode
     return Catalogue(entries)
 
 
-def class_catalogue(info: KeypointModelInfo, class_models: Mapping[str, ShapeModel]) -> Catalogue:
+def class_catalogue(
+    info: KeypointModelInfo, class_models: Mapping[str, ShapeModel], revolution: Iterable[str] = ()
+) -> Catalogue:
     """The classes of a class network with a shape model of that name (by class name; keypoints
-    matched by name), as class entries; the names with a model but no channels are ``shape_only``."""
+    matched by name), as class entries; the names with a model but no channels are ``shape_only``.
+    ``revolution``: the classes that are bodies of revolution (no swaps: no azimuth cue)."""
+    revolution = set(revolution)
     entries = []
     for o in info.objects:
         if o.name in class_models:
             aligned = align_shape_model(class_models[o.name], o.keypoint_names, f"class {o.name}")
-            swaps = symmetric_swaps(aligned.mean)
-            entries.append(
-                ObjectEntry(o.id, o.name, o.keypoint_names, o, aligned, is_class=True, swaps=swaps)
-            )
+            turns = o.name in revolution
+            swaps = () if turns else symmetric_swaps(aligned.mean)
+            entries.append(ObjectEntry(o.id, o.name, o.keypoint_names, o, aligned, True, swaps, turns))
     if not entries:
         raise ModelFileError(
             f"the network's classes {[o.name for o in info.objects]} have no class model among "

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from semkp_rs import limits
+from semkp_rs.class_symmetry import viewer_relative_keypoints
 from semkp_rs.config_fields import option
 from semkp_rs.errors import DatasetError, RenderError
 from semkp_rs.files import read_image, read_json, write_atomically
@@ -55,6 +56,12 @@ class ClassRenderConfig:
     noise_sigma: tuple[float, float] = option((0.0, 6.0), "sensor noise σ range (grey levels)")
     blur_prob: float = option(0.3, "share of blurred images")
     jpeg_quality: tuple[int, int] = option((70, 98), "JPEG quality range")
+    # Shape variety beyond the CAD models: each axis of the model stretched by its own factor
+    # (x and y by one for a body of revolution, which stays one); the keypoints move with it.
+    shape_scale: tuple[float, float] = option(
+        (0.8, 1.25), "per-axis stretch of the model, log-uniform (1:1 for none)", parse="range",
+        form="lo:hi", default_help="0.8:1.25",
+    )  # fmt: skip
 
     def __post_init__(self):
         check_render_config(self)
@@ -78,6 +85,7 @@ def check_render_config(cfg: ClassRenderConfig) -> None:
     ordered("occluders", cfg.occluders, 0)
     ordered("occluder_radius", cfg.occluder_radius, 0.0, 1.0)
     ordered("jpeg_quality", cfg.jpeg_quality, 1, 100)
+    ordered("shape_scale", cfg.shape_scale, 0.5, 2.0)
     for name in ("background_photo_prob", "occluder_prob", "blur_prob"):
         if not 0.0 <= getattr(cfg, name) <= 1.0:
             raise RenderError(f"{name} must lie in [0, 1], got {getattr(cfg, name)}")
@@ -100,6 +108,7 @@ class ClassRender:
     box_visib: np.ndarray  # (4,) of its part left visible by occluders
     visib_fract: float
     viewpoint: tuple[float, float, float]  # azimuth, elevation, in-plane (degrees)
+    shape_scale: np.ndarray = field(default_factory=lambda: np.ones(3))  # (3,) the model's stretch per axis
 
 
 @dataclass
@@ -107,7 +116,9 @@ class ClassRenderSet:
     """A folder of class renders: the images, the classes' keypoints and CAD models, the config."""
 
     root: Path
-    classes: dict[str, dict]  # class → {"keypoint_names": [...], "models": {model: (p, 3)}}
+    # class → {"keypoint_names": [...], "models": {model: (p, 3)}, "revolution": bool,
+    #          "axes": {model: (2,) its axis's x, y} (bodies of revolution only)}
+    classes: dict[str, dict]
     renders: list[ClassRender]
     config: dict
     seed: int
@@ -117,6 +128,30 @@ class ClassRenderSet:
 
     def keypoints_3d(self, cls: str, model: str) -> np.ndarray:
         return self.classes[cls]["models"][model]
+
+    def render_keypoints_3d(self, render: ClassRender) -> np.ndarray:
+        """The keypoints of the model as rendered (stretched by its ``shape_scale``), model frame."""
+        return self.keypoints_3d(render.cls, render.model) * render.shape_scale
+
+    def image_keypoints(self, render: ClassRender) -> np.ndarray:
+        """The (p, 2) keypoint labels the image shows: the annotated ones, except for a body of
+        revolution, whose keypoints are turned about its axis to face the camera
+        (:func:`semkp_rs.class_symmetry.viewer_relative_keypoints`: its azimuth is not in the image)."""
+        if not self.is_revolution(render.cls):
+            return render.keypoints_2d
+        axis = self.classes[render.cls]["axes"][render.model] * render.shape_scale[:2]
+        X = viewer_relative_keypoints(self.render_keypoints_3d(render), render.R, render.t, axis)
+        cam = X @ render.R.T + render.t
+        uv = cam @ render.K.T
+        return uv[:, :2] / uv[:, 2:3]
+
+    def image_azimuth(self, render: ClassRender) -> float | None:
+        """The azimuth the image shows, ``None`` for a body of revolution (an image has none)."""
+        return None if self.is_revolution(render.cls) else render.viewpoint[0]
+
+    def is_revolution(self, cls: str) -> bool:
+        """Whether the class's CAD models are bodies of revolution (:mod:`semkp_rs.class_symmetry`)."""
+        return bool(self.classes[cls].get("revolution", False))
 
     def mesh_path(self, cls: str, model: str) -> Path:
         return self.root / "meshes" / cls / f"{model}.off"
@@ -158,7 +193,22 @@ def check_class_renders(raw, root: Path, check_files: bool = True) -> ClassRende
                 if arr.shape != (len(names), 3) or not np.all(np.isfinite(arr)):
                     raise ValueError(f"class {c} model {m}: keypoints are not ({len(names)}, 3) finite")
                 models[str(m)] = arr
-            classes[str(c)] = {"keypoint_names": names, "models": models}
+            revolution = e.get("revolution", False)  # absent in sets rendered before it was found
+            if not isinstance(revolution, bool):
+                raise ValueError(f"class {c}: revolution must be true or false")
+            axes = {}
+            if revolution:  # each model's axis (x, y), which its keypoints turn about
+                for m in models:
+                    axis = np.asarray(e["axes"][m], dtype=np.float64)
+                    if axis.shape != (2,) or not np.all(np.isfinite(axis)):
+                        raise ValueError(f"class {c} model {m}: its axis is not 2 finite numbers")
+                    axes[m] = axis
+            classes[str(c)] = {
+                "keypoint_names": names,
+                "models": models,
+                "revolution": revolution,
+                "axes": axes,
+            }
         renders = []
         for k, r in enumerate(raw["renders"]):
             c, m = str(r["cls"]), str(r["model"])
@@ -182,6 +232,9 @@ def check_class_renders(raw, root: Path, check_files: bool = True) -> ClassRende
             hidden = np.asarray(r["self_occluded"], dtype=bool)
             if hidden.shape != (p,):
                 raise ValueError(f"render {k}: self_occluded needs {p} flags")
+            scale = np.asarray(r.get("shape_scale", [1.0, 1.0, 1.0]), dtype=np.float64)
+            if scale.shape != (3,) or not np.all(np.isfinite(scale)) or not np.all(scale > 0):
+                raise ValueError(f"render {k}: shape_scale needs 3 finite positive factors")
             view = tuple(float(v) for v in r["viewpoint"])
             if len(view) != 3:
                 raise ValueError(f"render {k}: viewpoint needs azimuth, elevation, in-plane")
@@ -189,7 +242,7 @@ def check_class_renders(raw, root: Path, check_files: bool = True) -> ClassRende
                 ClassRender(
                     int(r["index"]), str(r["image"]), c, m, arrays["K"], arrays["R"], arrays["t"],
                     arrays["keypoints_2d"], hidden, arrays["box"], arrays["box_visib"],
-                    float(r["visib_fract"]), view,
+                    float(r["visib_fract"]), view, scale,
                 )
             )  # fmt: skip
         config = dict(raw["config"])

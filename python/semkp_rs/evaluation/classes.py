@@ -46,6 +46,7 @@ from semkp_rs.evaluation.report import Report, ReportLayout
 from semkp_rs.mesh import load_mesh
 from semkp_rs.poses import ObjectPose, ray_rotation
 from semkp_rs.registry import align_shape_model
+from semkp_rs.viewpoints import azimuth_bin_centres, azimuth_bins
 
 #: The paper's Table II (ICRA 2017), median rotation error in degrees on PASCAL3D+ photos with
 #: ground-truth boxes; its ten classes (no motorbike, no diningtable).
@@ -146,16 +147,21 @@ class _Bench:
     cad: dict[tuple[str, str], ShapeModel]
     prior: ViewpointPrior
     pca_est: ClassPoseEstimator
-    cad_est: dict[tuple[str, str], ClassPoseEstimator] = field(default_factory=dict)
+    cad_est: dict[tuple, ClassPoseEstimator] = field(default_factory=dict)
 
-    def estimator(self, basis: str, cls: str, model: str) -> ClassPoseEstimator:
+    def estimator(self, basis: str, r) -> ClassPoseEstimator:
+        """The estimator of a row's basis for render ``r``: the PCA one, or the rendered CAD
+        model's own keypoints, stretched as rendered (the exact model of the image)."""
         if basis == "pca":
             return self.pca_est
-        if (cls, model) not in self.cad_est:
-            self.cad_est[(cls, model)] = ClassPoseEstimator(
-                self.detector, {cls: self.cad[(cls, model)]}, prior=self.prior
+        key = (r.cls, r.model, tuple(r.shape_scale))
+        if key not in self.cad_est:
+            own = self.cad[(r.cls, r.model)]
+            shape = ShapeModel(own.mean * r.shape_scale, keypoint_names=own.keypoint_names)
+            self.cad_est[key] = ClassPoseEstimator(
+                self.detector, {r.cls: shape}, prior=self.prior, revolution=_revolution(self.rs)
             )
-        return self.cad_est[(cls, model)]
+        return self.cad_est[key]
 
 
 def _bench(renders: str | Path, model: str | Path | None, cad_root: str | Path, threads) -> _Bench:
@@ -189,8 +195,13 @@ def _bench(renders: str | Path, model: str | Path | None, cad_root: str | Path, 
     prior = ViewpointPrior(tuple(rs.config["elevation_deg"]), float(max(map(abs, rs.config["inplane_deg"]))))
     # The entry points users call: ClassPoseEstimator.estimate for the network's keypoints on the
     # PCA basis, its fit() for the other rows (given keypoints, the CAD basis).
-    pca_est = ClassPoseEstimator(detector, pca_models, prior=prior)
+    pca_est = ClassPoseEstimator(detector, pca_models, prior=prior, revolution=_revolution(rs))
     return _Bench(rs, detector, classes, pca, cad, prior, pca_est)
+
+
+def _revolution(rs: ClassRenderSet) -> list[str]:
+    """The render set's classes that are bodies of revolution (found from their meshes when rendered)."""
+    return [c for c in rs.classes if rs.is_revolution(c)]
 
 
 def _label(source: str, name: str) -> str:
@@ -204,9 +215,11 @@ def _fit_render(bench: _Bench, r, image, corruption, rng) -> tuple[ObjectPose, l
     t0 = time.perf_counter()
     user = bench.pca_est.estimate(image, r.box, r.cls, return_heatmaps=True)
     user_ms = 1000 * (time.perf_counter() - t0)
-    centre = bench.rs.keypoints_3d(r.cls, r.model).mean(0)
+    centre = bench.rs.render_keypoints_3d(r).mean(0)
     R_view = viewpoint_truth(r.R, r.t, r.K, centre)
-    noisy, w_noisy = corruption.apply(rng, r.keypoints_2d, r.box)
+    revolution = bench.rs.is_revolution(r.cls)
+    # The keypoints as the image shows them (a body of revolution's turned to face the camera).
+    noisy, w_noisy = corruption.apply(rng, bench.rs.image_keypoints(r), r.box)
     inputs = {"network": (user.keypoints, user.confidences), "gt_corrupted": (noisy, w_noisy)}
     records = []
     for source, (uv, conf) in inputs.items():
@@ -214,11 +227,11 @@ def _fit_render(bench: _Bench, r, image, corruption, rng) -> tuple[ObjectPose, l
             if (source, name) == ("network", "pca_wp"):
                 pose = user  # exactly what a user of the estimator gets
             else:
-                est = bench.estimator(basis, r.cls, r.model)
+                est = bench.estimator(basis, r)
                 K = r.K if method == "fp" else None
                 pose = est.fit(r.cls, uv, conf, K, weighting=weighting, planar=planar)
             truth = R_view if method == "wp" else r.R
-            records.append(viewpoint_record((r.index,), r.cls, _label(source, name), pose, truth))
+            records.append(viewpoint_record((r.index,), r.cls, _label(source, name), pose, truth, revolution))
     return user, records, user_ms
 
 
@@ -250,7 +263,7 @@ def _draw(report: Report, bench: _Bench, r, image, user: ObjectPose, records: li
         posed = draw_mesh(posed, mesh.vertices, mesh.faces, r.R, r.t, r.K, GT_COLOUR, fill=False)
         panels.append((f"{label}: {rec.rot_err:.1f} deg off GT (yellow)", posed))
     png = overlay(
-        image, r.box, user.keypoints, user.confidences, user.heatmaps, r.keypoints_2d, panels,
+        image, r.box, user.keypoints, user.confidences, user.heatmaps, bench.rs.image_keypoints(r), panels,
         title=r.cls, margin=bench.detector.info.crop_margin,
     )  # fmt: skip
     report.overlay(f"{r.cls}_{n}.png", png)
@@ -274,18 +287,22 @@ def evaluate_classes(
     bench = _bench(renders, model, cad_root, threads)
     rng = np.random.default_rng(seed)
     report = Report(out, LAYOUT).begin()  # only once every input is known to be good
-    records, per_render, net_ms = [], [], []
+    records, per_render, net_ms, head = [], [], [], []
     drawn = {c: 0 for c in bench.classes}
     for r in tqdm(bench.rs.renders, disable=not progress, desc="classes", unit="image"):
         image = bench.rs.load_rgb(r)
         user, mine, ms = _fit_render(bench, r, image, corruption, rng)
         net_ms.append(ms)
+        azimuth = bench.rs.image_azimuth(r)
+        if user.azimuth_probs is not None and azimuth is not None:
+            head.append((r.cls, azimuth, user.azimuth_probs))
         records += mine
         per_render.append(_render_row(r, mine))
         if drawn[r.cls] < overlays_per_class:
             drawn[r.cls] += 1
             _draw(report, bench, r, image, user, mine, drawn[r.cls])
     summary = _summarise(records, bench, corruption, net_ms)
+    summary["azimuth_head"] = azimuth_head_scores(head, bench.classes)
     plotted = [_label("network", n) for n in ("cad_wp", "pca_wp", "pca_uniform_wp", "pca_fp")]
     curves = [(v.partition("/")[2], e, f) for v, e, f in error_curves(records, plotted, lambda r: r.rot_err)]
     report.curves("rotation_cdf.png", curves, "rotation error (deg)", 90.0, title="network")
@@ -326,6 +343,10 @@ def _summarise(records: list, bench: _Bench, corruption: KeypointCorruption, net
         entry = {c: row for c, row in rows.items() if c != "all"}
         in_paper = [entry[c]["median_deg"] for c in PAPER_CLASSES if c in entry]
         entry["mean_paper_classes"] = float(np.mean(in_paper)) if in_paper else None
+        plain = [
+            entry[c].get("median_deg_plain", entry[c]["median_deg"]) for c in PAPER_CLASSES if c in entry
+        ]
+        entry["mean_paper_classes_plain"] = float(np.mean(plain)) if plain else None
         entry["all"] = rows["all"]
         table[source][name] = entry
     rs, classes = bench.rs, bench.classes
@@ -337,9 +358,36 @@ def _summarise(records: list, bench: _Bench, corruption: KeypointCorruption, net
         "corruption": corruption.__dict__,
         "network_ms_median": float(np.median(net_ms)) if net_ms else None,
         "table": table,
+        # Scored by their axis's direction (the smallest error over the turns about it): the
+        # means use that; the plain error is each row's median_deg_plain.
+        "revolution_classes": _revolution(rs),
         "paper_table2": PAPER_TABLE2,
         "note": "renders of held-out CAD models, not PASCAL3D+ photos; ground-truth whole-object boxes",
     }
+
+
+def azimuth_head_scores(head: list[tuple[str, float, np.ndarray]], classes: list[str]) -> dict:
+    """The azimuth head against the truth, per class and over all: the share of renders whose
+    likeliest bin is the true one, whose bin centre is ≥ 90° and > 150° off, and the histogram of
+    the bin offsets (likeliest − true, in bins: the confusion matrix seen along its diagonals; a
+    half-turn is the middle offset). ``head``: (class, true azimuth, bin probabilities) per render."""
+    out = {}
+    for group in list(classes) + ["all"]:
+        mine = [(a, p) for c, a, p in head if group in ("all", c)]
+        if not mine:
+            continue
+        bins = len(mine[0][1])
+        truth = azimuth_bins(np.array([a for a, _ in mine]), bins)
+        pred = np.array([int(np.argmax(p)) for _, p in mine])
+        gap = np.abs(azimuth_bin_centres(bins)[pred] - np.array([a for a, _ in mine])) % 360.0
+        gap = np.minimum(gap, 360.0 - gap)
+        offsets = np.bincount((pred - truth) % bins, minlength=bins)
+        out[group] = {
+            "n": len(mine), "bin_accuracy": float(np.mean(pred == truth)),
+            "off_90": float(np.mean(gap >= 90.0)), "off_150": float(np.mean(gap > 150.0)),
+            "bin_offsets": offsets.tolist(),
+        }  # fmt: skip
+    return out
 
 
 def format_table(summary: dict) -> str:
@@ -354,14 +402,23 @@ def format_table(summary: dict) -> str:
     ]
     for source, rows in summary["table"].items():
         for name, entry in rows.items():
-            cells = [
-                f"{entry[c]['median_deg']:.1f} ({100 * entry[c]['acc_pi_6']:.0f}%)" if c in entry else "–"
-                for c in classes
-            ]
-            mean = entry["mean_paper_classes"]
+            cells = [_cell(entry[c]) if c in entry else "–" for c in classes]
+            mean, plain = entry["mean_paper_classes"], entry.get("mean_paper_classes_plain")
             cells.append(f"{entry['all']['median_deg']:.1f} ({100 * entry['all']['acc_pi_6']:.0f}%)")
-            cells.append(f"{mean:.1f}" if mean is not None else "–")
+            cells.append(
+                "–"
+                if mean is None
+                else f"{mean:.1f}"
+                if plain in (None, mean)
+                else f"{mean:.1f} [{plain:.1f}]"
+            )
             lines.append(f"| {source} | {name} | " + " | ".join(cells) + " |")
+    if summary.get("revolution_classes"):
+        lines.insert(1, (
+            f"Bodies of revolution ({', '.join(summary['revolution_classes'])}) are scored by their axis's "
+            "direction (the smallest error over the turns about it); [in square brackets] the plain error, "
+            "and the mean with it. The means use the symmetry-aware error."
+        ))  # fmt: skip
     for name, per_cls in PAPER_TABLE2.items():
         cells = [f"{per_cls[c]:.1f}" if c in per_cls else "–" for c in classes]
         mean = float(np.mean(list(per_cls.values())))
@@ -369,8 +426,15 @@ def format_table(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _cell(row: dict) -> str:
+    """A table cell: median (Acc@π/6), and a symmetric class's plain median in brackets."""
+    text = f"{row['median_deg']:.1f} ({100 * row['acc_pi_6']:.0f}%)"
+    return text + (f" [{row['median_deg_plain']:.1f}]" if "median_deg_plain" in row else "")
+
+
 __all__ = [
     "KeypointCorruption",
+    "azimuth_head_scores",
     "PAPER_TABLE2",
     "evaluate_classes",
     "format_table",

@@ -44,16 +44,37 @@ def metric_row(records: Sequence[PoseRecord], metric: bool = True) -> dict:
     }
 
 
+#: The rotation-error bands a viewpoint row counts (degrees): right, off, a side for another,
+#: front for back (a half-turn).
+ERROR_BANDS = ((0.0, 30.0), (30.0, 90.0), (90.0, 150.0), (150.0, 180.0))
+
+
+def error_bands(rot: np.ndarray) -> dict[str, float]:
+    """The share of ``rot`` (degrees) in each of :data:`ERROR_BANDS` (the last one closed)."""
+    out = {}
+    for lo, hi in ERROR_BANDS:
+        inside = (rot >= lo) & ((rot < hi) if hi < 180.0 else (rot <= hi))
+        out[f"{lo:.0f}-{hi:.0f}"] = float(np.mean(inside)) if rot.size else 0.0
+    return out
+
+
 def viewpoint_row(records: Sequence[PoseRecord]) -> dict:
-    """One Table II row: the median rotation error (failures at 180°), Acc@π/6, how many poses
-    and how many failed."""
+    """One Table II row: the median rotation error (failures at 180°), Acc@π/6, the share in each
+    error band, how many poses and how many failed; for a symmetric class also the plain
+    (symmetry-blind) median and Acc@π/6."""
     rot = np.asarray([r.rot_err for r in records], float)
-    return {
+    row = {
         "median_deg": float(np.median(rot)),
         "acc_pi_6": metrics.acc_pi_over_6(rot),
+        "bands": error_bands(rot),
         "n": int(rot.size),
         "failed": int(sum(r.failed for r in records)),
     }
+    if any(r.symmetric for r in records):
+        plain = np.asarray([r.rot_err if np.isnan(r.rot_err_plain) else r.rot_err_plain for r in records])
+        row["median_deg_plain"] = float(np.median(plain))
+        row["acc_pi_6_plain"] = metrics.acc_pi_over_6(plain)
+    return row
 
 
 def tables(

@@ -10,6 +10,7 @@ import numpy as np
 
 from semkp_rs import metrics
 from semkp_rs._core import rotation_error_deg
+from semkp_rs.class_symmetry import revolution_rotation_error_deg
 from semkp_rs.datasets.bop import LMO_SYMMETRIC, BopDataset
 from semkp_rs.evaluation.diagnostics import PoseDiagnosis, diagnose, truth_copies
 from semkp_rs.poses import ObjectPose
@@ -44,6 +45,9 @@ class PoseRecord:
     symmetric: bool = False
     time_s: float = 0.0
     diagnosis: PoseDiagnosis | None = None
+    #: A symmetric class's rotation error without the symmetry (the plain geodesic; ``rot_err``
+    #: is the symmetry-aware one); NaN where the two are the same.
+    rot_err_plain: float = NAN
 
     @property
     def failed(self) -> bool:
@@ -103,8 +107,17 @@ def metric_record(
 
 
 def viewpoint_record(
-    target: tuple[int, ...], group: str, variant: str, pose: ObjectPose, R_truth: np.ndarray
-) -> PoseRecord:
-    """A pose scored by its rotation alone against ``R_truth`` (a class's viewpoint)."""
-    rot = FAILED_DEG if pose.R is None else rotation_error_deg(pose.R, R_truth)
-    return PoseRecord(target, group, variant, pose, rot)
+    target: tuple[int, ...], group: str, variant: str, pose: ObjectPose, R_truth: np.ndarray,
+    revolution: bool = False,
+) -> PoseRecord:  # fmt: skip
+    """A pose scored by its rotation alone against ``R_truth`` (a class's viewpoint). A body of
+    revolution (``revolution``) is scored by its axis's direction
+    (:func:`~semkp_rs.class_symmetry.revolution_rotation_error_deg`), the plain error kept beside."""
+    if pose.R is None:
+        return PoseRecord(target, group, variant, pose, FAILED_DEG, symmetric=revolution,
+                          rot_err_plain=FAILED_DEG if revolution else NAN)  # fmt: skip
+    plain = rotation_error_deg(pose.R, R_truth)
+    if not revolution:
+        return PoseRecord(target, group, variant, pose, plain)
+    axis = revolution_rotation_error_deg(pose.R, R_truth)
+    return PoseRecord(target, group, variant, pose, axis, symmetric=True, rot_err_plain=plain)

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from semkp_rs import limits
+from semkp_rs.class_symmetry import axis_centre, class_is_revolution
 from semkp_rs.datasets.class_renders import (
     FORMAT,
     HOLD_OUT_EVERY,
@@ -89,11 +90,20 @@ def colour_variants(mesh: Mesh, rng: np.random.Generator, n: int = COLOUR_VARIAN
 class _ClassRenderer:
     """Renders images of a set of CAD models (one per process: it owns an OpenGL context)."""
 
-    def __init__(self, meshes: dict[tuple[str, str], Path], keypoints, cfg: ClassRenderConfig, photos, seed):
+    def __init__(
+        self,
+        meshes: dict[tuple[str, str], Path],
+        keypoints,
+        cfg: ClassRenderConfig,
+        photos,
+        seed,
+        revolution=(),
+    ):
         self.cfg = cfg
         self.seed = seed
         self.keys = sorted(meshes)
         self.keypoints = keypoints  # (cls, model) → (p, 3)
+        self.revolution = set(revolution)  # classes stretched alike in x and y
         self.photos = [read_image(p, color="rgb") for p in photos]
         loaded = {k: load_mesh(p) for k, p in meshes.items()}
         self.radius = {
@@ -102,8 +112,11 @@ class _ClassRenderer:
         self.centre = {k: m.vertices.mean(0) for k, m in loaded.items()}
         self.vertices = {k: m.vertices for k, m in loaded.items()}
         r_max = max(self.radius.values())
-        near = max(1e-3, (cfg.distance_radii[0] - 1.1) * min(self.radius.values()))
-        self.renderer = Renderer(cfg.size, cfg.size, near, (cfg.distance_radii[1] + 1.1) * r_max)
+        # camera() measures distances in the stretched model's radius (≥ its radius × the least
+        # stretch, ≤ × the most), so these planes hold every stretched model.
+        lo, hi = cfg.shape_scale
+        near = max(1e-3, (cfg.distance_radii[0] - 1.1) * min(self.radius.values()) * lo)
+        self.renderer = Renderer(cfg.size, cfg.size, near, (cfg.distance_radii[1] + 1.1) * r_max * hi)
         try:
             for k, mesh in loaded.items():
                 paint = np.random.default_rng([seed, 7919, self.keys.index(k)])
@@ -116,12 +129,22 @@ class _ClassRenderer:
     def close(self) -> None:
         self.renderer.close()
 
-    def camera(self, rng, key, R) -> tuple[np.ndarray, np.ndarray]:
-        """K and t placing the model's box at a random fill and offset of the image."""
+    def stretch(self, rng, key) -> np.ndarray:
+        """The model's stretch per axis, log-uniform in ``shape_scale`` (x = y for a body of revolution)."""
+        lo, hi = np.log(self.cfg.shape_scale)
+        scale = np.exp(rng.uniform(lo, hi, size=3)) if hi > lo else np.ones(3)
+        if key[0] in self.revolution:
+            scale[1] = scale[0]
+        return scale
+
+    def camera(self, rng, key, A) -> tuple[np.ndarray, np.ndarray]:
+        """K and t placing the model's box at a random fill and offset of the image; ``A`` is the
+        model → camera map (the rotation times the model's stretch)."""
         cfg = self.cfg
-        dist = rng.uniform(*cfg.distance_radii) * self.radius[key]
-        t = np.array([0.0, 0.0, dist]) - R @ self.centre[key]
-        cam = self.vertices[key] @ R.T + t
+        centred = (self.vertices[key] - self.centre[key]) @ A.T
+        dist = rng.uniform(*cfg.distance_radii) * float(np.linalg.norm(centred, axis=1).max())
+        t = np.array([0.0, 0.0, dist]) - A @ self.centre[key]
+        cam = self.vertices[key] @ A.T + t
         xy = cam[:, :2] / cam[:, 2:3]  # normalised image coordinates (focal 1)
         lo, hi = xy.min(0), xy.max(0)
         f = rng.uniform(*cfg.fill) * cfg.size / float((hi - lo).max())
@@ -143,10 +166,12 @@ class _ClassRenderer:
             rng.uniform(*cfg.inplane_deg),
         )
         R = viewpoint_rotation(*view)
-        K, t = self.camera(rng, key, R)
+        scale = self.stretch(rng, key)
+        A = R * scale  # R · diag(scale): the stretched model, then the rotation
+        K, t = self.camera(rng, key, A)
         tint = tuple(rng.uniform(*cfg.tint_range, size=3))
         variant = int(rng.integers(COLOUR_VARIANTS))
-        out = self.renderer.render(K, [((key, variant), R, t)], random_light(rng), [tint])
+        out = self.renderer.render(K, [((key, variant), A, t)], random_light(rng), [tint])
         s = cfg.size
         if self.photos and rng.random() < cfg.background_photo_prob:
             img = random_photo_crop(rng, self.photos[rng.integers(len(self.photos))], s, s)
@@ -159,11 +184,10 @@ class _ClassRenderer:
             n = int(rng.integers(cfg.occluders[0], cfg.occluders[1] + 1))
             paste_occluders(rng, img, visible, n, cfg.occluder_radius, self.photos)
         img = sensor_effects(rng, img, cfg.blur_prob, cfg.noise_sigma)
-        kp3 = self.keypoints[key]
-        cam = kp3 @ R.T + t
+        cam = self.keypoints[key] @ A.T + t
         uv = cam @ K.T
         uv = uv[:, :2] / uv[:, 2:3]
-        hidden = self_occluded(cam[:, 2], uv, out.depth, 0.03 * self.radius[key])
+        hidden = self_occluded(cam[:, 2], uv, out.depth, 0.03 * self.radius[key] * float(scale.min()))
         n_all, n_vis = int(full.sum()), int((visible > 0).sum())
         ann = {
             "cls": key[0],
@@ -177,6 +201,7 @@ class _ClassRenderer:
             "box_visib": bbox_of_mask(visible > 0) if n_vis else [0, 0, 0, 0],
             "visib_fract": n_vis / n_all if n_all else 0.0,
             "viewpoint": list(view),
+            "shape_scale": scale.tolist(),
         }
         return img, ann, int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
 
@@ -287,12 +312,14 @@ def write_class_renders(
     if not meshes:
         raise RenderError(f"no CAD models in split {split!r} of {classes}")
     photos = find_photos(backgrounds) if backgrounds else []
-    _ClassRenderer(meshes, points, cfg, photos, seed).close()  # fail here, not in each worker
+    # A class's symmetry is the geometry of all its CAD models, whichever split is rendered.
+    revolution = [c for c in models if class_is_revolution(_class_meshes(cad_root, c, cad[c]))]
+    _ClassRenderer(meshes, points, cfg, photos, seed, revolution).close()  # fail here, not in each worker
     (out / "images").mkdir(parents=True, exist_ok=True)
     for (c, m), path in meshes.items():
         (out / "meshes" / c).mkdir(parents=True, exist_ok=True)
         shutil.copyfile(path, out / "meshes" / c / f"{m}.off")
-    args = (meshes, points, cfg, photos, seed, out)
+    args = (meshes, points, cfg, photos, seed, revolution, out)
     total = per_model * len(meshes)
     results = render_in_workers(
         total, workers, _init_worker, args, _render_one, _close_worker, progress, "image", engine, address
@@ -306,6 +333,12 @@ def write_class_renders(
             c: {
                 "keypoint_names": keypoint_names[c],
                 "models": {m: points[(c, m)].tolist() for m in models[c]},
+                "revolution": c in revolution,
+                **(
+                    {"axes": {m: axis_centre(load_mesh(meshes[(c, m)]).vertices).tolist() for m in models[c]}}
+                    if c in revolution
+                    else {}
+                ),
             }
             for c in models
         },
@@ -313,6 +346,14 @@ def write_class_renders(
     }
     save_class_renders(out, raw)
     return load_class_renders(out)
+
+
+def _class_meshes(cad_root: Path, cls: str, models):
+    """The meshes of a class's CAD models that are in the folder, read one by one."""
+    for m in sorted(models):
+        path = cad_root / cls / f"{m}.off"
+        if path.is_file():
+            yield load_mesh(path)
 
 
 def _shares_keypoints(models) -> bool:

@@ -24,6 +24,7 @@ from semkp_rs.mesh import Mesh
 _VERTEX_SHADER = """
 #version 330
 uniform mat3 R;
+uniform mat3 N;         // the normals' map: R's inverse transpose (R itself for a rotation)
 uniform vec3 t;
 uniform vec4 intr;      // fx, fy, cx, cy
 uniform float skew;
@@ -40,7 +41,7 @@ out vec2 v_uv;
 void main() {
     vec3 p = R * in_pos + t;
     v_pos = p;
-    v_normal = R * in_normal;
+    v_normal = N * in_normal;
     v_color = in_color;
     v_uv = in_uv;
     float u = intr.x * p.x + skew * p.y + intr.z * p.z;   // pixel u times z
@@ -235,7 +236,10 @@ class Renderer:
         light: Light = Light(),
         tints: list[tuple[float, float, float]] | None = None,
     ) -> RenderOutput:
-        """Render ``objects`` — (mesh key, R (3,3), t (3,)) — in one pass with a shared depth test."""
+        """Render ``objects`` — (mesh key, R (3,3), t (3,)) — in one pass with a shared depth test.
+
+        ``R`` is a rotation, or any linear map with a positive determinant (a rotation times a
+        scaling: a stretched model); normals follow its inverse transpose."""
         with self.ctx:
             return self._render(K, objects, light, tints)
 
@@ -269,8 +273,11 @@ class Renderer:
                 or not (np.all(np.isfinite(R)) and np.all(np.isfinite(t)))
             ):
                 raise RenderError(f"object {i}: R must be finite 3×3 and t finite (3,)")
+            if not np.linalg.det(R) > 1e-12:
+                raise RenderError(f"object {i}: R must have a positive determinant (no mirror, not singular)")
             vao, _, _, texture = self._meshes[key]
             prog["R"].write(R.T.astype(np.float32).tobytes())  # GLSL matrices are column-major
+            prog["N"].write(np.linalg.inv(R).astype(np.float32).tobytes())  # (R⁻¹)ᵀ, column-major
             prog["t"].value = tuple(t)
             prog["instance"].value = i + 1
             prog["tint"].value = tuple(tints[i]) if tints is not None else (1.0, 1.0, 1.0)

@@ -51,20 +51,22 @@ def validate_classes(model, sampler: ClassCropSampler, device: torch.device, bat
     benchmark's box)."""
 
     def truth(i):
-        r = sampler.renders[i]
-        return r.box, lambda pred: r.keypoints_2d
+        labels = sampler.labels[i]  # what the image shows (a body of revolution's turned keypoints)
+        return sampler.renders[i].box, lambda pred: labels
 
     whole_box = replace(Augmentation.none(), obj_box_prob=1.0)
     result = score_keypoints(model, sampler, device, whole_box, truth, batch_size)
     if getattr(model, "viewpoint", None) is not None:
-        result["viewpoint"] = score_viewpoints(model, sampler, device, whole_box, batch_size)
+        scored = score_viewpoints(model, sampler, device, whole_box, batch_size)
+        if scored is not None:
+            result["viewpoint"] = scored
     return result
 
 
 @torch.no_grad()
 def score_viewpoints(
     model, sampler: ClassCropSampler, device, aug: Augmentation, batch_size: int = 32
-) -> dict:
+) -> dict | None:
     """The viewpoint head's azimuth-bin accuracy, and the share of predictions at least 90° off
     (front/back and left/right confusions), on ``sampler``'s crops made with ``aug``."""
     bins = model.config.viewpoint_bins
@@ -75,12 +77,15 @@ def score_viewpoints(
         samples = [sampler.sample(i, aug, rng) for i in range(b0, min(len(sampler), b0 + batch_size))]
         x = torch.from_numpy(sampler.info.normalise(np.stack([s[0] for s in samples])))
         _, logits = model.logits(x.to(device).contiguous(memory_format=torch.channels_last))
-        pred = logits.argmax(dim=1).cpu().numpy()
-        truth = azimuth_bins(np.array([s[3] for s in samples]), bins)
-        hit += (pred == truth).tolist()
-        gap = np.abs(azimuth_bin_centres(bins)[pred] - np.array([s[3] for s in samples])) % 360.0
+        azimuth = np.array([s[3] for s in samples])
+        labelled = np.isfinite(azimuth)  # a body of revolution's crops have no azimuth
+        pred = logits.argmax(dim=1).cpu().numpy()[labelled]
+        hit += (pred == azimuth_bins(azimuth[labelled], bins)).tolist()
+        gap = np.abs(azimuth_bin_centres(bins)[pred] - azimuth[labelled]) % 360.0
         far += (np.minimum(gap, 360.0 - gap) >= 90.0).tolist()
     model.train()
+    if not hit:  # every crop of a body of revolution: nothing to score
+        return None
     return {"bin_accuracy": float(np.mean(hit)), "off_90": float(np.mean(far))}
 
 

@@ -160,11 +160,12 @@ class ClassCropSampler(CropSource):
             {(rs.root, r.image): rs.load_rgb(r) for rs, r in items},
             [(rs.root, r.image) for rs, r in items],
             [(r.box, r.box_visib if r.box_visib[2] > 0 else r.box) for r in self.renders],
-            [r.keypoints_2d for r in self.renders],
+            [rs.image_keypoints(r) for rs, r in items],
             [by_name[r.cls] for r in self.renders],
             [pairs.get(r.cls) for r in self.renders],
-            [r.viewpoint[0] for r in self.renders],
+            [rs.image_azimuth(r) for rs, r in items],
         )
+        self.labels = self._keypoints  # what each render's image shows (validation scores against it)
 
 
 def jitter_photometric(img: np.ndarray, aug, rng: np.random.Generator) -> np.ndarray:
