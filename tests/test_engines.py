@@ -292,7 +292,7 @@ def test_merge_leaves_failed_and_non_finite_poses_out_of_the_bop_file(images, tm
             "failure": None, "time_s": 0.01}  # fmt: skip
     objects = [pose, {**pose, "object": 5, "t": [1.0, None, 3.0]}, {**pose, "object": 6, "failure": "no"}]
     record = {"key": tasks[0].key, "image": tasks[0].path, "scene_id": 0, "im_id": 750, "objects": objects,
-              "error": None, "detect_s": 0.0}  # fmt: skip
+              "error": None, "detect_s": 0.0, "sha256": jobs.image_digest(tasks[0].path)}  # fmt: skip
     job.write_part([json.dumps(record)])
     assert job.merge()
     assert [e.obj_id for e in read_results(tmp_path / "m" / "results.csv")] == [1]
@@ -312,3 +312,110 @@ def test_a_frame_that_fails_on_ray_raises_the_local_error(cluster, tmp_path):
         evaluate(
             data, tmp_path / "r", est, progress=False, methods=("fp",), overlays=0, engine="ray", spec=spec
         )
+
+
+def test_two_jobs_into_one_new_folder_one_claims_it(images, tmp_path):
+    """Both look before either writes (the race of two jobs started together): the first to
+    start claims the folder, the second is refused while it runs and after it ends."""
+    tasks = image_tasks([str(images)])
+    out = tmp_path / "both"
+    first, second = JobFolder(out, tasks, SPEC), JobFolder(out, tasks, EstimatorSpec(hypotheses=0))
+    first.start()
+    with pytest.raises(sk.InvalidParameterError, match="in use by another semkp job"):
+        second.start()
+    same = JobFolder(out, tasks, SPEC)  # even the same job waits its turn
+    with pytest.raises(sk.InvalidParameterError, match="in use"):
+        same.start()
+    first.release()
+    with pytest.raises(sk.InvalidParameterError, match="holds another job"):
+        second.start()
+    same.start()  # the first job's own rerun claims it again
+    same.release()
+    assert json.loads((out / "job.json").read_text()) == first.identity
+    assert sorted(p.name for p in out.iterdir()) == ["job.json", "job.lock", "parts"]
+
+
+def test_a_job_knows_its_images_by_content(images, tmp_path):
+    out = tmp_path / "content"
+    tasks = image_tasks([str(images / "000750.png"), str(images / "000801.png")])
+    assert run_local(JobFolder(out, tasks, SPEC), SPEC, threads=1, progress=False) == 2
+    assert JobFolder(out, tasks, SPEC).merge()
+    before = _poses(out)
+    assert before[0]["sha256"] == jobs.image_digest(images / "000750.png")
+    shutil.copy(images / "000850.png", images / "000750.png")  # replaced in place, same name
+    job = JobFolder(out, tasks, SPEC)
+    assert [t.key for t in job.todo()] == [tasks[0].key]
+    assert run_local(job, SPEC, threads=1, progress=False) == 1
+    assert JobFolder(out, tasks, SPEC).merge()
+    after = _poses(out)
+    assert after[0]["sha256"] == jobs.image_digest(images / "000850.png") != before[0]["sha256"]
+    assert after[0]["objects"] != before[0]["objects"] and after[1] == before[1]
+
+
+def test_symbolic_links_are_images_by_their_own_names(images, tmp_path):
+    links = tmp_path / "links"
+    links.mkdir()
+    (links / "000010.png").symlink_to(images / "000750.png")
+    (links / "000011.png").symlink_to(images / "000750.png")  # two links to one file: two images
+    (links / "000012.png").symlink_to(tmp_path / "gone.png")  # broken: an image whose record says so
+    tasks = image_tasks([str(links)], K=np.array([[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]]))
+    assert [(Path(t.path).name, t.im_id) for t in tasks] == [
+        ("000010.png", 10),
+        ("000011.png", 11),
+        ("000012.png", 12),
+    ]
+    out = tmp_path / "linked"
+    assert run_local(JobFolder(out, tasks, SPEC), SPEC, threads=1, progress=False) == 3
+    assert JobFolder(out, tasks, SPEC).merge()
+    records = _poses(out)
+    assert [r["im_id"] for r in records] == [10, 11, 12]
+    assert records[0]["objects"] == records[1]["objects"] and records[0]["error"] is None
+    assert records[2]["objects"] == [] and "not found" in records[2]["error"]
+    assert {e.im_id for e in read_results(out / "results.csv")} == {10, 11}
+
+
+def test_a_part_that_does_not_validate_is_named_and_nothing_non_finite_is_read(images, tmp_path):
+    tasks = image_tasks([str(images / "000750.png")])
+    out = tmp_path / "p"
+    run_local(JobFolder(out, tasks, SPEC), SPEC, threads=1, progress=False)
+    part = next((out / "parts").glob("*.jsonl"))
+    good = part.read_text()
+    record = json.loads(good)
+    for broken in (
+        {k: v for k, v in record.items() if k != "objects"},  # a record without its objects
+        {**record, "objects": [{**record["objects"][0], "time_s": "soon"}]},
+        {**record, "im_id": "750"},
+    ):
+        part.write_text(json.dumps(broken) + "\n")
+        with pytest.raises(sk.DatasetError, match=f"{part.name} is not a semkp part file"):
+            JobFolder(out, tasks, SPEC).todo()
+    part.write_text(good.replace(str(record["objects"][0]["confidences"][0]), "NaN", 1))
+    with pytest.raises(sk.DatasetError, match="NaN is not a number a record holds"):
+        JobFolder(out, tasks, SPEC).merge()
+    part.write_text(good)
+    assert JobFolder(out, tasks, SPEC).merge()
+    assert "NaN" not in (out / "results.jsonl").read_text()
+
+
+def test_an_image_that_would_block_and_a_missing_frame_are_their_records(images, tmp_path, capsys):
+    import os
+
+    fifo = images / "000500.png"
+    os.mkfifo(fifo)  # reading it would wait forever for a writer
+    out = tmp_path / "fifo"
+    tasks = image_tasks([str(fifo), str(images / "000750.png")])
+    assert run_local(JobFolder(out, tasks, SPEC), SPEC, threads=1, progress=False) == 2
+    JobFolder(out, tasks, SPEC).merge()
+    records = _poses(out)
+    assert "not a regular file" in records[0]["error"] and records[1]["error"] is None
+    # A dataset frame whose image is missing is that frame's error, the job goes on.
+    data = tmp_path / "data"
+    shutil.copytree(sample_dataset(), data)
+    (data / "test" / "000002" / "rgb" / "000801.png").unlink()
+    frames = dataset_tasks(data, None, None)
+    assert [t.im_id for t in frames] == [750, 801, 850]
+    assert main(["predict", "--dataset", str(data), "--out", str(tmp_path / "ds"), "--threads", "1",
+                 "--hypotheses", "8"]) == 0  # fmt: skip
+    assert "1 images failed" in capsys.readouterr().out
+    records = _poses(tmp_path / "ds")
+    assert "not found" in records[1]["error"] and records[0]["error"] is None is records[2]["error"]

@@ -130,6 +130,25 @@ def viewpoint_rotation_of(fit: ClassFit, K: np.ndarray | None) -> np.ndarray:
     return fit.R if K is None else _ray_frame(fit.R, fit.t, K)
 
 
+#: Degrees a class pose's viewpoint may lie outside the prior for the cost of a factor e in every
+#: heatmap value at its keypoints: a pose hypothesis's score is lowered by
+#: ``violation / PRIOR_PENALTY_DEG`` (:func:`prior_penalty`). It keeps two channels that both
+#: peak on one corner of a monitor (unsure of left and right) from making the monitor edge-on.
+PRIOR_PENALTY_DEG = 30.0
+
+
+def prior_penalty(prior: ViewpointPrior, K: np.ndarray | None):
+    """The hypotheses' penalty (:func:`semkp_rs.hypotheses.hypothesis_fit`) of a class's
+    viewpoint prior: each candidate's violation (degrees, of its viewpoint: weak perspective's
+    rotation, or a metric pose turned onto its ray) over :data:`PRIOR_PENALTY_DEG`."""
+
+    def penalty(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+        views = R if K is None else [_ray_frame(r, tt, K) for r, tt in zip(R, t)]
+        return np.array([prior.violation(v) for v in views]) / PRIOR_PENALTY_DEG
+
+    return penalty
+
+
 def class_solution(planar: str, prior: ViewpointPrior):
     """The solution rule (:data:`semkp_rs.fitting.Solution`) of :func:`choose_solution`."""
 
@@ -179,6 +198,6 @@ def class_viewpoint(R: np.ndarray, t: np.ndarray, K: np.ndarray | None) -> tuple
 
 __all__ = [
     "DEFAULT_PRIOR", "PLANAR_CHOICES", "ClassFit", "ViewpointPrior", "azimuth_probability", "check_planar",
-    "choose_solution", "class_solution", "class_viewpoint", "fit_class", "symmetric_swaps",
+    "choose_solution", "class_solution", "class_viewpoint", "fit_class", "prior_penalty", "symmetric_swaps",
     "viewpoint_rotation_of",
 ]  # fmt: skip

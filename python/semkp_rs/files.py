@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import tempfile
 import threading
 import zlib
@@ -68,21 +69,44 @@ def read_image(path: str | Path, color: str = "bgr") -> np.ndarray:
     lines for other formats' failures (e.g. a truncated BMP or TIFF) are muted while decoding (its
     log level is process-wide: another thread's OpenCV log lines are muted meanwhile too, nothing
     else)."""
+    if color not in ("bgr", "rgb"):
+        raise InvalidImageError(f"color must be 'rgb' or 'bgr', got {color!r}")
+    return decode_image(read_image_bytes(path), path, color)
+
+
+def read_image_bytes(path: str | Path) -> bytes:
+    """The bytes of an image file, or :class:`InvalidImageError` naming the file: missing, a
+    folder, empty, unreadable, or not a regular file (a named pipe or a device would block the
+    read, or never end)."""
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise InvalidImageError(f"image not found: {path}") from None
+    except OSError as e:
+        raise InvalidImageError(f"cannot read image {path}: {e.strerror or e}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InvalidImageError(f"cannot read image {path}: it is a folder")
+    if not stat.S_ISREG(st.st_mode):
+        raise InvalidImageError(f"cannot read image {path}: not a regular file (a pipe, socket or device)")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise InvalidImageError(f"image not found: {path}") from None
+    except OSError as e:
+        raise InvalidImageError(f"cannot read image {path}: {e.strerror or e}") from None
+    if not data:
+        raise InvalidImageError(f"cannot read image {path}: the file is empty")
+    return data
+
+
+def decode_image(data: bytes, path: str | Path, color: str = "bgr") -> np.ndarray:
+    """:func:`read_image` of bytes already read from ``path`` (named in the errors)."""
     import cv2
 
     path = Path(path)
     if color not in ("bgr", "rgb"):
         raise InvalidImageError(f"color must be 'rgb' or 'bgr', got {color!r}")
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise InvalidImageError(f"image not found: {path}") from None
-    except IsADirectoryError:
-        raise InvalidImageError(f"cannot read image {path}: it is a folder") from None
-    except OSError as e:
-        raise InvalidImageError(f"cannot read image {path}: {e.strerror or e}") from None
-    if not data:
-        raise InvalidImageError(f"cannot read image {path}: the file is empty")
     if data.startswith(PNG_SIGNATURE):
         data = _checked_png(data, path)
     with _opencv_log_muted(cv2):

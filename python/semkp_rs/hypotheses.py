@@ -330,12 +330,16 @@ def hypothesis_fit(
     samples: int,
     rng: np.random.Generator,
     solution=own_solution,
+    penalty=None,
 ) -> ObjectPose:
     """The best-scoring pose among ``base`` (the plain fit of the argmax keypoints), its
     alternatives and ``samples`` fits of random keypoint subsets at random top peaks, refined on
     the peaks it explains; ``base`` itself when no candidate scores higher. ``maps`` are the
     object's heatmaps (p, h, w) of the crop ``crop``; ``solution`` chooses among a planar shape's
-    solutions in the refit, as in the plain fit (:func:`~semkp_rs.fitting.fit_object`)."""
+    solutions in the refit, as in the plain fit (:func:`~semkp_rs.fitting.fit_object`).
+    ``penalty`` (rotations (n, 3, 3), translations → (n,) ≥ 0) is taken off each candidate's
+    score: a class's viewpoint prior (:func:`prior_penalty`). The poses keep their plain
+    ``heatmap_score``."""
     peaks_heat, values = local_peaks(maps)
     peaks_img = codec.to_image(crop, peaks_heat.reshape(-1, 2)).reshape(peaks_heat.shape)
     # Subsets are small and chosen to be right: plain least squares, the estimator's prior, a
@@ -356,11 +360,13 @@ def hypothesis_fit(
         return base
     cands = PoseArrays.concat(parts)
     uv = cands.project(model, K)
-    scores = heatmap_score(maps, codec.to_heatmap(crop, uv))  # every candidate at once
+    plain = heatmap_score(maps, codec.to_heatmap(crop, uv))  # every candidate at once
+    cost = np.zeros(len(plain)) if penalty is None else np.asarray(penalty(cands.R, cands.t), float)
+    scores = plain - cost
     k = int(np.argmax(scores))  # the first of equals: the plain fit wins ties
     best_score = float(scores[k])
     if own and k == 0:
-        return replace(base, heatmap_score=best_score)
+        return replace(base, heatmap_score=float(plain[k]))
     refined = _refit_on_inliers(
         base, model, maps, crop, codec, peaks_heat, values, codec.to_heatmap(crop, uv[k]), K, method,
         weighting, options, solution,
@@ -368,20 +374,27 @@ def hypothesis_fit(
     if refined.pose is not None:
         uv_refined = project_pose(refined.pose, model, refined.coeffs, K)
         s = float(heatmap_score(maps, codec.to_heatmap(crop, uv_refined)))
+        R_ref, t_ref = refined.pose.R[None], np.asarray(_translation(refined.pose))[None]
+        s_cost = 0.0 if penalty is None else float(np.asarray(penalty(R_ref, t_ref))[0])
         # Sub-pixel peaks and all inliers make the refit the better geometry; it stands unless it
         # explains the heatmaps clearly worse than the candidate it came from.
-        if s >= best_score - REFINE_TOLERANCE:
+        if s - s_cost >= best_score - REFINE_TOLERANCE:
             return replace(refined, keypoints=base.keypoints, confidences=base.confidences, heatmap_score=s)
     if k < len(own):  # an alternative of the plain fit: its own fields
-        return replace(base, pose=own[k][0], coeffs=np.asarray(own[k][1]), heatmap_score=best_score)
+        return replace(base, pose=own[k][0], coeffs=np.asarray(own[k][1]), heatmap_score=float(plain[k]))
     # A sampled candidate (the plain fit may have failed: it has a pose now, and no failure).
     fit = sampled[1](k - len(own))
     pose = MetricPose(fit.R, fit.t) if method is Method.FP else WeakPerspectivePose(fit.R, fit.scale, fit.t)
     return replace(
         base, pose=pose, coeffs=np.asarray(fit.coeffs), residual=float(fit.residual),
-        status=fit.status, heatmap_score=best_score, alternatives=(), failure=None,
+        status=fit.status, heatmap_score=float(plain[k]), alternatives=(), failure=None,
         inliers=np.asarray(fit.inliers),
     )  # fmt: skip
+
+
+def _translation(pose) -> np.ndarray:
+    """A pose's translation as :class:`PoseArrays` holds it (metric: camera; weak: pixels)."""
+    return pose.t if isinstance(pose, MetricPose) else pose.translation_2d
 
 
 __all__ = [

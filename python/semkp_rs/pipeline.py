@@ -18,6 +18,7 @@ from semkp_rs.class_fit import (
     check_planar,
     class_solution,
     class_viewpoint,
+    prior_penalty,
 )
 from semkp_rs.datasets.bop import load_keypoints
 from semkp_rs.detector import KeypointDetector
@@ -387,6 +388,9 @@ class PoseEstimator:
         the azimuth head finds likeliest is kept."""
         sample = heat is not None and self.hypotheses and dist is None and method is not Method.EPNP
 
+        # A class's hypotheses pay for a viewpoint outside its prior.
+        penalty = prior_penalty(self.prior, K) if entry.is_class else None
+
         def fitted(kp, conf, maps, solution=own_solution) -> ObjectPose:
             pose = fit_object(
                 entry.id, entry.shape_model, kp, conf, K=K, dist=dist, method=method, weighting=weighting,
@@ -397,15 +401,34 @@ class PoseEstimator:
             return hypothesis_fit(
                 pose, entry.shape_model, maps, heat[1], self.detector.info.codec, K=K, method=method,
                 weighting=weighting, options=self.fit_options, samples=self.hypotheses,
-                rng=np.random.default_rng(self.hypothesis_seed), solution=solution,
+                rng=np.random.default_rng(self.hypothesis_seed), solution=solution, penalty=penalty,
             )  # fmt: skip
 
         if not entry.is_class:
             return fitted(keypoints, confidences, heat[0] if sample else None)
-        solution = class_solution(planar, self.prior)
         use_cue = self.viewpoint_cue and azimuth_probs is not None
+        candidates = self._order_candidates(entry, keypoints, confidences, K, method, planar, fitted, sample,
+                                            heat, use_cue)  # fmt: skip
         best, best_p = None, -1.0
-        for perm in ((None,) + entry.swaps) if use_cue else (None,):
+        for pose in candidates:
+            if pose.pose is None:
+                best = pose if best is None else best
+                continue
+            p = azimuth_probability(azimuth_probs, pose.viewpoint[0]) if use_cue else 0.0
+            if best is None or best.pose is None or p > best_p:  # ties keep the keypoints as found
+                best, best_p = pose, p
+        return best
+
+    def _order_candidates(
+        self, entry: ObjectEntry, keypoints, confidences, K, method: Method, planar: str, fitted,
+        sample: bool, heat, all_orders: bool,
+    ) -> list[ObjectPose]:  # fmt: skip
+        """A class's poses, one per keypoint order: as detected, then (``all_orders``) permuted by
+        each of the class's symmetric swaps; each with its ``viewpoint`` and, when permuted, its
+        ``keypoint_order`` (the keypoints reported as detected)."""
+        solution = class_solution(planar, self.prior)
+        out = []
+        for perm in ((None,) + entry.swaps) if all_orders else (None,):
             kp, conf = (keypoints, confidences) if perm is None else (keypoints[perm], confidences[perm])
             maps = None if not sample else heat[0] if perm is None else heat[0][perm]
             pose = fitted(kp, conf, maps, solution)
@@ -419,9 +442,5 @@ class PoseEstimator:
                         inliers=pose.inliers[inv], keypoint_order=perm,
                     )  # fmt: skip
                 pose = replace(pose, viewpoint=view)
-                p = azimuth_probability(azimuth_probs, view[0]) if use_cue else 0.0
-                if best is None or best.pose is None or p > best_p:  # ties keep the keypoints as found
-                    best, best_p = pose, p
-            elif best is None:
-                best = pose
-        return best
+            out.append(pose)
+        return out

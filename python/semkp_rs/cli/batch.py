@@ -21,7 +21,7 @@ def is_batch(args: argparse.Namespace) -> bool:
 
 
 def predict_batch(args: argparse.Namespace) -> int:
-    from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, image_tasks, run_local
+    from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, image_tasks
 
     for option, given in (("--box", args.box), ("--object", args.object), ("--dist", args.dist),
                           ("--json", args.json), ("--mesh", args.mesh)):  # fmt: skip
@@ -48,6 +48,16 @@ def predict_batch(args: argparse.Namespace) -> int:
         weighting=args.weighting, score_threshold=args.score_threshold,
     ).resolved()  # fmt: skip
     job = JobFolder(args.out, tasks, spec)
+    try:  # the engine claims the folder (JobFolder.start) once the arguments are checked, before any work
+        return _run_batch(args, job, spec, tasks)
+    finally:
+        job.release()
+
+
+def _run_batch(args, job, spec, tasks) -> int:
+    """The claimed job: pose what it lacks, merge, draw, report."""
+    from semkp_rs.engines import run_local
+
     before = len(tasks) - len(job.todo())
     if args.engine == "ray":
         from semkp_rs.engines.ray_engine import import_ray, run_ray

@@ -65,13 +65,17 @@ class Frame:
     gts: tuple[GroundTruth, ...] = field(default_factory=tuple)
 
 
-def image_path(scene_dir: Path, im_id: int) -> Path:
-    """The image file of ``im_id`` in a scene folder (``rgb/`` or ``gray/``, png/jpg/tif)."""
+def image_path(scene_dir: Path, im_id: int, missing_ok: bool = False) -> Path:
+    """The image file of ``im_id`` in a scene folder (``rgb/`` or ``gray/``, png/jpg/tif); with
+    none there, a :class:`DatasetError`, or with ``missing_ok`` the path BOP names first (a batch
+    job's record of that frame then says it is missing)."""
     for folder in IMAGE_FOLDERS:
         for ext in IMAGE_SUFFIXES:
             p = scene_dir / folder / f"{im_id:06d}{ext}"
-            if p.exists():
+            if p.exists() or p.is_symlink():
                 return p
+    if missing_ok:
+        return scene_dir / IMAGE_FOLDERS[0] / f"{im_id:06d}{IMAGE_SUFFIXES[0]}"
     raise DatasetError(f"no image for id {im_id} in {scene_dir}/rgb")
 
 
@@ -93,11 +97,13 @@ def _finite(values: np.ndarray, name: str) -> np.ndarray:
 
 
 def read_scene(
-    scene_dir: Path, with_info: bool = True, image_ids: tuple[int, int] | None = None
-) -> list[Frame]:
+    scene_dir: Path, with_info: bool = True, image_ids: tuple[int, int] | None = None,
+    missing_images_ok: bool = False,
+) -> list[Frame]:  # fmt: skip
     """The frames of one scene folder in image-id order (those with ids in ``image_ids``, both
     ends included, when given): cameras, poses and — with ``with_info`` — each instance's boxes
-    and visible fraction. Any malformed file or entry is a :class:`DatasetError` naming it."""
+    and visible fraction. Any malformed file or entry is a :class:`DatasetError` naming it, and so
+    is a frame without its image unless ``missing_images_ok`` (:func:`image_path`)."""
     scene_dir = Path(scene_dir)
     if not scene_dir.name.isdecimal():
         raise DatasetError(f"{scene_dir}: a BOP scene folder is named by its number")
@@ -146,7 +152,8 @@ def read_scene(
             raise DatasetError(f"{scene_dir}: malformed annotation of image {im_id} ({e})") from None
         except SemkpError as e:  # the core's InvalidInputError for a cam_R_m2c that is no rotation
             raise DatasetError(f"{scene_dir}: malformed annotation of image {im_id} ({e})") from None
-        frames.append(Frame(int(scene_dir.name), im_id, image_path(scene_dir, im_id), K, tuple(out)))
+        path = image_path(scene_dir, im_id, missing_images_ok)
+        frames.append(Frame(int(scene_dir.name), im_id, path, K, tuple(out)))
     return frames
 
 

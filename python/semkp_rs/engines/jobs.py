@@ -57,20 +57,39 @@ def image_tasks(sources: list[str], K: np.ndarray | None = None) -> list[ImageTa
     for s in sources:
         p = Path(s)
         if p.is_dir():
-            found = [q for q in p.iterdir() if q.is_file() and q.suffix.lower() in IMAGE_SUFFIXES]
+            found = [q for q in p.iterdir() if _listed(q) and q.suffix.lower() in IMAGE_SUFFIXES]
         elif any(c in s for c in "*?["):
-            found = [Path(q) for q in globbing.glob(s) if Path(q).is_file()]
+            found = [Path(q) for q in globbing.glob(s) if _listed(Path(q))]
         else:
             found = [p]  # a file (a missing one is that image's error, reported in its record)
         if not found:
             raise InvalidParameterError(f"{s}: no images there")
-        paths.update(q.resolve() for q in found)
+        # Absolute but as named: a symbolic link is its own image (its name gives the id; two
+        # links to one file are two images; a broken one is an image whose record says so).
+        paths.update(Path(os.path.abspath(q)) for q in found)
     k = None if K is None else np.asarray(K, float).tolist()
     ordered = sorted(paths)
     stems = [p.stem for p in ordered]
     numbered = all(s.isdecimal() for s in stems) and len({int(s) for s in stems}) == len(stems)
     ids = [int(s) for s in stems] if numbered else list(range(len(ordered)))
     return [ImageTask(f"{i:08d}", str(p), 0, im_id, k) for i, (p, im_id) in enumerate(zip(ordered, ids))]
+
+
+def _listed(q: Path) -> bool:
+    """Whether a folder's or a glob's entry is an image of the job: a file, or a symbolic link
+    (a broken one too: its record reports it), never a folder."""
+    return q.is_symlink() and not q.is_dir() or q.is_file()
+
+
+def image_digest(path: str | Path) -> str | None:
+    """The SHA-256 of an image file's bytes (a job knows its images by content), None when it
+    cannot be read as a regular file (its record then holds the error)."""
+    from semkp_rs.files import read_image_bytes
+
+    try:
+        return hashlib.sha256(read_image_bytes(path)).hexdigest()
+    except InvalidImageError:
+        return None
 
 
 def dataset_tasks(root: str | Path, split: str | None, image_ids: tuple[int, int] | None) -> list[ImageTask]:
@@ -83,7 +102,8 @@ def dataset_tasks(root: str | Path, split: str | None, image_ids: tuple[int, int
     split_dir = root / (split or find_split(root))
     tasks = []
     for scene in scene_folders(split_dir):
-        for f in read_scene(scene, with_info=False, image_ids=image_ids):
+        # A frame without its image is that frame's error record, not the job's end.
+        for f in read_scene(scene, with_info=False, image_ids=image_ids, missing_images_ok=True):
             key = f"{f.scene_id:06d}_{f.im_id:06d}"
             tasks.append(ImageTask(key, str(f.image_path), f.scene_id, f.im_id, np.asarray(f.K).tolist()))
     if not tasks:
@@ -180,12 +200,15 @@ class PoseWorker:
 
     def run(self, task: ImageTask) -> dict:
         from semkp_rs import predict_outputs as po
-        from semkp_rs.files import read_image
+        from semkp_rs.files import decode_image, read_image_bytes
 
-        base = {"key": task.key, "image": task.path, "scene_id": task.scene_id, "im_id": task.im_id}
+        base = {"key": task.key, "image": task.path, "scene_id": task.scene_id, "im_id": task.im_id,
+                "sha256": None}  # fmt: skip
         for attempt in range(1 + TASK_RETRIES):
             try:
-                image = read_image(task.path, color="rgb")
+                data = read_image_bytes(task.path)
+                base["sha256"] = hashlib.sha256(data).hexdigest()  # what was posed, by content
+                image = decode_image(data, task.path, color="rgb")
                 K = None if task.K is None else np.asarray(task.K, float)
                 poses = self.estimator.estimate(
                     image, color="rgb", K=K, method=self.spec.method, weighting=self.spec.weighting,
@@ -235,8 +258,18 @@ def task_json(task: ImageTask) -> str:
     return json.dumps(asdict(task), separators=(",", ":"))
 
 
+#: The lock a running job holds on its folder (an advisory ``flock``: a second job into the
+#: folder is refused while the first runs).
+LOCK_FILE = "job.lock"
+
+
 class JobFolder:
-    """A job's output folder: its parts, what they hold, and the merged results."""
+    """A job's output folder: its parts, what they hold, and the merged results.
+
+    :meth:`claim` makes the folder this job's before any work: it takes the folder's lock (a
+    second job into it is refused while this one runs) and writes ``job.json`` exclusively, or
+    finds this job's own there. A record counts as done only while its image still has the
+    content it was posed from (its SHA-256): an image replaced in place is posed again."""
 
     def __init__(self, out: str | Path, tasks: list[ImageTask], spec: EstimatorSpec):
         self.out = Path(out)
@@ -253,35 +286,87 @@ class JobFolder:
             "spec": asdict(spec), "files": spec.fingerprint(),
             "images": hashlib.sha256(images.encode()).hexdigest(),
         }  # fmt: skip
+        self._lock = None
+        self._digests: dict[str, str | None] | None = None
+        self._check_identity()
+
+    def _check_identity(self) -> None:
+        """The folder holds nothing, or this job (its ``job.json``); else :class:`InvalidParameterError`."""
         job = self.out / JOB_FILE
         if job.is_file():
             try:
                 before = json.loads(job.read_text())
-            except (OSError, ValueError):
+            except (OSError, UnicodeDecodeError, ValueError):
                 before = None
             if before != self.identity:
                 raise InvalidParameterError(
                     f"{self.out} holds another job (other images or settings): give another --out"
                 )
-        elif self.out.is_dir() and any(self.out.iterdir()):
+        elif self.out.is_dir() and any(p.name != LOCK_FILE for p in self.out.iterdir()):
             raise InvalidParameterError(f"{self.out} is not empty and holds no semkp job: give another --out")
 
-    def start(self) -> None:
-        (self.out / PARTS).mkdir(parents=True, exist_ok=True)
-        write_atomically(self.out / JOB_FILE, lambda f: json.dump(self.identity, f, indent=1))
+    def claim(self) -> None:
+        """Make the folder this job's, atomically, before any work (see the class): its lock, then
+        ``job.json`` written exclusively (or this job's found there). Two jobs started at once into
+        one new folder: one claims it, the other is refused."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        if self._lock is None:
+            self._lock = _lock_folder(self.out)
+        try:
+            self._check_identity()  # what another job may have written since __init__ looked
+            job = self.out / JOB_FILE
+            if not job.is_file():
+                _create_exclusively(job, json.dumps(self.identity, indent=1))
+                self._check_identity()
+        except BaseException:
+            self.release()
+            raise
 
-    def done(self) -> dict[str, str]:
-        """The records the parts hold, by key (a part is complete: it was written atomically)."""
-        out: dict[str, str] = {}
+    def release(self) -> None:
+        """Give up the folder's lock (the process's end does too)."""
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+    def start(self) -> None:
+        """Ready the folder for parts (claiming it first if the caller has not)."""
+        if self._lock is None:
+            self.claim()
+        (self.out / PARTS).mkdir(parents=True, exist_ok=True)
+
+    def digests(self) -> dict[str, str | None]:
+        """Each image's content digest now (:func:`image_digest`), read once per job run."""
+        if self._digests is None:
+            self._digests = {t.key: image_digest(t.path) for t in self.tasks}
+        return self._digests
+
+    def records(self) -> dict[str, list[str]]:
+        """Every record the parts hold, by key (a part is complete: it was written atomically);
+        a part that is not a semkp part file — unreadable, not strict JSON (NaN), a record
+        without its fields — is a :class:`DatasetError` naming it."""
+        out: dict[str, list[str]] = {}
         parts = self.out / PARTS
         for p in sorted(parts.glob("*.jsonl")) if parts.is_dir() else []:
             try:
                 for line in p.read_text().splitlines():
-                    out.setdefault(json.loads(line)["key"], line)
+                    out.setdefault(check_record(line)["key"], []).append(line)
             except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as e:
                 raise DatasetError(
                     f"{p} is not a semkp part file ({e}): remove it to pose its images again"
                 ) from None
+        return out
+
+    def done(self) -> dict[str, str]:
+        """The record of each image whose content is still what it was posed from, by key."""
+        digests = self.digests()
+        out = {}
+        for key, lines in self.records().items():
+            if key not in digests:
+                continue
+            for line in lines:
+                if json.loads(line).get("sha256") == digests[key]:
+                    out[key] = line
+                    break
         return out
 
     def todo(self) -> list[ImageTask]:
@@ -324,6 +409,66 @@ class JobFolder:
         write_results(self.out / RESULTS_CSV, estimates)
         write_atomically(merged, lambda f: f.write(text))
         return True
+
+
+def _lock_folder(out: Path):
+    """The open lock file of ``out``, locked exclusively; :class:`InvalidParameterError` when
+    another job holds it. Where ``fcntl`` is missing (Windows) there is no lock."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on POSIX
+        return None
+    f = open(out / LOCK_FILE, "a")  # noqa: SIM115 - held open for the job's life
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        raise InvalidParameterError(
+            f"{out} is in use by another semkp job still running: wait for it or give another --out"
+        ) from None
+    return f
+
+
+def _create_exclusively(path: Path, text: str) -> None:
+    """Write ``path`` whole, or not at all when it exists (a hard link of a complete temporary
+    file: never a half-written file, never two writers' mix)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        pass  # another job's: the caller compares it with its own
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+#: A record's fields and their JSON types (``check_record``); an object's are checked likewise.
+RECORD_FIELDS = {"key": str, "image": str, "scene_id": int, "im_id": int, "objects": list}
+OBJECT_FIELDS = {"object": int, "R": (list, type(None)), "t": (list, type(None)), "time_s": (int, float)}
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not a number a record holds")
+
+
+def check_record(line: str) -> dict:
+    """One part line as a record, or ValueError saying what is wrong: strict JSON (no NaN or
+    infinity), the fields a record has, each of its objects with theirs."""
+    r = json.loads(line, parse_constant=_no_constant)
+    if not isinstance(r, dict):
+        raise ValueError("a record is a JSON object")
+    for name, kind in RECORD_FIELDS.items():
+        if not isinstance(r.get(name), kind) or isinstance(r.get(name), bool):
+            raise ValueError(f"record {r.get('key')!r}: {name} is missing or not a {kind.__name__}")
+    if r.get("error") is not None and not isinstance(r["error"], str):
+        raise ValueError(f"record {r['key']!r}: error is not text")
+    for o in r["objects"]:
+        if not isinstance(o, dict):
+            raise ValueError(f"record {r['key']!r}: an object is not a JSON object")
+        for name, kind in OBJECT_FIELDS.items():
+            if name not in o or not isinstance(o[name], kind) or isinstance(o[name], bool):
+                raise ValueError(f"record {r['key']!r}: an object's {name} is missing or malformed")
+    return r
 
 
 def read_records(out: str | Path, times: bool = True) -> list[dict]:

@@ -16,14 +16,17 @@ def run_local(job: JobFolder, spec: EstimatorSpec, threads: int | None = None, p
         return 0
     worker = PoseWorker(spec, threads if threads is not None else limits.cpu_count())
     worker.check_arguments(job.tasks)
-    job.start()
-    block: list[str] = []
-    for task in tqdm(todo, desc="images", unit="image", disable=not progress):
-        block.append(to_json(worker.run(task)))
-        if len(block) == BLOCK_SIZE:
-            job.write_part(block)
-            block = []
-    job.write_part(block)
+    job.start()  # the folder is this run's until it ends (a second job into it is refused)
+    try:
+        block: list[str] = []
+        for task in tqdm(todo, desc="images", unit="image", disable=not progress):
+            block.append(to_json(worker.run(task)))
+            if len(block) == BLOCK_SIZE:
+                job.write_part(block)
+                block = []
+        job.write_part(block)
+    finally:
+        job.release()
     return len(todo)
 
 

@@ -118,14 +118,17 @@ def run_ray(
             compute=ray.data.ActorPoolStrategy(size=n),
             num_cpus=cpus_per_actor,
         )
-        job.start()
+        job.start()  # the folder is this run's until it ends (a second job into it is refused)
         done = 0
-        with tqdm(total=len(todo), desc="images", unit="image", disable=not progress) as bar:
-            for batch in posed.iter_batches(batch_size=BLOCK_SIZE, batch_format="numpy"):
-                records = [str(r) for r in batch["record"]]
-                job.write_part(records)
-                done += len(records)
-                bar.update(len(records))
+        try:
+            with tqdm(total=len(todo), desc="images", unit="image", disable=not progress) as bar:
+                for batch in posed.iter_batches(batch_size=BLOCK_SIZE, batch_format="numpy"):
+                    records = [str(r) for r in batch["record"]]
+                    job.write_part(records)
+                    done += len(records)
+                    bar.update(len(records))
+        finally:
+            job.release()
         return done
 
 
