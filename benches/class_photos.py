@@ -25,7 +25,7 @@ import numpy as np
 #: (photo, class, box x, y, w, h, eye's azimuth, elevation, what is seen). Boxes are the whole
 #: object's, as the benchmark's; the pickup truck is cut by the photo's right edge.
 OBJECTS = (
-    ("motorcycle_left.png", "motorbike", (90, 95, 595, 355), 300.0, 10.0, "right side, a little from the front"),
+    ("motorcycle_left.png", "motorbike", (90, 95, 595, 355), 300.0, 10.0, "right side, some front"),
     ("sun_amyxaanrovbdsxnk.jpg", "chair", (32, 98, 85, 142), 170.0, 25.0, "office chair from behind"),
     ("sun_amyxaanrovbdsxnk.jpg", "chair", (122, 100, 87, 150), 185.0, 25.0, "office chair from behind"),
     ("sun_amyxaanrovbdsxnk.jpg", "tvmonitor", (77, 37, 54, 47), 5.0, 5.0, "monitor from the front"),
@@ -63,7 +63,8 @@ def main(argv=None) -> int:
         a, e, th = pose.viewpoint
         revolution = est.estimator.objects.resolve(cls).revolution
         rows.append({
-            "photo": photo, "class": cls, "box": list(box), "seen": seen, "eye_azimuth": az, "eye_elevation": el,
+            "photo": photo, "class": cls, "box": list(box), "seen": seen, "eye_azimuth": az,
+            "eye_elevation": el,
             "azimuth": a, "elevation": e, "inplane": th, "status": str(pose.status),
             "azimuth_error": None if revolution else azimuth_gap(a, az), "elevation_error": abs(e - el),
         })  # fmt: skip
@@ -80,8 +81,8 @@ def main(argv=None) -> int:
     (out / "photos.json").write_text(json.dumps(rows, indent=1))
     for r in rows:
         err = "–" if r["azimuth_error"] is None else f"{r['azimuth_error']:.0f}°"
-        print(f"{r['photo'][:24]:24s} {r['class']:10s} az {r['azimuth']:6.1f} (eye {r['eye_azimuth']:5.1f}, off {err})"
-              f"  el {r['elevation']:5.1f} (eye {r['eye_elevation']:4.1f})")  # fmt: skip
+        print(f"{r['photo'][:24]:24s} {r['class']:10s} az {r['azimuth']:6.1f} "
+              f"(eye {r['eye_azimuth']:5.1f}, off {err})  el {r['elevation']:5.1f} (eye {r['eye_elevation']:4.1f})")  # fmt: skip
     return 0
 
 
