@@ -134,7 +134,10 @@ def viewpoint_rotation_of(fit: ClassFit, K: np.ndarray | None) -> np.ndarray:
 #: heatmap value at its keypoints: a pose hypothesis's score is lowered by
 #: ``violation / PRIOR_PENALTY_DEG`` (:func:`prior_penalty`). It keeps two channels that both
 #: peak on one corner of a monitor (unsure of left and right) from making the monitor edge-on.
-PRIOR_PENALTY_DEG = 30.0
+#: Chosen on 1060 renders of the *training* CAD models (seed 5; never the held-out ones): mean
+#: median over the paper's ten classes 38.0° without it, 34.0° at 30, 32.6° at 10, 32.3° at 3,
+#: 32.7° at 0.3 (a plateau; 10 has the best median and Acc@π/6 over all renders).
+PRIOR_PENALTY_DEG = 10.0
 
 
 def prior_penalty(prior: ViewpointPrior, K: np.ndarray | None):

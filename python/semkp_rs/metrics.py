@@ -10,9 +10,33 @@ import numpy as np
 from semkp_rs._core import rotation_error_deg
 from semkp_rs.camera import project
 
+
+def roc_auc(scores: np.ndarray, correct: np.ndarray) -> float:
+    """The probability that a right pose scores above a wrong one (ties count half); NaN when
+    either kind is missing."""
+    scores, correct = np.asarray(scores, float), np.asarray(correct, bool)
+    pos, neg = scores[correct], scores[~correct]
+    if not len(pos) or not len(neg):
+        return float("nan")
+    order = np.argsort(np.r_[pos, neg], kind="mergesort")
+    ranks = np.empty(len(order))
+    values = np.r_[pos, neg][order]
+    # Average ranks over ties (Mann–Whitney U).
+    i = 0
+    while i < len(values):
+        j = i
+        while j + 1 < len(values) and values[j + 1] == values[i]:
+            j += 1
+        ranks[order[i : j + 1]] = (i + j) / 2 + 1
+        i = j + 1
+    u = ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2
+    return float(u / (len(pos) * len(neg)))
+
+
 __all__ = [
     "DetectionScore",
     "acc_pi_over_6",
+    "roc_auc",
     "add_error",
     "detection_ap",
     "adds_error",

@@ -34,6 +34,7 @@ from semkp_rs.hypotheses import pose_agreement
 from semkp_rs.mesh import read_ply
 from semkp_rs.metrics import ADD_FRACTION, add_error, adds_error
 from semkp_rs.model_info import KEYPOINT_SCALE_RANGE, METADATA_KEY, KeypointScale
+from semkp_rs.metrics import roc_auc  # noqa: F401 - its home is metrics; named here as before
 from semkp_rs.pose_score import PoseScoreCalibration, fit_calibration
 
 #: Box sources a calibration may use: the annotated visible boxes, or the estimator's detector.
@@ -182,28 +183,6 @@ def calibrate(data: ScoredPoses, calibrated_on: str) -> PoseScoreCalibration:
         return fit_calibration(data.features, data.correct, data.obj_ids, calibrated_on)
     except ValueError as e:
         raise DatasetError(f"cannot calibrate the pose score: {e} ({len(data.correct)} poses)") from None
-
-
-def roc_auc(scores: np.ndarray, correct: np.ndarray) -> float:
-    """The probability that a right pose scores above a wrong one (ties count half); NaN when
-    either kind is missing."""
-    scores, correct = np.asarray(scores, float), np.asarray(correct, bool)
-    pos, neg = scores[correct], scores[~correct]
-    if not len(pos) or not len(neg):
-        return float("nan")
-    order = np.argsort(np.r_[pos, neg], kind="mergesort")
-    ranks = np.empty(len(order))
-    values = np.r_[pos, neg][order]
-    # Average ranks over ties (Mann–Whitney U).
-    i = 0
-    while i < len(values):
-        j = i
-        while j + 1 < len(values) and values[j + 1] == values[i]:
-            j += 1
-        ranks[order[i : j + 1]] = (i + j) / 2 + 1
-        i = j + 1
-    u = ranks[: len(pos)].sum() - len(pos) * (len(pos) + 1) / 2
-    return float(u / (len(pos) * len(neg)))
 
 
 def write_calibrated_model(

@@ -41,7 +41,18 @@ def metric_row(records: Sequence[PoseRecord], metric: bool = True) -> dict:
         "add_01d": float(add_ok) if metric else None,
         "proj_5px": float(proj_ok) if metric else None,
         "acc_pi_6": metrics.acc_pi_over_6(rot),
+        "pose_score_auc": pose_score_auc(records) if metric else None,
     }
+
+
+def pose_score_auc(records: Sequence[PoseRecord]) -> float | None:
+    """The ROC AUC of the poses' ``pose_score`` for ADD(-S) < 0.1 d (the chance that a right pose
+    scores above a wrong one), over the poses that have a score; None when the records hold no
+    score or only right (or only wrong) poses."""
+    scored = [r for r in records if r.pose.pose_score is not None]
+    right = np.array([r.add < metrics.ADD_FRACTION * r.diameter for r in scored], bool)
+    auc = metrics.roc_auc(np.array([r.pose.pose_score for r in scored], float), right)
+    return None if not np.isfinite(auc) else auc
 
 
 #: The rotation-error bands a viewpoint row counts (degrees): right, off, a side for another,

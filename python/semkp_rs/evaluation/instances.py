@@ -393,7 +393,10 @@ def _posed_on_ray(run: _Run, frames, spec, address, progress: bool) -> dict:
 #: The keys of one row of ``summary.json`` (one object, or "all", of one fit variant).
 SUMMARY_ROW_KEYS = (
     "n", "failed", "rot_mean", "rot_median", "trans_mean", "trans_median", "add_01d", "proj_5px", "acc_pi_6",
+    "pose_score_auc",
 )  # fmt: skip
+#: Row keys that summaries written before them lack.
+LATER_ROW_KEYS = ("pose_score_auc",)
 
 
 def check_summary(summary, where: str = "summary") -> dict:
@@ -412,9 +415,13 @@ def check_summary(summary, where: str = "summary") -> dict:
         if not isinstance(table, dict) or "all" not in table:
             raise DatasetError(f"{where}: variant {label!r} needs a table of objects with 'all'")
         for obj, row in table.items():
-            if not isinstance(row, dict) or set(row) != set(SUMMARY_ROW_KEYS):
+            if (
+                not isinstance(row, dict)
+                or set(row) - set(LATER_ROW_KEYS) != set(SUMMARY_ROW_KEYS) - set(LATER_ROW_KEYS)
+                or not set(row) <= set(SUMMARY_ROW_KEYS)
+            ):
                 raise DatasetError(f"{where}: {label}/{obj} must have exactly the keys {SUMMARY_ROW_KEYS}")
-            for k in SUMMARY_ROW_KEYS:
+            for k in (k for k in SUMMARY_ROW_KEYS if k in row):
                 number(
                     row[k], f"{label}/{obj}/{k}", optional=k not in ("n", "failed", "rot_mean", "rot_median")
                 )
@@ -537,18 +544,24 @@ def _summary_markdown(summary: dict, boxes: str, jitter: float, model_name: str)
     ]
     head = (
         "| object | n | rot. mean | rot. median | trans. mean | trans. median "
-        "| ADD(-S)@0.1d | 2D proj. <5px | Acc@π/6 |"
+        "| ADD(-S)@0.1d | 2D proj. <5px | Acc@π/6 | pose-score AUC |"
     )
     for label, table in summary["variants"].items():
-        lines += [f"## {label}", "", head, "|" + "---|" * 9]
+        lines += [f"## {label}", "", head, "|" + "---|" * 10]
         for obj, row in table.items():
+            auc = row.get("pose_score_auc")
             lines.append(
                 f"| {obj} | {row['n']} | {_fmt(row['rot_mean'])} | {_fmt(row['rot_median'])} "
                 f"| {_fmt(row['trans_mean'])} | {_fmt(row['trans_median'])} "
                 f"| {_fmt(row['add_01d'], True)} | {_fmt(row['proj_5px'], True)} "
-                f"| {_fmt(row['acc_pi_6'], True)} |"
+                f"| {_fmt(row['acc_pi_6'], True)} | {'–' if auc is None else f'{auc:.3f}'} |"
             )
         lines.append("")
+    lines.append(
+        "Pose-score AUC: the chance that a pose with ADD(-S) < 0.1 d scores above one without "
+        "(ROC AUC of `pose_score`; – where the poses are all right, all wrong or unscored)."
+    )
+    lines.append("")
     lines += _diagnostics_markdown(summary.get("diagnostics", {}))
     if "detection" in summary:
         det = summary["detection"]
