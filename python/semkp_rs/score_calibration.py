@@ -32,9 +32,13 @@ from semkp_rs.evaluation.diagnostics import spread_ratio
 from semkp_rs.files import write_atomically
 from semkp_rs.hypotheses import pose_agreement
 from semkp_rs.mesh import read_ply
-from semkp_rs.metrics import ADD_FRACTION, add_error, adds_error
+from semkp_rs.metrics import (
+    ADD_FRACTION,
+    add_error,
+    adds_error,
+    roc_auc,  # noqa: F401 - its home is metrics; named here as before
+)
 from semkp_rs.model_info import KEYPOINT_SCALE_RANGE, METADATA_KEY, KeypointScale
-from semkp_rs.metrics import roc_auc  # noqa: F401 - its home is metrics; named here as before
 from semkp_rs.pose_score import PoseScoreCalibration, fit_calibration
 
 #: Box sources a calibration may use: the annotated visible boxes, or the estimator's detector.
