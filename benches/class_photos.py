@@ -81,8 +81,8 @@ def main(argv=None) -> int:
     (out / "photos.json").write_text(json.dumps(rows, indent=1))
     for r in rows:
         err = "–" if r["azimuth_error"] is None else f"{r['azimuth_error']:.0f}°"
-        print(f"{r['photo'][:24]:24s} {r['class']:10s} az {r['azimuth']:6.1f} "
-              f"(eye {r['eye_azimuth']:5.1f}, off {err})  el {r['elevation']:5.1f} (eye {r['eye_elevation']:4.1f})")  # fmt: skip
+        print(f"{r['photo'][:24]:24s} {r['class']:10s} az {r['azimuth']:6.1f} (eye {r['eye_azimuth']:5.1f}, "
+              f"off {err})  el {r['elevation']:5.1f} (eye {r['eye_elevation']:4.1f})")  # fmt: skip
     return 0
 
 
