@@ -115,7 +115,7 @@ def test_cli_batch_predict(images, tmp_path, capsys):
     assert main(args + ["--overlays", "2"]) == 0
     printed = capsys.readouterr().out
     assert "4 images (0 already done, 4 posed now)" in printed and "1 images failed" in printed
-    assert sorted(p.name for p in (out / "overlays").iterdir()) == ["00000000.png", "00000001.png"]
+    assert sorted(p.name for p in (out / "overlays").iterdir()) == ["000750.png", "000801.png"]  # by image
     assert main(args) == 0 and "unchanged" in capsys.readouterr().out
     assert main(["predict", "--dataset", str(sample_dataset()), "--out", str(tmp_path / "ds"),
                  "--threads", "1", "--image-ids", "801:850", "--no-hypotheses"]) == 0  # fmt: skip
@@ -419,3 +419,18 @@ def test_an_image_that_would_block_and_a_missing_frame_are_their_records(images,
     assert "1 images failed" in capsys.readouterr().out
     records = _poses(tmp_path / "ds")
     assert "not found" in records[1]["error"] and records[0]["error"] is None is records[2]["error"]
+
+
+def test_overlay_files_are_named_by_image():
+    from semkp_rs.cli.batch import overlay_names
+
+    records = [
+        {"key": "00000000", "image": "/a/x.png", "scene_id": 0},
+        {"key": "00000001", "image": "/b/x.png", "scene_id": 0},  # the same name in another folder
+        {"key": "00000002", "image": "/a/y.jpg", "scene_id": 0},
+        {"key": "000002_000750", "image": "/d/test/000002/rgb/000750.png", "scene_id": 2},
+    ]
+    assert overlay_names(records) == {
+        "00000000": "x_00000000.png", "00000001": "x_00000001.png", "00000002": "y.png",
+        "000002_000750": "000002_000750.png",
+    }  # fmt: skip

@@ -33,6 +33,18 @@ METHOD_COLOURS = {
 _PALETTE = ((120, 120, 120), (200, 60, 140), (120, 90, 40), (90, 90, 200), (0, 120, 90))
 
 
+#: One colour per object in a batch job's overlays (by object id), so neighbours tell apart.
+OBJECT_COLOURS = (
+    (230, 60, 60), (60, 200, 80), (70, 130, 255), (240, 180, 30), (200, 80, 220), (40, 200, 210),
+    (250, 120, 40), (150, 220, 60), (255, 105, 180), (120, 100, 255), (180, 140, 90), (0, 160, 120),
+)  # fmt: skip
+
+
+def object_colour(obj_id: int) -> tuple[int, int, int]:
+    """The overlay colour of object ``obj_id`` (:data:`OBJECT_COLOURS`, cycling)."""
+    return OBJECT_COLOURS[int(obj_id) % len(OBJECT_COLOURS)]
+
+
 def method_colour(label: str, fallback: int = 0) -> tuple[int, int, int]:
     """The RGB colour of a method label (``fp``, ``wp``, ``epnp``, ``fp-uniform``, a class
     benchmark variant); other labels get the ``fallback``-th of a palette of unused colours."""
@@ -113,14 +125,24 @@ def draw_box3d(image: np.ndarray, points, R, t, K, colour=_GREEN, axes: bool = T
     corners = box_corners(points)
     out = draw_wireframe(image, corners, BOX_EDGES, R, t, K, colour, dots=False)
     if axes and _in_front(corners, R, t):
-        size = 0.5 * float(np.max(np.ptp(corners, axis=0)))
-        origin = np.zeros(3)
-        if not _in_front(np.vstack([origin, np.eye(3) * size]), R, t):
-            return out
-        uv = project(np.vstack([origin, np.eye(3) * size]), R, t, K)
-        for k, c in enumerate(((230, 40, 40), (40, 200, 40), (40, 80, 240))):
-            _line(out, uv[0], uv[k + 1], c, 2)
+        out = draw_axes(out, 0.5 * float(np.max(np.ptp(corners, axis=0))), R, t, K)
     return out
+
+
+#: The model axes x, y, z: red, green, blue.
+AXIS_COLOURS = ((230, 40, 40), (40, 200, 40), (40, 80, 240))
+
+
+def draw_axes(image: np.ndarray, size: float, R, t, K) -> np.ndarray:
+    """The model's axes x, y, z (:data:`AXIS_COLOURS`), ``size`` long from its origin, under pose
+    (R, t), drawn on ``image`` (in place, returned); nothing when they are not all in front."""
+    pts = np.vstack([np.zeros(3), np.eye(3) * size])
+    if not _in_front(pts, R, t):
+        return image
+    uv = project(pts, R, t, K)
+    for k, c in enumerate(AXIS_COLOURS):
+        _line(image, uv[0], uv[k + 1], c, 2)
+    return image
 
 
 def knn_edges(points, k: int = 2) -> list[tuple[int, int]]:

@@ -82,21 +82,24 @@ def _run_batch(args, job, spec, tasks) -> int:
 
 
 def _overlays(job, spec, count: int, redraw: bool) -> None:
-    """The first ``count`` images' poses drawn (boxes, names and pose scores; meshes where a pose
-    is metric and the shipped meshes know the object) into ``overlays/``; with unchanged results
-    (not ``redraw``), only those not drawn yet."""
+    """The first ``count`` images' poses drawn into ``overlays/<image name>.png`` (the key added
+    where two images share a name): each object in its own colour — its mesh's tint and outline
+    and its model axes where the pose is metric and the shipped meshes know it — with its box
+    and a label "name, pose score 0.83"; with unchanged results (not ``redraw``), only those not
+    drawn yet."""
     from semkp_rs import predict_outputs as po
     from semkp_rs.engines.jobs import has_metric_pose, read_records
     from semkp_rs.files import read_image
-    from semkp_rs.viz import draw_boxes, draw_mesh, method_colour, save_png
+    from semkp_rs.viz import draw_axes, draw_boxes, draw_mesh, object_colour, save_png
 
     records = read_records(job.out)[:count]
     cameras = {t.key: t.K for t in job.tasks}
     ids = {o["object"] for r in records for o in r["objects"]}
     names = {o["object"]: o["name"] for r in records for o in r["objects"]}
     meshes = po.load_meshes(po.resolve_meshes(None, names, sorted(ids), shipped=spec.keypoints is None))
+    files = overlay_names(records)
     for r in records:
-        png = job.out / "overlays" / f"{r['key']}.png"
+        png = job.out / "overlays" / files[r["key"]]
         if r["error"] or (png.is_file() and not redraw):
             continue
         image = read_image(r["image"], color="rgb")
@@ -104,12 +107,26 @@ def _overlays(job, spec, count: int, redraw: bool) -> None:
         for o in r["objects"]:
             mesh = meshes.get(o["object"])
             if mesh is not None and K is not None and has_metric_pose(o):
-                image = draw_mesh(image, *mesh, np.asarray(o["R"]), np.asarray(o["t"]), np.asarray(K),
-                                  colour=method_colour(o["method"]))  # fmt: skip
-        labels = [f"{o['name']} {o['pose_score']:.2f}" if o["pose_score"] is not None else o["name"]
+                R, t = np.asarray(o["R"]), np.asarray(o["t"])
+                image = draw_mesh(
+                    image, *mesh, R, t, np.asarray(K), colour=object_colour(o["object"]), thickness=2
+                )
+                size = 0.5 * float(np.max(np.ptp(mesh[0], axis=0)))
+                image = draw_axes(image, size, R, t, np.asarray(K))
+        labels = [o["name"] + (f", pose score {o['pose_score']:.2f}" if o["pose_score"] is not None else "")
                   for o in r["objects"]]  # fmt: skip
         image = draw_boxes(image, [o["box"] for o in r["objects"]], labels)
         save_png(png, image)
+
+
+def overlay_names(records: list[dict]) -> dict[str, str]:
+    """Each record's overlay file name: its image's name (a dataset frame's ``<scene>_<image>``
+    key), with the job's key added to every name two images share."""
+    stems = {r["key"]: (r["key"] if r.get("scene_id") else Path(r["image"]).stem) for r in records}
+    counts: dict[str, int] = {}
+    for s in stems.values():
+        counts[s] = counts.get(s, 0) + 1
+    return {k: (f"{s}.png" if counts[s] == 1 else f"{s}_{k}.png") for k, s in stems.items()}
 
 
 def add_batch_args(p: argparse.ArgumentParser) -> None:
