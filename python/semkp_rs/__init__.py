@@ -18,7 +18,31 @@ result says why it stopped in ``status``, and a planar shape's second solution i
 ``alternatives``.
 """
 
-from semkp_rs._core import (
+
+def _quiet_interrupt_while_loading() -> None:
+    """For the ``semkp`` command only: Ctrl-C while the package loads (a second or two of imports)
+    is one line and status 130, as it is once the command runs (``cli.main`` puts Python's own
+    handler back). A program importing the package keeps Python's handler."""
+    import os
+    import signal
+    import sys
+
+    if os.path.basename(sys.argv[0] if sys.argv else "") != "semkp":
+        return
+
+    def stop(signum, frame):
+        sys.stderr.write("semkp: interrupted\n")
+        os._exit(130)
+
+    try:
+        signal.signal(signal.SIGINT, stop)
+    except ValueError:  # not the main thread: nothing to do
+        pass
+
+
+_quiet_interrupt_while_loading()
+
+from semkp_rs._core import (  # noqa: E402 - after the handler above
     ArgumentError,
     BatchResult,
     DegenerateInputError,

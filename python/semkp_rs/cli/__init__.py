@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 
 import semkp_rs as sk
 from semkp_rs.cli import classes, instances, rendering, training
@@ -45,10 +47,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        # Python's own handler (the package may have put a quiet one in while it loaded): Ctrl-C
+        # is a KeyboardInterrupt from here on, so half-written files are cleaned up.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     stderr = sys.stderr
     tracked = sys.stderr = LineTracking(stderr)
     try:
+        args = build_parser().parse_args(argv)
         return args.func(args)
     except (sk.SemkpError, OSError) as exc:
         message = f"semkp: error: {exc}"
