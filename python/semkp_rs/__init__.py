@@ -18,6 +18,8 @@ result says why it stopped in ``status``, and a planar shape's second solution i
 ``alternatives``.
 """
 
+# ruff: noqa: E402 - the imports below come after the start-up handler
+
 
 def _quiet_interrupt_while_loading() -> None:
     """For the ``semkp`` command only: Ctrl-C while the package loads (a second or two of imports)
@@ -42,7 +44,7 @@ def _quiet_interrupt_while_loading() -> None:
 
 _quiet_interrupt_while_loading()
 
-from semkp_rs._core import (  # noqa: E402 - after the handler above
+from semkp_rs._core import (
     ArgumentError,
     BatchResult,
     DegenerateInputError,
