@@ -181,6 +181,55 @@ def test_an_address_nobody_answers_at_is_one_line_at_once(images, tmp_path, caps
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.parametrize(
+    "address, message",
+    [("ray://10.0.0.5:10001", "not through Ray Client"), ("localhost", "not host:port"),
+     ("a:b:c", "not host:port"), ("host:99999", "not host:port"), (":6379", "not host:port"),
+     ("10.0.0.5: 6379", "not host:port")],
+)  # fmt: skip
+def test_a_malformed_address_is_one_line_before_any_work(images, tmp_path, capsys, address, message):
+    args = ["predict", str(images), "--engine", "ray", "--address", address, "--out", str(tmp_path / "r")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "r").exists()
+
+
+def test_a_port_that_only_listens_is_one_line_within_seconds(images, tmp_path, capfd):
+    """Something accepts connections there, but it is no Ray head: Ray would wait for minutes."""
+    import socket
+    import time
+
+    pytest.importorskip("ray")
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(8)
+    address = f"127.0.0.1:{listener.getsockname()[1]}"
+    t0 = time.perf_counter()
+    try:
+        code = main(
+            ["predict", str(images), "--engine", "ray", "--address", address, "--out", str(tmp_path / "r")]
+        )
+    finally:
+        listener.close()
+    err = capfd.readouterr().err
+    assert code == 2 and time.perf_counter() - t0 < 30
+    assert "no Ray head answered" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_ray_logs_are_filtered_from_this_process_stderr(capfd):
+    import os
+
+    from semkp_rs.engines.ray_engine import ray_log_filtered
+
+    with ray_log_filtered(True):
+        os.write(2, b"[2026-12-22 12:49:11,662 E 3143 3143] core_worker.cc:2478: Actor ... restarts\n")
+        os.write(2, b"ours, a whole line\n")
+        os.write(2, b"images:  50%|##  | 1/2\r")  # a progress bar's partial line passes at once
+        os.write(2, b"[a bracket that is no log line]\n")
+    err = capfd.readouterr().err
+    assert err == "ours, a whole line\nimages:  50%|##  | 1/2\r[a bracket that is no log line]\n"
+
+
 # --- the Ray engine on a local cluster ---------------------------------------------------------
 
 
@@ -190,6 +239,15 @@ def cluster():
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
     yield ray
     ray.shutdown()
+
+
+def test_threads_on_ray_are_each_actors_and_a_node_must_hold_them(cluster, images, tmp_path):
+    from semkp_rs.engines.ray_engine import run_ray
+
+    tasks = image_tasks([str(images / "000750.png")])
+    with pytest.raises(sk.InvalidParameterError, match="largest node has 2 CPUs"):
+        run_ray(JobFolder(tmp_path / "big", tasks, SPEC), SPEC, cpus_per_actor=1_000_000, progress=False)
+    assert run_ray(JobFolder(tmp_path / "two", tasks, SPEC), SPEC, cpus_per_actor=2, progress=False) == 1
 
 
 def test_ray_gives_the_local_answers_and_survives_a_killed_actor(cluster, images, tmp_path):

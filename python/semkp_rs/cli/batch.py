@@ -63,7 +63,9 @@ def _run_batch(args, job, spec, tasks) -> int:
         from semkp_rs.engines.ray_engine import import_ray, run_ray
 
         import_ray()  # the missing extra is a one-line error before any work
-        posed = run_ray(job, spec, address=args.address, cpus_per_actor=1)
+        # --threads on Ray: each actor's CPUs and ONNX Runtime threads (default one).
+        per_actor = 1 if args.threads is None else args.threads
+        posed = run_ray(job, spec, address=args.address, cpus_per_actor=per_actor)
     else:
         posed = run_local(job, spec, threads=args.threads)
     merged = job.merge()

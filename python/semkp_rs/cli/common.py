@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 from pathlib import Path
 
 import numpy as np
@@ -139,12 +140,27 @@ def add_engine_args(p: argparse.ArgumentParser, what: str, default: str | None =
         "--engine", choices=ENGINES, default=default,
         help=f"local (this machine, the default) or ray ({what}; needs semkp[ray])",
     )  # fmt: skip
-    p.add_argument("--address", default=None, help="with --engine ray: the cluster (default: a new one here)")
+    p.add_argument(
+        "--address", default=None,
+        help="with --engine ray: the cluster's head host:port, or auto (default: a new cluster here)",
+    )  # fmt: skip
+    p.add_argument("--verbose", action="store_true", help="with --engine ray: show Ray's own log lines")
 
 
 def check_address(args: argparse.Namespace) -> None:
+    """``--address`` and ``--verbose`` belong to ``--engine ray``; the address is checked here,
+    before any work (:func:`semkp_rs.engines.ray_engine.check_address`)."""
     if args.address and args.engine != "ray":
         raise UsageError("--address applies to --engine ray")
+    if getattr(args, "verbose", False) and args.engine != "ray":
+        raise UsageError("--verbose applies to --engine ray")
+    if args.engine == "ray":
+        from semkp_rs.engines.ray_engine import VERBOSE_ENV
+        from semkp_rs.engines.ray_engine import check_address as check_ray_address
+
+        check_ray_address(args.address)
+        if getattr(args, "verbose", False):
+            os.environ[VERBOSE_ENV] = "1"
 
 
 def add_model_args(p: argparse.ArgumentParser, keypoints: bool = True) -> None:

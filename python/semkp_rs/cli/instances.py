@@ -255,6 +255,10 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     if args.detector and args.boxes != "detect":
         raise UsageError("--detector applies to --boxes detect")
     check_address(args)
+    if args.engine == "ray" and args.threads is not None:
+        raise UsageError(
+            "--threads sets this machine's ONNX Runtime threads; on Ray each actor has one CPU and one thread"
+        )
     detector = args.detector if args.boxes == "detect" else None
     estimator = sk.PoseEstimator.from_files(
         args.model, args.keypoints, threads=args.threads, robust=args.robust, hypotheses=args.hypotheses,

@@ -7,8 +7,13 @@ fails for its own reasons is a record with its error, not a failure of the job."
 from __future__ import annotations
 
 import math
+import os
 import pickle
+import re
 import socket
+import subprocess
+import sys
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -38,29 +43,170 @@ class ClusterUnreachableError(SemkpError):
 #: Seconds to wait for a cluster's head before calling it unreachable (Ray itself retries for
 #: minutes, printing a line every few seconds).
 CONNECT_TIMEOUT_S = 10.0
+#: Ray's own loggers, quiet (errors only) unless a run asks to see them (``--verbose``).
+RAY_LOGGERS = ("ray", "ray.data", "ray.train", "ray.tune")
+#: Set (to anything but 0) to see Ray's own log lines; the commands' ``--verbose`` sets it.
+VERBOSE_ENV = "SEMKP_RAY_VERBOSE"
+
+
+def check_address(address: str | None) -> str | None:
+    """``address`` as Ray is given it, or :class:`InvalidParameterError` saying what an address
+    is: ``host:port`` of a cluster's head (its GCS, port 6379 by default) or ``auto`` (the cluster
+    this machine belongs to). Ray Client's ``ray://`` is not used by semkp's jobs."""
+    if address is None or address == "auto":
+        return address
+    if not isinstance(address, str) or not address.strip():
+        raise InvalidParameterError(f"--address must be host:port or auto, got {address!r}")
+    if "://" in address:
+        raise InvalidParameterError(
+            f"--address {address}: semkp joins a cluster at its head's host:port (port 6379 by "
+            "default), not through Ray Client (ray://) or a URL"
+        )
+    host, sep, port = address.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host  # [IPv6]:port
+    if (
+        not sep
+        or not host
+        or not port.isdecimal()
+        or not 1 <= int(port) <= 65535
+        or any(c.isspace() for c in host)
+    ):
+        raise InvalidParameterError(f"--address {address} is not host:port (e.g. 10.0.0.5:6379) or auto")
+    return address
+
+
+def quiet_ray(verbose: bool) -> None:
+    """Ray's Python log lines to errors only, unless ``verbose`` (its C++ core is left at its own
+    level: setting ``RAY_BACKEND_LOG_LEVEL`` makes it print a line saying so)."""
+    import logging
+
+    if verbose:
+        return
+    for name in RAY_LOGGERS:
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+
+#: Seconds a given cluster may take to be joined (a reachable head takes one or two).
+JOIN_TIMEOUT_S = 10.0
+#: The probe that joins a given cluster in a child process first (see :func:`_probe_head`).
+_PROBE = """
+import sys
+try:
+    import ray
+    ray.init(address=sys.argv[1], include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    ray.shutdown()
+except BaseException as e:
+    text = str(e).strip()
+    print(text.splitlines()[0] if text else type(e).__name__)
+    sys.exit(1)
+"""
+
+
+def _probe_head(address: str, timeout: float) -> None:
+    """Join the cluster at ``address`` from a child process, which is stopped after ``timeout``
+    seconds: a port that only listens keeps ``ray.init`` waiting (and Ray's C++ client printing)
+    for minutes, and a join cannot be abandoned in-process. :class:`ClusterUnreachableError`
+    unless it joined."""
+    env = {**os.environ, "RAY_BACKEND_LOG_LEVEL": "fatal"}
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", _PROBE, address], capture_output=True, text=True, timeout=timeout, env=env
+        )
+    except subprocess.TimeoutExpired:
+        raise ClusterUnreachableError(
+            f"cannot join a Ray cluster at {address}: something listens there but no Ray head answered "
+            f"in {timeout:.0f} s"
+        ) from None
+    if done.returncode != 0:
+        why = done.stdout.strip().splitlines()[-1] if done.stdout.strip() else f"status {done.returncode}"
+        raise ClusterUnreachableError(f"cannot join a Ray cluster at {address}: {why}")
+
+
+#: A line of Ray's C++ log (``[2026-12-22 12:00:00,000 E 123 456] core_worker.cc:2478: …``).
+RAY_LOG_LINE = re.compile(rb"^\[\d{4}-\d\d-\d\d [\d:,.]+ [A-Z] \d+ \d+\] \S+\.(cc|h):\d+:")
 
 
 @contextmanager
-def connected(ray, address: str | None):
-    """This process connected to the Ray cluster at ``address`` for the block: the one it is
-    already connected to, else a new local cluster (``address`` None) or the one there, which is
-    left at the end. A ``host:port`` nobody answers at is :class:`ClusterUnreachableError` at
-    once rather than Ray's endless retries."""
-    if ray.is_initialized():
+def ray_log_filtered(active: bool):
+    """For the block, this process's file descriptor 2 through a filter that drops the lines of
+    Ray's C++ log (which its core writes there whatever Python's logging says; e.g. an error-level
+    line about actor restarts on every run) and passes everything else on at once (progress
+    bars' partial lines too). Nothing when not ``active``."""
+    if not active:
         yield
         return
-    if address is not None:
-        host, sep, port = address.rpartition(":")
-        if sep and port.isdecimal() and "://" not in address:
-            try:
-                socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
-            except OSError as e:
-                raise ClusterUnreachableError(f"no Ray cluster answers at {address}: {e}") from None
-    ray.init(address=address, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    sys.stderr.flush()
+    saved = os.dup(2)
+    read_end, write_end = os.pipe()
+    os.dup2(write_end, 2)
+    os.close(write_end)
+
+    def forward():
+        held = b""
+        while True:
+            chunk = os.read(read_end, 65536)
+            if not chunk:
+                break
+            held += chunk
+            *lines, held = held.split(b"\n")
+            out = b"".join(line + b"\n" for line in lines if not RAY_LOG_LINE.match(line))
+            if held and not held.startswith(b"["):  # a partial line that is no log line: now
+                out, held = out + held, b""
+            if out:
+                os.write(saved, out)
+        if held and not RAY_LOG_LINE.match(held):
+            os.write(saved, held)
+
+    thread = threading.Thread(target=forward, name="semkp-ray-log-filter", daemon=True)
+    thread.start()
     try:
         yield
     finally:
-        ray.shutdown()
+        sys.stderr.flush()
+        os.dup2(saved, 2)  # closes the pipe's last write end: the filter sees the end and stops
+        thread.join(timeout=5)
+        os.close(read_end)
+        os.close(saved)
+
+
+@contextmanager
+def connected(ray, address: str | None, verbose: bool | None = None):
+    """This process connected to the Ray cluster at ``address`` for the block: the one it is
+    already connected to, else a new local cluster (``address`` None) or the one there, which is
+    left at the end. Within seconds (:data:`JOIN_TIMEOUT_S`) a ``host:port`` nobody answers at, or one
+    that answers but is no Ray head, is :class:`ClusterUnreachableError` (Ray would retry for
+    minutes), and so is any failure to join. Quiet unless ``verbose`` (:func:`quiet_ray`; None:
+    :data:`VERBOSE_ENV` decides)."""
+    if ray.is_initialized():
+        yield
+        return
+    if verbose is None:
+        verbose = os.environ.get(VERBOSE_ENV, "") not in ("", "0")
+    address = check_address(address)
+    quiet_ray(verbose)
+    if address not in (None, "auto"):
+        host, _, port = address.rpartition(":")
+        try:
+            socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S).close()
+        except OSError as e:
+            raise ClusterUnreachableError(f"no Ray cluster answers at {address}: {e}") from None
+        _probe_head(address, JOIN_TIMEOUT_S)  # within seconds, or a one-line error
+    with ray_log_filtered(not verbose):
+        try:
+            ray.init(
+                address=address, include_dashboard=False, log_to_driver=verbose,
+                logging_level="INFO" if verbose else "ERROR",
+            )  # fmt: skip
+        except Exception as e:  # ConnectionError, RuntimeError, ValueError, … from Ray's own checks
+            text = str(e).strip()
+            first = text.splitlines()[0] if text else type(e).__name__
+            raise ClusterUnreachableError(
+                f"cannot join a Ray cluster at {address or 'a new local one'}: {first}"
+            ) from None
+        try:
+            yield
+        finally:
+            ray.shutdown()
 
 
 def import_ray():
@@ -102,6 +248,11 @@ def run_ray(
         context = DataContext.get_current()
         context.enable_progress_bars = False  # ours counts images
         cpus = int(ray.cluster_resources().get("CPU", 1))
+        largest = max((int(n["Resources"].get("CPU", 0)) for n in ray.nodes() if n.get("Alive")), default=0)
+        if cpus_per_actor > largest:  # no node could hold an actor: the pool would wait forever
+            raise InvalidParameterError(
+                f"--threads {cpus_per_actor} per actor: the cluster's largest node has {largest} CPUs"
+            )
         n = actors if actors is not None else max(1, cpus // cpus_per_actor)
         if not (isinstance(n, int) and 1 <= n):
             raise InvalidParameterError(f"actors must be a positive integer, got {actors!r}")
@@ -228,6 +379,9 @@ def map_indices(count: int, init, args, job, progress: bool, unit: str, address:
 __all__ = [
     "ClusterUnreachableError",
     "FrameWorker",
+    "VERBOSE_ENV",
+    "check_address",
+    "quiet_ray",
     "RayMissingError",
     "connected",
     "import_ray",
