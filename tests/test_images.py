@@ -76,6 +76,69 @@ def test_png_corruption_libpng_would_print_is_refused_first(tmp_path, capfd):
     assert capfd.readouterr().err == ""
 
 
+def _png(width, height, colour, depth, rows: bytes, interlace=0, idat: bytes | None = None) -> bytes:
+    """A PNG of raw filtered rows (each with its filter byte), written by hand (``idat``: the
+    image data chunk's bytes as given instead)."""
+    ihdr = struct.pack(">IIBBBBB", width, height, depth, colour, 0, 0, interlace)
+    data = zlib.compress(rows) if idat is None else idat
+    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", data) + _chunk(b"IEND", b"")
+
+
+def _adam7_rows(img: np.ndarray) -> bytes:
+    """An RGB image's rows in Adam7's seven passes, each row with filter 0."""
+    out = b""
+    for x0, y0, dx, dy in (
+        (0, 0, 8, 8),
+        (4, 0, 8, 8),
+        (0, 4, 4, 8),
+        (2, 0, 4, 4),
+        (0, 2, 2, 4),
+        (1, 0, 2, 2),
+        (0, 1, 1, 2),
+    ):
+        sub = img[y0::dy, x0::dx]
+        if sub.size:
+            out += b"".join(b"\0" + row.tobytes() for row in sub)
+    return out
+
+
+def test_png_image_data_libpng_would_print_on_is_refused_first(tmp_path, capfd):
+    """Chunks whose CRCs are right but whose contents are not PNG: a colour type or bit depth PNG
+    has not, a zlib stream that does not inflate, a filter type above 4, rows missing or extra."""
+    rgb = np.arange(6 * 7 * 3, dtype=np.uint8).reshape(6, 7, 3)
+    rows = b"".join(b"\0" + r.tobytes() for r in rgb)
+    good = _png(7, 6, 2, 8, rows)
+    assert np.array_equal(read_image(_write(tmp_path / "ok.png", good), color="rgb"), rgb)
+    squeezed = zlib.compress(rows)
+    cases = {
+        "colour type 7 with bit depth 8": _png(7, 6, 7, 8, rows),
+        "colour type 2 with bit depth 4": _png(7, 6, 2, 4, rows),
+        "a 0×6 image": _png(0, 6, 2, 8, rows),
+        "filter type 9": _png(7, 6, 2, 8, b"\x09" + rows[1:]),
+        "end early: 5 of 6 rows": _png(7, 6, 2, 8, rows[: -len(rows) // 6]),
+        "more image data": _png(7, 6, 2, 8, rows + b"\0" * 22),
+        "do not inflate": _png(7, 6, 2, 8, rows, idat=squeezed[:8] + bytes(b ^ 0x5A for b in squeezed[8:])),
+    }
+    for message, data in cases.items():
+        with pytest.raises(sk.InvalidImageError, match=message):
+            read_image(_write(tmp_path / "x.png", data))
+    assert capfd.readouterr().err == ""
+    # Interlaced (Adam7), grey, 16-bit and palette-free RGBA images are PNG: read as imread reads them.
+    img = (np.arange(13 * 11 * 3) % 251).astype(np.uint8).reshape(13, 11, 3)
+    laced = _write(tmp_path / "adam7.png", _png(11, 13, 2, 8, _adam7_rows(img), interlace=1))
+    assert np.array_equal(read_image(laced, color="rgb"), img)
+    for arr in (img[..., 0], (img.astype(np.uint16) * 257), np.dstack([img, img[..., :1]])):
+        path = tmp_path / "kind.png"
+        cv2.imwrite(str(path), arr)
+        assert np.array_equal(read_image(path), cv2.imread(str(path), cv2.IMREAD_COLOR))
+    assert capfd.readouterr().err == ""
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path
+
+
 def test_other_bad_files_are_typed_errors_without_stderr_and_opencv_logging_is_restored(tmp_path, capfd):
     bgr = cv2.imread(str(FRAME))
     bmp = cv2.imencode(".bmp", bgr)[1].tobytes()

@@ -158,6 +158,7 @@ def _checked_png(data: bytes, path: Path) -> bytes:
         pos = end
     if "IDAT" not in seen:
         raise bad("corrupt PNG (no image data: no IDAT chunk)")
+    _check_png_image(view, bad)
     if not skipped:
         return data
     kept, start = [], 0
@@ -165,6 +166,79 @@ def _checked_png(data: bytes, path: Path) -> bytes:
         kept.append(view[start:a])
         start = b
     return b"".join([*kept, view[start:]])
+
+
+#: PNG's colour types and the bit depths each allows, with its samples per pixel (the PNG spec).
+PNG_COLOUR_TYPES = {0: ((1, 2, 4, 8, 16), 1), 2: ((8, 16), 3), 3: ((1, 2, 4, 8), 1), 4: ((8, 16), 2),
+                    6: ((8, 16), 4)}  # fmt: skip
+#: Adam7's passes: (x start, y start, x step, y step).
+ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
+#: Bytes of decompressed image data read at a time while checking it (memory stays bounded).
+PNG_CHECK_CHUNK = 1 << 20
+
+
+def _check_png_image(view: memoryview, bad) -> None:
+    """What libpng would print on, checked before it sees the file: the IHDR fields (size, a bit
+    depth the colour type allows, compression, filter and interlace methods), and the image data
+    — the IDAT chunks' zlib stream, whole, each row's filter byte 0–4, and not a byte short. The
+    data are inflated a megabyte at a time and dropped (nothing kept but the position)."""
+    pos = len(PNG_SIGNATURE)
+    width, height = (
+        int.from_bytes(view[pos + 8 : pos + 12], "big"),
+        int.from_bytes(view[pos + 12 : pos + 16], "big"),
+    )
+    depth, colour, compression, filtering, interlace = bytes(view[pos + 16 : pos + 21])
+    if int.from_bytes(view[pos : pos + 4], "big") != 13:
+        raise bad("corrupt PNG (its IHDR chunk is not 13 bytes)")
+    if not (0 < width < 2**31 and 0 < height < 2**31):
+        raise bad(f"corrupt PNG (its IHDR gives a {width}×{height} image)")
+    allowed = PNG_COLOUR_TYPES.get(colour)
+    if allowed is None or depth not in allowed[0]:
+        raise bad(f"corrupt PNG (IHDR: colour type {colour} with bit depth {depth} is not PNG)")
+    if compression != 0 or filtering != 0 or interlace not in (0, 1):
+        raise bad("corrupt PNG (IHDR: unknown compression, filter or interlace method)")
+    bits = allowed[1] * depth
+    passes = [(width, height)] if interlace == 0 else [
+        (max(0, (width - x0 + dx - 1) // dx), max(0, (height - y0 + dy - 1) // dy))
+        for x0, y0, dx, dy in ADAM7
+    ]  # fmt: skip
+    rows = [(w * bits + 7) // 8 + 1 for w, h in passes if w and h for _ in range(h)]  # filter byte + row
+    inflate = zlib.decompressobj()
+    row, offset = 0, 0  # the row being read, and the offset in it
+    for kind, start, end in _png_chunks(view):
+        if kind != b"IDAT":
+            continue
+        pending = bytes(view[start:end])
+        while pending:
+            try:
+                out = inflate.decompress(pending, PNG_CHECK_CHUNK)
+            except zlib.error as e:
+                raise bad(f"corrupt PNG (its image data do not inflate: {e})") from None
+            pending = inflate.unconsumed_tail
+            k = 0
+            while k < len(out):
+                if row == len(rows):
+                    raise bad("corrupt PNG (more image data than its IHDR's size)")
+                if offset == 0 and out[k] > 4:
+                    raise bad(f"corrupt PNG (row {row} has filter type {out[k]}, not 0–4)")
+                step = min(rows[row] - offset, len(out) - k)
+                k, offset = k + step, offset + step
+                if offset == rows[row]:
+                    row, offset = row + 1, 0
+    if not inflate.eof or row < len(rows):
+        raise bad(f"corrupt PNG (its image data end early: {row} of {len(rows)} rows)")
+
+
+def _png_chunks(view: memoryview):
+    """(type, data start, data end) of each chunk of a PNG whose structure is checked."""
+    pos = len(PNG_SIGNATURE)
+    while pos + 8 <= len(view):
+        length = int.from_bytes(view[pos : pos + 4], "big")
+        kind = bytes(view[pos + 4 : pos + 8])
+        yield kind, pos + 8, pos + 8 + length
+        if kind == b"IEND":
+            return
+        pos += 12 + length
 
 
 #: OpenCV's silent log level (``cv2.utils.logging.LOG_LEVEL_SILENT``).
