@@ -59,7 +59,8 @@ def cad(tmp_path_factory):
 def renders(cad, tmp_path_factory):
     pytest.importorskip("moderngl")
     out = tmp_path_factory.mktemp("renders") / "set"
-    cfg = ClassRenderConfig(size=96, occluder_prob=0.0)
+    # Not bent along the modes: the self-occlusion check needs the boxes convex and axis-aligned.
+    cfg = ClassRenderConfig(size=96, occluder_prob=0.0, shape_modes=0.0)
     try:
         return write_class_renders(out, cad, per_model=6, cfg=cfg, split="all", progress=False)
     except sk.RenderError as e:
@@ -74,6 +75,7 @@ def test_annotations_match_the_geometry(renders, cad):
     inside = 0
     for r in rs.renders:
         kp3 = rs.render_keypoints_3d(r)  # the model's keypoints, stretched as it was rendered
+        assert r.keypoints_3d is None  # not bent in this set
         np.testing.assert_allclose(kp3, rs.keypoints_3d(r.cls, r.model) * r.shape_scale)
         assert np.all((r.shape_scale >= 0.8 - 1e-12) & (r.shape_scale <= 1.25 + 1e-12))
         cam = kp3 @ r.R.T + r.t
@@ -175,3 +177,37 @@ def test_held_out_split_renders_only_held_out_models(cad, tmp_path):
         pytest.skip(f"no headless OpenGL here: {e}")
     assert {(r.cls, r.model) for r in rs.renders} == {("box", "04"), ("wedge", "04")}
     assert sorted(p.name for p in (rs.root / "meshes" / "box").iterdir()) == ["04.off"]
+
+
+def test_models_bent_along_their_class_modes_keep_exact_labels(cad, tmp_path):
+    """A thin-plate spline takes the keypoints exactly where the class's PCA modes move them (an
+    affine map it reproduces everywhere); the rendered keypoints are the bent model's."""
+    from semkp_rs.render.class_renders import class_modes, thin_plate_warp
+
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(8, 3))
+    A, b = np.eye(3) + 0.2 * rng.normal(size=(3, 3)), rng.normal(size=3)
+    pts = rng.normal(size=(50, 3))
+    np.testing.assert_allclose(thin_plate_warp(src, src @ A.T + b, pts), pts @ A.T + b, atol=1e-9)
+    dst = src + 0.1 * rng.normal(size=src.shape)
+    np.testing.assert_allclose(thin_plate_warp(src, dst, src), dst, atol=1e-9)
+    pytest.importorskip("moderngl")
+    cfg = ClassRenderConfig(size=96, occluder_prob=0.0, shape_modes=1.0, shape_scale=(1.0, 1.0))
+    try:
+        rs = write_class_renders(tmp_path / "bent", cad, per_model=4, cfg=cfg, split="all", progress=False)
+    except sk.RenderError as e:
+        pytest.skip(f"no headless OpenGL here: {e}")
+    bent = [r for r in rs.renders if r.keypoints_3d is not None]
+    assert len(bent) == len(rs.renders)  # both fixture classes have modes
+    moved = [np.abs(r.keypoints_3d - rs.keypoints_3d(r.cls, r.model)).max() for r in bent]
+    assert min(moved) > 1e-3
+    for r in bent:
+        cam = rs.render_keypoints_3d(r) @ r.R.T + r.t
+        uv = cam @ r.K.T
+        np.testing.assert_allclose(r.keypoints_2d, uv[:, :2] / uv[:, 2:], atol=1e-9)
+    models = {(c, m): rs.keypoints_3d(c, m) for c in rs.classes for m in rs.classes[c]["models"]}
+    assert sorted(class_modes(models, revolution=["wedge"])) == ["box"]  # a body of revolution stays one
+    with pytest.raises(sk.RenderError, match="shape_modes"):
+        ClassRenderConfig(shape_modes=-1.0)
+    with pytest.raises(sk.RenderError, match="shape_modes"):
+        ClassRenderConfig(shape_modes=float("nan"))

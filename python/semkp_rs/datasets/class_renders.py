@@ -21,6 +21,8 @@ from semkp_rs.files import read_image, read_json, write_atomically
 
 FORMAT = "semkp-class-renders/1"
 INDEX_FILE = "class_renders.json"
+#: The largest PCA-mode deformation (standard deviations) a render may ask for.
+MAX_SHAPE_MODES = 2.0
 #: Every ``HOLD_OUT_EVERY``-th CAD model of a class (sorted by name, counting from 1) is held out.
 HOLD_OUT_EVERY = 4
 
@@ -62,6 +64,11 @@ class ClassRenderConfig:
         (0.8, 1.25), "per-axis stretch of the model, log-uniform (1:1 for none)", parse="range",
         form="lo:hi", default_help="0.8:1.25",
     )  # fmt: skip
+    # …and bent along the class's own PCA modes (of the rendered models' keypoints; the mesh
+    # follows its keypoints by a thin-plate spline, so the labels stay exact).
+    shape_modes: float = option(
+        1.0, "standard deviation of the PCA-mode coefficients each model is deformed by (0 for none)"
+    )
 
     def __post_init__(self):
         check_render_config(self)
@@ -86,6 +93,8 @@ def check_render_config(cfg: ClassRenderConfig) -> None:
     ordered("occluder_radius", cfg.occluder_radius, 0.0, 1.0)
     ordered("jpeg_quality", cfg.jpeg_quality, 1, 100)
     ordered("shape_scale", cfg.shape_scale, 0.5, 2.0)
+    if not 0.0 <= cfg.shape_modes <= MAX_SHAPE_MODES:
+        raise RenderError(f"shape_modes must lie in [0, {MAX_SHAPE_MODES}], got {cfg.shape_modes}")
     for name in ("background_photo_prob", "occluder_prob", "blur_prob"):
         if not 0.0 <= getattr(cfg, name) <= 1.0:
             raise RenderError(f"{name} must lie in [0, 1], got {getattr(cfg, name)}")
@@ -109,6 +118,9 @@ class ClassRender:
     visib_fract: float
     viewpoint: tuple[float, float, float]  # azimuth, elevation, in-plane (degrees)
     shape_scale: np.ndarray = field(default_factory=lambda: np.ones(3))  # (3,) the model's stretch per axis
+    #: (p, 3) the model's keypoints as deformed along its class's modes (model frame, before the
+    #: stretch); None: the CAD model's own.
+    keypoints_3d: np.ndarray | None = None
 
 
 @dataclass
@@ -130,8 +142,14 @@ class ClassRenderSet:
         return self.classes[cls]["models"][model]
 
     def render_keypoints_3d(self, render: ClassRender) -> np.ndarray:
-        """The keypoints of the model as rendered (stretched by its ``shape_scale``), model frame."""
-        return self.keypoints_3d(render.cls, render.model) * render.shape_scale
+        """The keypoints of the model as rendered (deformed, then stretched by its
+        ``shape_scale``), model frame."""
+        own = (
+            self.keypoints_3d(render.cls, render.model)
+            if render.keypoints_3d is None
+            else render.keypoints_3d
+        )
+        return own * render.shape_scale
 
     def image_keypoints(self, render: ClassRender) -> np.ndarray:
         """The (p, 2) keypoint labels the image shows: the annotated ones, except for a body of
@@ -235,6 +253,11 @@ def check_class_renders(raw, root: Path, check_files: bool = True) -> ClassRende
             scale = np.asarray(r.get("shape_scale", [1.0, 1.0, 1.0]), dtype=np.float64)
             if scale.shape != (3,) or not np.all(np.isfinite(scale)) or not np.all(scale > 0):
                 raise ValueError(f"render {k}: shape_scale needs 3 finite positive factors")
+            deformed = r.get("keypoints_3d")
+            if deformed is not None:
+                deformed = np.asarray(deformed, dtype=np.float64)
+                if deformed.shape != (p, 3) or not np.all(np.isfinite(deformed)):
+                    raise ValueError(f"render {k}: keypoints_3d is not a finite array of shape ({p}, 3)")
             view = tuple(float(v) for v in r["viewpoint"])
             if len(view) != 3:
                 raise ValueError(f"render {k}: viewpoint needs azimuth, elevation, in-plane")
@@ -242,7 +265,7 @@ def check_class_renders(raw, root: Path, check_files: bool = True) -> ClassRende
                 ClassRender(
                     int(r["index"]), str(r["image"]), c, m, arrays["K"], arrays["R"], arrays["t"],
                     arrays["keypoints_2d"], hidden, arrays["box"], arrays["box_visib"],
-                    float(r["visib_fract"]), view, scale,
+                    float(r["visib_fract"]), view, scale, deformed,
                 )
             )  # fmt: skip
         config = dict(raw["config"])

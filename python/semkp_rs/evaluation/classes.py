@@ -151,13 +151,14 @@ class _Bench:
 
     def estimator(self, basis: str, r) -> ClassPoseEstimator:
         """The estimator of a row's basis for render ``r``: the PCA one, or the rendered CAD
-        model's own keypoints, stretched as rendered (the exact model of the image)."""
+        model's own keypoints, bent and stretched as rendered (the exact model of the image)."""
         if basis == "pca":
             return self.pca_est
-        key = (r.cls, r.model, tuple(r.shape_scale))
+        rendered = self.rs.render_keypoints_3d(r)  # bent and stretched as it was rendered
+        key = (r.cls, r.model, rendered.tobytes())
         if key not in self.cad_est:
             own = self.cad[(r.cls, r.model)]
-            shape = ShapeModel(own.mean * r.shape_scale, keypoint_names=own.keypoint_names)
+            shape = ShapeModel(rendered, keypoint_names=own.keypoint_names)
             self.cad_est[key] = ClassPoseEstimator(
                 self.detector, {r.cls: shape}, prior=self.prior, revolution=_revolution(self.rs)
             )

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from semkp_rs import limits
+from semkp_rs._core import SemkpError, ShapeModel
 from semkp_rs.class_symmetry import axis_centre, class_is_revolution
 from semkp_rs.datasets.class_renders import (
     FORMAT,
@@ -98,12 +99,14 @@ class _ClassRenderer:
         photos,
         seed,
         revolution=(),
+        modes=None,
     ):
         self.cfg = cfg
         self.seed = seed
         self.keys = sorted(meshes)
         self.keypoints = keypoints  # (cls, model) → (p, 3)
-        self.revolution = set(revolution)  # classes stretched alike in x and y
+        self.revolution = set(revolution)  # classes stretched alike in x and y, never bent
+        self.modes = dict(modes or {})  # class → (k, p, 3) PCA modes in normalised units
         self.photos = [read_image(p, color="rgb") for p in photos]
         loaded = {k: load_mesh(p) for k, p in meshes.items()}
         self.radius = {
@@ -114,13 +117,18 @@ class _ClassRenderer:
         r_max = max(self.radius.values())
         # camera() measures distances in the stretched model's radius (≥ its radius × the least
         # stretch, ≤ × the most), so these planes hold every stretched model.
+        # The near plane is well inside the closest a bent model can come (its own radius may
+        # shrink by the bend too).
         lo, hi = cfg.shape_scale
-        near = max(1e-3, (cfg.distance_radii[0] - 1.1) * min(self.radius.values()) * lo)
-        self.renderer = Renderer(cfg.size, cfg.size, near, (cfg.distance_radii[1] + 1.1) * r_max * hi)
+        near = max(1e-3, 0.25 * min(self.radius.values()) * lo)
+        self.renderer = Renderer(cfg.size, cfg.size, near, (cfg.distance_radii[1] + 1.1) * r_max * hi * 2.0)
+        self.faces = {k: m.faces for k, m in loaded.items()}
+        self.colours: dict = {}
         try:
             for k, mesh in loaded.items():
                 paint = np.random.default_rng([seed, 7919, self.keys.index(k)])
                 for v, colours in enumerate(colour_variants(mesh, paint)):
+                    self.colours[(k, v)] = colours
                     self.renderer.add_mesh((k, v), Mesh(mesh.vertices, mesh.faces, colours))
         except Exception:
             self.renderer.close()
@@ -137,14 +145,30 @@ class _ClassRenderer:
             scale[1] = scale[0]
         return scale
 
-    def camera(self, rng, key, A) -> tuple[np.ndarray, np.ndarray]:
-        """K and t placing the model's box at a random fill and offset of the image; ``A`` is the
-        model → camera map (the rotation times the model's stretch)."""
+    def bend(self, rng, key) -> tuple[np.ndarray, np.ndarray] | None:
+        """The model's vertices and keypoints deformed along its class's PCA modes (coefficients
+        normal with σ ``shape_modes``, clipped at ±2σ), or None when it is not bent."""
+        basis = self.modes.get(key[0])
+        if basis is None or not self.cfg.shape_modes > 0:
+            return None
+        coeffs = np.clip(rng.normal(0.0, self.cfg.shape_modes, size=len(basis)), -2.0, 2.0)
+        kp = self.keypoints[key]
+        # The modes are in the PCA's normalised units: a model's keypoints centred and divided by
+        # their mean per-axis standard deviation (ShapeModel.from_instances).
+        size = float(np.sqrt(np.var(kp, axis=0)).mean())
+        moved = kp + size * np.tensordot(coeffs, basis, axes=1)
+        return thin_plate_warp(kp, moved, self.vertices[key]), moved
+
+    def camera(self, rng, vertices, A) -> tuple[np.ndarray, np.ndarray]:
+        """K and t placing the model's box (``vertices``: model frame, as rendered) at a random
+        fill and offset of the image; ``A`` is the model → camera map (the rotation times the
+        model's stretch)."""
         cfg = self.cfg
-        centred = (self.vertices[key] - self.centre[key]) @ A.T
+        centre = vertices.mean(0)
+        centred = (vertices - centre) @ A.T
         dist = rng.uniform(*cfg.distance_radii) * float(np.linalg.norm(centred, axis=1).max())
-        t = np.array([0.0, 0.0, dist]) - A @ self.centre[key]
-        cam = self.vertices[key] @ A.T + t
+        t = np.array([0.0, 0.0, dist]) - A @ centre
+        cam = vertices @ A.T + t
         xy = cam[:, :2] / cam[:, 2:3]  # normalised image coordinates (focal 1)
         lo, hi = xy.min(0), xy.max(0)
         f = rng.uniform(*cfg.fill) * cfg.size / float((hi - lo).max())
@@ -167,11 +191,17 @@ class _ClassRenderer:
         )
         R = viewpoint_rotation(*view)
         scale = self.stretch(rng, key)
+        bent = self.bend(rng, key)
+        vertices, kp3 = (self.vertices[key], self.keypoints[key]) if bent is None else bent
         A = R * scale  # R · diag(scale): the stretched model, then the rotation
-        K, t = self.camera(rng, key, A)
+        K, t = self.camera(rng, vertices, A)
         tint = tuple(rng.uniform(*cfg.tint_range, size=3))
         variant = int(rng.integers(COLOUR_VARIANTS))
-        out = self.renderer.render(K, [((key, variant), A, t)], random_light(rng), [tint])
+        mesh_key = (key, variant)
+        if bent is not None:  # this image's own mesh, uploaded under one reused key
+            mesh_key = ("bent",)
+            self.renderer.add_mesh(mesh_key, Mesh(vertices, self.faces[key], self.colours[(key, variant)]))
+        out = self.renderer.render(K, [(mesh_key, A, t)], random_light(rng), [tint])
         s = cfg.size
         if self.photos and rng.random() < cfg.background_photo_prob:
             img = random_photo_crop(rng, self.photos[rng.integers(len(self.photos))], s, s)
@@ -184,7 +214,7 @@ class _ClassRenderer:
             n = int(rng.integers(cfg.occluders[0], cfg.occluders[1] + 1))
             paste_occluders(rng, img, visible, n, cfg.occluder_radius, self.photos)
         img = sensor_effects(rng, img, cfg.blur_prob, cfg.noise_sigma)
-        cam = self.keypoints[key] @ A.T + t
+        cam = kp3 @ A.T + t
         uv = cam @ K.T
         uv = uv[:, :2] / uv[:, 2:3]
         hidden = self_occluded(cam[:, 2], uv, out.depth, 0.03 * self.radius[key] * float(scale.min()))
@@ -202,8 +232,50 @@ class _ClassRenderer:
             "visib_fract": n_vis / n_all if n_all else 0.0,
             "viewpoint": list(view),
             "shape_scale": scale.tolist(),
+            **({"keypoints_3d": kp3.tolist()} if bent is not None else {}),
         }
         return img, ann, int(rng.integers(cfg.jpeg_quality[0], cfg.jpeg_quality[1] + 1))
+
+
+def thin_plate_warp(source: np.ndarray, target: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``points`` moved by the 3-D thin-plate spline that takes the control points ``source``
+    (p, 3) exactly to ``target`` (kernel |r|, an affine part; coplanar controls are solved in the
+    least-squares sense)."""
+    src, dst = np.asarray(source, float), np.asarray(target, float)
+    p = len(src)
+    kernel = np.linalg.norm(src[:, None] - src[None], axis=2)
+    affine = np.hstack([np.ones((p, 1)), src])
+    system = np.zeros((p + 4, p + 4))
+    system[:p, :p], system[:p, p:], system[p:, :p] = kernel, affine, affine.T
+    rhs = np.vstack([dst - src, np.zeros((4, 3))])
+    coef = np.linalg.lstsq(system, rhs, rcond=None)[0]
+    pts = np.asarray(points, float)
+    out = pts.copy()
+    for a in range(0, len(pts), 20000):  # bounded memory for large meshes
+        chunk = pts[a : a + 20000]
+        k = np.linalg.norm(chunk[:, None] - src[None], axis=2)
+        out[a : a + 20000] += k @ coef[:p] + np.hstack([np.ones((len(chunk), 1)), chunk]) @ coef[p:]
+    return out
+
+
+def class_modes(keypoints: dict, revolution) -> dict[str, np.ndarray]:
+    """Per class with two or more rendered models (not a body of revolution, which stays one),
+    the PCA modes (k, p, 3) of their keypoints in ShapeModel's normalised units (the modes
+    explaining 95 % of their variation)."""
+    by_class: dict[str, list] = {}
+    for (cls, _), kp in sorted(keypoints.items()):
+        by_class.setdefault(cls, []).append(kp)
+    out = {}
+    for cls, kps in by_class.items():
+        if cls in revolution or len(kps) < 2:
+            continue
+        try:
+            model = ShapeModel.from_instances(np.stack(kps))
+        except SemkpError:  # e.g. coincident keypoints: no modes, the models are rendered as they are
+            continue
+        if model.num_components:
+            out[cls] = np.asarray(model.basis)
+    return out
 
 
 def self_occluded(z: np.ndarray, uv: np.ndarray, depth: np.ndarray, tol: float) -> np.ndarray:
@@ -314,12 +386,15 @@ def write_class_renders(
     photos = find_photos(backgrounds) if backgrounds else []
     # A class's symmetry is the geometry of all its CAD models, whichever split is rendered.
     revolution = [c for c in models if class_is_revolution(_class_meshes(cad_root, c, cad[c]))]
-    _ClassRenderer(meshes, points, cfg, photos, seed, revolution).close()  # fail here, not in each worker
+    modes = class_modes(points, revolution)
+    _ClassRenderer(
+        meshes, points, cfg, photos, seed, revolution, modes
+    ).close()  # fail here, not in each worker
     (out / "images").mkdir(parents=True, exist_ok=True)
     for (c, m), path in meshes.items():
         (out / "meshes" / c).mkdir(parents=True, exist_ok=True)
         shutil.copyfile(path, out / "meshes" / c / f"{m}.off")
-    args = (meshes, points, cfg, photos, seed, revolution, out)
+    args = (meshes, points, cfg, photos, seed, revolution, modes, out)
     total = per_model * len(meshes)
     results = render_in_workers(
         total, workers, _init_worker, args, _render_one, _close_worker, progress, "image", engine, address
