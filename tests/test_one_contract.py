@@ -179,3 +179,20 @@ def test_a_class_pose_is_an_object_pose(classes):
     fp = cls_est.estimate(image, r.box, r.cls, K=r.K)
     assert fp.method == "fp" and fp.t.shape == (3,) and fp.scale is None
     assert str(Status.CONVERGED) == "converged" and f"{Status.FAILED:<8}|" == "failed  |"
+
+
+def test_fit_options_replace_keeps_what_it_is_not_told():
+    o = sk.FitOptions(lam=2.0, max_iter=50, robust_scale=3.0)
+    assert o.replace() == o and o.replace(tol=1e-5) == sk.FitOptions(
+        lam=2.0, max_iter=50, tol=1e-5, robust_scale=3.0
+    )
+    assert o.replace(lam=None).lam is None and o.replace(lam=None).robust_scale == 3.0
+    # Plain least squares: the robust loss's scale goes with it unless given again.
+    assert o.replace(robust=False) == sk.FitOptions(lam=2.0, max_iter=50, robust=False)
+    with pytest.raises(sk.InvalidParameterError, match='no option "lamda"'):
+        o.replace(lamda=1.0)
+    for bad in ({"max_iter": 0}, {"tol": float("nan")}, {"robust": "yes"}, {"lam": -1.0}, {"max_iter": 2.5}):
+        with pytest.raises(sk.InvalidParameterError):
+            o.replace(**bad)
+    with pytest.raises(sk.InvalidParameterError):
+        o.replace(robust=False, robust_scale=2.0)  # a scale without the robust loss, as the constructor says

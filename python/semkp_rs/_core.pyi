@@ -39,6 +39,15 @@ class FitOptions:
     def robust(self) -> bool: ...
     @property
     def robust_scale(self) -> float | None: ...
+    def replace(
+        self,
+        *,
+        lam: float | None = ...,
+        max_iter: int = ...,
+        tol: float = ...,
+        robust: bool = ...,
+        robust_scale: float | None = ...,
+    ) -> FitOptions: ...
 
 class ShapeModel:
     def __init__(

@@ -344,7 +344,7 @@ def hypothesis_fit(
     peaks_img = codec.to_image(crop, peaks_heat.reshape(-1, 2)).reshape(peaks_heat.shape)
     # Subsets are small and chosen to be right: plain least squares, the estimator's prior, a
     # short iteration budget.
-    minimal = FitOptions(lam=options.lam, max_iter=MINIMAL_MAX_ITER, tol=MINIMAL_TOL, robust=False)
+    minimal = options.replace(max_iter=MINIMAL_MAX_ITER, tol=MINIMAL_TOL, robust=False)
     own = []  # (pose, coeffs): the plain fit and its alternatives
     if base.pose is not None:
         own.append((base.pose, base.coeffs))

@@ -79,6 +79,47 @@ impl PyFitOptions {
         }
     }
 
+    /// These options with the named ones changed (``lam``, ``max_iter``, ``tol``, ``robust``,
+    /// ``robust_scale``), checked as the constructor checks them; the others are kept, so an
+    /// option added to the fits is never dropped by a copy. ``robust=False`` without a
+    /// ``robust_scale`` leaves the scale out (it applies only to the robust loss).
+    ///
+    /// Raises:
+    ///     InvalidParameterError: an unknown name, or a value out of its domain.
+    #[pyo3(signature = (**changes))]
+    fn replace(&self, changes: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let (mut lam, mut max_iter, mut tol) =
+            (self.lam(), self.inner.max_iter as i64, self.inner.tol);
+        let (mut robust, mut robust_scale) = (self.robust(), self.robust_scale());
+        let mut scale_given = false;
+        if let Some(changes) = changes {
+            for (key, value) in changes.iter() {
+                let name: String = key.extract()?;
+                match name.as_str() {
+                    "lam" => lam = lam_arg(&value)?,
+                    "max_iter" => max_iter = max_iter_arg(&value)?,
+                    "tol" => tol = tol_arg(&value)?,
+                    "robust" => robust = robust_arg(&value)?,
+                    "robust_scale" => {
+                        robust_scale = robust_scale_arg(&value)?;
+                        scale_given = true;
+                    }
+                    other => {
+                        return Err(InvalidParameterError::new_err(format!(
+                            "FitOptions has no option {other:?} (it has lam, max_iter, tol, robust, robust_scale)"
+                        )))
+                    }
+                }
+            }
+        }
+        if !robust && !scale_given {
+            robust_scale = None;
+        }
+        Ok(Self {
+            inner: options(lam, max_iter, tol, robust, robust_scale)?,
+        })
+    }
+
     fn __eq__(&self, other: &Bound<'_, PyAny>) -> bool {
         other
             .cast::<PyFitOptions>()
