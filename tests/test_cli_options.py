@@ -205,7 +205,7 @@ ACCEPTED = {
     # An empty --K, --depth or --elevation means the option is not given (as it always has).
     "render": {"--K": {""}, "--depth": {""}, "--elevation": {""}, "--photo-prob": {"0"},
                "--real-background-prob": {"0"}},
-    "render-classes": {"--elevation": {""}},
+    "render-classes": {"--elevation": {""}, "--shape-scale": {""}, "--shape-modes": {"0"}},
 }  # fmt: skip
 
 
