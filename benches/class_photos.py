@@ -35,6 +35,10 @@ OBJECTS = (
 )  # fmt: skip
 
 
+#: The panel's scale (the overlays are 256 px a panel: 0.6 keeps the file under a megabyte).
+PANEL_SCALE = 0.6
+
+
 def azimuth_gap(a: float, b: float) -> float:
     d = abs(a - b) % 360.0
     return min(d, 360.0 - d)
@@ -77,6 +81,7 @@ def main(argv=None) -> int:
         tiles.append(png)
     width = max(t.shape[1] for t in tiles)
     panel = np.vstack([np.pad(t, ((0, 0), (0, width - t.shape[1]), (0, 0))) for t in tiles])
+    panel = cv2.resize(panel, None, fx=PANEL_SCALE, fy=PANEL_SCALE, interpolation=cv2.INTER_AREA)
     cv2.imwrite(str(out / "photos.png"), cv2.cvtColor(panel, cv2.COLOR_RGB2BGR))
     (out / "photos.json").write_text(json.dumps(rows, indent=1))
     for r in rows:
