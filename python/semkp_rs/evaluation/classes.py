@@ -424,6 +424,27 @@ def format_table(summary: dict) -> str:
         cells = [f"{per_cls[c]:.1f}" if c in per_cls else "–" for c in classes]
         mean = float(np.mean(list(per_cls.values())))
         lines.append(f"| paper (PASCAL3D+) | {name}_wp | " + " | ".join(cells) + f" | – | {mean:.1f} |")
+    user = summary["table"].get("network", {}).get("pca_wp")
+    if user:
+        lines += ["", "The user's row (network, PCA basis, WP) by error band, share of renders:", "",
+                  "| class | < 30° | 30–90° | 90–150° | > 150° |", "|---|---|---|---|---|"]  # fmt: skip
+        for c in [*classes, "all"]:
+            if c in user:
+                b = user[c]["bands"]
+                lines.append(f"| {c} | " + " | ".join(f"{100 * b[k]:.0f} %" for k in b) + " |")
+    head = summary.get("azimuth_head") or {}
+    if head:
+        lines += [
+            "", "The azimuth head (its likeliest bin against the truth; bodies of revolution have none):", "",
+            "| class | renders | bin right | ≥ 90° off | > 150° off | half-turn bin |",
+            "|---|---|---|---|---|---|",
+        ]  # fmt: skip
+        for c, h in head.items():
+            half = h["bin_offsets"][len(h["bin_offsets"]) // 2] / max(1, h["n"])
+            lines.append(
+                f"| {c} | {h['n']} | {100 * h['bin_accuracy']:.0f} % | {100 * h['off_90']:.0f} % "
+                f"| {100 * h['off_150']:.0f} % | {100 * half:.0f} % |"
+            )
     return "\n".join(lines) + "\n"
 
 
