@@ -66,6 +66,49 @@ def test_crops_supervise_only_their_objects_channels(bop_fixture):
     assert np.all(np.abs(peaks + 0.5 - kp) <= 0.5 + 1e-9)
 
 
+def test_object_occluders_and_random_erasing_change_the_crop_not_its_labels(bop_fixture):
+    from dataclasses import replace
+
+    ds = BopDataset(bop_fixture)
+    info = model_info_for(ds, TrainConfig(dataset=str(bop_fixture), out="unused", input_size=64))
+    sampler = CropSampler(ds, ds.instances[:4], info)
+    plain = replace(Augmentation.none(), obj_box_prob=1.0)
+    base, t0, kp0, _ = sampler.sample(1, plain, np.random.default_rng(5))
+    for field in ("object_occluder_prob", "erase_prob"):
+        crop, t1, kp1, _ = sampler.sample(1, replace(plain, **{field: 1.0}), np.random.default_rng(5))
+        assert np.array_equal(kp1, kp0) and np.array_equal(t1, t0)  # the labels are the object's own
+        changed = np.any(crop != base, axis=2)
+        assert 0.005 < changed.mean() < 0.6, (field, changed.mean())
+        if field == "erase_prob":  # one rectangle of one colour
+            ys, xs = np.nonzero(changed)
+            box = crop[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
+            assert np.all(box == box[0, 0])
+    # Off (the default): the crop is the one without them, draw for draw.
+    again, *_ = sampler.sample(
+        1, replace(plain, object_occluder_prob=0.0, erase_prob=0.0), np.random.default_rng(5)
+    )
+    assert np.array_equal(again, base)
+
+
+def test_augment_options_set_fields_and_bad_ones_are_one_line(tmp_path, capsys):
+    from semkp_rs.cli import main
+    from semkp_rs.cli.training import augmentation_from_args
+    from semkp_rs.training.configs import ClassTrainConfig
+
+    class Args:
+        augment = ["erase_prob=0.5", " object_occluder_prob=0.25"]
+
+    aug = augmentation_from_args(ClassTrainConfig, Args)
+    assert aug["erase_prob"] == 0.5 and aug["object_occluder_prob"] == 0.25 and aug["flip_prob"] == 0.5
+    cases = (("erase=0.5", "NAME one of"), ("erase_prob", "NAME one of"), ("erase_prob=x", "not a number"),
+             ("erase_prob=1.5", "probability"), ("erase_prob=nan", "erase_prob"), ("shift=-1", "shift"))  # fmt: skip
+    for bad, says in cases:
+        code = main(["train", "--dataset", str(tmp_path), "--out", str(tmp_path / "o"), "--augment", bad])
+        err = capsys.readouterr().err
+        assert code == 2 and says in err and len(err.strip().splitlines()) == 1, (bad, err)
+        assert not (tmp_path / "o").exists()
+
+
 @pytest.fixture(scope="module")
 def tiny_run(bop_fixture, tmp_path_factory):
     out = tmp_path_factory.mktemp("run")

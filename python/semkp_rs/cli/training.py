@@ -21,6 +21,35 @@ DETECTOR_TRAIN_EXCLUDED = (
 )  # fmt: skip
 
 
+def add_augment_arg(p: argparse.ArgumentParser) -> None:
+    """``--augment NAME=VALUE``: one field of the crops' augmentation (``Augmentation``), repeatable."""
+    p.add_argument(
+        "--augment", action="append", default=None, metavar="NAME=VALUE",
+        help="set one augmentation field (repeat), e.g. erase_prob=0.5 or object_occluder_prob=0.3",
+    )  # fmt: skip
+
+
+def augmentation_from_args(config_cls, args: argparse.Namespace) -> dict:
+    """The config's augmentation (its default, with each ``--augment NAME=VALUE`` set); the
+    config checks the values, this the names and that each is a number."""
+    from dataclasses import fields
+
+    from semkp_rs.training.data import Augmentation  # torch-free
+
+    default = next(f for f in fields(config_cls) if f.name == "augmentation").default_factory()
+    known = [f.name for f in fields(Augmentation)]
+    for item in args.augment or ():
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in known:
+            raise UsageError(f"--augment {item!r}: give NAME=VALUE with NAME one of {', '.join(known)}")
+        try:
+            default[name] = float(value)
+        except ValueError:
+            raise UsageError(f"--augment {item!r}: {value!r} is not a number") from None
+    return default
+
+
 def add_resume_arg(p: argparse.ArgumentParser) -> None:
     """``--resume``: every trainer's, and no config field (it is the run's, not the config's)."""
     p.add_argument("--resume", default=None, help="checkpoint to resume from (its step and optimiser)")
@@ -28,7 +57,8 @@ def add_resume_arg(p: argparse.ArgumentParser) -> None:
 
 def train(args: argparse.Namespace) -> int:
     """Train the keypoint network on a BOP-format dataset (needs the ``train`` extra)."""
-    cfg = config_from_args(TrainConfig, args)  # bad values refused before torch is loaded
+    # bad values refused before torch is loaded
+    cfg = config_from_args(TrainConfig, args, augmentation=augmentation_from_args(TrainConfig, args))
     loop = training_module("loop", "training")
     result = loop.train(cfg, resume=args.resume)
     if result["val"]:
@@ -73,7 +103,9 @@ def export_detector(args: argparse.Namespace) -> int:
 
 def train_classes(args: argparse.Namespace) -> int:
     """Train the class-level keypoint network on class renders (needs the ``train`` extra)."""
-    cfg = config_from_args(ClassTrainConfig, args)
+    cfg = config_from_args(
+        ClassTrainConfig, args, augmentation=augmentation_from_args(ClassTrainConfig, args)
+    )
     loop = training_module("class_loop", "training")
     result = loop.train_classes(cfg, resume=args.resume)
     if result["val"]:
@@ -100,6 +132,7 @@ def add_commands(sub) -> None:
         "train", help="train the keypoint network on a BOP-format dataset (needs semkp[train])"
     )
     add_config_args(t, TrainConfig, exclude=TRAIN_EXCLUDED)
+    add_augment_arg(t)
     add_resume_arg(t)
     t.set_defaults(func=train)
 
@@ -129,6 +162,7 @@ def add_commands(sub) -> None:
 
     tc = sub.add_parser("train-classes", help="train the class-level keypoint network (needs semkp[train])")
     add_config_args(tc, ClassTrainConfig, exclude=CLASS_TRAIN_EXCLUDED)
+    add_augment_arg(tc)
     add_resume_arg(tc)
     tc.set_defaults(func=train_classes)
     k = sub.add_parser(

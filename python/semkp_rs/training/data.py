@@ -34,6 +34,12 @@ class Augmentation:
     # Horizontal flip with the mirror-paired channels exchanged; only for items whose keypoints
     # have mirror pairs (laterally symmetric classes), never for an asymmetric object.
     flip_prob: float = 0.0
+    # Another training object pasted over the crop (its whole-object box, 25–60 % of the crop's
+    # side, under a feathered ellipse: the objects carry no masks), as LM-O's objects occlude one
+    # another; and random erasing (a rectangle 10–40 % of the side of one random colour, after the
+    # colour jitter). Both off by default: ablations (docs/keypoints.md) decide.
+    object_occluder_prob: float = 0.0
+    erase_prob: float = 0.0
 
     @classmethod
     def none(cls) -> Augmentation:
@@ -111,7 +117,38 @@ class CropSource:
     def _photometric(self, crop: np.ndarray, aug: Augmentation, rng: np.random.Generator) -> np.ndarray:
         if aug.occluder_prob and rng.random() < aug.occluder_prob:
             crop = self._occlude(crop, rng)
-        return jitter_photometric(crop, aug, rng)
+        if aug.object_occluder_prob and rng.random() < aug.object_occluder_prob:
+            crop = self._paste_object(crop, rng)
+        crop = jitter_photometric(crop, aug, rng)
+        if aug.erase_prob and rng.random() < aug.erase_prob:
+            crop = erase_rectangle(crop, rng)
+        return crop
+
+    def _paste_object(self, crop: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Another item's object (its whole-object box cut from its image), 25–60 % of the crop's
+        side, pasted at a random place under a feathered ellipse."""
+        k = int(rng.integers(len(self._image_of)))
+        src = self._images[self._image_of[k]]
+        x, y, w, h = (int(round(v)) for v in self._boxes[k][0])
+        x0, y0 = max(0, x), max(0, y)
+        x1, y1 = min(src.shape[1], x + max(1, w)), min(src.shape[0], y + max(1, h))
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            return crop
+        s = crop.shape[0]
+        side = max(2, int(rng.uniform(0.25, 0.6) * s))
+        aspect = (x1 - x0) / (y1 - y0)
+        pw, ph = (side, max(2, int(side / aspect))) if aspect >= 1 else (max(2, int(side * aspect)), side)
+        patch = cv2.resize(src[y0:y1, x0:x1], (pw, ph), interpolation=cv2.INTER_AREA).astype(np.float32)
+        yy, xx = np.mgrid[0:ph, 0:pw]
+        r = ((xx + 0.5 - pw / 2) / (pw / 2)) ** 2 + ((yy + 0.5 - ph / 2) / (ph / 2)) ** 2
+        alpha = np.clip((1.0 - r) / 0.3, 0.0, 1.0)[..., None]  # 1 inside, fading over the rim
+        cx, cy = int(rng.integers(-pw // 2, s - pw // 2)), int(rng.integers(-ph // 2, s - ph // 2))
+        ax0, ay0, ax1, ay1 = max(0, cx), max(0, cy), min(s, cx + pw), min(s, cy + ph)
+        out = crop.astype(np.float32)
+        a = alpha[ay0 - cy : ay1 - cy, ax0 - cx : ax1 - cx]
+        region = out[ay0:ay1, ax0:ax1]
+        out[ay0:ay1, ax0:ax1] = a * patch[ay0 - cy : ay1 - cy, ax0 - cx : ax1 - cx] + (1 - a) * region
+        return np.clip(out, 0, 255).astype(np.uint8)
 
     def _occlude(self, crop: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Paste a patch cut from another training image (real clutter), 15–45 % of the crop side."""
@@ -166,6 +203,16 @@ class ClassCropSampler(CropSource):
             [rs.image_azimuth(r) for rs, r in items],
         )
         self.labels = self._keypoints  # what each render's image shows (validation scores against it)
+
+
+def erase_rectangle(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Random erasing: a rectangle 10–40 % of the image's side each way, of one random colour."""
+    h, w = img.shape[:2]
+    eh, ew = max(1, int(rng.uniform(0.1, 0.4) * h)), max(1, int(rng.uniform(0.1, 0.4) * w))
+    y0, x0 = int(rng.integers(0, h - eh + 1)), int(rng.integers(0, w - ew + 1))
+    out = img.copy()
+    out[y0 : y0 + eh, x0 : x0 + ew] = rng.integers(0, 256, size=3, dtype=np.uint8)
+    return out
 
 
 def jitter_photometric(img: np.ndarray, aug, rng: np.random.Generator) -> np.ndarray:
