@@ -101,7 +101,8 @@ def test_augment_options_set_fields_and_bad_ones_are_one_line(tmp_path, capsys):
     aug = augmentation_from_args(ClassTrainConfig, Args)
     assert aug["erase_prob"] == 0.5 and aug["object_occluder_prob"] == 0.25 and aug["flip_prob"] == 0.5
     cases = (("erase=0.5", "NAME one of"), ("erase_prob", "NAME one of"), ("erase_prob=x", "not a number"),
-             ("erase_prob=1.5", "probability"), ("erase_prob=nan", "erase_prob"), ("shift=-1", "shift"))  # fmt: skip
+             ("erase_prob=1.5", "probability"), ("erase_prob=nan", "erase_prob"),
+             ("shift=-1", "shift"))  # fmt: skip
     for bad, says in cases:
         code = main(["train", "--dataset", str(tmp_path), "--out", str(tmp_path / "o"), "--augment", bad])
         err = capsys.readouterr().err
