@@ -302,7 +302,7 @@ class JobFolder:
                 raise InvalidParameterError(
                     f"{self.out} holds another job (other images or settings): give another --out"
                 )
-        elif self.out.is_dir() and any(p.name != LOCK_FILE for p in self.out.iterdir()):
+        elif self.out.is_dir() and any(not _job_own(p.name) for p in self.out.iterdir()):
             raise InvalidParameterError(f"{self.out} is not empty and holds no semkp job: give another --out")
 
     def claim(self) -> None:
@@ -409,6 +409,12 @@ class JobFolder:
         write_results(self.out / RESULTS_CSV, estimates)
         write_atomically(merged, lambda f: f.write(text))
         return True
+
+
+def _job_own(name: str) -> bool:
+    """Whether a file name in a job folder without ``job.json`` is the job machinery's own: the
+    lock, or a ``job.json`` being created (left behind when a process died mid-write)."""
+    return name == LOCK_FILE or (name.startswith(f".{JOB_FILE}.") and name.endswith(".tmp"))
 
 
 def _lock_folder(out: Path):
