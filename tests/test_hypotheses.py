@@ -151,3 +151,37 @@ def test_hypotheses_and_the_second_look_give_the_serial_results_on_more_threads(
     for a, b in zip(*runs):
         assert np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t) and np.array_equal(a.box, b.box)
         assert a.pose_score == b.pose_score and a.heatmap_score == b.heatmap_score
+
+
+def test_a_class_prior_keeps_two_channels_on_one_corner_from_turning_a_monitor_edge_on():
+    """The class network's heatmaps of a real monitor seen from the front (tests/data): its left and
+    right channels each peak on one corner, their second peaks on the other. The heatmaps alone
+    prefer the monitor edge-on (the argmax pairs on two points), the class's viewpoint prior a
+    monitor seen from the front."""
+    from pathlib import Path
+
+    from semkp_rs.class_fit import DEFAULT_PRIOR, class_solution, prior_penalty
+    from semkp_rs.heatmaps import decode_heatmaps
+
+    data = np.load(Path(__file__).parent / "data" / "monitor_heatmaps.npz")
+    maps, box, model = data["heatmaps"].astype(np.float32), data["box"], sk.ShapeModel(data["mean"])
+    codec = HeatmapCodec(128, 32)  # the class network's geometry (its crop margin, the default)
+    crop = codec.crop(box)
+    pos, conf = decode_heatmaps(maps)
+    kp = codec.to_image(crop, pos)
+    solution = class_solution("prior", DEFAULT_PRIOR)
+    base = fit_object(1, model, kp, conf, K=None, dist=None, method=Method.WP, weighting=Weighting.CONFIDENCE,
+                      options=sk.FitOptions(), name="tvmonitor", solution=solution)  # fmt: skip
+
+    def run(penalty):
+        return hypothesis_fit(
+            base, model, maps, crop, codec, K=None, method=Method.WP, weighting=Weighting.CONFIDENCE,
+            options=sk.FitOptions(), samples=64, rng=np.random.default_rng(0), solution=solution,
+            penalty=penalty,
+        )  # fmt: skip
+
+    plain, prior = run(None), run(prior_penalty(DEFAULT_PRIOR, None))
+    assert DEFAULT_PRIOR.violation(plain.R) > 20.0  # edge-on, turned far outside the prior
+    assert DEFAULT_PRIOR.violation(prior.R) == 0.0
+    got = codec.to_heatmap(crop, project_pose(prior.pose, model, prior.coeffs, None))
+    assert np.ptp(got[:, 0]) > 20 and np.ptp(got[:, 1]) > 15  # four corners apart: a monitor, not a line
