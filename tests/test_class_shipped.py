@@ -46,10 +46,10 @@ def test_every_class_has_a_network_range_and_a_model(estimator, renders):
 
 
 def test_keypoints_and_viewpoints_on_held_out_renders(estimator, renders):
-    """The shipped network's keypoints on models it never saw: 55 % of them within 0.1 of the
-    box side when it shipped (the lite0 class network; the hourglass before it had 43 %; a
-    network or decoding that is off gets ~5 %). Its viewpoints are far from the paper's
-    (docs/class-models.md): the fits get valid rotations, not good ones."""
+    """The shipped network's keypoints on models it never saw: 60 % of them within 0.1 of the
+    box side when it shipped (its third run, against the labels the image shows; the second had
+    54 %, the hourglass 43 %; a network or decoding that is off gets ~5 %). Its viewpoints are
+    far from the paper's (docs/class-models.md): the fits get valid rotations, not good ones."""
     hits = []
     for r in renders.renders:
         image = renders.load_rgb(r)
@@ -58,8 +58,11 @@ def test_keypoints_and_viewpoints_on_held_out_renders(estimator, renders):
         np.testing.assert_allclose(pose.R @ pose.R.T, np.eye(3), atol=1e-9)
         truth = viewpoint_truth(r.R, r.t, r.K, renders.keypoints_3d(r.cls, r.model).mean(0))
         assert 0.0 <= sk.rotation_error_deg(pose.R, truth) <= 180.0
-        hits += list(np.linalg.norm(pose.keypoints - r.keypoints_2d, axis=1) < 0.1 * max(r.box[2:]))
-    assert np.mean(hits) >= 0.47, np.mean(hits)
+        # Against the labels the image shows (a bottle's keypoints turned to face the camera).
+        labels = renders.image_keypoints(r)
+        hits += list(np.linalg.norm(pose.keypoints - labels, axis=1) < 0.1 * max(r.box[2:]))
+    assert renders.is_revolution("bottle") and not renders.is_revolution("car")
+    assert np.mean(hits) >= 0.52, np.mean(hits)
 
 
 def test_class_estimator_errors(estimator, renders):
