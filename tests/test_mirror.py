@@ -95,8 +95,11 @@ def test_the_flip_mirrors_the_crop_and_swaps_the_paired_channels_only():
         own = targets[ch.start : ch.stop]
         assert np.allclose(targets_f[ch.start : ch.stop], own[p][:, :, ::-1], atol=1e-6)
         assert np.allclose(kp_f[:, 1], kp[p, 1]) and np.allclose(kp_f[:, 0], info.heatmap_size - kp[p, 0])
-        assert az == pytest.approx(r.viewpoint[0])
-        assert az_f == pytest.approx((-r.viewpoint[0]) % 360.0)
+        if rs.image_azimuth(r) is None:  # a body of revolution (the bottle): no azimuth to teach
+            assert np.isnan(az) and np.isnan(az_f)
+        else:
+            assert az == pytest.approx(r.viewpoint[0])
+            assert az_f == pytest.approx((-r.viewpoint[0]) % 360.0)
         checked += int((p != np.arange(len(p))).any())
     assert checked >= 10  # most classes have pairs
     # Without pairs (an LM-O object, an unknown class) nothing is flipped.
