@@ -32,11 +32,16 @@ def test_ctrl_c_while_starting_or_working_is_one_line(delay, tmp_path):
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
+    assert "Traceback" not in out + err
     if proc.returncode == 0:  # it finished before the signal: nothing to check
+        return
+    if proc.returncode == -signal.SIGINT:
+        # Killed by the signal itself while the interpreter was already shutting down (its work
+        # done): a shell reports that as 130 too, and nothing was printed.
+        assert err.strip() in ("", "semkp: interrupted"), err
         return
     assert proc.returncode == 130, err
     assert err.strip().splitlines() == ["semkp: interrupted"], err
-    assert "Traceback" not in out + err
 
 
 def test_importing_the_package_keeps_pythons_own_handler():
