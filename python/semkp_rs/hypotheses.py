@@ -374,8 +374,8 @@ def hypothesis_fit(
     if refined.pose is not None:
         uv_refined = project_pose(refined.pose, model, refined.coeffs, K)
         s = float(heatmap_score(maps, codec.to_heatmap(crop, uv_refined)))
-        R_ref, t_ref = refined.pose.R[None], np.asarray(_translation(refined.pose))[None]
-        s_cost = 0.0 if penalty is None else float(np.asarray(penalty(R_ref, t_ref))[0])
+        ref = PoseArrays.of([refined.pose], [refined.coeffs])
+        s_cost = 0.0 if penalty is None else float(np.asarray(penalty(ref.R, ref.t))[0])
         # Sub-pixel peaks and all inliers make the refit the better geometry; it stands unless it
         # explains the heatmaps clearly worse than the candidate it came from.
         if s - s_cost >= best_score - REFINE_TOLERANCE:
@@ -390,11 +390,6 @@ def hypothesis_fit(
         status=fit.status, heatmap_score=float(plain[k]), alternatives=(), failure=None,
         inliers=np.asarray(fit.inliers),
     )  # fmt: skip
-
-
-def _translation(pose) -> np.ndarray:
-    """A pose's translation as :class:`PoseArrays` holds it (metric: camera; weak: pixels)."""
-    return pose.t if isinstance(pose, MetricPose) else pose.translation_2d
 
 
 __all__ = [

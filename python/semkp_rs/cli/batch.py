@@ -21,7 +21,7 @@ def is_batch(args: argparse.Namespace) -> bool:
 
 
 def predict_batch(args: argparse.Namespace) -> int:
-    from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, image_tasks
+    from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, image_tasks, run_local
 
     for option, given in (("--box", args.box), ("--object", args.object), ("--dist", args.dist),
                           ("--json", args.json), ("--mesh", args.mesh)):  # fmt: skip
@@ -47,17 +47,9 @@ def predict_batch(args: argparse.Namespace) -> int:
         hypotheses=args.hypotheses, second_look=args.second_look, method=args.method,
         weighting=args.weighting, score_threshold=args.score_threshold,
     ).resolved()  # fmt: skip
-    job = JobFolder(args.out, tasks, spec)
-    try:  # the engine claims the folder (JobFolder.start) once the arguments are checked, before any work
-        return _run_batch(args, job, spec, tasks)
-    finally:
-        job.release()
-
-
-def _run_batch(args, job, spec, tasks) -> int:
-    """The claimed job: pose what it lacks, merge, draw, report."""
-    from semkp_rs.engines import run_local
-
+    job = JobFolder(
+        args.out, tasks, spec
+    )  # the engine claims it (JobFolder.start), after the arguments' check
     before = len(tasks) - len(job.todo())
     if args.engine == "ray":
         from semkp_rs.engines.ray_engine import import_ray, run_ray

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from semkp_rs import limits
+from semkp_rs.camera import project
 from semkp_rs.class_symmetry import viewer_relative_keypoints
 from semkp_rs.config_fields import option
 from semkp_rs.errors import DatasetError, RenderError
@@ -159,9 +160,7 @@ class ClassRenderSet:
             return render.keypoints_2d
         axis = self.classes[render.cls]["axes"][render.model] * render.shape_scale[:2]
         X = viewer_relative_keypoints(self.render_keypoints_3d(render), render.R, render.t, axis)
-        cam = X @ render.R.T + render.t
-        uv = cam @ render.K.T
-        return uv[:, :2] / uv[:, 2:3]
+        return project(X, render.R, render.t, render.K)
 
     def image_azimuth(self, render: ClassRender) -> float | None:
         """The azimuth the image shows, ``None`` for a body of revolution (an image has none)."""
@@ -169,7 +168,7 @@ class ClassRenderSet:
 
     def is_revolution(self, cls: str) -> bool:
         """Whether the class's CAD models are bodies of revolution (:mod:`semkp_rs.class_symmetry`)."""
-        return bool(self.classes[cls].get("revolution", False))
+        return self.classes[cls]["revolution"]
 
     def mesh_path(self, cls: str, model: str) -> Path:
         return self.root / "meshes" / cls / f"{model}.off"

@@ -411,15 +411,12 @@ def check_summary(summary, where: str = "summary") -> dict:
 
     if not isinstance(summary, dict) or not isinstance(summary.get("variants"), dict):
         raise DatasetError(f"{where}: an evaluation summary is an object with 'variants'")
+    required = set(SUMMARY_ROW_KEYS) - set(LATER_ROW_KEYS)  # a summary written before them lacks these
     for label, table in summary["variants"].items():
         if not isinstance(table, dict) or "all" not in table:
             raise DatasetError(f"{where}: variant {label!r} needs a table of objects with 'all'")
         for obj, row in table.items():
-            if (
-                not isinstance(row, dict)
-                or set(row) - set(LATER_ROW_KEYS) != set(SUMMARY_ROW_KEYS) - set(LATER_ROW_KEYS)
-                or not set(row) <= set(SUMMARY_ROW_KEYS)
-            ):
+            if not isinstance(row, dict) or not required <= set(row) <= set(SUMMARY_ROW_KEYS):
                 raise DatasetError(f"{where}: {label}/{obj} must have exactly the keys {SUMMARY_ROW_KEYS}")
             for k in (k for k in SUMMARY_ROW_KEYS if k in row):
                 number(

@@ -112,11 +112,8 @@ class _ClassRenderer:
         self.radius = {
             k: float(np.linalg.norm(m.vertices - m.vertices.mean(0), axis=1).max()) for k, m in loaded.items()
         }
-        self.centre = {k: m.vertices.mean(0) for k, m in loaded.items()}
         self.vertices = {k: m.vertices for k, m in loaded.items()}
         r_max = max(self.radius.values())
-        # camera() measures distances in the stretched model's radius (≥ its radius × the least
-        # stretch, ≤ × the most), so these planes hold every stretched model.
         # The near plane is well inside the closest a bent model can come (its own radius may
         # shrink by the bend too).
         lo, hi = cfg.shape_scale
