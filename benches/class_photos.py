@@ -74,9 +74,8 @@ def main(argv=None) -> int:
         })  # fmt: skip
         drawn = po.draw_class_shape(image, est.classes[cls][1], pose, None, method_colour(pose.method))
         png = overlay(
-            image, list(box), pose.keypoints, pose.confidences, pose.heatmaps,
+            image, pose.crop, pose.keypoints, pose.confidences, pose.heatmaps,
             meshes=[(f"az {a:.0f} el {e:.0f} (eye: {az:.0f}, {el:.0f})", drawn)], title=f"{cls}: {seen}",
-            margin=est.detector.info.crop_margin,
         )  # fmt: skip
         tiles.append(png)
     width = max(t.shape[1] for t in tiles)

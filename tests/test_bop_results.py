@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import semkp_rs as sk
-from semkp_rs.bop_results import Estimate, check_results, read_results, write_results
+from semkp_rs.bop_results import Estimate, check_results, estimate_of, read_results, write_results
 from semkp_rs.cli import sample_dataset
 from semkp_rs.evaluation import evaluate
 from semkp_rs.synthetic import random_rotation
@@ -60,3 +60,16 @@ def test_evaluate_writes_files_the_checker_accepts(tmp_path):
     for name in ("results.csv", "results_epnp.csv", "results_fp-uniform.csv"):
         est = read_results(tmp_path / name)
         assert len(est) == 8 and len({e.time for e in est}) == 1 and est[0].time > 0
+
+
+def test_one_row_builder_for_every_writer():
+    R, t = np.eye(3), np.array([1.0, 2.0, 300.0])
+    e = estimate_of(2, 801, 5, R.tolist(), t.tolist(), None, 0.25)
+    # A pose without a score (no pose-score calibration) scores 0; lists become arrays.
+    assert e == Estimate(2, 801, 5, 0.0, e.R, e.t, 0.25)
+    assert np.array_equal(e.R, R) and e.t.dtype == np.float64
+    assert estimate_of(2, 801, 5, R, t, 0.8, 0.25).score == 0.8
+    # No metric pose, no row: a failed fit, a JSON null (read as NaN), a non-finite or odd shape.
+    nulled = [[1.0, None, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    for bad_R, bad_t in ((None, t), (R, None), (nulled, t), (R, [1.0, float("inf"), 3.0]), (R[:2], t)):
+        assert estimate_of(2, 801, 5, bad_R, bad_t, 0.5, 0.25) is None

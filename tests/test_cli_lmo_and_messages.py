@@ -135,3 +135,25 @@ def test_the_messages_as_a_subprocess_are_one_line_and_exit_2(args, word, tmp_pa
     lines = done.stderr.strip().splitlines()
     assert done.returncode == 2 and len(lines) == 1 and word in lines[0], done.stderr
     assert "Traceback" not in done.stderr
+
+
+def test_one_linemod_rule_gives_the_names_and_lmo_symmetries(tmp_path):
+    # Renders of LM-O's objects: another folder name and no camera.json, but the keypoint file's
+    # "lmo" key (semkp render copies it); models_info without symmetries.
+    renders = tmp_path / "my_renders"
+    shutil.copytree(sample_dataset(), renders)
+    (renders / "camera.json").unlink()
+    info_path = renders / "models_eval" / "models_info.json"
+    info = json.loads(info_path.read_text())
+    info_path.write_text(json.dumps({k: {"diameter": v["diameter"]} for k, v in info.items()}))
+    ds = BopDataset(renders)
+    assert ds.linemod and ds.object_name(8) == "driller"
+    assert ds.is_symmetric(10) and ds.is_symmetric(11) and not ds.is_symmetric(8)
+    # A folder whose name only starts like LINEMOD's, another camera and keypoint key: not LINEMOD,
+    # so neither its names nor LM-O's symmetries (an earlier rule took any "lm…" folder for LM-O).
+    other = tmp_path / "lmnop"
+    shutil.copytree(renders, other)
+    kp = json.loads((other / "kpts3d.json").read_text())
+    (other / "kpts3d.json").write_text(json.dumps({"mine": kp["lmo"]}))
+    ds = BopDataset(other)
+    assert not ds.linemod and ds.object_name(8) == "obj_000008" and not ds.is_symmetric(10)

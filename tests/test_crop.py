@@ -60,3 +60,12 @@ def test_bad_boxes(box, image_shape, message):
 def test_bad_images(image, message):
     with pytest.raises(InvalidImageError, match=message):
         check_image(image)
+
+
+def test_a_resized_crop_is_the_same_region(rng):
+    tf = CropTransform.from_box([100, 50, 40, 20], 128, margin=1.3, rotation_deg=12.0)
+    big = tf.resized(256)
+    pts = rng.uniform(0, 640, size=(20, 2))
+    assert big.size == 256 and np.allclose(big.to_crop(pts), 2 * tf.to_crop(pts), atol=1e-9)
+    same = CropTransform.from_box([100, 50, 40, 20], 256, margin=1.3, rotation_deg=12.0)
+    assert np.allclose(big.matrix, same.matrix, atol=1e-12)

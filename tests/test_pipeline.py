@@ -77,6 +77,11 @@ def test_estimate_reports_keypoints_timing_and_weights(estimator, rng):
     assert wp.method == "wp" and wp.t is None
     uni = estimator.estimate(img, [200, 150, 120, 100], 8, color="rgb", K=K, weighting="uniform")[0]
     assert np.all(uni.weights == 1.0)
+    # Each pose carries the network's crop of its box: the region its heatmaps and overlays cover.
+    codec = estimator.detector.info.codec
+    for pose, box in zip(poses, [[200, 150, 120, 100], [400, 200, 60, 80]]):
+        assert np.array_equal(pose.box, box) and np.array_equal(pose.crop.matrix, codec.crop(box).matrix)
+    assert estimator.fit(8, poses[0].keypoints, poses[0].confidences, K=K).crop is None
 
 
 @pytest.mark.parametrize(

@@ -14,6 +14,7 @@ import semkp_rs as sk
 from semkp_rs import predict_outputs as po
 from semkp_rs import viz
 from semkp_rs.cli import SHIPPED_CLASSES, main, sample_dataset
+from semkp_rs.crop import CropTransform
 
 FRAME = sample_dataset() / "test" / "000002" / "rgb" / "000750.png"
 K_ARG = "572.4114,573.57043,325.2611,242.04899"
@@ -182,7 +183,8 @@ def test_predict_panel_titles_name_the_method_and_no_ground_truth(tmp_path, monk
     assert titles == ["driller heatmaps", "keypoints (colour = confidence)", "fp pose, mesh"]
     titles.clear()
     crop = np.zeros((64, 64, 3), np.uint8)
-    viz.overlay(crop, [8, 8, 40, 40], np.full((4, 2), 20.0), np.ones(4), gt_keypoints=np.full((4, 2), 21.0))
+    region = CropTransform.from_box([8, 8, 40, 40], 128)
+    viz.overlay(crop, region, np.full((4, 2), 20.0), np.ones(4), gt_keypoints=np.full((4, 2), 21.0))
     assert titles[1] == "keypoints (colour = confidence), GT +"
 
 

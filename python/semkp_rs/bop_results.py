@@ -38,6 +38,32 @@ class Estimate:
     time: float  # s, the image's; -1 if unknown
 
 
+def metric_pose(R, t) -> tuple[np.ndarray, np.ndarray] | None:
+    """A rotation (3×3) and translation (3) as float arrays when both are there and finite, else
+    None (a JSON record writes a non-finite number as null, which reads here as NaN)."""
+    if R is None or t is None:
+        return None
+    R, t = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)
+    if R.shape != (3, 3) or t.shape != (3,) or not (np.isfinite(R).all() and np.isfinite(t).all()):
+        return None
+    return R, t
+
+
+def estimate_of(scene_id: int, im_id: int, obj_id: int, R, t, pose_score: float | None,
+                image_time: float) -> Estimate | None:  # fmt: skip
+    """The BOP row of one object's pose, the one rule every writer (``semkp evaluate``, a batch
+    job's ``results.csv``) follows: None when the pose has no metric rotation and translation (the
+    fit failed, gave none, or gave a non-finite value: a JSON record writes those as null); a pose
+    without a score (no pose-score calibration) scores 0. ``image_time``: the seconds of the whole
+    image (detection included), which BOP wants the same for all of an image's rows."""
+    pose = metric_pose(R, t)
+    if pose is None:
+        return None
+    R, t = pose
+    score = 0.0 if pose_score is None else float(pose_score)
+    return Estimate(int(scene_id), int(im_id), int(obj_id), score, R, t, float(image_time))
+
+
 def check_estimates(estimates: Iterable[Estimate]) -> list[Estimate]:
     """The estimates as a list, or :class:`DatasetError` naming the first that breaks a rule."""
     out = list(estimates)

@@ -77,6 +77,11 @@ class CropTransform:
         offset = np.array([size / 2.0, size / 2.0]) - rot @ np.array([cx, cy])
         return cls(np.hstack([rot, offset[:, None]]), size)
 
+    def resized(self, size: int) -> CropTransform:
+        """The same crop (the same image region) at ``size``×``size`` pixels, e.g. a network's
+        crop drawn as a larger panel."""
+        return CropTransform(self.matrix * (size / self.size), size)
+
     @property
     def zoom(self) -> float:
         """Crop pixels per image pixel."""

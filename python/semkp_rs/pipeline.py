@@ -315,7 +315,8 @@ class PoseEstimator:
             entry, det.keypoints, det.confidences, K, dist, method, weighting, planar, det.azimuth_probs,
             heat=(det.heatmaps, det.crop),
         )  # fmt: skip
-        pose = replace(pose, box=box, azimuth_probs=det.azimuth_probs if entry.is_class else None)
+        azimuth_probs = det.azimuth_probs if entry.is_class else None
+        pose = replace(pose, box=box, crop=det.crop, azimuth_probs=azimuth_probs)
         calibration = self.detector.info.pose_score
         return score_pose(pose, entry.shape_model, det.heatmaps, det.crop, codec, K, dist, calibration)
 

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from semkp_rs._core import InvalidIntrinsicsError, InvalidParameterError
+from semkp_rs.crop import CropTransform
 
 
 class Method(str, Enum):
@@ -167,6 +168,9 @@ class ObjectPose:
     heatmaps: np.ndarray | None = None  # (p,h,w), when asked for
     #: The box the keypoints were found in ([x, y, w, h], image pixels), given or detected.
     box: np.ndarray | None = None
+    #: The network's crop of that box (:class:`~semkp_rs.crop.CropTransform`): the region its
+    #: heatmaps cover; None for a fit of given keypoints.
+    crop: CropTransform | None = None
     #: The object detector's score of that box; None when the caller gave the box.
     box_score: float | None = None
     #: The intrinsics of the fit, when known.

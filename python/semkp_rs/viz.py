@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from semkp_rs.camera import project
-from semkp_rs.crop import DEFAULT_MARGIN, CropTransform
+from semkp_rs.crop import CropTransform
 from semkp_rs.files import write_atomically
 
 PANEL = 256
@@ -222,26 +222,25 @@ def _label(panel: np.ndarray, text: str) -> np.ndarray:
 
 def overlay(
     image: np.ndarray,
-    box,
+    crop: CropTransform,
     keypoints: np.ndarray,
     confidences: np.ndarray,
     heatmaps: np.ndarray | None = None,
     gt_keypoints: np.ndarray | None = None,
     meshes: list[tuple[str, np.ndarray]] | None = None,
     title: str = "",
-    margin: float = DEFAULT_MARGIN,
 ) -> np.ndarray:
-    """A row of 256-px panels around ``box`` (RGB uint8): the crop with the summed heatmaps; the
-    keypoints coloured by confidence (blue low → red high) with the ground truth as green crosses;
-    then each ``(label, image with mesh drawn)`` of ``meshes`` (e.g. WP and FP side by side).
-    ``margin`` must be the network's crop margin for the heatmaps to line up."""
-    crop_tf = CropTransform.from_box(box, PANEL, margin=margin)
+    """A row of 256-px panels of the network's ``crop`` (a pose's :attr:`~semkp_rs.poses.ObjectPose.crop`;
+    RGB uint8): the crop with the summed heatmaps; the keypoints coloured by confidence (blue low
+    → red high) with the ground truth as green crosses; then each ``(label, image with mesh
+    drawn)`` of ``meshes`` (e.g. WP and FP side by side)."""
+    crop_tf = crop.resized(PANEL)
     crop = crop_tf.warp(image)
     panels = []
     heat_panel = crop.copy()
     if heatmaps is not None and len(heatmaps):
         total = np.clip(np.maximum(heatmaps, 0).sum(axis=0), 0, 1)
-        # The heatmaps are over the network's crop, which has the same box and margin.
+        # The heatmaps cover the network's crop: the panel's region.
         total = cv2.resize((total * 255).astype(np.uint8), (PANEL, PANEL), interpolation=cv2.INTER_LINEAR)
         colour = cv2.cvtColor(cv2.applyColorMap(total, cv2.COLORMAP_JET), cv2.COLOR_BGR2RGB)
         heat_panel = (0.5 * crop + 0.5 * colour).astype(np.uint8)

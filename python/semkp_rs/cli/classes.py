@@ -85,8 +85,8 @@ def predict_class(args: argparse.Namespace) -> int:
     drawn = po.draw_class_shape(image, model, pose, K, method_colour(pose.method))
     label = f"fitted {pose.cls} shape ({pose.method}" + (")" if K is not None else ", no K: orthographic)")
     png = overlay(
-        image, box, pose.keypoints, pose.confidences, pose.heatmaps, meshes=[(label, drawn)], title=pose.cls,
-        margin=est.detector.info.crop_margin,
+        image, pose.crop, pose.keypoints, pose.confidences, pose.heatmaps, meshes=[(label, drawn)],
+        title=pose.cls,
     )  # fmt: skip
     result = {
         "image": args.image, "box": box, "K": K, "class": pose.cls, "viewpoint_deg": list(pose.viewpoint),

@@ -220,8 +220,8 @@ def _write_predictions(args, path: Path, bgr, K, estimator, poses, run, mesh_fil
         if pose.pose is None:
             label = "fit failed: no pose"
         images[f"{path.stem}_{k}_{pose.obj_id}.png"] = overlay(
-            rgb, pose.box, pose.keypoints, pose.confidences, pose.heatmaps, meshes=[(label, drawn)],
-            title=names[pose.obj_id], margin=estimator.detector.info.crop_margin,
+            rgb, pose.crop, pose.keypoints, pose.confidences, pose.heatmaps, meshes=[(label, drawn)],
+            title=names[pose.obj_id],
         )  # fmt: skip
     labels = [names[p.obj_id] + ("" if p.pose_score is None else f" {p.pose_score:.2f}") for p in poses]
     images = {f"{path.stem}_poses.png": draw_boxes(scene, [p.box for p in poses], labels), **images}

@@ -111,11 +111,15 @@ def shipped_lmo_keypoints() -> Path:
     return asset_path("lmo_sample", "kpts3d.json")
 
 
-def is_linemod(root: str | Path) -> bool:
-    """Whether ``root`` is a LINEMOD dataset (BOP's LM-O or LM): by its folder name (``lmo``, as
-    BOP's zips unpack) or by LINEMOD's ``camera.json``."""
+def is_linemod(root: str | Path, keypoints_dataset: str | None = None) -> bool:
+    """Whether ``root`` is a LINEMOD dataset (BOP's LM-O or LM, or renders of their objects): by
+    its folder name (``lmo``, as BOP's zips unpack), its keypoint file's dataset key
+    (``keypoints_dataset``, e.g. ``"lmo"``: ``semkp render`` copies it) or LINEMOD's
+    ``camera.json``. The one rule: LINEMOD's object names and LM-O's symmetric objects follow it."""
     root = Path(root)
     if root.resolve().name.lower() in LINEMOD_FOLDERS:
+        return True
+    if keypoints_dataset is not None and keypoints_dataset.lower() in LINEMOD_FOLDERS:
         return True
     try:
         cam = json.loads((root / "camera.json").read_text())
@@ -176,7 +180,9 @@ class BopDataset:
             raise DatasetError(f"{self.root} has no split folder '{split}'")
         #: The 3D keypoints read: the file given, the dataset's kpts3d.json, or LM-O's shipped ones.
         self.keypoints_file = kp_path = keypoints_file_of(self.root, keypoints_file or None)
-        self.keypoints_3d, self.keypoint_names, self._keypoints_dataset = read_keypoints_file(kp_path)
+        self.keypoints_3d, self.keypoint_names, keypoints_dataset = read_keypoints_file(kp_path)
+        #: A LINEMOD dataset (:func:`is_linemod`): LINEMOD's object names, LM-O's symmetries.
+        self.linemod = is_linemod(self.root, keypoints_dataset)
         #: Diameters and symmetries (``models_info.json``), read once.
         self.models_info = read_models_info(self.root)
         self.symmetries = self.models_info.symmetries
@@ -219,11 +225,15 @@ class BopDataset:
         return image_path(scene_dir, im_id)
 
     def object_name(self, obj_id: int) -> str:
-        """LINEMOD's names for LM / LM-O (by folder name or the keypoint file's dataset key)."""
-        names = {self.root.name.lower(), (self._keypoints_dataset or "").lower()}
-        if names & set(LINEMOD_FOLDERS) and obj_id in LINEMOD_NAMES:
+        """LINEMOD's names on a LINEMOD dataset, else ``obj_NNNNNN``."""
+        if self.linemod and obj_id in LINEMOD_NAMES:
             return LINEMOD_NAMES[obj_id]
         return f"obj_{obj_id:06d}"
+
+    def is_symmetric(self, obj_id: int) -> bool:
+        """Scored with ADD-S: symmetric by ``models_info.json``, or one of LM-O's symmetric
+        objects on a LINEMOD dataset whose ``models_info.json`` does not say."""
+        return obj_id in self.models_info.symmetric or (self.linemod and obj_id in LMO_SYMMETRIC)
 
     def keypoints_2d(self, inst: BopInstance) -> np.ndarray:
         """The object's 3D keypoints projected with the ground-truth pose and K (p,2), pixels.

@@ -387,7 +387,7 @@ class JobFolder:
         """``results.jsonl`` and ``results.csv`` from the parts once every image is done (each
         record once, in key order); False, writing nothing, when images are missing or the
         results already hold exactly these records."""
-        from semkp_rs.bop_results import Estimate, write_results
+        from semkp_rs.bop_results import estimate_of, write_results
 
         done = self.done()
         if any(t.key not in done for t in self.tasks):
@@ -402,10 +402,10 @@ class JobFolder:
             r = json.loads(line)
             image_s = r.get("detect_s", 0.0) + sum(x["time_s"] for x in r["objects"])
             for o in r["objects"]:
-                if has_metric_pose(o):
-                    score = o["pose_score"] if o["pose_score"] is not None else 0.0
-                    estimates.append(Estimate(r["scene_id"], r["im_id"], o["object"], score,
-                                              np.asarray(o["R"]), np.asarray(o["t"]), image_s))  # fmt: skip
+                if o["failure"] is None:
+                    e = estimate_of(r["scene_id"], r["im_id"], o["object"], o["R"], o["t"], o["pose_score"],
+                                    image_s)  # fmt: skip
+                    estimates += [e] if e is not None else []
         write_results(self.out / RESULTS_CSV, estimates)
         write_atomically(merged, lambda f: f.write(text))
         return True
@@ -493,10 +493,10 @@ def read_records(out: str | Path, times: bool = True) -> list[dict]:
 
 def has_metric_pose(o: dict) -> bool:
     """A record's object has a pose for BOP's format: a fit that did not fail, R and t all finite
-    (a record writes a non-finite number as null)."""
-    if o["failure"] is not None or o["R"] is None or o["t"] is None:
-        return False
-    return all(v is not None for row in o["R"] for v in row) and all(v is not None for v in o["t"])
+    (:func:`~semkp_rs.bop_results.metric_pose`)."""
+    from semkp_rs.bop_results import metric_pose
+
+    return o["failure"] is None and metric_pose(o["R"], o["t"]) is not None
 
 
 def answer_frame(estimator, request: dict, image: np.ndarray | None = None):

@@ -264,8 +264,8 @@ def _draw(report: Report, bench: _Bench, r, image, user: ObjectPose, records: li
         posed = draw_mesh(posed, mesh.vertices, mesh.faces, r.R, r.t, r.K, GT_COLOUR, fill=False)
         panels.append((f"{label}: {rec.rot_err:.1f} deg off GT (yellow)", posed))
     png = overlay(
-        image, r.box, user.keypoints, user.confidences, user.heatmaps, bench.rs.image_keypoints(r), panels,
-        title=r.cls, margin=bench.detector.info.crop_margin,
+        image, user.crop, user.keypoints, user.confidences, user.heatmaps, bench.rs.image_keypoints(r),
+        panels, title=r.cls,
     )  # fmt: skip
     report.overlay(f"{r.cls}_{n}.png", png)
 

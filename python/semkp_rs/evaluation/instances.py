@@ -18,7 +18,13 @@ from tqdm import tqdm
 from semkp_rs import limits, metrics
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.bop_results import Detection as BopDetection
-from semkp_rs.bop_results import Estimate, read_detections, write_atomically, write_detections, write_results
+from semkp_rs.bop_results import (
+    estimate_of,
+    read_detections,
+    write_atomically,
+    write_detections,
+    write_results,
+)
 from semkp_rs.camera import project
 from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, BopInstance, find_split
 from semkp_rs.datasets.bop_scenes import ModelsInfo
@@ -509,11 +515,9 @@ def _write_outputs(report: Report, records: list[PoseRecord], summary, variants,
         image_time: dict[tuple[int, int], float] = dict(detect_s)
         for r in mine:
             image_time[r.target[:2]] = image_time.get(r.target[:2], 0.0) + r.time_s
-        estimates = []
-        for r in (r for r in mine if not r.failed):
-            image, p = r.target[:2], r.pose
-            estimates.append(Estimate(*image, p.obj_id, p.pose_score, p.R, p.t, image_time[image]))
-        write_results(report.path(name), estimates)
+        estimates = [estimate_of(*r.target[:2], r.pose.obj_id, r.pose.R, r.pose.t, r.pose.pose_score,
+                                 image_time[r.target[:2]]) for r in mine]  # fmt: skip
+        write_results(report.path(name), [e for e in estimates if e is not None])
     write_summary(report.path("summary.json"), summary)
     labels = [v[0] for v in variants]
     rotation = error_curves(records, labels, lambda r: r.rot_err)
@@ -668,7 +672,7 @@ def _write_overlay(report: Report, inst, estimator, poses, first: ObjectPose, me
         drawn.append((f"{label}: {err:.1f} deg off GT (yellow)", outline))
     gt = project(canonical_keypoints(entry.keypoints_3d, inst.R, inst.t, syms), inst.R, inst.t, K)
     panel = overlay(
-        image, first.box, first.keypoints, first.confidences, first.heatmaps, gt_keypoints=gt,
-        meshes=drawn, title=entry.name, margin=estimator.detector.info.crop_margin,
+        image, first.crop, first.keypoints, first.confidences, first.heatmaps, gt_keypoints=gt,
+        meshes=drawn, title=entry.name,
     )  # fmt: skip
     report.overlay(f"{inst.scene_id:06d}_{inst.im_id:06d}_{inst.obj_id:02d}.png", panel)

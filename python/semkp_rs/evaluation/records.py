@@ -11,7 +11,7 @@ import numpy as np
 from semkp_rs import metrics
 from semkp_rs._core import rotation_error_deg
 from semkp_rs.class_symmetry import revolution_rotation_error_deg
-from semkp_rs.datasets.bop import LMO_SYMMETRIC, BopDataset
+from semkp_rs.datasets.bop import BopDataset
 from semkp_rs.evaluation.diagnostics import PoseDiagnosis, diagnose, truth_copies
 from semkp_rs.poses import ObjectPose
 from semkp_rs.symmetry import symmetric_rotation_error_deg, symmetric_translation_error
@@ -57,13 +57,11 @@ class PoseRecord:
 
 def object_facts(ds: BopDataset, obj_id: int, points: np.ndarray) -> tuple[float, bool, list]:
     """What scoring an object's poses needs, found once per object: its diameter (models_info,
-    else its keypoints' extent), whether it is symmetric (models_info's symmetries, else LM-O's
-    constants on a LINEMOD dataset) and its symmetries (BOP's ``symmetries_discrete``)."""
+    else its keypoints' extent), whether it is symmetric (:meth:`BopDataset.is_symmetric`) and its
+    symmetries (BOP's ``symmetries_discrete``)."""
     info = ds.models_info
     diameter = info.diameters.get(obj_id, float(np.ptp(points, axis=0).max()))
-    linemod = ds.root.name.lower().startswith("lm")
-    symmetric = obj_id in info.symmetric or (obj_id in LMO_SYMMETRIC and linemod)
-    return diameter, symmetric, ds.symmetries.get(obj_id, [])
+    return diameter, ds.is_symmetric(obj_id), ds.symmetries.get(obj_id, [])
 
 
 def metric_record(
