@@ -7,7 +7,11 @@ decoder (pyramid, head, heatmaps), the loss, the backward pass and the optimiser
 parts are timed by module hooks; the ratios are what matter (machines differ by 3×).
 
     python benches/bench_train_step.py --dataset ../shared/data/lmo [--dataset runs/renders]
-        [--steps 20] [--threads 1] [--batch-size 16]
+        [--steps 20] [--threads 1] [--batch-size 16] [--nchw] [--compile]
+
+``--nchw`` runs the step on NCHW tensors instead of the trainer's channels-last ones, and
+``--compile`` its forward under ``torch.compile``: the two layouts of the same arithmetic that
+docs/keypoints.md compares.
 """
 
 from __future__ import annotations
@@ -56,6 +60,8 @@ def main() -> None:
     ap.add_argument("--frozen-blocks", type=int, default=3, help="encoder blocks frozen (default 3)")
     ap.add_argument("--width", type=int, default=128, help="decoder width (default 128)")
     ap.add_argument("--bf16", action="store_true", help="forward under torch.autocast(cpu, bfloat16)")
+    ap.add_argument("--nchw", action="store_true", help="NCHW tensors instead of the trainer's channels-last")
+    ap.add_argument("--compile", action="store_true", help="the network's forward under torch.compile")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as out:
         cfg = TrainConfig(dataset=args.dataset, out=out, arch="lite0", threads=args.threads,
@@ -69,6 +75,10 @@ def main() -> None:
         # pretrained=False only skips the ImageNet file; the frozen stem is frozen the same way.
         task = KeypointTask(cfg, info, samplers, weights, None, None, device)
         task.frozen = freeze_stem(task.encoder, cfg.frozen_blocks)
+        if args.nchw:
+            task.model = task.model.to(memory_format=torch.contiguous_format)
+        if args.compile:
+            task.model.forward_all = torch.compile(task.model.forward_all)
         optimizer = task.optimizer()
         task.model.train()
         for m in task.frozen:
@@ -84,6 +94,8 @@ def main() -> None:
         for step in range(args.steps + 2):
             t0 = time.perf_counter()
             batch = task.batch(rng)
+            if args.nchw:
+                batch = (batch[0].contiguous(), *batch[1:])
             t1 = time.perf_counter()
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
                 loss, _ = task.loss(batch)
@@ -104,8 +116,9 @@ def main() -> None:
         rows["loss"] -= sum(fwd.values())
         rows = {**{k: rows[k] for k in list(rows)[:1]}, **fwd, **{k: rows[k] for k in list(rows)[1:]}}
         total = float(np.mean(totals))
-    bf16 = ", bf16 autocast" if args.bf16 else ""
-    kind = f"lite0 (width {args.width}, {args.frozen_blocks} blocks frozen{bf16})"
+    flags = (("bf16 autocast", args.bf16), ("NCHW", args.nchw), ("compiled", args.compile))
+    extras = "".join(f", {name}" for name, on in flags if on)
+    kind = f"lite0 (width {args.width}, {args.frozen_blocks} blocks frozen{extras})"
     print(f"{kind}, batch {args.batch_size}, {args.threads} thread(s), {args.steps} steps: "
           f"{1e3 * total:.0f} ms per step, {args.batch_size / total:.1f} crops/s")  # fmt: skip
     for name, seconds in rows.items():

@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 use nalgebra::{Matrix3, Vector2};
 use rayon::prelude::*;
 
-use crate::error::{FitError, Result};
+use crate::error::{InputError, Result};
 use crate::fit::{FullPerspectiveFit, WeakPerspectiveFit};
 use crate::full_perspective::{fit_full_perspective_with, FullPerspectiveScratch};
 use crate::observations::FitOptions;
@@ -21,7 +21,7 @@ use crate::weak_perspective::{fit_weak_perspective_with, WeakPerspectiveScratch}
 #[error("instance {index}: {error}")]
 pub struct BatchError {
     pub index: usize,
-    pub error: FitError,
+    pub error: InputError,
 }
 
 fn check_lengths(
@@ -31,7 +31,7 @@ fn check_lengths(
 ) -> Result<usize> {
     let p = model.num_keypoints();
     if keypoints.len() % p != 0 {
-        return Err(FitError::Shape {
+        return Err(InputError::Shape {
             name: "keypoints",
             expected: format!("(n, {p}, 2) to match the shape model"),
             got: format!("{} points", keypoints.len()),
@@ -40,7 +40,7 @@ fn check_lengths(
     let n = keypoints.len() / p;
     if let Some(w) = weights {
         if w.len() != n * p {
-            return Err(FitError::Shape {
+            return Err(InputError::Shape {
                 name: "weights",
                 expected: format!("({n}, {p}) to match the keypoints"),
                 got: format!("{} values", w.len()),

@@ -2,7 +2,7 @@
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 
-use crate::error::{FitError, Result};
+use crate::error::{InputError, Result};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Intrinsics {
@@ -18,10 +18,10 @@ impl Intrinsics {
     /// (the matrix is divided by it).
     pub fn from_matrix(k: &Matrix3<f64>) -> Result<Self> {
         if let Some(index) = k.transpose().iter().position(|v| !v.is_finite()) {
-            return Err(FitError::NonFinite { name: "K", index });
+            return Err(InputError::NonFinite { name: "K", index });
         }
         if k[(1, 0)] != 0.0 || k[(2, 0)] != 0.0 || k[(2, 1)] != 0.0 {
-            return Err(FitError::InvalidIntrinsics(format!(
+            return Err(InputError::InvalidIntrinsics(format!(
                 "it must be upper-triangular, but K[1,0]={}, K[2,0]={}, K[2,1]={}",
                 k[(1, 0)],
                 k[(2, 0)],
@@ -30,18 +30,18 @@ impl Intrinsics {
         }
         let w = k[(2, 2)];
         if !(w > 0.0) {
-            return Err(FitError::InvalidIntrinsics(format!(
+            return Err(InputError::InvalidIntrinsics(format!(
                 "K[2,2] must be positive (normally 1), got {w}"
             )));
         }
         let (fx, fy) = (k[(0, 0)] / w, k[(1, 1)] / w);
         if !(fx > 0.0 && fy > 0.0 && (fx * fy).is_normal()) {
-            return Err(FitError::InvalidIntrinsics(format!(
+            return Err(InputError::InvalidIntrinsics(format!(
                 "the focal lengths must be positive (K is singular otherwise), got fx={fx}, fy={fy}"
             )));
         }
         if !(1e-3..=1e3).contains(&(fx / fy)) {
-            return Err(FitError::InvalidIntrinsics(format!(
+            return Err(InputError::InvalidIntrinsics(format!(
                 "the aspect ratio fx/fy = {} is outside [1e-3, 1e3]",
                 fx / fy
             )));

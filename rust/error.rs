@@ -2,9 +2,13 @@
 
 use thiserror::Error;
 
-/// Why a fit or a shape model was rejected. Each message names the offending input.
+/// Why an input was rejected, before or during a fit: the caller's argument (an array's shape, a
+/// non-finite value, the intrinsics, an option, a shape model; [`InputErrorKind::Argument`]) or
+/// data that no fit can be made from (weights, degenerate or ill-conditioned keypoints;
+/// [`InputErrorKind::Data`]): Python's `ArgumentError` and `FitError` (and `ShapeModelError`)
+/// by [`InputError::kind`]. Each message names the offending input.
 #[derive(Debug, Clone, PartialEq, Error)]
-pub enum FitError {
+pub enum InputError {
     /// An array has the wrong shape.
     #[error("{name} must have shape {expected}, got {got}")]
     Shape {
@@ -46,4 +50,34 @@ pub enum FitError {
     InvalidParameter { name: &'static str, reason: String },
 }
 
-pub type Result<T> = std::result::Result<T, FitError>;
+/// What an [`InputError`] holds: whose mistake it is, as Python's exception classes say.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputErrorKind {
+    /// The caller's mistake (Python's `ArgumentError`): raised at once, checked once per call.
+    Argument,
+    /// A shape model that cannot be built or used (Python's `ShapeModelError`).
+    ShapeModel,
+    /// No fit can be made from this data (Python's `FitError`): the pipeline reports it per object.
+    Data,
+}
+
+impl InputError {
+    /// Whose mistake this is (the Python exception class follows it).
+    pub fn kind(&self) -> InputErrorKind {
+        match self {
+            Self::Shape { .. }
+            | Self::NonFinite { .. }
+            | Self::InvalidIntrinsics(_)
+            | Self::InvalidParameter { .. } => InputErrorKind::Argument,
+            Self::InvalidShapeModel(_) => InputErrorKind::ShapeModel,
+            Self::NegativeWeight { .. }
+            | Self::AllZeroWeights
+            | Self::TooFewKeypoints { .. }
+            | Self::DegenerateKeypoints
+            | Self::DegenerateShape
+            | Self::IllConditioned(_) => InputErrorKind::Data,
+        }
+    }
+}
+
+pub type Result<T> = std::result::Result<T, InputError>;

@@ -11,7 +11,7 @@
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 use crate::camera::Intrinsics;
-use crate::error::{FitError, Result};
+use crate::error::{InputError, Result};
 use crate::fit::FullPerspective;
 use crate::lm::{
     accumulate_point, add_shape_prior, minimize, shape_prior_methods, LeastSquares, LmOutcome,
@@ -24,12 +24,15 @@ use crate::robust::{
 };
 use crate::rotation::{exp_so3, is_rotation, project_to_so3, skew};
 use crate::shape::ShapeModel;
-use crate::starts::{distinct, good_fit, within_rival, Ranking, Scored};
+use crate::starts::{
+    distinct, good_fit, initial_lam, inlier_threshold, is_planar, within_rival, Ranking, Scored,
+    NEAR_TOL, PRIOR_PASSES,
+};
 use crate::status::FitStatus;
+// A full-perspective fit starts from weak-perspective fits: their machinery, not shared rules.
 use crate::weak_perspective::{
-    initial_lam, inlier_threshold, is_planar, set_rotation_start, solve_normalised,
-    starts as weak_starts, NormalisedOutcome, WeakPerspectiveScratch, WpState, NEAR_TOL,
-    PRIOR_PASSES,
+    set_rotation_start, solve_normalised, starts as weak_starts, NormalisedOutcome,
+    WeakPerspectiveScratch, WpState,
 };
 
 pub use crate::fit::{FullPerspectiveAlternative, FullPerspectiveFit};
@@ -152,10 +155,10 @@ fn checked_start_rotation(r0: Option<&Matrix3<f64>>) -> Result<Option<Matrix3<f6
         return Ok(None);
     };
     if let Some(index) = r.transpose().iter().position(|v| !v.is_finite()) {
-        return Err(FitError::NonFinite { name: "R0", index });
+        return Err(InputError::NonFinite { name: "R0", index });
     }
     if !is_rotation(r, 1e-6) {
-        return Err(FitError::InvalidParameter {
+        return Err(InputError::InvalidParameter {
             name: "R0",
             reason: "must be a proper rotation matrix (orthonormal, det +1)".into(),
         });
@@ -418,7 +421,7 @@ fn finish(
         .chain(&fit.projection.depths)
         .all(|v| v.is_finite());
     if !finite || !fit.residual.is_finite() {
-        return Err(FitError::IllConditioned("full perspective"));
+        return Err(InputError::IllConditioned("full perspective"));
     }
     Ok(fit)
 }

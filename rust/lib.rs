@@ -31,7 +31,7 @@ mod python;
 
 pub use batch::{fit_full_perspective_batch, fit_weak_perspective_batch, BatchError};
 pub use camera::Intrinsics;
-pub use error::{FitError, Result};
+pub use error::{InputError, InputErrorKind, Result};
 pub use fit::{
     Alternative, Fit, FullPerspective, FullPerspectiveAlternative, FullPerspectiveFit, Placement,
     Projection, WeakPerspective, WeakPerspectiveAlternative, WeakPerspectiveFit,

@@ -5,7 +5,7 @@
 
 use nalgebra::{Matrix2, Vector2};
 
-use crate::error::{FitError, Result};
+use crate::error::{InputError, Result};
 use crate::shape::{Axes, ShapeModel};
 
 /// How strongly the shape coefficients are pulled towards the mean shape.
@@ -88,7 +88,7 @@ impl FitOptions {
     pub(crate) fn validate(&self) -> Result<()> {
         if let Prior::Fixed(lam) = self.lam {
             if !(lam >= 0.0) || !lam.is_finite() {
-                return Err(FitError::InvalidParameter {
+                return Err(InputError::InvalidParameter {
                     name: "lam",
                     reason: format!("must be finite and >= 0, got {lam}"),
                 });
@@ -96,20 +96,20 @@ impl FitOptions {
         }
         if let Robust::Scale(c) = self.robust {
             if !(c > 0.0) || !c.is_finite() {
-                return Err(FitError::InvalidParameter {
+                return Err(InputError::InvalidParameter {
                     name: "robust_scale",
                     reason: format!("must be finite and > 0 px, got {c}"),
                 });
             }
         }
         if self.max_iter == 0 {
-            return Err(FitError::InvalidParameter {
+            return Err(InputError::InvalidParameter {
                 name: "max_iter",
                 reason: "must be >= 1".into(),
             });
         }
         if !(self.tol >= 0.0) || !self.tol.is_finite() {
-            return Err(FitError::InvalidParameter {
+            return Err(InputError::InvalidParameter {
                 name: "tol",
                 reason: format!("must be finite and >= 0, got {}", self.tol),
             });
@@ -140,7 +140,7 @@ impl Observations {
     ) -> Result<()> {
         let p = model.num_keypoints();
         if keypoints.len() != p {
-            return Err(FitError::Shape {
+            return Err(InputError::Shape {
                 name: "keypoints",
                 expected: format!("({p}, 2) to match the shape model"),
                 got: format!("({}, 2)", keypoints.len()),
@@ -148,7 +148,7 @@ impl Observations {
         }
         for (j, x) in keypoints.iter().enumerate() {
             if let Some(axis) = x.iter().position(|v| !v.is_finite()) {
-                return Err(FitError::NonFinite {
+                return Err(InputError::NonFinite {
                     name: "keypoints",
                     index: 2 * j + axis,
                 });
@@ -158,7 +158,7 @@ impl Observations {
         match weights {
             Some(wt) => {
                 if wt.len() != p {
-                    return Err(FitError::Shape {
+                    return Err(InputError::Shape {
                         name: "weights",
                         expected: format!("({p},) to match the shape model"),
                         got: format!("({},)", wt.len()),
@@ -166,13 +166,13 @@ impl Observations {
                 }
                 for (index, &value) in wt.iter().enumerate() {
                     if !value.is_finite() {
-                        return Err(FitError::NonFinite {
+                        return Err(InputError::NonFinite {
                             name: "weights",
                             index,
                         });
                     }
                     if value < 0.0 {
-                        return Err(FitError::NegativeWeight { index, value });
+                        return Err(InputError::NegativeWeight { index, value });
                     }
                 }
                 self.d.extend_from_slice(wt);
@@ -181,10 +181,10 @@ impl Observations {
         }
         let positive = self.d.iter().filter(|&&x| x > 0.0).count();
         if positive == 0 {
-            return Err(FitError::AllZeroWeights);
+            return Err(InputError::AllZeroWeights);
         }
         if positive < 4 {
-            return Err(FitError::TooFewKeypoints { count: positive });
+            return Err(InputError::TooFewKeypoints { count: positive });
         }
         let sum: f64 = self.d.iter().sum();
         self.weight_sum = sum;
@@ -204,14 +204,14 @@ impl Observations {
         let (big, small) = (0.5 * trace + disc, 0.5 * trace - disc);
         if !trace.is_finite() {
             // Overflow is not collinearity: say what it is.
-            return Err(FitError::IllConditioned("keypoint spread"));
+            return Err(InputError::IllConditioned("keypoint spread"));
         }
         if !(big > 0.0) || !(small > 1e-12 * big) {
-            return Err(FitError::DegenerateKeypoints);
+            return Err(InputError::DegenerateKeypoints);
         }
         let dref = &self.d;
         match Axes::of(model.mean(), |j| dref[j]) {
-            Some(axes) if axes.collinear() => return Err(FitError::DegenerateShape),
+            Some(axes) if axes.collinear() => return Err(InputError::DegenerateShape),
             Some(axes) => self.axes = axes,
             // An overflowed scatter is not collinearity; the fit reports it as ill-conditioned.
             None => {

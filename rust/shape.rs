@@ -2,7 +2,7 @@
 
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
-use crate::error::{FitError, Result};
+use crate::error::{InputError, Result};
 
 /// How many principal components a PCA model keeps.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,14 +33,14 @@ impl ShapeModel {
     pub fn new(mean: Vec<Vector3<f64>>, basis: Vec<Vec<Vector3<f64>>>) -> Result<Self> {
         let p = mean.len();
         if p < 4 {
-            return Err(FitError::InvalidShapeModel(format!(
+            return Err(InputError::InvalidShapeModel(format!(
                 "the mean shape needs at least 4 keypoints, got {p}"
             )));
         }
         check_finite("mean", mean.iter())?;
         for (i, mode) in basis.iter().enumerate() {
             if mode.len() != p {
-                return Err(FitError::InvalidShapeModel(format!(
+                return Err(InputError::InvalidShapeModel(format!(
                     "basis mode {i} has {} keypoints but the mean has {p}",
                     mode.len()
                 )));
@@ -50,7 +50,7 @@ impl ShapeModel {
         check_finite("basis", flat.iter())?;
         let all: Vec<usize> = (0..p).collect();
         if Axes::of(&mean, |_| 1.0).is_some_and(|a| a.collinear()) {
-            return Err(FitError::InvalidShapeModel(
+            return Err(InputError::InvalidShapeModel(
                 "the mean shape's keypoints are collinear or coincide".into(),
             ));
         }
@@ -73,13 +73,13 @@ impl ShapeModel {
         let mut seen = vec![false; p];
         for &j in order {
             if j >= p || std::mem::replace(&mut seen[j], true) {
-                return Err(FitError::InvalidShapeModel(format!(
+                return Err(InputError::InvalidShapeModel(format!(
                     "order {order:?} is not a permutation of the {p} keypoints"
                 )));
             }
         }
         if order.len() != p {
-            return Err(FitError::InvalidShapeModel(format!(
+            return Err(InputError::InvalidShapeModel(format!(
                 "order has {} entries for {p} keypoints",
                 order.len()
             )));
@@ -102,7 +102,7 @@ impl ShapeModel {
     /// deserialised rather than built).
     pub fn check(&self) -> Result<()> {
         let p = self.mean.len();
-        let bad = |why: String| Err(FitError::InvalidShapeModel(why));
+        let bad = |why: String| Err(InputError::InvalidShapeModel(why));
         if p < 4 {
             return bad(format!(
                 "the mean shape needs at least 4 keypoints, got {p}"
@@ -151,21 +151,21 @@ impl ShapeModel {
         components: Components,
     ) -> Result<Self> {
         if n == 0 || p == 0 || instances.len() != n * p * 3 {
-            return Err(FitError::Shape {
+            return Err(InputError::Shape {
                 name: "instances",
                 expected: "(n, p, 3) with n, p > 0".into(),
                 got: format!("{} values for n={n}, p={p}", instances.len()),
             });
         }
         if let Some(index) = instances.iter().position(|x| x.is_infinite()) {
-            return Err(FitError::NonFinite {
+            return Err(InputError::NonFinite {
                 name: "instances",
                 index,
             });
         }
         match components {
             Components::Variance(v) if !(v > 0.0 && v <= 1.0) => {
-                return Err(FitError::InvalidParameter {
+                return Err(InputError::InvalidParameter {
                     name: "variance",
                     reason: format!("must lie in (0, 1], got {v}"),
                 })
@@ -181,7 +181,7 @@ impl ShapeModel {
             .collect();
         let q = kept.len();
         if q < 4 {
-            return Err(FitError::InvalidShapeModel(format!(
+            return Err(InputError::InvalidShapeModel(format!(
                 "only {q} keypoints are present in every instance; at least 4 are needed"
             )));
         }
@@ -198,7 +198,7 @@ impl ShapeModel {
                 / q as f64;
             let size = var.map(f64::sqrt).mean();
             if !(size > 0.0) || !size.is_finite() {
-                return Err(FitError::InvalidShapeModel(format!(
+                return Err(InputError::InvalidShapeModel(format!(
                     "instance {a} has all its kept keypoints at one point"
                 )));
             }
@@ -222,14 +222,14 @@ impl ShapeModel {
             .map(|j| Vector3::new(mean_row[3 * j], mean_row[3 * j + 1], mean_row[3 * j + 2]))
             .collect();
         if Axes::of(&mean, |_| 1.0).is_some_and(|a| a.collinear()) {
-            return Err(FitError::InvalidShapeModel(
+            return Err(InputError::InvalidShapeModel(
                 "the mean shape's keypoints are collinear".into(),
             ));
         }
 
         let (modes, explained) = match (n, components) {
             (_, Components::Count(0)) => (Vec::new(), Vec::new()),
-            (1, _) => return Err(FitError::InvalidShapeModel(
+            (1, _) => return Err(InputError::InvalidShapeModel(
                 "one instance has no variation to model: pass n_components=0 for its mean alone"
                     .into(),
             )),
@@ -250,7 +250,7 @@ impl ShapeModel {
     /// Attach keypoint names (one per model keypoint).
     pub fn with_keypoint_names(mut self, names: Vec<String>) -> Result<Self> {
         if names.len() != self.num_keypoints() {
-            return Err(FitError::InvalidShapeModel(format!(
+            return Err(InputError::InvalidShapeModel(format!(
                 "{} keypoint names given for {} keypoints",
                 names.len(),
                 self.num_keypoints()
@@ -266,7 +266,7 @@ impl ShapeModel {
     pub fn with_coeff_std(mut self, std: Vec<f64>) -> Result<Self> {
         let k = self.num_components();
         if std.len() != k {
-            return Err(FitError::InvalidParameter {
+            return Err(InputError::InvalidParameter {
                 name: "coeff_std",
                 reason: format!("{} values given for {k} modes", std.len()),
             });
@@ -276,7 +276,7 @@ impl ShapeModel {
             .enumerate()
             .find(|(_, v)| !(**v > 0.0) || !v.is_finite())
         {
-            return Err(FitError::InvalidParameter {
+            return Err(InputError::InvalidParameter {
                 name: "coeff_std",
                 reason: format!("must be finite and > 0, but coeff_std[{i}] = {v}"),
             });
@@ -372,7 +372,7 @@ fn principal_modes(
 ) -> Result<(Vec<Vector3<f64>>, Vec<f64>)> {
     let svd = data
         .thin_svd()
-        .map_err(|e| FitError::InvalidShapeModel(format!("PCA did not converge: {e:?}")))?;
+        .map_err(|e| InputError::InvalidShapeModel(format!("PCA did not converge: {e:?}")))?;
     let sigma: Vec<f64> = svd.S().column_vector().iter().copied().collect();
     let total: f64 = sigma.iter().map(|s| s * s).sum();
     let fractions: Vec<f64> = if total > 0.0 {
@@ -388,14 +388,14 @@ fn principal_modes(
         .filter(|&(&f, &s)| f > 1e-12 && s / ((n - 1) as f64).sqrt() > 1e-9)
         .count();
     if available == 0 && !matches!(components, Components::Count(0)) {
-        return Err(FitError::InvalidShapeModel(format!(
+        return Err(InputError::InvalidShapeModel(format!(
             "the {n} instances do not vary (after centring and normalising): no mode to model; \
              pass n_components=0 for their mean alone"
         )));
     }
     let k = match components {
         Components::Count(k) if k > available => {
-            return Err(FitError::InvalidParameter {
+            return Err(InputError::InvalidParameter {
                 name: "n_components",
                 reason: format!("{k} requested but the instances span only {available} modes"),
             })
@@ -432,7 +432,7 @@ fn principal_modes(
 fn check_finite<'a>(name: &'static str, pts: impl Iterator<Item = &'a Vector3<f64>>) -> Result<()> {
     for (j, x) in pts.enumerate() {
         if let Some(axis) = x.iter().position(|v| !v.is_finite()) {
-            return Err(FitError::NonFinite {
+            return Err(InputError::NonFinite {
                 name,
                 index: 3 * j + axis,
             });

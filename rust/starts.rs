@@ -1,11 +1,26 @@
-//! The schedule of starts both fits share: when a start is good enough to stop, which start wins
-//! (every start scored by one objective, the truncated cost at a common prior weight λ), and when
-//! the runner-up is reported as an alternative (a rival cost and a distinct rotation).
+//! The schedule both fits share: where a fit starts (the prior weight λ, the robust threshold, the
+//! planar test), when a start is good enough to stop, which start wins (every start scored by one
+//! objective, the truncated cost at a common prior weight λ), when the runner-up is reported as an
+//! alternative (a rival cost and a distinct rotation), and how the automatic prior is polished.
 
 use nalgebra::Matrix3;
 
+use crate::observations::{
+    FitOptions, Observations, Prior, Robust, AUTO_PRIOR_START, AUTO_ROBUST_SCALE,
+};
 use crate::rotation::rotation_error_deg;
 use crate::status::FitStatus;
+
+/// Gradient tolerance of a solve that is followed by a polish at a re-estimated prior.
+pub(crate) const NEAR_TOL: f64 = 1e-4;
+
+/// Re-estimations of the automatic prior at the end of a fit (see [`Prior::Auto`]).
+pub(crate) const PRIOR_PASSES: usize = 3;
+
+/// Shapes thinner than this (smallest over middle axis of their weighted keypoints) are treated as
+/// planar: their depth reversal fits weak-perspective keypoints (nearly) as well as the truth, so
+/// both solutions are always refined and reported.
+pub const PLANAR_THICKNESS: f64 = 0.1;
 
 /// A second start is refined, and reported, when its cost is within this factor of the first's.
 pub(crate) const RIVAL_RATIO: f64 = 4.0;
@@ -108,5 +123,27 @@ mod tests {
         assert!(!rivals(false, 1.0, 4.1, 1.0) && rivals(true, 1.0, 100.0, 1.0));
         assert!(rivals(false, 0.0, 0.0, 1.0)); // two exact fits
         assert!(!distinct(&Matrix3::identity(), &Matrix3::identity()));
+    }
+}
+
+/// Whether the weighted mean shape is thin enough for the planar ambiguity.
+pub(crate) fn is_planar(obs: &Observations) -> bool {
+    obs.axes.thickness() < PLANAR_THICKNESS
+}
+
+/// The starting prior weight, normalised.
+pub(crate) fn initial_lam(opts: &FitOptions, spread: f64) -> f64 {
+    match opts.lam {
+        Prior::Fixed(lam) => lam / (spread * spread),
+        Prior::Auto => AUTO_PRIOR_START * AUTO_PRIOR_START,
+    }
+}
+
+/// The squared inlier threshold on `d_j ‖r_j‖²`, normalised (unit keypoint spread).
+pub(crate) fn inlier_threshold(opts: &FitOptions, spread: f64) -> Option<f64> {
+    match opts.robust {
+        Robust::Off => None,
+        Robust::Scale(c) => Some((c / spread).powi(2)),
+        Robust::Auto => Some(AUTO_ROBUST_SCALE * AUTO_ROBUST_SCALE),
     }
 }

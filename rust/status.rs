@@ -20,6 +20,29 @@ pub enum FitStatus {
 }
 
 impl FitStatus {
+    /// Every stop reason, in declaration order (Python checks each has its `Status`).
+    pub const ALL: [FitStatus; 5] = [
+        Self::Converged,
+        Self::MaxIterations,
+        Self::Stalled,
+        Self::NoDescent,
+        Self::PointsBehindCamera,
+    ];
+
+    /// The reason's place in [`Self::ALL`]: the match has no wildcard, so a new variant does not
+    /// compile (under `cargo test`) until it has a place, and the test below finds it missing
+    /// from `ALL`.
+    #[cfg(test)]
+    const fn index(self) -> usize {
+        match self {
+            Self::Converged => 0,
+            Self::MaxIterations => 1,
+            Self::Stalled => 2,
+            Self::NoDescent => 3,
+            Self::PointsBehindCamera => 4,
+        }
+    }
+
     /// The snake_case name used in Python and in results files.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -39,5 +62,17 @@ impl FitStatus {
 impl fmt::Display for FitStatus {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.as_str())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::FitStatus;
+
+    #[test]
+    fn all_holds_every_stop_reason_once_in_order() {
+        for (i, s) in FitStatus::ALL.iter().enumerate() {
+            assert_eq!(s.index(), i, "{s} is out of place in FitStatus::ALL");
+        }
     }
 }

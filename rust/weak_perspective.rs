@@ -9,15 +9,13 @@
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 
-use crate::error::{FitError, Result};
+use crate::error::{InputError, Result};
 use crate::fit::WeakPerspective;
 use crate::lm::{
     accumulate_point, add_shape_prior, minimize, shape_prior_methods, symmetrize, LeastSquares,
     LmOutcome, LmScratch,
 };
-use crate::observations::{
-    FitOptions, Observations, Prior, Robust, AUTO_PRIOR_START, AUTO_ROBUST_SCALE,
-};
+use crate::observations::{FitOptions, Observations, Prior};
 use crate::relaxation::{planar_pair, relax};
 use crate::robust::{
     graduated_non_convexity, mean_noise_var, polish_prior, truncated_cost, weighted_residuals,
@@ -25,25 +23,17 @@ use crate::robust::{
 };
 use crate::rotation::{exp_so3, skew};
 use crate::shape::{Axes, ShapeModel};
-use crate::starts::{distinct, good_fit, rivals, within_rival};
+use crate::starts::{
+    distinct, good_fit, initial_lam, inlier_threshold, is_planar, rivals, within_rival, NEAR_TOL,
+    PRIOR_PASSES,
+};
 use crate::status::FitStatus;
-
-/// Gradient tolerance of a solve that is followed by a polish at a re-estimated prior.
-pub(crate) const NEAR_TOL: f64 = 1e-4;
-
-/// Re-estimations of the automatic prior at the end of a fit (see [`Prior::Auto`]).
-pub(crate) const PRIOR_PASSES: usize = 3;
 
 /// Alternation sweeps before the joint finish: enough to settle the coupled scale and shape.
 const SWEEPS: usize = 3;
 
 pub use crate::fit::{WeakPerspectiveAlternative, WeakPerspectiveFit};
-pub use crate::starts::DISTINCT_DEG;
-
-/// Shapes thinner than this (smallest over middle axis of their weighted keypoints) are treated as
-/// planar: their depth reversal fits weak-perspective keypoints (nearly) as well as the truth, so
-/// both solutions are always refined and reported.
-pub const PLANAR_THICKNESS: f64 = 0.1;
+pub use crate::starts::{DISTINCT_DEG, PLANAR_THICKNESS};
 
 /// Buffers of a fit, reused across fits (see [`crate::batch`]).
 #[derive(Debug, Default, Clone)]
@@ -143,7 +133,7 @@ pub fn fit_weak_perspective_with(
         .all(|v| v.is_finite());
     let scale = fit.projection.scale;
     if !finite || !(scale > 0.0) || !scale.is_finite() || !fit.residual.is_finite() {
-        return Err(FitError::IllConditioned("weak perspective"));
+        return Err(InputError::IllConditioned("weak perspective"));
     }
     Ok(fit)
 }
@@ -157,28 +147,6 @@ pub(crate) struct NormalisedOutcome {
     pub lam: f64,
     /// Squared inlier threshold, `None` with the robust loss off.
     pub c2: Option<f64>,
-}
-
-/// Whether the weighted mean shape is thin enough for the planar ambiguity.
-pub(crate) fn is_planar(obs: &Observations) -> bool {
-    obs.axes.thickness() < PLANAR_THICKNESS
-}
-
-/// The starting prior weight, normalised.
-pub(crate) fn initial_lam(opts: &FitOptions, spread: f64) -> f64 {
-    match opts.lam {
-        Prior::Fixed(lam) => lam / (spread * spread),
-        Prior::Auto => AUTO_PRIOR_START * AUTO_PRIOR_START,
-    }
-}
-
-/// The squared inlier threshold on `d_j ‖r_j‖²`, normalised (unit keypoint spread).
-pub(crate) fn inlier_threshold(opts: &FitOptions, spread: f64) -> Option<f64> {
-    match opts.robust {
-        Robust::Off => None,
-        Robust::Scale(c) => Some((c / spread).powi(2)),
-        Robust::Auto => Some(AUTO_ROBUST_SCALE * AUTO_ROBUST_SCALE),
-    }
 }
 
 /// The fit on the unit-spread observations in `scratch.obs`; the winner is left in `states[0]`

@@ -108,3 +108,12 @@ def test_methods_and_weightings_are_enums_that_accept_strings(estimator):
     uv = project(X, np.eye(3), np.array([0.0, 0.0, 700.0]))
     pose = estimator.fit(8, uv, np.ones(len(X)), K=K, method="fp", weighting="uniform")
     assert pose.method is Method.FP and isinstance(pose.pose, MetricPose)
+
+
+def test_every_stop_reason_of_the_rust_fits_has_its_status():
+    from semkp_rs import _core
+    from semkp_rs.poses import Status
+
+    assert _core.FIT_STATUSES == ["converged", "max_iterations", "stalled", "no_descent", "points_behind_camera"]
+    for name in _core.FIT_STATUSES:
+        assert Status(name).value == name  # ValueError names a stop reason Status lacks

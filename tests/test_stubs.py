@@ -27,7 +27,9 @@ def test_every_stubbed_function_has_the_module_signature():
 def test_every_stubbed_class_member_exists_and_nothing_public_is_unstubbed():
     classes = {n.name: n for n in _stub_tree().body if isinstance(n, ast.ClassDef)}
     exported = {n for n in dir(core) if not n.startswith("_")}
-    stubbed = set(classes) | {n.name for n in _stub_tree().body if isinstance(n, ast.FunctionDef)}
+    constants = {n.target.id for n in _stub_tree().body if isinstance(n, ast.AnnAssign)}
+    stubbed = set(classes) | constants | {n.name for n in _stub_tree().body if isinstance(n, ast.FunctionDef)}
+    assert constants <= exported, constants - exported
     assert exported - {"core"} <= stubbed | {"FloatArray", "ArrayLike"}, exported - stubbed
     for name, node in classes.items():
         cls = getattr(core, name)

@@ -9,6 +9,9 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 ArrayLike = npt.ArrayLike
 
+#: Every stop reason a fit reports, as results name them (each one is a ``semkp_rs.poses.Status``).
+FIT_STATUSES: list[str]
+
 class SemkpError(ValueError): ...
 class ShapeModelError(SemkpError): ...
 class ArgumentError(SemkpError): ...

@@ -4,7 +4,7 @@ use pyo3::create_exception;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::FitError as CoreError;
+use crate::InputError as CoreError;
 
 create_exception!(
     semkp_rs,

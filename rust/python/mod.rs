@@ -40,6 +40,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rotation_error_deg, m)?)?;
     m.add_function(wrap_pyfunction!(project_to_so3, m)?)?;
     m.add_function(wrap_pyfunction!(check_intrinsics, m)?)?;
+    // Every stop reason a fit reports (Python's Status must name each).
+    let statuses: Vec<&str> = crate::FitStatus::ALL.iter().map(|s| s.as_str()).collect();
+    m.add("FIT_STATUSES", statuses)?;
     m.add("SemkpError", py.get_type::<SemkpError>())?;
     m.add("ShapeModelError", py.get_type::<ShapeModelError>())?;
     m.add("ArgumentError", py.get_type::<ArgumentError>())?;
