@@ -21,7 +21,7 @@ from pathlib import Path
 
 from semkp_rs import limits
 from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, run_local
-from semkp_rs.engines.jobs import read_records
+from semkp_rs.engines.job_folder import read_records
 from semkp_rs.engines.ray_engine import import_ray, run_ray
 
 

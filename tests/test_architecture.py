@@ -1,6 +1,7 @@
 """docs/architecture.md states the dependency order of the Rust crate and of the Python package;
-this measures both from the tree (module-level imports, ``use crate::`` lines) and checks that the
-document says what the code does: every module listed once, at the layer its imports give it."""
+this measures both from the tree (every import of a package module, a function's too; ``use crate::``
+lines) and checks that the document says what the code does: every module listed once, at the layer
+its imports give it."""
 
 from __future__ import annotations
 
@@ -20,10 +21,12 @@ def _python_modules() -> dict[str, Path]:
 
 
 def _python_imports(f: Path, modules: dict[str, Path]) -> set[str]:
-    """The package's modules ``f`` imports at module level (``from semkp_rs.x import y`` is
-    ``x/y.py`` when that is a module, else ``x.py`` or the package ``x/__init__.py``)."""
+    """The package's modules ``f`` imports anywhere — at module level, or inside a function (a lazy
+    import still puts ``f`` above what it imports) — (``from semkp_rs.x import y`` is ``x/y.py``
+    when that is a module, else ``x.py`` or the package ``x/__init__.py``). Third-party imports
+    (torch, ray, … often lazy) are not the package's layering and are left out."""
     found = set()
-    for node in ast.parse(f.read_text()).body:
+    for node in ast.walk(ast.parse(f.read_text())):
         names = []
         if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("semkp_rs"):
             names = [f"{node.module}.{a.name}" for a in node.names] + [node.module]

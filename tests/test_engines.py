@@ -13,7 +13,8 @@ import pytest
 import semkp_rs as sk
 from semkp_rs.bop_results import read_results
 from semkp_rs.cli import main, sample_dataset
-from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, image_tasks, jobs, run_local
+from semkp_rs.datasets.frames import image_digest
+from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, image_tasks, job_folder, jobs, run_local
 
 RGB = sample_dataset() / "test" / "000002" / "rgb"
 K_ARG = "572.4114,573.57043,325.2611,242.04899"
@@ -22,7 +23,7 @@ SPEC = EstimatorSpec(hypotheses=8)
 
 def _poses(folder: Path) -> list[dict]:
     """The records without their running times (which differ from run to run)."""
-    return jobs.read_records(folder, times=False)
+    return job_folder.read_records(folder, times=False)
 
 
 @pytest.fixture()
@@ -350,7 +351,7 @@ def test_merge_leaves_failed_and_non_finite_poses_out_of_the_bop_file(images, tm
             "failure": None, "time_s": 0.01}  # fmt: skip
     objects = [pose, {**pose, "object": 5, "t": [1.0, None, 3.0]}, {**pose, "object": 6, "failure": "no"}]
     record = {"key": tasks[0].key, "image": tasks[0].path, "scene_id": 0, "im_id": 750, "objects": objects,
-              "error": None, "detect_s": 0.0, "sha256": jobs.image_digest(tasks[0].path)}  # fmt: skip
+              "error": None, "detect_s": 0.0, "sha256": image_digest(tasks[0].path)}  # fmt: skip
     job.write_part([json.dumps(record)])
     assert job.merge()
     assert [e.obj_id for e in read_results(tmp_path / "m" / "results.csv")] == [1]
@@ -399,14 +400,14 @@ def test_a_job_knows_its_images_by_content(images, tmp_path):
     assert run_local(JobFolder(out, tasks, SPEC), SPEC, threads=1, progress=False) == 2
     assert JobFolder(out, tasks, SPEC).merge()
     before = _poses(out)
-    assert before[0]["sha256"] == jobs.image_digest(images / "000750.png")
+    assert before[0]["sha256"] == image_digest(images / "000750.png")
     shutil.copy(images / "000850.png", images / "000750.png")  # replaced in place, same name
     job = JobFolder(out, tasks, SPEC)
     assert [t.key for t in job.todo()] == [tasks[0].key]
     assert run_local(job, SPEC, threads=1, progress=False) == 1
     assert JobFolder(out, tasks, SPEC).merge()
     after = _poses(out)
-    assert after[0]["sha256"] == jobs.image_digest(images / "000850.png") != before[0]["sha256"]
+    assert after[0]["sha256"] == image_digest(images / "000850.png") != before[0]["sha256"]
     assert after[0]["objects"] != before[0]["objects"] and after[1] == before[1]
 
 

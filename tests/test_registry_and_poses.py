@@ -114,6 +114,7 @@ def test_every_stop_reason_of_the_rust_fits_has_its_status():
     from semkp_rs import _core
     from semkp_rs.poses import Status
 
-    assert _core.FIT_STATUSES == ["converged", "max_iterations", "stalled", "no_descent", "points_behind_camera"]
+    stops = ["converged", "max_iterations", "stalled", "no_descent", "points_behind_camera"]
+    assert _core.FIT_STATUSES == stops
     for name in _core.FIT_STATUSES:
         assert Status(name).value == name  # ValueError names a stop reason Status lacks

@@ -82,7 +82,7 @@ def _overlays(job, spec, count: int, redraw: bool) -> None:
     and a label "name, pose score 0.83"; with unchanged results (not ``redraw``), only those not
     drawn yet."""
     from semkp_rs import predict_outputs as po
-    from semkp_rs.engines.jobs import has_metric_pose, read_records
+    from semkp_rs.engines.job_folder import has_metric_pose, read_records
     from semkp_rs.files import read_image
     from semkp_rs.viz import draw_axes, draw_boxes, draw_mesh, object_colour, save_png
 

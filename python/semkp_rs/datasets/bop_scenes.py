@@ -23,7 +23,8 @@ from semkp_rs.errors import DatasetError
 MODELS_FOLDERS = ("models_eval", "models")
 #: Image folders and file types of a BOP scene, in the order they are tried.
 IMAGE_FOLDERS = ("rgb", "gray")
-IMAGE_SUFFIXES = (".png", ".jpg", ".tif")
+#: (A job's folder listing takes more types: :data:`semkp_rs.datasets.frames.IMAGE_SUFFIXES`.)
+BOP_IMAGE_SUFFIXES = (".png", ".jpg", ".tif")
 
 #: A discrete symmetry: (R_k (3,3), t_k (3,)) in the model frame, identity excluded.
 Symmetry = tuple[np.ndarray, np.ndarray]
@@ -70,12 +71,12 @@ def image_path(scene_dir: Path, im_id: int, missing_ok: bool = False) -> Path:
     none there, a :class:`DatasetError`, or with ``missing_ok`` the path BOP names first (a batch
     job's record of that frame then says it is missing)."""
     for folder in IMAGE_FOLDERS:
-        for ext in IMAGE_SUFFIXES:
+        for ext in BOP_IMAGE_SUFFIXES:
             p = scene_dir / folder / f"{im_id:06d}{ext}"
             if p.exists() or p.is_symlink():
                 return p
     if missing_ok:
-        return scene_dir / IMAGE_FOLDERS[0] / f"{im_id:06d}{IMAGE_SUFFIXES[0]}"
+        return scene_dir / IMAGE_FOLDERS[0] / f"{im_id:06d}{BOP_IMAGE_SUFFIXES[0]}"
     raise DatasetError(f"no image for id {im_id} in {scene_dir}/rgb")
 
 

@@ -1,8 +1,11 @@
 """Batch pose jobs over many images, on this machine (:mod:`.local`, the default) or a Ray
 cluster (:mod:`.ray_engine`, ``pip install 'semkp[ray]'``); both write the same output folder
-(:mod:`.jobs`)."""
+(:mod:`.job_folder`), posed by the workers of :mod:`.jobs` from the images of
+:mod:`semkp_rs.datasets.frames` (re-exported here)."""
 
-from semkp_rs.engines.jobs import EstimatorSpec, ImageTask, JobFolder, dataset_tasks, image_tasks
+from semkp_rs.datasets.frames import ImageTask, dataset_tasks, image_tasks
+from semkp_rs.engines.job_folder import JobFolder
+from semkp_rs.engines.jobs import EstimatorSpec
 from semkp_rs.engines.local import run_local
 
 #: The engines ``--engine`` names.

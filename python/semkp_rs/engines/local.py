@@ -5,7 +5,8 @@ from __future__ import annotations
 from tqdm import tqdm
 
 from semkp_rs import limits
-from semkp_rs.engines.jobs import BLOCK_SIZE, EstimatorSpec, JobFolder, PoseWorker, to_json
+from semkp_rs.engines.job_folder import JobFolder, image_record, to_json
+from semkp_rs.engines.jobs import BLOCK_SIZE, EstimatorSpec, PoseWorker
 
 
 def run_local(job: JobFolder, spec: EstimatorSpec, threads: int | None = None, progress: bool = True) -> int:
@@ -20,7 +21,7 @@ def run_local(job: JobFolder, spec: EstimatorSpec, threads: int | None = None, p
     try:
         block: list[str] = []
         for task in tqdm(todo, desc="images", unit="image", disable=not progress):
-            block.append(to_json(worker.run(task)))
+            block.append(to_json(image_record(worker.run(task))))
             if len(block) == BLOCK_SIZE:
                 job.write_part(block)
                 block = []

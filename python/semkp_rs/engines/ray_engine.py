@@ -1,11 +1,13 @@
-"""The Ray engine: the job's images as a Ray Dataset, posed by an actor pool that holds one
-:class:`~semkp_rs.engines.jobs.PoseWorker` (its ONNX sessions, loaded once) per actor, streamed
-back to the driver, which writes the parts. Ray Data retries what fails — an actor whose process
-dies is restarted and its batch run again — so every image is posed exactly once; an image that
-fails for its own reasons is a record with its error, not a failure of the job."""
+"""The Ray engine: the job's images as a Ray Dataset, posed by a pool of actors
+(:class:`PoseActor`), each holding one :class:`~semkp_rs.engines.jobs.PoseWorker` (its ONNX
+sessions, loaded once), streamed back to the driver, which writes the parts. Ray Data retries
+what fails — an actor whose process dies is restarted and its batch run again — so every image
+is posed exactly once; an image that fails for its own reasons is a record with its error, not a
+failure of the job."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import pickle
@@ -14,21 +16,16 @@ import socket
 import subprocess
 import sys
 import threading
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 
 from tqdm import tqdm
 
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.engines.jobs import (
-    BLOCK_SIZE,
-    EstimatorSpec,
-    JobFolder,
-    PoseWorker,
-    answer_frame,
-    task_json,
-    worker_threads,
-)
+from semkp_rs.datasets.frames import ImageTask
+from semkp_rs.engines.job_folder import JobFolder, image_record, task_json, to_json
+from semkp_rs.engines.jobs import BLOCK_SIZE, EstimatorSpec, PoseWorker, worker_threads
 from semkp_rs.errors import SemkpError
 
 
@@ -263,7 +260,7 @@ def run_ray(
         # An actor pool restarts a dead actor and reruns its batch (Ray Data's defaults for actors:
         # unlimited restarts and task retries).
         posed = data.map_batches(
-            PoseWorker,
+            PoseActor,
             fn_constructor_kwargs=worker,
             batch_size=BLOCK_SIZE,
             compute=ray.data.ActorPoolStrategy(size=n),
@@ -283,20 +280,46 @@ def run_ray(
         return done
 
 
+class PoseActor:
+    """An actor of :func:`run_ray`, Ray Data's ``map_batches`` entry: one :class:`PoseWorker`
+    (built once), a batch of tasks (as JSON columns) → their records as JSON lines.
+
+    ``crash_once`` (fault tests): the first batch that finds this file deletes it and kills its
+    worker process."""
+
+    def __init__(self, spec: EstimatorSpec, threads: int | None = None, crash_once: str | None = None):
+        self.worker = PoseWorker(spec, threads)
+        self.crash_once = crash_once
+
+    def __call__(self, batch: dict) -> dict:
+        if self.crash_once:
+            try:
+                os.remove(self.crash_once)
+            except FileNotFoundError:
+                pass
+            else:
+                os._exit(1)  # as a killed node would: no cleanup, no exception
+        tasks = [ImageTask(**json.loads(t)) for t in batch["task"]]
+        records = [to_json(image_record(self.worker.run(t))) for t in tasks]
+        return {"key": [t.key for t in tasks], "record": records}
+
+
 class FrameWorker:
     """An actor of :func:`map_frames`: an estimator built from its spec (its ONNX sessions loaded
-    once), answering pickled frame requests with :func:`~semkp_rs.engines.jobs.answer_frame` —
-    ``{"kind": "detect", …}`` (detections and their time) or ``{"kind": "pose", …}``
-    (``estimate_variants``' poses), as the local engine answers them."""
+    once), answering pickled frame requests with the ``answer`` function its caller gives it
+    (the evaluation's :func:`~semkp_rs.evaluation.frames.answer_frame`: ``{"kind": "detect", …}``
+    → detections and their time, ``{"kind": "pose", …}`` → ``estimate_variants``' poses), as the
+    local engine answers them."""
 
-    def __init__(self, spec: EstimatorSpec, threads: int):
+    def __init__(self, spec: EstimatorSpec, threads: int, answer: Callable):
         self.estimator = spec.build(threads)
+        self.answer = answer
 
     def __call__(self, batch: dict) -> dict:
         answers = []
         for r in batch["request"]:
             try:
-                answer = answer_frame(self.estimator, pickle.loads(r))
+                answer = self.answer(self.estimator, pickle.loads(r))
             except SemkpError as e:  # a frame's own error: raised again by the driver, as locally
                 answer = _Failed(e)
             answers.append(pickle.dumps(answer))
@@ -311,12 +334,13 @@ class _Failed:
 
 
 def map_frames(
-    requests: list[dict], spec: EstimatorSpec, address: str | None = None, progress: bool = True,
-    desc: str = "frames",
+    requests: list[dict], spec: EstimatorSpec, answer: Callable, address: str | None = None,
+    progress: bool = True, desc: str = "frames",
 ) -> list:  # fmt: skip
-    """Each request's answer (:class:`FrameWorker`), in order, computed by an actor pool of one
-    actor per CPU of the cluster at ``address`` (None: the one this process is connected to, else
-    a new local one)."""
+    """Each request's ``answer(estimator, request)`` (:class:`FrameWorker`; ``answer`` a
+    module-level function, which the actors import by name), in order, computed by an actor pool of
+    one actor per CPU of the cluster at ``address`` (None: the one this process is connected to,
+    else a new local one)."""
     ray = import_ray()
     if not requests:
         return []
@@ -329,8 +353,8 @@ def map_frames(
         # At least one block per actor (while there are items), so every actor gets work.
         blocks = min(len(items), max(n, math.ceil(len(items) / BLOCK_SIZE)))
         answered = ray.data.from_items(items, override_num_blocks=blocks).map_batches(
-            FrameWorker, fn_constructor_kwargs={"spec": spec, "threads": 1}, batch_size=BLOCK_SIZE,
-            compute=ray.data.ActorPoolStrategy(size=n), num_cpus=1,
+            FrameWorker, fn_constructor_kwargs={"spec": spec, "threads": 1, "answer": answer},
+            batch_size=BLOCK_SIZE, compute=ray.data.ActorPoolStrategy(size=n), num_cpus=1,
         )  # fmt: skip
         out: list = [None] * len(items)
         with tqdm(total=len(items), desc=desc, unit="image", disable=not progress) as bar:
@@ -379,6 +403,7 @@ def map_indices(count: int, init, args, job, progress: bool, unit: str, address:
 __all__ = [
     "ClusterUnreachableError",
     "FrameWorker",
+    "PoseActor",
     "VERBOSE_ENV",
     "check_address",
     "quiet_ray",

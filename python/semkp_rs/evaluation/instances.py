@@ -28,10 +28,10 @@ from semkp_rs.bop_results import (
 from semkp_rs.camera import project
 from semkp_rs.datasets.bop import BOP_MIN_VISIB, BopDataset, BopInstance, find_split
 from semkp_rs.datasets.bop_scenes import ModelsInfo
-from semkp_rs.engines.jobs import answer_frame
 from semkp_rs.errors import DatasetError
 from semkp_rs.evaluation.diagnostics import DIAGNOSIS_ROW_KEYS, diagnosis_row
 from semkp_rs.evaluation.evaluators import detection_scores, error_curves, metric_row, tables
+from semkp_rs.evaluation.frames import answer_frame
 from semkp_rs.evaluation.records import PoseRecord, metric_record, object_facts
 from semkp_rs.evaluation.report import Report, ReportLayout
 from semkp_rs.mesh import read_ply
@@ -99,7 +99,8 @@ def _detect(
     if engine == "ray":
         from semkp_rs.engines.ray_engine import map_frames
 
-        answers = dict(zip(images, map_frames(list(asked.values()), spec, address, progress, "detect")))
+        answered = map_frames(list(asked.values()), spec, answer_frame, address, progress, "detect")
+        answers = dict(zip(images, answered))
     every, kept, seconds = [], [], {}
     for key in tqdm(images, desc="detect", unit="image", disable=not progress or engine != "local"):
         found, dt = answers[key] if engine == "ray" else answer_frame(estimator, asked[key])
@@ -165,7 +166,7 @@ class _Run:
 
     def request(self, key: tuple[int, int], insts: list[BopInstance]) -> dict | None:
         """What posing this frame asks of the estimator (a ``pose`` request of
-        :func:`~semkp_rs.engines.jobs.answer_frame`), or None when no instance has a box."""
+        :func:`~semkp_rs.evaluation.frames.answer_frame`), or None when no instance has a box."""
         boxed = [i for i in insts if _key(i) in self.box_of]
         if not boxed:
             return None
@@ -392,7 +393,7 @@ def _posed_on_ray(run: _Run, frames, spec, address, progress: bool) -> dict:
     from semkp_rs.engines.ray_engine import map_frames
 
     asked = {key: r for key, insts in frames if (r := run.request(key, insts)) is not None}
-    answers = map_frames(list(asked.values()), spec, address, progress, "evaluate")
+    answers = map_frames(list(asked.values()), spec, answer_frame, address, progress, "evaluate")
     return dict(zip(asked, answers))
 
 
