@@ -9,8 +9,9 @@ parts are timed by module hooks; the ratios are what matter (machines differ by 
     python benches/bench_train_step.py --dataset ../shared/data/lmo [--dataset runs/renders]
         [--steps 20] [--threads 1] [--batch-size 16] [--nchw] [--compile]
 
-``--nchw`` runs the step on NCHW tensors instead of the trainer's channels-last ones, and
-``--compile`` its forward under ``torch.compile``: the two layouts of the same arithmetic that
+``--nchw`` runs the step on NCHW tensors instead of the trainer's channels-last ones,
+``--compile`` its forward under ``torch.compile`` and ``--plain-depthwise`` the wide-kernel depthwise
+convolutions' weight gradient as oneDNN computes it: the layouts of the same arithmetic that
 docs/keypoints.md compares.
 """
 
@@ -23,7 +24,7 @@ import time
 import numpy as np
 import torch
 
-from semkp_rs.training import engine
+from semkp_rs.training import encoder, engine
 from semkp_rs.training.configs import TrainConfig
 from semkp_rs.training.data import CropSampler
 from semkp_rs.training.encoder import freeze_stem
@@ -62,6 +63,8 @@ def main() -> None:
     ap.add_argument("--bf16", action="store_true", help="forward under torch.autocast(cpu, bfloat16)")
     ap.add_argument("--nchw", action="store_true", help="NCHW tensors instead of the trainer's channels-last")
     ap.add_argument("--compile", action="store_true", help="the network's forward under torch.compile")
+    ap.add_argument("--plain-depthwise", action="store_true",
+                    help="oneDNN's weight gradient for the wide-kernel depthwise convolutions")  # fmt: skip
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as out:
         cfg = TrainConfig(dataset=args.dataset, out=out, arch="lite0", threads=args.threads,
@@ -77,6 +80,7 @@ def main() -> None:
         task.frozen = freeze_stem(task.encoder, cfg.frozen_blocks)
         if args.nchw:
             task.model = task.model.to(memory_format=torch.contiguous_format)
+        encoder.WIDE_KERNEL_GRADIENT = not args.plain_depthwise
         if args.compile:
             task.model.forward_all = torch.compile(task.model.forward_all)
         optimizer = task.optimizer()
@@ -116,7 +120,8 @@ def main() -> None:
         rows["loss"] -= sum(fwd.values())
         rows = {**{k: rows[k] for k in list(rows)[:1]}, **fwd, **{k: rows[k] for k in list(rows)[1:]}}
         total = float(np.mean(totals))
-    flags = (("bf16 autocast", args.bf16), ("NCHW", args.nchw), ("compiled", args.compile))
+    flags = (("bf16 autocast", args.bf16), ("NCHW", args.nchw), ("compiled", args.compile),
+             ("plain depthwise gradient", args.plain_depthwise))  # fmt: skip
     extras = "".join(f", {name}" for name, on in flags if on)
     kind = f"lite0 (width {args.width}, {args.frozen_blocks} blocks frozen{extras})"
     print(f"{kind}, batch {args.batch_size}, {args.threads} thread(s), {args.steps} steps: "

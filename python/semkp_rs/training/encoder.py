@@ -40,6 +40,56 @@ def _bn(c: int) -> nn.BatchNorm2d:
     return nn.BatchNorm2d(c, eps=1e-3, momentum=0.01)
 
 
+#: Whether a trainable depthwise convolution whose kernel is wider than its input takes its
+#: weight gradient as shifted products (:class:`_WideKernelDepthwise`); False only to measure.
+WIDE_KERNEL_GRADIENT = True
+
+
+class _WideKernelDepthwise(torch.autograd.Function):
+    """A depthwise convolution whose kernel is wider than its input (the 5×5 kernels on the 4×4
+    features at stride 32 of a 128-px crop), with the same forward pass and input gradient as
+    ``F.conv2d`` and its weight gradient as k² shifted products: oneDNN's own takes 15–30 ms there
+    against 0.4 ms for the forward pass, the products 4 ms, with the same values to rounding
+    (docs/keypoints.md, "Where a training step's time goes")."""
+
+    @staticmethod
+    def forward(ctx, x, weight, stride: int, padding: int):
+        ctx.save_for_backward(x, weight)
+        ctx.stride, ctx.padding = stride, padding
+        return F.conv2d(x, weight, None, stride, padding, 1, x.shape[1])
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight = ctx.saved_tensors
+        s, p, k = ctx.stride, ctx.padding, weight.shape[-1]
+        grad_x = grad_w = None
+        if ctx.needs_input_grad[0]:
+            grad_x = torch.ops.aten.convolution_backward(
+                grad, x, weight, None, [s, s], [p, p], [1, 1], False, [0, 0], x.shape[1], [True, False, False]
+            )[0]
+        if ctx.needs_input_grad[1]:
+            padded = F.pad(x, (p, p, p, p))
+            h, w = grad.shape[-2:]
+            grad_w = torch.empty_like(weight)
+            for i in range(k):
+                for j in range(k):
+                    window = padded[:, :, i : i + (h - 1) * s + 1 : s, j : j + (w - 1) * s + 1 : s]
+                    grad_w[:, 0, i, j] = (window * grad).sum((0, 2, 3))
+        return grad_x, grad_w, None, None
+
+
+def depthwise(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
+    """``conv(x)`` for a depthwise ``conv``; in training, with a kernel wider than ``x``, through
+    :class:`_WideKernelDepthwise`."""
+    k = conv.kernel_size[0]
+    if (
+        WIDE_KERNEL_GRADIENT and conv.training and conv.weight.requires_grad and torch.is_grad_enabled()
+        and k > min(x.shape[-2:])
+    ):  # fmt: skip
+        return _WideKernelDepthwise.apply(x, conv.weight, conv.stride[0], conv.padding[0])
+    return conv(x)
+
+
 class MBConv(nn.Module):
     """Inverted residual: 1×1 expand, k×k depthwise, 1×1 project; a skip when shapes allow."""
 
@@ -58,7 +108,7 @@ class MBConv(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = F.relu6(self._bn0(self._expand_conv(x))) if self.expand else x
-        y = F.relu6(self._bn1(self._depthwise_conv(y)))
+        y = F.relu6(self._bn1(depthwise(self._depthwise_conv, y)))
         y = self._bn2(self._project_conv(y))
         return x + y if self.skip else y
 
