@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from semkp_rs import limits
-from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, run_local
+from semkp_rs.engines import EstimatorConfig, JobFolder, dataset_tasks, run_local
 from semkp_rs.engines.job_folder import read_records
 from semkp_rs.engines.ray_engine import import_ray, run_ray
 
@@ -39,7 +39,7 @@ def main() -> None:
     args = ap.parse_args()
     ids = tuple(int(v) for v in args.image_ids.split(":")) if args.image_ids else None
     tasks = dataset_tasks(args.dataset, None, ids)
-    spec = EstimatorSpec()
+    spec = EstimatorConfig()
     cpus = limits.cpu_count()
     ray = import_ray()
     with tempfile.TemporaryDirectory() as tmp:

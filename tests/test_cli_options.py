@@ -16,7 +16,7 @@ import pytest
 
 import semkp_rs.render.class_renders as class_render_writer
 import semkp_rs.render.synthesis as synthesis
-from semkp_rs.cli import build_parser, main, rendering, training
+from semkp_rs.cli import build_parser, instances, main, rendering, training
 from semkp_rs.cli.options import (
     PARSERS,
     add_config_args,
@@ -27,6 +27,7 @@ from semkp_rs.cli.options import (
 )
 from semkp_rs.config_fields import option
 from semkp_rs.datasets.class_renders import ClassRenderConfig
+from semkp_rs.estimator_config import EstimatorConfig
 from semkp_rs.render.synthesis import SynthesisConfig
 from semkp_rs.training.configs import ClassTrainConfig, DetectorTrainConfig, TrainConfig
 
@@ -343,3 +344,51 @@ def test_render_configs_check_themselves_when_made(tmp_path):
            "config": {**asdict(ClassRenderConfig()), "jpeg_quality": [98, 70]}}  # fmt: skip
     with pytest.raises(DatasetError, match="malformed.*jpeg_quality"):
         check_class_renders(json.loads(json.dumps(raw)), tmp_path, check_files=False)
+
+
+#: Commands that build a PoseEstimator: the EstimatorConfig settings each leaves out, its
+#: required arguments.
+ESTIMATOR_COMMANDS = {
+    "predict": ((), ["image.png"]),
+    "evaluate": (instances.PER_CALL, ["--dataset", "d", "--out", "o"]),
+    "calibrate-score": (instances.PER_CALL, ["--dataset", "d", "--out", "o.onnx"]),
+    "demo": (instances.DEMO_FIXED, []),
+}
+
+
+@pytest.mark.parametrize("command", ESTIMATOR_COMMANDS)
+def test_every_estimator_setting_is_an_option_of_each_command_that_builds_one(command):
+    excluded, required = ESTIMATOR_COMMANDS[command]
+    args = _command_parser(command).parse_args(required)
+    names = {f.name for f in fields(EstimatorConfig)}
+    assert set(excluded) <= names and set(args._config_fields[EstimatorConfig]) == names - set(excluded)
+    # Without the options, the estimator is the default one.
+    assert config_from_args(EstimatorConfig, args) == EstimatorConfig()
+    helps = {}
+    for a in _command_parser(command)._actions:
+        helps.setdefault(a.dest, a.help)  # the field's own option (an alias such as --no-hypotheses follows)
+    for f in fields(EstimatorConfig):
+        if f.name not in excluded:
+            assert helps[f.name].replace("%%", "%").startswith(f.metadata["help"]), f.name
+
+
+def test_the_estimator_options_build_the_config_they_spell():
+    argv = ["image.png", "--model", "m.onnx", "--keypoints", "k.json", "--detector", "d.onnx",
+            "--threads", "3", "--no-robust", "--no-hypotheses", "--second-look", "--method", "epnp",
+            "--weighting", "uniform", "--score-threshold", "0.4"]  # fmt: skip
+    config = config_from_args(EstimatorConfig, _command_parser("predict").parse_args(argv))
+    assert config == EstimatorConfig("m.onnx", "k.json", "d.onnx", 3, False, 0, True, "epnp", "uniform", 0.4)
+    config = config_from_args(EstimatorConfig, _command_parser("evaluate").parse_args(
+        ["--dataset", "d", "--out", "o", "--hypotheses", "8", "--robust"]))  # fmt: skip
+    assert (config.hypotheses, config.robust, config.second_look) == (8, True, False)
+    # A job's identity is the settings that decide its results: the threads are not among them.
+    assert EstimatorConfig(threads=3).identity() == EstimatorConfig().identity()
+    assert "threads" not in EstimatorConfig().identity()
+
+
+def test_from_config_builds_the_estimator_it_describes():
+    from semkp_rs import PoseEstimator
+
+    est = PoseEstimator.from_config(EstimatorConfig(robust=False, hypotheses=5, second_look=True, threads=1))
+    assert (est.hypotheses, est.second_look, est.fit_options.robust) == (5, True, False)
+    assert est.object_detector is not None  # the shipped network comes with the shipped detector

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,11 +15,19 @@ import semkp_rs as sk
 from semkp_rs.bop_results import read_results
 from semkp_rs.cli import main, sample_dataset
 from semkp_rs.datasets.frames import image_digest
-from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, image_tasks, job_folder, jobs, run_local
+from semkp_rs.engines import (
+    EstimatorConfig,
+    JobFolder,
+    dataset_tasks,
+    image_tasks,
+    job_folder,
+    jobs,
+    run_local,
+)
 
 RGB = sample_dataset() / "test" / "000002" / "rgb"
 K_ARG = "572.4114,573.57043,325.2611,242.04899"
-SPEC = EstimatorSpec(hypotheses=8)
+SPEC = EstimatorConfig(hypotheses=8)
 
 
 def _poses(folder: Path) -> list[dict]:
@@ -97,7 +106,7 @@ def test_a_job_folder_holds_one_job(images, tmp_path):
     out = tmp_path / "job"
     JobFolder(out, tasks, SPEC).start()
     with pytest.raises(sk.InvalidParameterError, match="another job"):
-        JobFolder(out, tasks, EstimatorSpec(hypotheses=0))
+        JobFolder(out, tasks, EstimatorConfig(hypotheses=0))
     with pytest.raises(sk.InvalidParameterError, match="another job"):
         JobFolder(out, tasks[:2], SPEC)
     foreign = tmp_path / "foreign"
@@ -273,8 +282,8 @@ def test_ray_gives_the_local_answers_and_survives_a_killed_actor(cluster, images
 def test_evaluate_on_ray_gives_the_local_figures(cluster, tmp_path):
     from semkp_rs.evaluation import evaluate
 
-    spec = EstimatorSpec(hypotheses=8)
-    est = spec.build(threads=1)
+    spec = EstimatorConfig(hypotheses=8)
+    est = sk.PoseEstimator.from_config(replace(spec, threads=1))
     kw = {"boxes": "detect", "overlays": 1, "progress": False, "methods": ("fp", "epnp")}
     local = evaluate(sample_dataset(), tmp_path / "local", est, **kw)
     remote = evaluate(sample_dataset(), tmp_path / "ray", est, engine="ray", spec=spec, **kw)
@@ -363,8 +372,8 @@ def test_a_frame_that_fails_on_ray_raises_the_local_error(cluster, tmp_path):
     data = tmp_path / "lmo"
     shutil.copytree(sample_dataset(), data)
     (data / "test" / "000002" / "rgb" / "000801.png").write_bytes(b"\x89PNG\r\n\x1a\n truncated")
-    spec = EstimatorSpec(hypotheses=0)
-    est = spec.build(threads=1)
+    spec = EstimatorConfig(hypotheses=0)
+    est = sk.PoseEstimator.from_config(replace(spec, threads=1))
     with pytest.raises(sk.InvalidImageError, match="000801"):
         evaluate(data, tmp_path / "l", est, progress=False, methods=("fp",), overlays=0)
     with pytest.raises(sk.InvalidImageError, match="000801"):
@@ -378,7 +387,7 @@ def test_two_jobs_into_one_new_folder_one_claims_it(images, tmp_path):
     start claims the folder, the second is refused while it runs and after it ends."""
     tasks = image_tasks([str(images)])
     out = tmp_path / "both"
-    first, second = JobFolder(out, tasks, SPEC), JobFolder(out, tasks, EstimatorSpec(hypotheses=0))
+    first, second = JobFolder(out, tasks, SPEC), JobFolder(out, tasks, EstimatorConfig(hypotheses=0))
     first.start()
     with pytest.raises(sk.InvalidParameterError, match="in use by another semkp job"):
         second.start()

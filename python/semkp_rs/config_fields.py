@@ -13,8 +13,12 @@ The metadata keys (:data:`CLI_KEYS`):
 - ``flag``: the option's name when it is not ``--`` + the field's name with dashes
   (``--photo-prob`` for ``background_photo_prob``, ``--dataset`` for ``datasets``);
 - ``choices``: the values allowed;
-- ``action``: ``"store_false"`` (a flag that turns a ``True`` default off: ``--no-pretrained``)
-  or ``"append"`` (repeatable, one list item each: ``--dataset a --dataset b``);
+- ``action``: ``"store_false"`` (a flag that turns a ``True`` default off: ``--no-pretrained``),
+  ``"boolean"`` (a ``--x`` / ``--no-x`` pair: ``--robust``, ``--no-robust``) or ``"append"``
+  (repeatable, one list item each: ``--dataset a --dataset b``);
+- ``alias``: ``(flag, value, help)``, a second option that sets the field to ``value``
+  (``--no-hypotheses`` for ``hypotheses=0``);
+- ``metavar``: the option's placeholder in the help (default: its name in capitals);
 - ``parse``: a text parser of :data:`semkp_rs.cli.options.PARSERS` that reads the option's text
   when the config is built: ``"weights"`` (``0.6,0.4``: one finite number per item of the field
   named by ``per``), ``"range"`` (``lo:hi``, written as ``form`` says), ``"intrinsics"``
@@ -35,7 +39,7 @@ from dataclasses import MISSING, field
 from typing import Any
 
 #: The metadata keys :func:`option` accepts beside ``help``.
-CLI_KEYS = ("flag", "choices", "action", "parse", "per", "form", "default_help", "type")
+CLI_KEYS = ("flag", "choices", "action", "alias", "metavar", "parse", "per", "form", "default_help", "type")
 
 
 def option(default: Any = MISSING, help: str = "", *, factory: Any = MISSING, **cli: Any) -> Any:

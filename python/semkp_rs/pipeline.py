@@ -196,6 +196,15 @@ class PoseEstimator:
         boxes = ObjectDetector(object_detector, threads=threads) if object_detector is not None else None
         return cls(detector, models, object_detector=boxes, **fit_options)
 
+    @classmethod
+    def from_config(cls, config) -> PoseEstimator:
+        """The estimator an :class:`~semkp_rs.estimator_config.EstimatorConfig` describes: its
+        files (:meth:`from_files`), threads and fit settings."""
+        return cls.from_files(
+            config.model, config.keypoints, threads=config.threads, object_detector=config.detector,
+            robust=config.robust, hypotheses=config.hypotheses, second_look=config.second_look,
+        )  # fmt: skip
+
     def estimate(
         self,
         image: np.ndarray,

@@ -21,7 +21,8 @@ def is_batch(args: argparse.Namespace) -> bool:
 
 
 def predict_batch(args: argparse.Namespace) -> int:
-    from semkp_rs.engines import EstimatorSpec, JobFolder, dataset_tasks, image_tasks, run_local
+    from semkp_rs.cli.options import config_from_args
+    from semkp_rs.engines import EstimatorConfig, JobFolder, dataset_tasks, image_tasks, run_local
 
     for option, given in (("--box", args.box), ("--object", args.object), ("--dist", args.dist),
                           ("--json", args.json), ("--mesh", args.mesh)):  # fmt: skip
@@ -42,11 +43,7 @@ def predict_batch(args: argparse.Namespace) -> int:
         tasks = dataset_tasks(args.dataset, args.split, parse_id_range(args.image_ids, "--image-ids"))
     else:
         tasks = image_tasks(args.images, parse_intrinsics(args.K))
-    spec = EstimatorSpec(
-        model=args.model, keypoints=args.keypoints, detector=args.detector, robust=args.robust,
-        hypotheses=args.hypotheses, second_look=args.second_look, method=args.method,
-        weighting=args.weighting, score_threshold=args.score_threshold,
-    ).resolved()  # fmt: skip
+    spec = config_from_args(EstimatorConfig, args).resolved()
     job = JobFolder(
         args.out, tasks, spec
     )  # the engine claims it (JobFolder.start), after the arguments' check

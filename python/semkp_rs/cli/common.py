@@ -1,5 +1,6 @@
 """What every command shares: the usage error, argument parsers for numbers, ranges, K, object
-names, the model and detector options, and the parser class whose errors are one line."""
+names, the engine options, and the parser class whose errors are one line (the estimator's
+options come from :class:`~semkp_rs.estimator_config.EstimatorConfig`)."""
 
 from __future__ import annotations
 
@@ -50,28 +51,6 @@ def parse_intrinsics(text: str | None) -> np.ndarray | None:
 def sample_dataset() -> Path:
     """The three bundled LM-O frames (held out from the shipped network's training)."""
     return asset_path("lmo_sample")
-
-
-def add_robust_flag(p: argparse.ArgumentParser) -> None:
-    """The fit options of ``predict`` and ``evaluate``: the robust loss and pose hypotheses."""
-    p.add_argument(
-        "--robust", action=argparse.BooleanOptionalAction, default=True,
-        help="robust loss that drops wrong keypoints (default: on; --no-robust for least squares)",
-    )  # fmt: skip
-    p.add_argument(
-        "--hypotheses", type=int, default=limits.DEFAULT_HYPOTHESES, metavar="N",
-        help="pose hypotheses per object from keypoint subsets at the heatmaps' top peaks, scored "
-        f"against all heatmaps (default {limits.DEFAULT_HYPOTHESES})",
-    )  # fmt: skip
-    p.add_argument(
-        "--no-hypotheses", dest="hypotheses", action="store_const", const=0,
-        help="one fit of the argmax keypoints per object (the paper's pipeline)",
-    )  # fmt: skip
-    p.add_argument(
-        "--second-look", action=argparse.BooleanOptionalAction, default=False,
-        help="look at each object again in the box its first pose projects and keep the better-"
-        "scoring pose (one more network pass per object; default: off)",
-    )  # fmt: skip
 
 
 def parse_pair(text: str, what: str, sep: str = ":") -> tuple[float, float]:
@@ -161,25 +140,6 @@ def check_address(args: argparse.Namespace) -> None:
         check_ray_address(args.address)
         if getattr(args, "verbose", False):
             os.environ[VERBOSE_ENV] = "1"
-
-
-def add_model_args(p: argparse.ArgumentParser, keypoints: bool = True) -> None:
-    p.add_argument("--model", default=None, help="keypoint network .onnx (default: the shipped LM-O model)")
-    if keypoints:
-        p.add_argument("--keypoints", default=None, help="kpts3d.json of the objects (default: LM-O's)")
-    p.add_argument("--threads", type=int, default=None, help="ONNX Runtime threads (default: its choice)")
-
-
-def add_detector_args(p: argparse.ArgumentParser, threshold: bool = False) -> None:
-    p.add_argument(
-        "--detector",
-        default=None,
-        help="object detector .onnx (default with the shipped model: the shipped one)",
-    )
-    if threshold:
-        p.add_argument(
-            "--score-threshold", type=float, default=None, help="detection score (default: the detector's)"
-        )
 
 
 class Parser(argparse.ArgumentParser):

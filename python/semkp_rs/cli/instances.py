@@ -13,10 +13,7 @@ import semkp_rs as sk
 from semkp_rs.cli.batch import add_batch_args
 from semkp_rs.cli.common import (
     UsageError,
-    add_detector_args,
     add_engine_args,
-    add_model_args,
-    add_robust_flag,
     check_address,
     parse_floats,
     parse_id_range,
@@ -24,8 +21,16 @@ from semkp_rs.cli.common import (
     parse_object_ids,
     sample_dataset,
 )
+from semkp_rs.cli.options import add_config_args, config_from_args
+from semkp_rs.estimator_config import EstimatorConfig
 from semkp_rs.files import read_image
 from semkp_rs.pipeline import DIST_LENGTHS
+
+#: The estimator settings a command fixes per call rather than per estimator: ``evaluate`` and
+#: ``calibrate-score`` run every fit variant, with their own ``--method``.
+PER_CALL = ("method", "weighting", "score_threshold")
+#: ``demo`` runs the shipped keypoints with the default fits: only the files and threads vary.
+DEMO_FIXED = ("keypoints", "robust", "hypotheses", "second_look", *PER_CALL)
 
 
 def _print_table(summary: dict, variants=("fp", "epnp", "wp")) -> None:
@@ -122,7 +127,7 @@ def demo(args: argparse.Namespace) -> int:
     """The shipped network and fits on the bundled LM-O frames: overlays, poses, errors against GT."""
     from semkp_rs.evaluation import evaluate
 
-    estimator = sk.PoseEstimator.from_files(args.model, threads=args.threads, object_detector=args.detector)
+    estimator = sk.PoseEstimator.from_config(config_from_args(EstimatorConfig, args))
     frames, symmetric = _demo_frames(estimator)
     summary = evaluate(sample_dataset(), args.out, estimator, overlays=args.overlays)
     print(frames)
@@ -171,15 +176,7 @@ def predict(args: argparse.Namespace) -> int:
         raise UsageError(
             f"--json takes '-' (the JSON on stdout; the file is always in --out), not {args.json!r}"
         )
-    estimator = sk.PoseEstimator.from_files(
-        args.model,
-        args.keypoints,
-        threads=args.threads,
-        object_detector=args.detector,
-        robust=args.robust,
-        hypotheses=args.hypotheses,
-        second_look=args.second_look,
-    )
+    estimator = sk.PoseEstimator.from_config(config_from_args(EstimatorConfig, args))
     if boxes is None and estimator.object_detector is None:
         raise UsageError("without --box, predict needs an object detector: give --detector")
     from semkp_rs import predict_outputs as po
@@ -260,16 +257,9 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
             "--threads sets this machine's ONNX Runtime threads; on Ray each actor has one CPU and one thread"
         )
     detector = args.detector if args.boxes == "detect" else None
-    estimator = sk.PoseEstimator.from_files(
-        args.model, args.keypoints, threads=args.threads, robust=args.robust, hypotheses=args.hypotheses,
-        second_look=args.second_look, object_detector=detector,
-    )  # fmt: skip
-    from semkp_rs.engines import EstimatorSpec
-
-    spec = EstimatorSpec(
-        model=args.model, keypoints=args.keypoints, detector=detector, robust=args.robust,
-        hypotheses=args.hypotheses, second_look=args.second_look,
-    ).resolved()  # fmt: skip
+    config = config_from_args(EstimatorConfig, args, detector=detector)
+    estimator = sk.PoseEstimator.from_config(config)
+    spec = replace(config, threads=None).resolved()
     summary = evaluate(
         args.dataset, args.out, estimator, boxes=args.boxes, jitter=args.jitter, split=args.split,
         image_ids=ids, overlays=args.overlays, methods=tuple(args.method) if args.method else None,
@@ -307,10 +297,8 @@ def calibrate_score(args: argparse.Namespace) -> int:
             "calibrate-score writes a network file, which needs onnx: pip install 'semkp[train]'"
         ) from None
     model = Path(args.model) if args.model else default_model_path()
-    estimator = sk.PoseEstimator.from_files(
-        args.model, args.keypoints, threads=args.threads, robust=args.robust, hypotheses=args.hypotheses,
-        second_look=args.second_look, object_detector=args.detector if "detect" in sources else None,
-    )  # fmt: skip
+    detector = args.detector if "detect" in sources else None
+    estimator = sk.PoseEstimator.from_config(config_from_args(EstimatorConfig, args, detector=detector))
     frames = "all frames" if ids is None else f"frames {ids[0]}-{ids[1]}"
     detector = estimator.detector
     was = detector.info.keypoint_scale
@@ -347,8 +335,7 @@ def add_commands(sub) -> None:
     d = sub.add_parser("demo", help="run the shipped model on bundled LM-O frames; overlays and errors vs GT")
     d.add_argument("--out", default="semkp-demo", help="output folder (default: semkp-demo)")
     d.add_argument("--overlays", type=int, default=22, help="overlay PNGs to write (default: all 22)")
-    add_model_args(d, keypoints=False)
-    add_detector_args(d)
+    add_config_args(d, EstimatorConfig, exclude=DEMO_FIXED)
     d.set_defaults(func=demo)
 
     p = sub.add_parser(
@@ -367,16 +354,12 @@ def add_commands(sub) -> None:
         help="object of each --box: its id or name (the shipped model: 1 ape, 5 can, 6 cat, 8 driller, "
         "9 duck, 10 eggbox, 11 glue, 12 holepuncher)",
     )
-    add_detector_args(p, threshold=True)
     p.add_argument("--K", default=None, help="intrinsics fx,fy,cx,cy (full perspective and metric t)")
     p.add_argument(
         "--dist",
         default=None,
         help="OpenCV distortion: 4, 5, 8, 12 or 14 values k1,k2,p1,p2[,k3,…] (needs --K)",
     )
-    p.add_argument("--method", choices=["fp", "wp", "epnp"], default=None, help="default: fp with K, else wp")
-    p.add_argument("--weighting", choices=["confidence", "uniform"], default="confidence")
-    add_robust_flag(p)
     p.add_argument(
         "--mesh", action="append", default=None,
         help="mesh to draw the pose with: a folder of obj_NNNNNN.ply, ID=M.ply or NAME=M.ply, or M.ply "
@@ -388,7 +371,7 @@ def add_commands(sub) -> None:
     )  # fmt: skip
     p.add_argument("--json", default=None, help="'-': also print the JSON on stdout (the table to stderr)")
     add_batch_args(p)
-    add_model_args(p)
+    add_config_args(p, EstimatorConfig)
     p.set_defaults(func=predict)
 
     e = sub.add_parser("evaluate", help="evaluate on a BOP-format dataset: results.csv, summary.md, plots")
@@ -405,9 +388,7 @@ def add_commands(sub) -> None:
         help="visib (GT visible-part boxes, default), obj (GT full boxes), detect (the object "
         "detector's, scored by AP too) or a BOP detections JSON file",
     )
-    add_detector_args(e)
     e.add_argument("--jitter", type=float, default=0.0, help="box noise σ as a fraction of the box size")
-    add_robust_flag(e)
     e.add_argument("--split", default=None, help="split folder (default: the dataset's only one)")
     e.add_argument("--image-ids", default=None, help="only image ids lo:hi (inclusive)")
     e.add_argument("--overlays", type=int, default=8, help="overlay PNGs to write (default 8)")
@@ -418,7 +399,7 @@ def add_commands(sub) -> None:
         help="evaluate only this fit variant (repeatable; default: all four, one network pass)",
     )
     add_engine_args(e, "the network passes on a Ray cluster's actors; the same figures")
-    add_model_args(e)
+    add_config_args(e, EstimatorConfig, exclude=PER_CALL)
     e.set_defaults(func=evaluate_cmd)
 
     c = sub.add_parser(
@@ -442,7 +423,5 @@ def add_commands(sub) -> None:
         help="the keypoint-scale calibration: fit it on these frames' visible boxes (default), keep the "
         "file's, or none",
     )  # fmt: skip
-    add_detector_args(c)
-    add_robust_flag(c)
-    add_model_args(c)
+    add_config_args(c, EstimatorConfig, exclude=PER_CALL)
     c.set_defaults(func=calibrate_score)

@@ -121,12 +121,16 @@ def argparse_options(f: Field) -> dict:
         if default is not True:
             raise TypeError(f"field {f.name}: a store_false flag needs the default True")
         return {**kw, "action": "store_false"}
+    if action == "boolean":
+        if not isinstance(default, bool):
+            raise TypeError(f"field {f.name}: a --x / --no-x pair needs a default True or False")
+        return {**kw, "action": argparse.BooleanOptionalAction, "default": default}
     if action not in (None, "append"):
         raise TypeError(f"field {f.name}: unknown action {action!r}")
     if "choices" in meta:
         kw["choices"] = meta["choices"]
     else:
-        kw["metavar"] = flag_of(f).lstrip("-").replace("-", "_").upper()
+        kw["metavar"] = meta.get("metavar", flag_of(f).lstrip("-").replace("-", "_").upper())
     kw["type"] = meta.get("type", str) if action == "append" else option_type(f)
     if action:
         kw["action"] = action
@@ -145,6 +149,10 @@ def add_config_args(parser: argparse.ArgumentParser, cls, exclude=()) -> None:
     chosen = option_fields(cls, exclude)
     for f in chosen:
         parser.add_argument(flag_of(f), **argparse_options(f))
+        if "alias" in f.metadata:
+            # The field's own option came first: its default is the value without either.
+            flag, value, text = f.metadata["alias"]
+            parser.add_argument(flag, dest=f.name, action="store_const", const=value, help=text)
     noted = {**(parser.get_default(_GENERATED) or {}), cls: tuple(f.name for f in chosen)}
     parser.set_defaults(**{_GENERATED: noted})
 

@@ -5,8 +5,8 @@ cluster (:mod:`.ray_engine`, ``pip install 'semkp[ray]'``); both write the same 
 
 from semkp_rs.datasets.frames import ImageTask, dataset_tasks, image_tasks
 from semkp_rs.engines.job_folder import JobFolder
-from semkp_rs.engines.jobs import EstimatorSpec
 from semkp_rs.engines.local import run_local
+from semkp_rs.estimator_config import EstimatorConfig
 
 #: The engines ``--engine`` names.
 ENGINES = ("local", "ray")
@@ -20,7 +20,7 @@ def check_engine(engine, error: type[Exception]) -> None:
 
 __all__ = [
     "ENGINES",
-    "EstimatorSpec",
+    "EstimatorConfig",
     "ImageTask",
     "JobFolder",
     "check_engine",

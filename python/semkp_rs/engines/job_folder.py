@@ -21,8 +21,9 @@ from semkp_rs import predict_outputs as po
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.bop_results import estimate_of, metric_pose, write_results
 from semkp_rs.datasets.frames import ImageTask, image_digest
-from semkp_rs.engines.jobs import EstimatorSpec, ImagePoses
+from semkp_rs.engines.jobs import ImagePoses
 from semkp_rs.errors import DatasetError
+from semkp_rs.estimator_config import EstimatorConfig
 from semkp_rs.files import write_atomically
 
 try:
@@ -75,7 +76,7 @@ class JobFolder:
     finds this job's own there. A record counts as done only while its image still has the
     content it was posed from (its SHA-256): an image replaced in place is posed again."""
 
-    def __init__(self, out: str | Path, tasks: list[ImageTask], spec: EstimatorSpec):
+    def __init__(self, out: str | Path, tasks: list[ImageTask], spec: EstimatorConfig):
         self.out = Path(out)
         if self.out.exists() and not self.out.is_dir():
             raise InvalidParameterError(f"--out {self.out} exists and is not a folder")
@@ -87,7 +88,7 @@ class JobFolder:
         # not mix their records.
         images = "\n".join(f"{t.key} {t.path} {t.K}" for t in tasks)
         self.identity = {
-            "spec": asdict(spec), "files": spec.fingerprint(),
+            "spec": spec.identity(), "files": spec.fingerprint(),
             "images": hashlib.sha256(images.encode()).hexdigest(),
         }  # fmt: skip
         self._lock = None

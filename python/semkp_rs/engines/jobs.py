@@ -1,8 +1,8 @@
-"""The workers of a batch pose job: the estimator every worker builds (:class:`EstimatorSpec`)
-and :class:`PoseWorker`, which poses one image (a :class:`~semkp_rs.datasets.frames.ImageTask`)
-at a time. What a worker finds becomes the image's record, and the job's files, in
-:mod:`.job_folder`; the engines (:mod:`.local`, :mod:`.ray_engine`) only decide where
-:meth:`PoseWorker.run` runs.
+"""The workers of a batch pose job: :class:`PoseWorker`, which builds its estimator from the
+job's :class:`~semkp_rs.estimator_config.EstimatorConfig` and poses one image (a
+:class:`~semkp_rs.datasets.frames.ImageTask`) at a time. What a worker finds becomes the
+image's record, and the job's files, in :mod:`.job_folder`; the engines (:mod:`.local`,
+:mod:`.ray_engine`) only decide where :meth:`PoseWorker.run` runs.
 """
 
 from __future__ import annotations
@@ -10,18 +10,16 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
 from semkp_rs._core import InvalidParameterError
-from semkp_rs.detector import default_model_path
 from semkp_rs.errors import DatasetError, InvalidImageError, SemkpError
+from semkp_rs.estimator_config import EstimatorConfig
 from semkp_rs.files import decode_image, read_image_bytes
 from semkp_rs.fitting import check_K, check_method
-from semkp_rs.object_detector import default_detector_path
-from semkp_rs.pipeline import PoseEstimator, default_keypoints_path
+from semkp_rs.pipeline import PoseEstimator
 
 #: Images per part file (and per engine batch): small enough that a cut-off job loses little.
 BLOCK_SIZE = 8
@@ -37,53 +35,6 @@ class Task(Protocol):
     scene_id: int
     im_id: int
     K: list | None
-
-
-@dataclass(frozen=True)
-class EstimatorSpec:
-    """What each worker builds its :class:`~semkp_rs.PoseEstimator` from (files and options, so
-    it pickles to other processes and machines), and how it fits."""
-
-    model: str | None = None
-    keypoints: str | None = None
-    detector: str | None = None
-    robust: bool = True
-    hypotheses: int | None = None
-    second_look: bool = False
-    method: str | None = None
-    weighting: str = "confidence"
-    score_threshold: float | None = None
-
-    def resolved(self) -> EstimatorSpec:
-        """The spec with its files as absolute paths (workers elsewhere read them by these)."""
-
-        def absolute(p):
-            return None if p is None else str(Path(p).resolve())
-
-        return replace(self, model=absolute(self.model), keypoints=absolute(self.keypoints),
-                       detector=absolute(self.detector))  # fmt: skip
-
-    def fingerprint(self) -> dict:
-        """A digest of each file the estimator is built from (the shipped ones where none is
-        named), so a job folder notices a model replaced in place."""
-        files = {
-            "model": self.model or default_model_path(),
-            "keypoints": self.keypoints or default_keypoints_path(),
-            "detector": self.detector or (default_detector_path() if self.model is None else None),
-        }
-        out = {}
-        for name, path in files.items():
-            if path is not None and Path(path).is_file():
-                out[name] = hashlib.sha256(Path(path).read_bytes()).hexdigest()
-        return out
-
-    def build(self, threads: int | None) -> PoseEstimator:
-        options = {"robust": self.robust, "second_look": self.second_look}
-        if self.hypotheses is not None:
-            options["hypotheses"] = self.hypotheses
-        return PoseEstimator.from_files(
-            self.model, self.keypoints, threads=threads, object_detector=self.detector, **options
-        )
 
 
 @dataclass(frozen=True)
@@ -106,12 +57,14 @@ class PoseWorker:
     An image that fails for its own reasons (missing, corrupt) gets its error; any other
     exception is the worker's and propagates (an engine retries it)."""
 
-    spec: EstimatorSpec
+    spec: EstimatorConfig
+    #: ONNX Runtime threads of this worker (the engine's; None: the config's).
     threads: int | None = None
     estimator: PoseEstimator = field(default=None, repr=False)
 
     def __post_init__(self):
-        self.estimator = self.spec.build(self.threads)
+        threads = self.spec.threads if self.threads is None else self.threads
+        self.estimator = PoseEstimator.from_config(replace(self.spec, threads=threads))
         if self.estimator.object_detector is None:
             raise InvalidParameterError("a batch job detects the objects: give a detector with the model")
 
@@ -163,7 +116,6 @@ def worker_threads(cpus: float | int) -> int:
 
 __all__ = [
     "BLOCK_SIZE",
-    "EstimatorSpec",
     "ImagePoses",
     "PoseWorker",
     "TASK_RETRIES",

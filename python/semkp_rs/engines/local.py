@@ -6,10 +6,13 @@ from tqdm import tqdm
 
 from semkp_rs import limits
 from semkp_rs.engines.job_folder import JobFolder, image_record, to_json
-from semkp_rs.engines.jobs import BLOCK_SIZE, EstimatorSpec, PoseWorker
+from semkp_rs.engines.jobs import BLOCK_SIZE, PoseWorker
+from semkp_rs.estimator_config import EstimatorConfig
 
 
-def run_local(job: JobFolder, spec: EstimatorSpec, threads: int | None = None, progress: bool = True) -> int:
+def run_local(
+    job: JobFolder, spec: EstimatorConfig, threads: int | None = None, progress: bool = True
+) -> int:
     """Pose every image the job still lacks with one worker on ``threads`` ONNX Runtime threads
     (default: the machine's CPUs); returns the number of images posed."""
     todo = job.todo()

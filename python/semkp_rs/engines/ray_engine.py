@@ -18,15 +18,17 @@ import sys
 import threading
 from collections.abc import Callable
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from tqdm import tqdm
 
 from semkp_rs._core import InvalidParameterError
 from semkp_rs.datasets.frames import ImageTask
 from semkp_rs.engines.job_folder import JobFolder, image_record, task_json, to_json
-from semkp_rs.engines.jobs import BLOCK_SIZE, EstimatorSpec, PoseWorker, worker_threads
+from semkp_rs.engines.jobs import BLOCK_SIZE, PoseWorker, worker_threads
 from semkp_rs.errors import SemkpError
+from semkp_rs.estimator_config import EstimatorConfig
+from semkp_rs.pipeline import PoseEstimator
 
 
 class RayMissingError(SemkpError):
@@ -218,7 +220,7 @@ def import_ray():
 
 def run_ray(
     job: JobFolder,
-    spec: EstimatorSpec,
+    spec: EstimatorConfig,
     address: str | None = None,
     cpus_per_actor: int = 1,
     actors: int | None = None,
@@ -287,7 +289,7 @@ class PoseActor:
     ``crash_once`` (fault tests): the first batch that finds this file deletes it and kills its
     worker process."""
 
-    def __init__(self, spec: EstimatorSpec, threads: int | None = None, crash_once: str | None = None):
+    def __init__(self, spec: EstimatorConfig, threads: int | None = None, crash_once: str | None = None):
         self.worker = PoseWorker(spec, threads)
         self.crash_once = crash_once
 
@@ -311,8 +313,8 @@ class FrameWorker:
     → detections and their time, ``{"kind": "pose", …}`` → ``estimate_variants``' poses), as the
     local engine answers them."""
 
-    def __init__(self, spec: EstimatorSpec, threads: int, answer: Callable):
-        self.estimator = spec.build(threads)
+    def __init__(self, spec: EstimatorConfig, threads: int, answer: Callable):
+        self.estimator = PoseEstimator.from_config(replace(spec, threads=threads))
         self.answer = answer
 
     def __call__(self, batch: dict) -> dict:
@@ -334,7 +336,7 @@ class _Failed:
 
 
 def map_frames(
-    requests: list[dict], spec: EstimatorSpec, answer: Callable, address: str | None = None,
+    requests: list[dict], spec: EstimatorConfig, answer: Callable, address: str | None = None,
     progress: bool = True, desc: str = "frames",
 ) -> list:  # fmt: skip
     """Each request's ``answer(estimator, request)`` (:class:`FrameWorker`; ``answer`` a

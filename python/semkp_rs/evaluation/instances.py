@@ -287,7 +287,7 @@ def evaluate(
 
     ``engine="ray"``: the network passes (detection, keypoints and fits) run on a Ray cluster's
     actors (``address``; :func:`semkp_rs.engines.ray_engine.map_frames`), each building its
-    estimator from ``spec`` (an :class:`~semkp_rs.engines.EstimatorSpec` that describes
+    estimator from ``spec`` (an :class:`~semkp_rs.engines.EstimatorConfig` that describes
     ``estimator``); scoring, files and overlays stay here. The figures are the local engine's."""
     labels = [v[0] for v in VARIANTS]
     if not (isinstance(jitter, (int, float)) and np.isfinite(jitter) and jitter >= 0):
@@ -385,7 +385,7 @@ def _check_engine(engine: str, spec) -> None:
 
         import_ray()
         if spec is None:
-            raise InvalidParameterError("engine 'ray' needs the estimator's spec (EstimatorSpec)")
+            raise InvalidParameterError("engine 'ray' needs the estimator's spec (EstimatorConfig)")
 
 
 def _posed_on_ray(run: _Run, frames, spec, address, progress: bool) -> dict:
