@@ -8,6 +8,7 @@ camera-frame pose.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import Enum
 from functools import cached_property
@@ -208,6 +209,35 @@ class ObjectPose:
         object.__setattr__(self, "status", Status(self.status))
         if isinstance(self.failure, str):
             object.__setattr__(self, "failure", Failure("", self.failure))
+
+    def record(self, name: str) -> dict:
+        """The pose's JSON record (``semkp predict``'s objects, a batch job's records): plain
+        fields and arrays, written by :func:`semkp_rs.predict_outputs.dumps`; a failed fit has
+        null pose fields and its reason in ``failure``. ``name``: the object's."""
+        failure = None if self.failure is None else str(self.failure)
+        if failure is None and not (self.R is not None and math.isfinite(self.residual)):
+            failure = "the fit gave no finite pose"
+        return {
+            "object": self.obj_id,
+            "name": name,
+            "box": self.box,
+            "box_score": self.box_score,
+            "pose_score": self.pose_score,
+            "heatmap_score": self.heatmap_score,
+            "method": getattr(self.method, "value", self.method),
+            "R": self.R,
+            "t": self.t,
+            "scale": self.scale,
+            "translation_2d": self.translation_2d,
+            "keypoints": self.keypoints,
+            "confidences": self.confidences,
+            "residual_px2": self.residual if math.isfinite(self.residual) else None,
+            "converged": self.converged,
+            "status": str(self.status),
+            "inliers": self.inliers,
+            "failure": failure,
+            "timing_ms": self.timing_ms,
+        }
 
     @property
     def score(self) -> float | None:

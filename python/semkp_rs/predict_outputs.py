@@ -198,35 +198,6 @@ def dumps(data) -> str:
     return json.dumps(finite_or_null(data), indent=2, allow_nan=False)
 
 
-def record(pose, name: str) -> dict:
-    """The JSON record of one :class:`~semkp_rs.poses.ObjectPose`; a failed fit has null pose
-    fields and its reason in ``failure``."""
-    failure = None if pose.failure is None else str(pose.failure)
-    if failure is None and not (pose.R is not None and math.isfinite(pose.residual)):
-        failure = "the fit gave no finite pose"
-    return {
-        "object": pose.obj_id,
-        "name": name,
-        "box": pose.box,
-        "box_score": pose.box_score,
-        "pose_score": pose.pose_score,
-        "heatmap_score": pose.heatmap_score,
-        "method": getattr(pose.method, "value", pose.method),
-        "R": pose.R,
-        "t": pose.t,
-        "scale": pose.scale,
-        "translation_2d": pose.translation_2d,
-        "keypoints": pose.keypoints,
-        "confidences": pose.confidences,
-        "residual_px2": pose.residual if math.isfinite(pose.residual) else None,
-        "converged": pose.converged,
-        "status": str(pose.status),
-        "inliers": pose.inliers,
-        "failure": failure,
-        "timing_ms": pose.timing_ms,
-    }
-
-
 # --- the output folder ------------------------------------------------------------------------
 
 
@@ -334,7 +305,6 @@ __all__ = [
     "finite_or_null",
     "load_meshes",
     "pose_table",
-    "record",
     "resolve_meshes",
     "shipped_mesh_dir",
 ]

@@ -205,7 +205,7 @@ def _write_predictions(args, path: Path, bgr, K, estimator, poses, run, mesh_fil
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     names = {o: e.name for o, e in estimator.objects.items()}
     meshes = po.load_meshes({o: f for o, f in mesh_files.items() if o in {p.obj_id for p in poses}})
-    records = [po.record(p, names[p.obj_id]) for p in poses]
+    records = [p.record(names[p.obj_id]) for p in poses]
     images, scene = {}, rgb
     for k, pose in enumerate(poses):
         colour = method_colour(pose.method)

@@ -51,7 +51,7 @@ def image_record(posed: ImagePoses) -> dict:
         return {**base, "objects": [], "error": posed.error}
     objects = []
     for p, name in zip(posed.poses, posed.names):
-        r = po.record(p, name)
+        r = p.record(name)
         r.pop("timing_ms")  # a record says what was found, not how long it took
         r["time_s"] = p.timing_ms.get("total", 0.0) / 1e3
         objects.append(r)
