@@ -91,6 +91,28 @@ impl Ranking {
     }
 }
 
+/// Whether the weighted mean shape is thin enough for the planar ambiguity.
+pub(crate) fn is_planar(obs: &Observations) -> bool {
+    obs.axes.thickness() < PLANAR_THICKNESS
+}
+
+/// The starting prior weight, normalised.
+pub(crate) fn initial_lam(opts: &FitOptions, spread: f64) -> f64 {
+    match opts.lam {
+        Prior::Fixed(lam) => lam / (spread * spread),
+        Prior::Auto => AUTO_PRIOR_START * AUTO_PRIOR_START,
+    }
+}
+
+/// The squared inlier threshold on `d_j ‖r_j‖²`, normalised (unit keypoint spread).
+pub(crate) fn inlier_threshold(opts: &FitOptions, spread: f64) -> Option<f64> {
+    match opts.robust {
+        Robust::Off => None,
+        Robust::Scale(c) => Some((c / spread).powi(2)),
+        Robust::Auto => Some(AUTO_ROBUST_SCALE * AUTO_ROBUST_SCALE),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -123,27 +145,5 @@ mod tests {
         assert!(!rivals(false, 1.0, 4.1, 1.0) && rivals(true, 1.0, 100.0, 1.0));
         assert!(rivals(false, 0.0, 0.0, 1.0)); // two exact fits
         assert!(!distinct(&Matrix3::identity(), &Matrix3::identity()));
-    }
-}
-
-/// Whether the weighted mean shape is thin enough for the planar ambiguity.
-pub(crate) fn is_planar(obs: &Observations) -> bool {
-    obs.axes.thickness() < PLANAR_THICKNESS
-}
-
-/// The starting prior weight, normalised.
-pub(crate) fn initial_lam(opts: &FitOptions, spread: f64) -> f64 {
-    match opts.lam {
-        Prior::Fixed(lam) => lam / (spread * spread),
-        Prior::Auto => AUTO_PRIOR_START * AUTO_PRIOR_START,
-    }
-}
-
-/// The squared inlier threshold on `d_j ‖r_j‖²`, normalised (unit keypoint spread).
-pub(crate) fn inlier_threshold(opts: &FitOptions, spread: f64) -> Option<f64> {
-    match opts.robust {
-        Robust::Off => None,
-        Robust::Scale(c) => Some((c / spread).powi(2)),
-        Robust::Auto => Some(AUTO_ROBUST_SCALE * AUTO_ROBUST_SCALE),
     }
 }
