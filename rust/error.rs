@@ -5,8 +5,9 @@ use thiserror::Error;
 /// Why an input was rejected, before or during a fit: the caller's argument (an array's shape, a
 /// non-finite value, the intrinsics, an option, a shape model; [`InputErrorKind::Argument`]) or
 /// data that no fit can be made from (weights, degenerate or ill-conditioned keypoints;
-/// [`InputErrorKind::Data`]): Python's `ArgumentError` and `FitError` (and `ShapeModelError`)
-/// by [`InputError::kind`]. Each message names the offending input.
+/// [`InputErrorKind::Data`]). The Python bridge (`python/errors.rs`) maps each variant to its own
+/// exception class, which derives from the family [`InputError::kind`] names (`ArgumentError`,
+/// `ShapeModelError`, `FitError`). Each message names the offending input.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum InputError {
     /// An array has the wrong shape.

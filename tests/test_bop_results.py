@@ -64,12 +64,13 @@ def test_evaluate_writes_files_the_checker_accepts(tmp_path):
 
 def test_one_row_builder_for_every_writer():
     R, t = np.eye(3), np.array([1.0, 2.0, 300.0])
-    e = estimate_of(2, 801, 5, R.tolist(), t.tolist(), None, 0.25)
+    e = estimate_of(2, 801, 5, R=R.tolist(), t=t.tolist(), pose_score=None, image_time=0.25)
     # A pose without a score (no pose-score calibration) scores 0; lists become arrays.
     assert e == Estimate(2, 801, 5, 0.0, e.R, e.t, 0.25)
     assert np.array_equal(e.R, R) and e.t.dtype == np.float64
-    assert estimate_of(2, 801, 5, R, t, 0.8, 0.25).score == 0.8
+    assert estimate_of(2, 801, 5, R=R, t=t, pose_score=0.8, image_time=0.25).score == 0.8
+    assert estimate_of(2, 801, 5, R=R, t=t, pose_score=0.8, image_time=0.25, failed=True) is None
     # No metric pose, no row: a failed fit, a JSON null (read as NaN), a non-finite or odd shape.
     nulled = [[1.0, None, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
     for bad_R, bad_t in ((None, t), (R, None), (nulled, t), (R, [1.0, float("inf"), 3.0]), (R[:2], t)):
-        assert estimate_of(2, 801, 5, bad_R, bad_t, 0.5, 0.25) is None
+        assert estimate_of(2, 801, 5, R=bad_R, t=bad_t, pose_score=0.5, image_time=0.25) is None

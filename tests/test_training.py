@@ -385,14 +385,17 @@ def test_option_types_and_bounds_are_refused_before_any_data_is_read(tmp_path, b
         TrainConfig(dataset=str(tmp_path / "nowhere"), out=str(tmp_path / "o"), **bad)
 
 
-@pytest.mark.parametrize("cin, stride, side", [(192, 1, 4), (112, 2, 8), (40, 1, 16)])
+@pytest.mark.parametrize(
+    "cin, stride, side", [(192, 1, 4), (112, 2, 8), (40, 1, 16), (112, 2, 4), (192, 1, (4, 6))]
+)
 def test_the_wide_kernel_depthwise_gradient_is_the_plain_one(monkeypatch, cin, stride, side):
     from semkp_rs.training import encoder
 
     torch.manual_seed(0)
     block = encoder.MBConv(cin, 192 if stride == 1 and cin == 192 else cin, 6, 5, stride).train()
     block = block.to(memory_format=torch.channels_last)
-    x = torch.randn(4, cin, side, side).contiguous(memory_format=torch.channels_last).requires_grad_()
+    h, w = side if isinstance(side, tuple) else (side, side)
+    x = torch.randn(4, cin, h, w).contiguous(memory_format=torch.channels_last).requires_grad_()
     grads, calls = [], []
     real = encoder._WideKernelDepthwise.apply
     monkeypatch.setattr(encoder._WideKernelDepthwise, "apply", lambda *a: (calls.append(1), real(*a))[1])
@@ -404,11 +407,11 @@ def test_the_wide_kernel_depthwise_gradient_is_the_plain_one(monkeypatch, cin, s
         (out * torch.linspace(-1, 1, out.numel()).view_as(out)).sum().backward()
         grads.append([x.grad.clone()] + [p.grad.clone() for p in block.parameters()])
     # Only a kernel wider than its input (5 > 4) takes the shifted products; the values agree.
-    assert len(calls) == (1 if side < 5 else 0)
+    assert len(calls) == (1 if min(h, w) < 5 else 0)
     for plain, wide in zip(*grads):
         assert torch.allclose(plain, wide, rtol=1e-5, atol=1e-6 * float(plain.abs().max()))
     # Not in eval mode or without gradients (export, inference): the plain convolution.
     block.eval()
     with torch.no_grad():
         block(x)
-    assert len(calls) == (1 if side < 5 else 0)
+    assert len(calls) == (1 if min(h, w) < 5 else 0)

@@ -49,13 +49,17 @@ def metric_pose(R, t) -> tuple[np.ndarray, np.ndarray] | None:
     return R, t
 
 
-def estimate_of(scene_id: int, im_id: int, obj_id: int, R, t, pose_score: float | None,
-                image_time: float) -> Estimate | None:  # fmt: skip
+def estimate_of(
+    scene_id: int, im_id: int, obj_id: int, *, R, t, pose_score: float | None, image_time: float,
+    failed: bool = False,
+) -> Estimate | None:  # fmt: skip
     """The BOP row of one object's pose, the one rule every writer (``semkp evaluate``, a batch
-    job's ``results.csv``) follows: None when the pose has no metric rotation and translation (the
-    fit failed, gave none, or gave a non-finite value: a JSON record writes those as null); a pose
-    without a score (no pose-score calibration) scores 0. ``image_time``: the seconds of the whole
-    image (detection included), which BOP wants the same for all of an image's rows."""
+    job's ``results.csv``) follows: None when the fit ``failed`` or the pose has no finite metric
+    rotation and translation (a JSON record writes a non-finite value as null); a pose without a
+    score (no pose-score calibration) scores 0. ``image_time``: the seconds of the whole image
+    (detection included), which BOP wants the same for all of an image's rows."""
+    if failed:
+        return None
     pose = metric_pose(R, t)
     if pose is None:
         return None

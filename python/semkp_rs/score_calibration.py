@@ -107,12 +107,11 @@ def collect(
                     continue
                 if inst.obj_id not in meshes:
                     meshes[inst.obj_id] = read_ply(info.folder / f"obj_{inst.obj_id:06d}.ply")[0]
-                error = (adds_error if inst.obj_id in info.symmetric else add_error)(
+                error = (adds_error if ds.is_symmetric(inst.obj_id) else add_error)(
                     meshes[inst.obj_id], pose.R, pose.t, inst.R, inst.t
                 )
                 model = estimator.shape_models[pose.obj_id]
-                crop = codec.crop(pose.box)
-                _, features = pose_agreement(pose, model, pose.heatmaps, crop, codec, K, None)
+                _, features = pose_agreement(pose, model, pose.heatmaps, pose.crop, codec, K, None)
                 correct = error < ADD_FRACTION * info.diameters[inst.obj_id]
                 rows.append((features, correct, inst.obj_id, im_id, source))
     if not rows:

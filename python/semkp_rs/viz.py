@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from semkp_rs._core import InvalidParameterError
 from semkp_rs.camera import project
 from semkp_rs.crop import CropTransform
 from semkp_rs.files import write_atomically
@@ -230,22 +231,25 @@ def overlay(
     meshes: list[tuple[str, np.ndarray]] | None = None,
     title: str = "",
 ) -> np.ndarray:
-    """A row of 256-px panels of the network's ``crop`` (a pose's :attr:`~semkp_rs.poses.ObjectPose.crop`;
-    RGB uint8): the crop with the summed heatmaps; the keypoints coloured by confidence (blue low
-    → red high) with the ground truth as green crosses; then each ``(label, image with mesh
-    drawn)`` of ``meshes`` (e.g. WP and FP side by side)."""
+    """A row of 256-px panels of the network's ``crop`` (a pose's
+    :attr:`~semkp_rs.poses.ObjectPose.crop`; RGB uint8): the crop with the summed heatmaps; the
+    keypoints coloured by confidence (blue low → red high) with the ground truth as green
+    crosses; then each ``(label, image with mesh drawn)`` of ``meshes`` (e.g. WP and FP side by
+    side)."""
+    if crop is None:
+        raise InvalidParameterError("overlay needs the network's crop (a fit of given keypoints has none)")
     crop_tf = crop.resized(PANEL)
-    crop = crop_tf.warp(image)
+    panel = crop_tf.warp(image)
     panels = []
-    heat_panel = crop.copy()
+    heat_panel = panel.copy()
     if heatmaps is not None and len(heatmaps):
         total = np.clip(np.maximum(heatmaps, 0).sum(axis=0), 0, 1)
         # The heatmaps cover the network's crop: the panel's region.
         total = cv2.resize((total * 255).astype(np.uint8), (PANEL, PANEL), interpolation=cv2.INTER_LINEAR)
         colour = cv2.cvtColor(cv2.applyColorMap(total, cv2.COLORMAP_JET), cv2.COLOR_BGR2RGB)
-        heat_panel = (0.5 * crop + 0.5 * colour).astype(np.uint8)
+        heat_panel = (0.5 * panel + 0.5 * colour).astype(np.uint8)
     panels.append(_label(heat_panel, f"{title} heatmaps"))
-    kp_panel = crop.copy()
+    kp_panel = panel.copy()
     if gt_keypoints is not None:
         for u, v in crop_tf.to_crop(gt_keypoints) - 0.5:
             cv2.drawMarker(kp_panel, (int(round(u)), int(round(v))), GT_COLOUR, cv2.MARKER_CROSS, 9, 2)

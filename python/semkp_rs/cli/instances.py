@@ -26,8 +26,9 @@ from semkp_rs.estimator_config import EstimatorConfig
 from semkp_rs.files import read_image
 from semkp_rs.pipeline import DIST_LENGTHS
 
-#: The estimator settings a command fixes per call rather than per estimator: ``evaluate`` and
-#: ``calibrate-score`` run every fit variant, with their own ``--method``.
+#: The estimator settings a command fixes per call rather than per estimator: ``evaluate`` runs
+#: every fit variant (its own ``--method`` picks some), ``calibrate-score`` the full-perspective
+#: fit with confidence weights.
 PER_CALL = ("method", "weighting", "score_threshold")
 #: ``demo`` runs the shipped keypoints with the default fits: only the files and threads vary.
 DEMO_FIXED = ("keypoints", "robust", "hypotheses", "second_look", *PER_CALL)
@@ -297,10 +298,10 @@ def calibrate_score(args: argparse.Namespace) -> int:
             "calibrate-score writes a network file, which needs onnx: pip install 'semkp[train]'"
         ) from None
     model = Path(args.model) if args.model else default_model_path()
-    detector = args.detector if "detect" in sources else None
-    estimator = sk.PoseEstimator.from_config(config_from_args(EstimatorConfig, args, detector=detector))
+    boxes_from = args.detector if "detect" in sources else None
+    estimator = sk.PoseEstimator.from_config(config_from_args(EstimatorConfig, args, detector=boxes_from))
     frames = "all frames" if ids is None else f"frames {ids[0]}-{ids[1]}"
-    detector = estimator.detector
+    detector = estimator.detector  # the keypoint network, whose metadata the calibration goes into
     was = detector.info.keypoint_scale
     if args.keypoint_scale != "keep":
         scale = None

@@ -205,10 +205,10 @@ class JobFolder:
             r = json.loads(line)
             image_s = r.get("detect_s", 0.0) + sum(x["time_s"] for x in r["objects"])
             for o in r["objects"]:
-                if o["failure"] is None:
-                    e = estimate_of(r["scene_id"], r["im_id"], o["object"], o["R"], o["t"], o["pose_score"],
-                                    image_s)  # fmt: skip
-                    estimates += [e] if e is not None else []
+                e = estimate_of(r["scene_id"], r["im_id"], o["object"], R=o["R"], t=o["t"],
+                                pose_score=o["pose_score"], image_time=image_s,
+                                failed=o["failure"] is not None)  # fmt: skip
+                estimates += [e] if e is not None else []
         write_results(self.out / RESULTS_CSV, estimates)
         write_atomically(merged, lambda f: f.write(text))
         return True

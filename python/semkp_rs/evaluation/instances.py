@@ -516,8 +516,9 @@ def _write_outputs(report: Report, records: list[PoseRecord], summary, variants,
         image_time: dict[tuple[int, int], float] = dict(detect_s)
         for r in mine:
             image_time[r.target[:2]] = image_time.get(r.target[:2], 0.0) + r.time_s
-        estimates = [estimate_of(*r.target[:2], r.pose.obj_id, r.pose.R, r.pose.t, r.pose.pose_score,
-                                 image_time[r.target[:2]]) for r in mine]  # fmt: skip
+        estimates = [estimate_of(*r.target[:2], r.pose.obj_id, R=r.pose.R, t=r.pose.t,
+                                 pose_score=r.pose.pose_score, image_time=image_time[r.target[:2]],
+                                 failed=r.pose.failure is not None) for r in mine]  # fmt: skip
         write_results(report.path(name), [e for e in estimates if e is not None])
     write_summary(report.path("summary.json"), summary)
     labels = [v[0] for v in variants]

@@ -79,14 +79,20 @@ class _WideKernelDepthwise(torch.autograd.Function):
 
 
 def depthwise(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
-    """``conv(x)`` for a depthwise ``conv``; in training, with a kernel wider than ``x``, through
-    :class:`_WideKernelDepthwise`."""
-    k = conv.kernel_size[0]
+    """``conv(x)`` for a depthwise ``conv``; in training on the CPU, for a kernel wider than ``x``,
+    through :class:`_WideKernelDepthwise` (only the convolutions it is written for: square kernel,
+    one stride and zero padding for both axes, no dilation or bias, one group per channel; not
+    under autocast, whose dtypes its backward pass does not follow)."""
+    k, (s, s_w), padding = conv.kernel_size[0], conv.stride, conv.padding
     if (
         WIDE_KERNEL_GRADIENT and conv.training and conv.weight.requires_grad and torch.is_grad_enabled()
-        and k > min(x.shape[-2:])
+        and x.device.type == "cpu" and not torch.is_autocast_enabled("cpu") and k > min(x.shape[-2:])
+        and conv.kernel_size == (k, k) and s == s_w
+        and isinstance(padding, tuple) and padding[0] == padding[1]
+        and conv.dilation == (1, 1) and conv.bias is None and conv.padding_mode == "zeros"
+        and conv.groups == conv.in_channels == conv.out_channels == x.shape[1]
     ):  # fmt: skip
-        return _WideKernelDepthwise.apply(x, conv.weight, conv.stride[0], conv.padding[0])
+        return _WideKernelDepthwise.apply(x, conv.weight, s, padding[0])
     return conv(x)
 
 
