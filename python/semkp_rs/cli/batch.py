@@ -44,9 +44,8 @@ def predict_batch(args: argparse.Namespace) -> int:
     else:
         tasks = image_tasks(args.images, parse_intrinsics(args.K))
     spec = config_from_args(EstimatorConfig, args).resolved()
-    job = JobFolder(
-        args.out, tasks, spec
-    )  # the engine claims it (JobFolder.start), after the arguments' check
+    # The engine claims the folder (JobFolder.start) once it has checked the arguments.
+    job = JobFolder(args.out, tasks, spec)
     before = len(tasks) - len(job.todo())
     if args.engine == "ray":
         from semkp_rs.engines.ray_engine import import_ray, run_ray

@@ -260,7 +260,7 @@ def evaluate_cmd(args: argparse.Namespace) -> int:
     detector = args.detector if args.boxes == "detect" else None
     config = config_from_args(EstimatorConfig, args, detector=detector)
     estimator = sk.PoseEstimator.from_config(config)
-    spec = replace(config, threads=None).resolved()
+    spec = config.resolved()  # Ray's actors set their own threads
     summary = evaluate(
         args.dataset, args.out, estimator, boxes=args.boxes, jitter=args.jitter, split=args.split,
         image_ids=ids, overlays=args.overlays, methods=tuple(args.method) if args.method else None,
